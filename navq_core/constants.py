@@ -1,0 +1,28 @@
+"""Geometry and numeric constants shared by the whole core (one place, named, explained)."""
+
+import math
+
+# Matterport3D panoramas are discretised into 3 elevation rows x 12 heading steps.
+NUM_HEADINGS = 12
+NUM_ELEVATIONS = 3
+NUM_VIEWS = NUM_HEADINGS * NUM_ELEVATIONS  # 36 views per viewpoint
+HEADING_STEP = 2.0 * math.pi / NUM_HEADINGS  # 30 degrees between heading columns
+ELEVATION_STEP = math.radians(30.0)  # rows at -30, 0, +30 degrees
+# Elevation of view row r is (r - ELEVATION_ROW_OFFSET) * ELEVATION_STEP (row 1 is level).
+ELEVATION_ROW_OFFSET = 1
+
+# Two path lengths closer than this (metres) are the same shortest-path length: MP3D
+# lengths are Euclidean floats, so d(c,P) + w(P,M) == d(c,M) must be tested with a tolerance.
+PATH_LENGTH_ATOL = 1e-6
+PATH_LENGTH_RTOL = 1e-9
+# Shorter edges (e.g. two co-located nodes) would make "strictly farther" ambiguous under
+# that tolerance, and so the shortest-path DAG ill-defined: reject them at load time.
+MIN_EDGE_LENGTH = 1e-4
+
+# REVERIE / SOON scoring facts.
+SOON_SUCCESS_RADIUS_M = 3.0  # SOON / R2R: success when the final node is within 3 m
+REVERIE_MAX_STEPS = 15  # the agent's decision budget on REVERIE
+SOON_MAX_STEPS = 20  # ... and on SOON
+
+# Default decay of the ground-truth Q-feature (paper: gamma = 0.5 works best).
+DEFAULT_GAMMA = 0.5

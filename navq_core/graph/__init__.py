@@ -1,0 +1,25 @@
+"""Navigation graphs: :class:`NavGraph`, geometry helpers and loaders."""
+
+from navq_core.graph.geometry import angle_features, heading_elevation, view_angles, view_index
+from navq_core.graph.loaders import (
+    load_connectivity,
+    load_connectivity_dir,
+    load_geojson,
+    load_graph,
+    save_geojson,
+)
+from navq_core.graph.navgraph import DirectedEdges, NavGraph
+
+__all__ = [
+    "DirectedEdges",
+    "NavGraph",
+    "angle_features",
+    "heading_elevation",
+    "load_connectivity",
+    "load_connectivity_dir",
+    "load_geojson",
+    "load_graph",
+    "save_geojson",
+    "view_angles",
+    "view_index",
+]

@@ -1,0 +1,68 @@
+"""Typed data that crosses module boundaries (frozen dataclasses, no string-keyed dicts)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navq_core.constants import NUM_VIEWS
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """An object seen from a viewpoint.
+
+    ``view_indices`` are the panorama views (0-35) it is visible in; ``heading`` and
+    ``elevation`` give its direction from the viewpoint (radians, MP3D conventions).
+    """
+
+    obj_id: str
+    name: str
+    view_indices: tuple[int, ...]
+    heading: float
+    elevation: float
+    attributes: tuple[str, ...] = ()
+    size: float = 0.0  # normalised 2D box area in its best view (0 when unknown)
+
+
+@dataclass(frozen=True)
+class NodeObservation:
+    """What the agent perceives at one viewpoint.
+
+    ``view_texts`` holds the 36 view descriptions (text observation space); ``view_features``
+    optionally holds precomputed (36, D) view features (e.g. DUET's CLIP features).
+    """
+
+    node_id: str
+    view_texts: tuple[str, ...]
+    objects: tuple[SceneObject, ...] = ()
+    view_features: np.ndarray | None = field(default=None, compare=False, repr=False)
+    description: str = ""  # an optional whole-node description (e.g. a map's metadata)
+
+    def __post_init__(self) -> None:
+        if len(self.view_texts) != NUM_VIEWS:
+            raise ValueError(f"node {self.node_id}: expected {NUM_VIEWS} view texts, got {len(self.view_texts)}")
+        if self.view_features is not None and self.view_features.shape[0] != NUM_VIEWS:
+            raise ValueError(f"node {self.node_id}: view_features must be ({NUM_VIEWS}, D), got {self.view_features.shape}")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One instruction-following episode (REVERIE-style: one per instruction).
+
+    ``path`` is the expert path (start first); ``goal_viewpoints`` the nodes where the
+    target is visible (success set). For SOON-style success-by-radius, ``goal_viewpoints``
+    holds the annotated goal and ``success_radius`` is set.
+    """
+
+    instr_id: str
+    scan: str
+    start: str
+    heading: float
+    instruction: str
+    path: tuple[str, ...]
+    goal_viewpoints: frozenset[str]
+    target_obj_id: str | None = None
+    success_radius: float | None = None  # metres; None = success iff final node in goal_viewpoints
+    room: str | None = None  # the named room, when the source knows it (synthetic houses)

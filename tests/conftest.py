@@ -1,0 +1,29 @@
+"""Shared test fixtures: paths to the optional shared data, temp ROS/rerun homes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_REVERIE = REPO.parent / "shared" / "data" / "reverie"
+
+
+@pytest.fixture(scope="session")
+def reverie_dir() -> Path:
+    """The REVERIE-layout folder of ../shared (skips when a fresh clone has none)."""
+    if not (SHARED_REVERIE / "connectivity").is_dir():
+        pytest.skip(f"{SHARED_REVERIE} is absent (a user's fresh clone has no ../shared)")
+    return SHARED_REVERIE
+
+
+@pytest.fixture(autouse=True)
+def _isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Keep caches, ROS logs and analytics configs out of the user's home."""
+    home = tmp_path_factory.getbasetemp() / "home"
+    home.mkdir(exist_ok=True)
+    monkeypatch.setenv("NAVQ_CACHE_DIR", str(home / "navq-cache"))
+    monkeypatch.setenv("ROS_LOG_DIR", str(home / "ros-log"))
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("TRANSFORMERS_OFFLINE", "1")

@@ -20,7 +20,9 @@ CONNECTIVITY_SUFFIX = "_connectivity.json"
 POSE_LEN = 16  # row-major 4x4 pose; the position is pose[3], pose[7], pose[11]
 
 
-def _read_json(path: Path) -> Any:
+def read_json(path: str | Path) -> Any:
+    """Parse a JSON file; NavqInputError naming the file when it is missing or malformed."""
+    path = Path(path)
     try:
         with open(path, encoding="utf-8") as f:
             return json.load(f)
@@ -40,7 +42,7 @@ def load_connectivity(path: str | Path, scan: str | None = None) -> NavGraph:
     path = Path(path)
     if scan is None:
         scan = path.name[: -len(CONNECTIVITY_SUFFIX)] if path.name.endswith(CONNECTIVITY_SUFFIX) else path.stem
-    data = _read_json(path)
+    data = read_json(path)
     if not isinstance(data, list):
         raise NavqInputError("expected a list of viewpoint entries", path)
     n = len(data)
@@ -121,7 +123,7 @@ def load_geojson(path: str | Path, name: str | None = None) -> NavGraph:
     optional ``cost``, else the Euclidean length). Coordinates are [x, y] or [x, y, z].
     """
     path = Path(path)
-    data = _read_json(path)
+    data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("features"), list):
         raise NavqInputError("expected a GeoJSON FeatureCollection with a 'features' list", path)
     node_ids: list[str] = []
@@ -188,7 +190,7 @@ def load_geojson(path: str | Path, name: str | None = None) -> NavGraph:
 def load_graph(path: str | Path) -> NavGraph:
     """Load an MP3D connectivity JSON or a Nav2 route-graph GeoJSON, by content."""
     path = Path(path)
-    data = _read_json(path)
+    data = read_json(path)
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
         return load_geojson(path)
     if isinstance(data, list):

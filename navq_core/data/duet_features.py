@@ -1,0 +1,210 @@
+"""DUET's precomputed features (HDF5), read lazily and validated.
+
+- View features: one dataset per key ``"<scan>_<vp>"`` of shape (36, D) (D = 768 for CLIP
+  ViT-B/16, 768 + 1000 when ImageNet logits are appended); the first ``feat_dim`` columns
+  are used, as DUET does.
+- Object features: one dataset per key of shape (K, D) with attributes ``directions``
+  (K, 2: heading, elevation in radians), ``sizes`` (K, 2: box width, height in pixels) and
+  ``obj_ids`` (K,). A viewpoint without a key has no objects.
+
+Example::
+
+    with ViewFeatureStore("features/clip_vit-b16_mp3d_hm3d_gibson.hdf5", feat_dim=768) as views:
+        scene = attach_view_features(dataset.scene(scan), views)
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import TracebackType
+from typing import Self
+
+import h5py
+import numpy as np
+
+from navq_core.constants import NUM_VIEWS
+from navq_core.data.reverie import IMAGE_HEIGHT, IMAGE_WIDTH
+from navq_core.errors import NavqInputError
+from navq_core.graph.geometry import view_index
+from navq_core.scene import Scene
+from navq_core.types import NodeObservation, SceneObject
+
+logger = logging.getLogger(__name__)
+
+ANGLE_DIMS = 2  # directions are (heading, elevation)
+SIZE_DIMS = 2  # sizes are (width, height) in pixels
+
+
+def feature_key(scan: str, viewpoint: str) -> str:
+    """The HDF5 key DUET uses for a viewpoint."""
+    return f"{scan}_{viewpoint}"
+
+
+class _H5Store:
+    """A lazily opened, read-only HDF5 file (opened on first access, closed by close())."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise NavqInputError("feature file not found", self.path)
+        self._file: h5py.File | None = None
+
+    def _h5(self) -> h5py.File:
+        if self._file is None:
+            try:
+                self._file = h5py.File(self.path, "r")
+            except OSError as err:
+                raise NavqInputError(f"not a readable HDF5 file ({err})", self.path) from None
+            logger.debug("opened %s (%d keys)", self.path, len(self._file))
+        return self._file
+
+    def __contains__(self, key: object) -> bool:
+        return isinstance(key, str) and key in self._h5()
+
+    def _dataset(self, key: str) -> h5py.Dataset:
+        try:
+            node = self._h5()[key]
+        except KeyError:
+            raise NavqInputError(f"no features for key {key!r}", self.path) from None
+        if not isinstance(node, h5py.Dataset):
+            raise NavqInputError(f"key {key!r} is a group, expected a dataset", self.path)
+        return node
+
+    def _float_array(self, key: str, data: np.ndarray, what: str) -> np.ndarray:
+        if not np.issubdtype(data.dtype, np.number):
+            raise NavqInputError(f"key {key!r}: {what} must be numeric, got dtype {data.dtype}", self.path)
+        out = data.astype(np.float32)
+        if not np.all(np.isfinite(out)):
+            raise NavqInputError(f"key {key!r}: {what} contain NaN or infinite values", self.path)
+        return out
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+
+class ViewFeatureStore(_H5Store):
+    """DUET's per-viewpoint view features: (36, D) float arrays keyed ``"<scan>_<vp>"``.
+
+    Args:
+        path: the HDF5 file.
+        feat_dim: keep the first ``feat_dim`` columns (None: all of them).
+    """
+
+    def __init__(self, path: str | Path, feat_dim: int | None = None) -> None:
+        super().__init__(path)
+        if feat_dim is not None and feat_dim <= 0:
+            raise ValueError(f"feat_dim must be positive, got {feat_dim}")
+        self.feat_dim = feat_dim
+
+    def get(self, scan: str, viewpoint: str) -> np.ndarray:
+        """The (36, feat_dim) float32 view features of a viewpoint."""
+        key = feature_key(scan, viewpoint)
+        ds = self._dataset(key)
+        if ds.ndim != 2 or ds.shape[0] != NUM_VIEWS:
+            raise NavqInputError(f"key {key!r}: expected shape ({NUM_VIEWS}, D), got {ds.shape}", self.path)
+        if self.feat_dim is not None and ds.shape[1] < self.feat_dim:
+            raise NavqInputError(f"key {key!r}: {ds.shape[1]} feature columns, fewer than feat_dim={self.feat_dim}", self.path)
+        data = ds[:, : self.feat_dim] if self.feat_dim is not None else ds[...]
+        return self._float_array(key, data, "view features")
+
+
+@dataclass(frozen=True)
+class ObjectFeatures:
+    """DUET's object features at one viewpoint (K objects)."""
+
+    features: np.ndarray  # (K, D) float32
+    directions: np.ndarray  # (K, 2) float32: heading, elevation (radians)
+    sizes: np.ndarray  # (K, 2) float32: box width, height (pixels)
+    obj_ids: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.obj_ids)
+
+    def scene_objects(self, names: dict[str, str] | None = None) -> tuple[SceneObject, ...]:
+        """The objects as SceneObjects (one view each: the view nearest their direction)."""
+        names = names or {}
+        out = []
+        for k, oid in enumerate(self.obj_ids):
+            heading, elevation = float(self.directions[k, 0]), float(self.directions[k, 1])
+            w, h = float(self.sizes[k, 0]), float(self.sizes[k, 1])
+            out.append(SceneObject(
+                obj_id=oid,
+                name=names.get(oid, ""),
+                view_indices=(view_index(heading, elevation),),
+                heading=heading,
+                elevation=elevation,
+                size=w * h / (IMAGE_WIDTH * IMAGE_HEIGHT),
+            ))
+        return tuple(out)
+
+
+class ObjectFeatureStore(_H5Store):
+    """DUET's per-viewpoint object features with their ``directions``/``sizes``/``obj_ids``.
+
+    Args:
+        path: the HDF5 file.
+        feat_dim: keep the first ``feat_dim`` columns (None: all of them).
+    """
+
+    def __init__(self, path: str | Path, feat_dim: int | None = None) -> None:
+        super().__init__(path)
+        if feat_dim is not None and feat_dim <= 0:
+            raise ValueError(f"feat_dim must be positive, got {feat_dim}")
+        self.feat_dim = feat_dim
+
+    def get(self, scan: str, viewpoint: str) -> ObjectFeatures:
+        """The objects at a viewpoint (none when the file has no key for it, as in DUET)."""
+        key = feature_key(scan, viewpoint)
+        if key not in self:
+            return ObjectFeatures(
+                np.zeros((0, self.feat_dim or 0), np.float32), np.zeros((0, ANGLE_DIMS), np.float32),
+                np.zeros((0, SIZE_DIMS), np.float32), (),
+            )
+        ds = self._dataset(key)
+        if ds.ndim != 2:
+            raise NavqInputError(f"key {key!r}: expected shape (K, D), got {ds.shape}", self.path)
+        if self.feat_dim is not None and ds.shape[0] > 0 and ds.shape[1] < self.feat_dim:
+            raise NavqInputError(f"key {key!r}: {ds.shape[1]} feature columns, fewer than feat_dim={self.feat_dim}", self.path)
+        n = ds.shape[0]
+        feats = self._float_array(key, ds[:, : self.feat_dim] if self.feat_dim is not None else ds[...], "object features")
+        attrs = {}
+        for name, width in (("directions", ANGLE_DIMS), ("sizes", SIZE_DIMS)):
+            if name not in ds.attrs:
+                raise NavqInputError(f"key {key!r}: missing attribute {name!r}", self.path)
+            value = np.asarray(ds.attrs[name])
+            if n == 0 and value.size == 0:
+                value = value.reshape(0, width)
+            if value.shape != (n, width):
+                raise NavqInputError(
+                    f"key {key!r}: attribute {name!r} must have shape ({n}, {width}), got {value.shape}", self.path
+                )
+            attrs[name] = self._float_array(key, value, f"attribute {name!r}")
+        if "obj_ids" not in ds.attrs:
+            raise NavqInputError(f"key {key!r}: missing attribute 'obj_ids'", self.path)
+        ids = np.asarray(ds.attrs["obj_ids"]).reshape(-1)
+        if ids.shape != (n,):
+            raise NavqInputError(f"key {key!r}: attribute 'obj_ids' must have {n} entries, got {ids.shape[0]}", self.path)
+        obj_ids = tuple(v.decode() if isinstance(v, bytes) else str(v) for v in ids.tolist())
+        return ObjectFeatures(feats, attrs["directions"], attrs["sizes"], obj_ids)
+
+
+def attach_view_features(scene: Scene, views: ViewFeatureStore) -> Scene:
+    """A Scene like ``scene`` whose observations carry the store's view features.
+
+    Features are read lazily, when a node is first observed (then cached by the Scene).
+    """
+
+    def observe(node_id: str) -> NodeObservation:
+        return replace(scene.observation(node_id), view_features=views.get(scene.scan, node_id))
+
+    return Scene(scene.graph, observe)

@@ -1,0 +1,34 @@
+"""``navq bench``: the project's speed benchmarks, printed as JSON."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from navq_core import bench
+from navq_core.errors import NavqInputError
+
+BENCHES = ("qgt",)  # latency, ros and train benchmarks arrive with the models and nodes
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="run benchmarks, print JSON", description="Run navq's benchmarks; the last line is JSON.")
+    p.add_argument("which", nargs="*", metavar="BENCH", help=f"benchmarks to run, of: {', '.join(BENCHES)} (default: all)")
+    p.add_argument("--connectivity-dir", type=Path, default=None, help="qgt: MP3D connectivity folder (default: ../shared/data/reverie/connectivity if present, else synthetic houses)")
+    p.add_argument("--no-shared", action="store_true", help="qgt: ignore ../shared and use synthetic houses")
+    p.add_argument("--synthetic", type=int, default=50, help="qgt: number of synthetic houses when no connectivity folder is found")
+    p.add_argument("--repeat", type=int, default=3, help="qgt: best of this many runs of the fast path")
+    p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> dict:
+    out: dict = {"command": "bench"}
+    which = args.which or list(BENCHES)
+    unknown = sorted(set(which) - set(BENCHES))
+    if unknown:
+        raise NavqInputError(f"unknown benchmark(s) {unknown}; available: {', '.join(BENCHES)}", "navq bench")
+    if "qgt" in which:
+        source, graphs = bench.qgt_graphs(args.connectivity_dir or (None if args.no_shared else bench.default_connectivity_dir()), args.synthetic)
+        out["qgt"] = {"source": source, **bench.bench_qgt(graphs, repeat=args.repeat, reference=not args.no_reference)}
+    return out

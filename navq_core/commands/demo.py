@@ -1,0 +1,64 @@
+"""``navq demo``: navq's main job on the embedded default (synthetic unseen houses).
+
+Runs REVERIE-style episodes on procedurally generated houses that no training uses,
+with the zero-shot text-similarity frontier agent and a random walk side by side, scores
+them exactly like the REVERIE scorer and prints the metrics table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from tqdm import tqdm
+
+from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
+from navq_core.encoders import default_cache_dir, make_text_encoder
+from navq_core.eval.metrics import format_metrics, score_results
+from navq_core.sim import NavEnv
+from navq_core.synth import iter_split
+
+log = logging.getLogger(__name__)
+
+DEFAULT_EPISODES = 20
+EPISODES_PER_HOUSE = 2  # spread the demo's episodes over several houses
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run navq on synthetic unseen houses and print metrics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help=f"number of episodes (default {DEFAULT_EPISODES})")
+    p.add_argument("--split", default="val_unseen", help="synthetic split: val_unseen (default), test_unseen, val_seen, train")
+    p.add_argument("--encoder", default="minilm", help="text encoder spec (default minilm; 'hash' needs no model)")
+    p.add_argument("--metrics", type=Path, default=None, help="also write the metrics JSON here")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.episodes < 1:
+        from navq_core.errors import NavqInputError
+
+        raise NavqInputError(f"must be >= 1, got {args.episodes}", "--episodes")
+    encoder = make_text_encoder(args.encoder, cache_dir=default_cache_dir())
+    agents = {"text_frontier": TextFrontierAgent(encoder), "random_walk": RandomWalkAgent(seed=0)}
+    houses = []
+    for house, episodes in iter_split(args.split, EPISODES_PER_HOUSE):
+        houses.append((house, episodes))
+        if sum(len(e) for _, e in houses) >= args.episodes:
+            break
+    todo = [(h, ep) for h, eps in houses for ep in eps][: args.episodes]
+    graphs = {h.graph.name: h.graph for h, _ in houses}
+    summary: dict = {"command": "demo", "split": args.split, "episodes": len(todo)}
+    for name, agent in agents.items():
+        triples = []
+        for house, ep in tqdm(todo, desc=name, unit="ep"):
+            result = run_episode(agent, NavEnv(house.scene, ep))
+            triples.append((ep, result.trajectory, result.pred_obj_id))
+        report = score_results(triples, graphs)
+        print(f"\n{name} on {len(todo)} {args.split} synthetic episodes\n{format_metrics(report.metrics)}")
+        summary[name] = report.metrics.as_dict()
+    if args.metrics is not None:
+        args.metrics.parent.mkdir(parents=True, exist_ok=True)
+        args.metrics.write_text(json.dumps(summary, indent=1))
+    return summary

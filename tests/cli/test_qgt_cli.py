@@ -1,0 +1,125 @@
+"""``navq qgt`` and ``navq bench`` through the real command line (subprocesses)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navq_core.graph import NavGraph, load_connectivity_dir, save_geojson
+from navq_core.qgt import q_features
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def navq(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+def last_json(proc: subprocess.CompletedProcess) -> dict:
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _graph() -> NavGraph:
+    rng = np.random.default_rng(5)
+    pos = rng.random((15, 3)) * [6, 6, 0.1]
+    ids = [f"n{i}" for i in range(15)]
+    edges = [(ids[i], ids[j]) for i in range(15) for j in range(i + 1, 15) if np.linalg.norm(pos[i] - pos[j]) < 2.6]
+    return NavGraph(ids, pos, edges, name="tiny")
+
+
+def test_qgt_on_a_geojson_with_a_features_file(tmp_path: Path) -> None:
+    g = _graph()
+    save_geojson(g, tmp_path / "tiny.geojson")
+    feats = np.random.default_rng(0).normal(size=(len(g), 8)).astype(np.float32)
+    np.savez(tmp_path / "f.npz", ids=np.array(g.ids), feats=feats)
+    summary = last_json(navq("qgt", "--graph", str(tmp_path / "tiny.geojson"), "--features", str(tmp_path / "f.npz"), "--gamma", "0.7", "--out", str(tmp_path / "q.npz")))
+    assert summary["edges"] == len(g.edges.src) and summary["dim"] == 8
+    with np.load(tmp_path / "q.npz") as out:
+        want = q_features(g, feats, 0.7)
+        assert list(out["src"]) == [g.ids[i] for i in want.src]
+        assert list(out["dst"]) == [g.ids[i] for i in want.dst]
+        assert set(out["scan"]) == {"tiny"}
+        np.testing.assert_allclose(out["q"], want.q, atol=1e-6)
+
+
+def test_qgt_covers_every_directed_edge_of_every_scan(tmp_path: Path, reverie_dir: Path) -> None:
+    conn = reverie_dir / "connectivity"
+    summary = last_json(navq("qgt", "--connectivity-dir", str(conn), "--features", "random:512", "--gamma", "0.5", "--out", str(tmp_path / "q.npz")))
+    graphs = load_connectivity_dir(conn)
+    want = {(s, g.ids[a], g.ids[b]) for s, g in graphs.items() for a, b in zip(g.edges.src, g.edges.dst)}
+    with np.load(tmp_path / "q.npz") as out:
+        got = set(zip(out["scan"], out["src"], out["dst"]))
+        assert out["q"].shape == (len(want), 512) and out["q"].dtype == np.float32
+        assert np.isfinite(out["q"]).all()
+    assert got == want and summary["graphs"] == len(graphs) == 64
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda p, g: np.savez(p, ids=np.array(g.ids[:-1]), feats=np.ones((len(g) - 1, 4), np.float32)), "no features for 1 nodes"),
+        (lambda p, g: np.savez(p, ids=np.array(g.ids), feats=np.full((len(g), 4), np.nan, np.float32)), "NaN"),
+        (lambda p, g: np.savez(p, ids=np.array(g.ids), feats=np.ones(len(g), np.float32)), "'feats' must be \\(N, D\\)"),
+        (lambda p, g: np.savez(p, ids=np.array(g.ids), vectors=np.ones((len(g), 4))), "needs arrays 'ids' and 'feats'"),
+        (lambda p, g: p.write_text("not an npz"), "not a readable npz"),
+    ],
+)
+def test_bad_features_are_one_line_errors(tmp_path: Path, make, message: str) -> None:
+    import re
+
+    g = _graph()
+    save_geojson(g, tmp_path / "tiny.geojson")
+    feats = tmp_path / "f.npz"
+    make(feats, g)
+    proc = navq("qgt", "--graph", str(tmp_path / "tiny.geojson"), "--features", str(feats), "--out", str(tmp_path / "q.npz"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert str(feats) in lines[0] and re.search(message, lines[0]), lines[0]
+    assert not (tmp_path / "q.npz").exists()
+
+
+def test_malformed_graph_is_a_one_line_error(tmp_path: Path) -> None:
+    bad = tmp_path / "route.geojson"
+    bad.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}, "properties": {"id": 1}},
+        {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}, "properties": {"id": 9, "startid": 1, "endid": 2}},
+    ]}))
+    proc = navq("qgt", "--graph", str(bad), "--features", "random:4", "--out", str(tmp_path / "q.npz"))
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and str(bad) in proc.stderr and "endid 2 is not a node" in proc.stderr
+
+
+@pytest.mark.parametrize(("option", "value", "message"), [("--gamma", "2", "--gamma"), ("--features", "random:x", "random:D")])
+def test_bad_gamma_and_random_spec(tmp_path: Path, option: str, value: str, message: str) -> None:
+    g = _graph()
+    save_geojson(g, tmp_path / "tiny.geojson")
+    opts = {"--graph": str(tmp_path / "tiny.geojson"), "--features": "random:4", "--out": str(tmp_path / "q.npz"), option: value}
+    proc = navq("qgt", *[x for kv in opts.items() for x in kv])
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+
+
+def test_random_policy_option(tmp_path: Path) -> None:
+    g = _graph()
+    save_geojson(g, tmp_path / "tiny.geojson")
+    summary = last_json(navq("qgt", "--graph", str(tmp_path / "tiny.geojson"), "--features", "random:4", "--policy", "random", "--samples", "8", "--out", str(tmp_path / "q.npz")))
+    assert summary["policy"] == "random" and summary["edges"] == len(g.edges.src)
+
+
+def test_bench_qgt_reports_the_speedup_side_by_side() -> None:
+    summary = last_json(navq("bench", "qgt", "--synthetic", "4", "--repeat", "1", "--no-shared"))
+    q = summary["qgt"]
+    assert q["source"] == "synthetic:4" and q["graphs"] == 4
+    assert q["fast_s"] > 0 and q["reference_s"] > 0 and q["speedup"] == pytest.approx(q["reference_s"] / q["fast_s"], rel=0.01)
+    assert q["max_abs_diff"] < 1e-4
+
+
+def test_unknown_bench_is_an_error() -> None:
+    proc = navq("bench", "nope")
+    assert proc.returncode == 2 and "unknown benchmark" in proc.stderr

@@ -38,6 +38,7 @@ class Observation:
     step: int
     node_id: str
     position: tuple[float, float, float]
+    heading: float  # the agent's heading: along the last edge walked (the episode's at the start)
     view: NodeObservation
     candidates: tuple[Candidate, ...]
 
@@ -131,11 +132,13 @@ class NavEnv:
         for nb in g.neighbors(node):
             heading, elevation = g.heading_elevation(node, nb)
             cands.append(Candidate(nb, tuple(float(v) for v in g.position(nb)), heading, elevation, g.view_index(node, nb), g.edge_length(node, nb)))
+        heading = g.heading_elevation(self.trajectory[-2], node)[0] if len(self.trajectory) > 1 else self.episode.heading
         return Observation(
             self.episode.instr_id,
             self.steps,
             node,
             tuple(float(v) for v in g.position(node)),
+            float(heading),
             self.scene.observation(node),
             tuple(cands),
         )

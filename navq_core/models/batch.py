@@ -1,0 +1,78 @@
+"""The tensors the agent model takes at one decision step (B episodes, padded).
+
+The runtime (navq_core.agent.navq_agent) builds these from its topological maps; the
+model (navq_core.models.navq) never sees node ids. Index 0 of every global-graph axis is
+the [stop] slot; local candidate axes are prefixed by a [stop] slot inside the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+
+# Angle features of a view, candidate or object: sin/cos heading, sin/cos elevation
+# (relative to the agent's current heading) and a box size (0 for views and candidates).
+ANGLE_DIM = 5
+# Position feature of a graph node seen from the current node: sin/cos relative heading,
+# sin/cos relative elevation, straight-line distance / 30, graph distance / 30, hops / 10.
+POS_DIM = 7
+PROGRESS_BINS = 5  # the progress tasks classify a ratio clipped to [0, 1] into 5 bins
+
+
+@dataclass
+class TextBatch:
+    tokens: torch.Tensor  # (B, T, Dt) frozen sentence-encoder token embeddings
+    mask: torch.Tensor  # (B, T) bool, True = real token
+
+
+@dataclass
+class PanoramaBatch:
+    """The current viewpoint of each episode."""
+
+    view_feats: torch.Tensor  # (B, 36, Dv)
+    view_angles: torch.Tensor  # (B, 36, ANGLE_DIM)
+    cand_views: torch.Tensor  # (B, C) long: view index (0-35) that looks at each candidate
+    cand_angles: torch.Tensor  # (B, C, ANGLE_DIM): the exact direction of each candidate
+    cand_mask: torch.Tensor  # (B, C) bool
+    obj_feats: torch.Tensor  # (B, O, Dv)
+    obj_angles: torch.Tensor  # (B, O, ANGLE_DIM)
+    obj_mask: torch.Tensor  # (B, O) bool
+
+
+class PanoramaTokens(NamedTuple):
+    views: torch.Tensor  # (B, 36, H)
+    candidates: torch.Tensor  # (B, C, H)
+    objects: torch.Tensor  # (B, O, H)
+
+
+@dataclass
+class GraphBatch:
+    """The agent's topological map (history branch), slot 0 = [stop]."""
+
+    node_embeds: torch.Tensor  # (B, G, H): visited = mean panorama token; unvisited = running mean of candidate tokens
+    node_mask: torch.Tensor  # (B, G) bool: real slot (stop slot True)
+    visited: torch.Tensor  # (B, G) bool (stop slot False)
+    step_ids: torch.Tensor  # (B, G) long: step a node was first visited (1-based), 0 = unvisited / stop
+    pos_feats: torch.Tensor  # (B, G, POS_DIM)
+    dist: torch.Tensor  # (B, G, G) float: shortest-path metres on the agent's map (stop row/col 0)
+    cand_slots: torch.Tensor  # (B, C) long: global slot of each local candidate (0 where padded)
+
+
+@dataclass
+class FutureBatch:
+    """Inputs of the future encoder: the same topology, other node contents."""
+
+    node_feats: torch.Tensor  # (B, G, Dq): unvisited = mean Q-feature predicted for it; visited = R(N); stop = 0
+
+
+class StepOutput(NamedTuple):
+    fused: torch.Tensor  # (B, G) logits over global slots (stop = 0); -inf where not allowed
+    global_logits: torch.Tensor  # (B, G) GE's logits (already gated), -inf where not allowed
+    local_logits: torch.Tensor  # (B, 1 + C) LE's logits over [stop] + candidates (gated)
+    future_logits: torch.Tensor | None  # (B, G) FE's logits (gated), None without a future branch
+    fusion_weights: torch.Tensor  # (B, 3): weights of (GE, LE, FE); FE's is 0 without a future branch
+    obj_logits: torch.Tensor  # (B, O), -inf on padding
+    progress_history: torch.Tensor | None  # (B, G, PROGRESS_BINS) from GE's node features, None without progress heads
+    progress_future: torch.Tensor | None  # (B, G, PROGRESS_BINS) from FE's node features, None without FE or progress heads

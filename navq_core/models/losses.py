@@ -1,0 +1,58 @@
+"""Training losses of the NavQ agent (paper 3.4, supplementary "Training Tasks").
+
+SAP (single-step action prediction) on the fused / global / local / future logits, OG
+(object grounding) and the two progress tasks. Every loss is a mean over the targets that
+are not IGNORE_INDEX and is 0 (still differentiable) when all of them are.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from navq_core.models.batch import PROGRESS_BINS
+
+# Target of a finished episode, of a sample without that task, of a padded slot
+# (F.cross_entropy's default ignore_index).
+IGNORE_INDEX = -100
+
+
+def _cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(N, K) logits (may hold -inf), (N,) long targets -> mean CE over non-ignored rows."""
+    assert logits.shape[:1] == target.shape, f"logits {tuple(logits.shape)} vs target {tuple(target.shape)}"
+    valid = target != IGNORE_INDEX
+    # Drop ignored rows first: a row of all -inf (no objects) would give nan gradients.
+    logits, target = logits[valid], target[valid]
+    if target.numel() > 0:
+        if bool(((target < 0) | (target >= logits.shape[1])).any()):
+            raise ValueError(f"targets outside [0, {logits.shape[1]}) (use IGNORE_INDEX to skip a row)")
+        if not bool(torch.isfinite(logits.gather(1, target[:, None])).all()):
+            raise ValueError("a target points at a masked (-inf) logit: not an allowed choice")
+    return F.cross_entropy(logits, target, reduction="sum") / max(target.numel(), 1)
+
+
+def sap_loss(logits: torch.Tensor, target_slot: torch.Tensor) -> torch.Tensor:
+    """(B, G) action logits (fused / global / future; or (B, 1 + C) local), (B,) target slot."""
+    return _cross_entropy(logits, target_slot)
+
+
+def og_loss(obj_logits: torch.Tensor, target_obj: torch.Tensor) -> torch.Tensor:
+    """(B, O) object logits, (B,) index of the target object (IGNORE_INDEX off the goal)."""
+    return _cross_entropy(obj_logits, target_obj)
+
+
+def progress_bins(ratio: torch.Tensor) -> torch.Tensor:
+    """Progress ratio, clipped to [0, 1] -> long bin in [0, PROGRESS_BINS) (1.0 in the last)."""
+    bins = (ratio.clamp(0.0, 1.0) * PROGRESS_BINS).long()
+    return bins.clamp(max=PROGRESS_BINS - 1)
+
+
+def progress_loss(logits: torch.Tensor, ratio: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(B, G, PROGRESS_BINS) logits, (B, G) ratio s1 or s2, (B, G) bool slots to supervise.
+
+    s1(A) = (d(S, C) + d(C, A)) / D1 with GE's logits, s2(A) = d(A, G) / D2 with FE's.
+    """
+    assert logits.shape == (*ratio.shape, PROGRESS_BINS), f"logits {tuple(logits.shape)} vs ratio {tuple(ratio.shape)}"
+    assert mask.shape == ratio.shape, f"mask {tuple(mask.shape)} vs ratio {tuple(ratio.shape)}"
+    target = progress_bins(ratio).masked_fill(~mask, IGNORE_INDEX)  # (B, G)
+    return _cross_entropy(logits.flatten(0, 1), target.flatten())

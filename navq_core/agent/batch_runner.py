@@ -1,0 +1,150 @@
+"""Run B episodes side by side through :class:`NavQPolicy` (evaluation and training).
+
+Greedy (argmax, evaluation), sampled (DAgger's exploration) or teacher-forced (the pseudo
+expert's moves) rollouts; with ``record=True`` every step also keeps the model output and
+the expert's targets for the training losses.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from navq_core.agent.base import EpisodeRun
+from navq_core.agent.expert import STOP_SLOT, PseudoExpert
+from navq_core.agent.inputs import StepInput, featurize
+from navq_core.agent.policy import EpisodeState, NavQPolicy, StepResult, decide, fallback_action
+from navq_core.agent.qsource import QSource
+from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.encoders.base import TextEncoder
+from navq_core.features import SceneFeatures
+from navq_core.scene import Scene
+from navq_core.sim.env import Action, NavEnv
+from navq_core.types import Episode
+
+IGNORE = -100  # target index ignored by the losses (torch's cross_entropy default)
+
+
+class RolloutMode(enum.Enum):
+    GREEDY = "greedy"
+    SAMPLE = "sample"
+    TEACHER = "teacher"
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """Everything needed to run one episode: the scene, its features, the instruction tokens."""
+
+    scene: Scene
+    features: SceneFeatures
+    episode: Episode
+    tokens: np.ndarray  # (T, Dt) instruction token embeddings
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """Training signal of one batched step (row b of the output = episode ``active[b]``)."""
+
+    result: StepResult
+    active: list[int]
+    expert_slot: np.ndarray  # (B,) global slot the expert picks
+    local_target: np.ndarray  # (B,) index in [stop] + candidates, IGNORE when the expert's node is no neighbour
+    object_target: np.ndarray  # (B,) index of the target object when the expert stops here, else IGNORE
+    progress_history: np.ndarray  # (B, G) s1 ratios
+    progress_future: np.ndarray  # (B, G) s2 ratios
+
+
+def _local_target(slot: int, result: StepResult, b: int, step: StepInput) -> int:
+    if slot == STOP_SLOT:
+        return 0
+    node = result.slots[b][slot]
+    for j, cand in enumerate(step.candidates):
+        if cand.node_id == node:
+            return 1 + j
+    return IGNORE
+
+
+def _object_target(slot: int, episode: Episode, step: StepInput) -> int:
+    if slot != STOP_SLOT or episode.target_obj_id is None:
+        return IGNORE
+    for j, obj in enumerate(step.objects):
+        if obj.obj_id == str(episode.target_obj_id):
+            return j
+    return IGNORE
+
+
+def run_batch(
+    policy: NavQPolicy,
+    specs: list[EpisodeSpec],
+    q_source: QSource | None,
+    object_encoder: TextEncoder | None,
+    mode: RolloutMode = RolloutMode.GREEDY,
+    max_steps: int = REVERIE_MAX_STEPS,
+    record: bool = False,
+    generator: torch.Generator | None = None,
+    history_only: bool = False,
+) -> tuple[list[EpisodeRun], list[StepRecord]]:
+    """Run the episodes to their end; returns the runs and (with ``record``) the step records.
+
+    ``history_only`` runs a future-branch model without Q-features (its fallback path).
+    """
+    envs = [NavEnv(s.scene, s.episode, max_steps) for s in specs]
+    states = [EpisodeState(s.episode.instr_id) for s in specs]
+    experts = [PseudoExpert(s.scene.graph, s.episode) for s in specs] if record or mode is RolloutMode.TEACHER else None
+    text_embeds, text_mask = policy.encode_text([s.tokens for s in specs])
+    use_q = policy.uses_future and not history_only
+    if use_q and q_source is None:
+        raise ValueError("the policy's future branch needs a Q-feature source")
+    for st in states:
+        if q_source is not None:
+            q_source.reset(st.key)
+    obs = [env.reset() for env in envs]
+    stopped = [False] * len(specs)
+    records: list[StepRecord] = []
+    active = list(range(len(specs)))
+    while active:
+        steps = [featurize(obs[i], specs[i].features, object_encoder) for i in active]
+        q = [q_source.predict(states[i].key, s) for i, s in zip(active, steps)] if use_q else None
+        idx = torch.as_tensor(active, device=policy.device)
+        result = policy.step(text_embeds[idx], text_mask[idx], [states[i] for i in active], steps, q)
+        actions = decide(result, [states[i] for i in active], steps, sample=mode is RolloutMode.SAMPLE, generator=generator)
+        if experts is not None:
+            slots = np.array([experts[i].target_slot(states[i].map, s.node_id) for i, s in zip(active, steps)])
+            if record:
+                records.append(_record(result, active, slots, steps, specs, states, experts))
+            if mode is RolloutMode.TEACHER:
+                actions = [Action(None, actions[b].obj_id) if slot == STOP_SLOT else Action(result.slots[b][slot]) for b, slot in enumerate(slots)]
+        still = []
+        for b, i in enumerate(active):
+            stopped[i] = actions[b].is_stop
+            obs[i] = envs[i].step(actions[b])
+            if obs[i] is None:
+                if not stopped[i]:
+                    last = fallback_action(states[i])
+                    envs[i].finish(last.target, last.obj_id)
+            else:
+                still.append(i)
+        active = still
+    runs = [EpisodeRun(e.episode.instr_id, tuple(e.trajectory), e.pred_obj_id, s) for e, s in zip(envs, stopped)]
+    return runs, records
+
+
+def _record(result: StepResult, active: list[int], slots: np.ndarray, steps: list[StepInput], specs: list[EpisodeSpec], states: list[EpisodeState], experts: list[PseudoExpert]) -> StepRecord:
+    g = result.output.fused.shape[1]
+    p1 = np.zeros((len(active), g), dtype=np.float32)
+    p2 = np.zeros((len(active), g), dtype=np.float32)
+    for b, i in enumerate(active):
+        s1, s2 = experts[i].progress_targets(states[i].map, steps[b].node_id)
+        p1[b, : len(s1)], p2[b, : len(s2)] = s1, s2
+    return StepRecord(
+        result,
+        list(active),
+        slots,
+        np.array([_local_target(int(slot), result, b, steps[b]) for b, slot in enumerate(slots)]),
+        np.array([_object_target(int(slot), specs[i].episode, steps[b]) for b, (i, slot) in enumerate(zip(active, slots))]),
+        p1,
+        p2,
+    )

@@ -1,0 +1,50 @@
+"""StepInput: one observation as features, the form both the in-process evaluator and the
+ROS nodes hand to the policy (sim_node publishes exactly these fields)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from navq_core.encoders.base import TextEncoder
+from navq_core.features import SceneFeatures
+from navq_core.sim.env import Candidate, Observation
+
+
+@dataclass(frozen=True)
+class ObjectInput:
+    obj_id: str
+    feature: np.ndarray  # (D,) encoded name (text space) or visual feature
+    heading: float
+    elevation: float
+    size: float
+
+
+@dataclass(frozen=True)
+class StepInput:
+    """Features of the agent's current viewpoint at one decision step."""
+
+    instr_id: str
+    step: int
+    node_id: str
+    position: np.ndarray  # (3,)
+    heading: float
+    views: np.ndarray  # (36, D) view features
+    candidates: tuple[Candidate, ...]
+    objects: tuple[ObjectInput, ...]
+
+    @property
+    def descriptor(self) -> np.ndarray:
+        """R(N) of this node: the mean view feature (DESIGN.md)."""
+        return self.views.mean(axis=0)
+
+
+def featurize(obs: Observation, features: SceneFeatures, object_encoder: TextEncoder | None) -> StepInput:
+    """Turn a simulator observation into features (object names through the encoder)."""
+    objs = obs.view.objects
+    if objs and object_encoder is None:
+        raise ValueError("objects in the observation need an encoder for their names")
+    feats = object_encoder.encode([o.name for o in objs]) if objs else np.zeros((0, features.dim), np.float32)
+    objects = tuple(ObjectInput(o.obj_id, feats[k], o.heading, o.elevation, o.size) for k, o in enumerate(objs))
+    return StepInput(obs.instr_id, obs.step, obs.node_id, np.asarray(obs.position, dtype=np.float64), obs.heading, features.view(obs.node_id), obs.candidates, objects)

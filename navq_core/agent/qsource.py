@@ -1,0 +1,92 @@
+"""Where the future branch's Q-features come from (one interface, four sources).
+
+- :class:`ModelQSource`: the trained Q-model, incrementally over the episode's decision
+  nodes (the NavQ agent; in ROS this runs in qmodel_node).
+- :class:`GroundTruthQSource`: exact Q-features of the full graph (the upper-bound row).
+- :class:`ObservedQSource`: the candidate's own view feature, i.e. no foresight (the
+  "FE without QM" ablation).
+The Q-model sees the sequence of decision nodes (each newly visited), with the move
+between consecutive ones as the action token.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from navq_core.agent.inputs import StepInput
+
+
+def move_angles(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(4,) sin/cos heading and sin/cos elevation of the move src -> dst (absolute)."""
+    d = np.asarray(dst, dtype=np.float64) - np.asarray(src, dtype=np.float64)
+    h = math.atan2(d[0], d[1])
+    e = math.atan2(d[2], math.hypot(d[0], d[1]))
+    return np.array([math.sin(h), math.cos(h), math.sin(e), math.cos(e)], dtype=np.float32)
+
+
+def candidate_angles(step: StepInput) -> np.ndarray:
+    """(C, 4) absolute move angles to each candidate."""
+    if not step.candidates:
+        return np.zeros((0, 4), dtype=np.float32)
+    return np.stack([move_angles(step.position, c.position) for c in step.candidates])
+
+
+class QSource(Protocol):
+    def reset(self, key: str) -> None:
+        """Start an episode."""
+
+    def predict(self, key: str, step: StepInput) -> np.ndarray:
+        """(C, Dq) Q-features of the step's candidates (after recording the step)."""
+
+
+class GroundTruthQSource:
+    """Exact Q-features of the full scene graphs: {(scan, src, dst): q}."""
+
+    def __init__(self, table: dict[tuple[str, str, str], np.ndarray], scan_of: dict[str, str]) -> None:
+        self.table = table
+        self.scan_of = scan_of  # instr_id -> scan
+
+    def reset(self, key: str) -> None:
+        pass
+
+    def predict(self, key: str, step: StepInput) -> np.ndarray:
+        scan = self.scan_of[key]
+        return np.stack([self.table[scan, step.node_id, c.node_id] for c in step.candidates]) if step.candidates else np.zeros((0, 0), np.float32)
+
+
+class ObservedQSource:
+    """No foresight: a frontier node is described by the view that looks at it."""
+
+    def reset(self, key: str) -> None:
+        pass
+
+    def predict(self, key: str, step: StepInput) -> np.ndarray:
+        return np.stack([step.views[c.view_index] for c in step.candidates]) if step.candidates else np.zeros((0, step.views.shape[1]), np.float32)
+
+
+class ModelQSource:
+    """The Q-model, one incremental session per episode."""
+
+    def __init__(self, model) -> None:
+        from navq_core.models.qmodel import QModelSession
+
+        self.model = model
+        self._session_cls = QModelSession
+        self.sessions: dict[str, object] = {}
+        self.last_pos: dict[str, np.ndarray] = {}
+
+    def reset(self, key: str) -> None:
+        self.sessions[key] = self._session_cls(self.model)
+        self.last_pos.pop(key, None)
+
+    def predict(self, key: str, step: StepInput) -> np.ndarray:
+        session = self.sessions[key]
+        prev = self.last_pos.get(key)
+        session.add_node(step.views, None if prev is None else move_angles(prev, step.position))
+        self.last_pos[key] = step.position
+        if not step.candidates:
+            return np.zeros((0, self.model.config.q_dim), dtype=np.float32)
+        return session.predict(candidate_angles(step)).cpu().numpy()

@@ -42,6 +42,7 @@ class EpisodeSpec:
     features: SceneFeatures
     episode: Episode
     tokens: np.ndarray  # (T, Dt) instruction token embeddings
+    goal: np.ndarray | None = None  # (Dt,) instruction sentence embedding (instruction-match features)
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,7 @@ def run_batch(
     ``history_only`` runs a future-branch model without Q-features (its fallback path).
     """
     envs = [NavEnv(s.scene, s.episode, max_steps) for s in specs]
-    states = [EpisodeState(s.episode.instr_id) for s in specs]
+    states = [EpisodeState(s.episode.instr_id, s.goal) for s in specs]
     experts = [PseudoExpert(s.scene.graph, s.episode) for s in specs] if record or mode is RolloutMode.TEACHER else None
     text_embeds, text_mask = policy.encode_text([s.tokens for s in specs])
     use_q = policy.uses_future and not history_only

@@ -22,6 +22,7 @@ from navq_core.models.batch import ANGLE_DIM, FutureBatch, GraphBatch, PanoramaB
 from navq_core.sim.env import Action
 
 _VIEW_ANGLES = np.array([view_angles(k) for k in range(NUM_VIEWS)])  # (36, 2) heading, elevation
+MATCH_EPS = 1e-8  # guards the cosine of an all-zero feature (an empty Q-feature slot)
 
 
 def angle_feature(rel_heading: float, elevation: float, size: float = 0.0) -> list[float]:
@@ -33,6 +34,7 @@ class EpisodeState:
     """Runtime state of one episode in a batch."""
 
     key: str
+    goal: np.ndarray | None = None  # (Dt,) unit sentence embedding of the instruction (None: no match features)
     map: TopoMap = field(default_factory=TopoMap)
     done: bool = False
     fallback: Action | None = None
@@ -60,8 +62,17 @@ def text_batch(tokens: list[np.ndarray], device: torch.device) -> TextBatch:
     return TextBatch(out, mask)
 
 
-def panorama_batch(steps: list[StepInput], device: torch.device) -> PanoramaBatch:
-    """The current viewpoints as padded tensors; angles relative to each agent's heading."""
+def _cosine(feats: np.ndarray, goal: np.ndarray | None) -> np.ndarray:
+    """(N,) cosine similarity of feature rows with the instruction embedding (0 without one)."""
+    if goal is None or len(feats) == 0:
+        return np.zeros(len(feats), dtype=np.float32)
+    norms = np.linalg.norm(feats, axis=1) * max(float(np.linalg.norm(goal)), MATCH_EPS)
+    return (feats @ goal / np.maximum(norms, MATCH_EPS)).astype(np.float32)
+
+
+def panorama_batch(steps: list[StepInput], device: torch.device, goals: list[np.ndarray | None] | None = None) -> PanoramaBatch:
+    """The current viewpoints as padded tensors; angles relative to each agent's heading;
+    instruction-match scores when the episodes' instruction embeddings are given."""
     b, dim = len(steps), steps[0].views.shape[1]
     c = max(1, max(len(s.candidates) for s in steps))
     o = max(1, max(len(s.objects) for s in steps))
@@ -73,7 +84,15 @@ def panorama_batch(steps: list[StepInput], device: torch.device) -> PanoramaBatc
     obj_feats = np.zeros((b, o, dim), dtype=np.float32)
     obj_ang = np.zeros((b, o, ANGLE_DIM), dtype=np.float32)
     obj_mask = np.zeros((b, o), dtype=bool)
+    view_match = np.zeros((b, NUM_VIEWS), dtype=np.float32)
+    cand_match = np.zeros((b, c), dtype=np.float32)
+    obj_match = np.zeros((b, o), dtype=np.float32)
     for i, s in enumerate(steps):
+        goal = goals[i] if goals is not None else None
+        view_match[i] = _cosine(s.views, goal)
+        cand_match[i, : len(s.candidates)] = view_match[i][[cand.view_index for cand in s.candidates]]
+        if s.objects:
+            obj_match[i, : len(s.objects)] = _cosine(np.stack([obj.feature for obj in s.objects]), goal)
         view_ang[i] = [angle_feature(h - s.heading, e) for h, e in _VIEW_ANGLES]
         for j, cand in enumerate(s.candidates):
             cand_views[i, j] = cand.view_index
@@ -87,7 +106,8 @@ def panorama_batch(steps: list[StepInput], device: torch.device) -> PanoramaBatc
     def t(x: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(x, device=device)
 
-    return PanoramaBatch(view_feats, t(view_ang), t(cand_views), t(cand_ang), t(cand_mask), t(obj_feats), t(obj_ang), t(obj_mask))
+    return PanoramaBatch(view_feats, t(view_ang), t(cand_views), t(cand_ang), t(cand_mask), t(obj_feats), t(obj_ang), t(obj_mask),
+                         t(view_match), t(cand_match), t(obj_match))
 
 
 class NavQPolicy:
@@ -119,7 +139,7 @@ class NavQPolicy:
         ``q_feats`` holds each step's (C, Dq) candidate Q-features; None for a model with a
         future branch means they are missing (Q-model down or late): decide history-only.
         """
-        pano = panorama_batch(steps, self.device)
+        pano = panorama_batch(steps, self.device, [st.goal for st in states])
         tokens = self.model.encode_panorama(pano)
         node_emb = self.model.node_embedding(tokens)  # (B, H)
         for b, (st, s) in enumerate(zip(states, steps)):
@@ -167,10 +187,12 @@ class NavQPolicy:
     def _future_batch(self, states: list[EpisodeState], g: int) -> FutureBatch:
         q_dim = self.model.config.q_dim
         feats = np.zeros((len(states), g, q_dim), dtype=np.float32)
+        match = np.zeros((len(states), g), dtype=np.float32)
         for i, st in enumerate(states):
             f = st.map.future_feats(q_dim)
             feats[i, : len(f)] = f
-        return FutureBatch(torch.as_tensor(feats, device=self.device))
+            match[i, 1 : len(f)] = _cosine(f[1:], st.goal)
+        return FutureBatch(torch.as_tensor(feats, device=self.device), torch.as_tensor(match, device=self.device))
 
 
 def decide(result: StepResult, states: list[EpisodeState], steps: list[StepInput], sample: bool = False, generator: torch.Generator | None = None) -> list[Action]:

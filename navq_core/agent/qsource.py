@@ -12,11 +12,15 @@ between consecutive ones as the action token.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from typing import Protocol
 
 import numpy as np
 
 from navq_core.agent.inputs import StepInput
+from navq_core.features import SceneFeatures
+from navq_core.graph.navgraph import NavGraph
+from navq_core.types import Episode
 
 
 def move_angles(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -48,6 +52,17 @@ class GroundTruthQSource:
     def __init__(self, table: dict[tuple[str, str, str], np.ndarray], scan_of: dict[str, str]) -> None:
         self.table = table
         self.scan_of = scan_of  # instr_id -> scan
+
+    @classmethod
+    def from_scenes(cls, graphs: Mapping[str, NavGraph], features: Mapping[str, SceneFeatures], episodes: Iterable[Episode], gamma: float) -> GroundTruthQSource:
+        """Exact Q-features of every edge of the scenes, with R(N) = the mean view feature."""
+        from navq_core.qgt import q_features
+
+        table: dict[tuple[str, str, str], np.ndarray] = {}
+        for scan, graph in graphs.items():
+            for (a, b), q in q_features(graph, features[scan].descriptors, gamma).as_dict(graph).items():
+                table[scan, a, b] = q
+        return cls(table, {e.instr_id: e.scan for e in episodes})
 
     def reset(self, key: str) -> None:
         pass

@@ -39,6 +39,12 @@ class PanoramaBatch:
     obj_feats: torch.Tensor  # (B, O, Dv)
     obj_angles: torch.Tensor  # (B, O, ANGLE_DIM)
     obj_mask: torch.Tensor  # (B, O) bool
+    # Instruction match: cosine similarity of each view / candidate view / object feature with
+    # the instruction's sentence embedding (None = not available, read as 0). In the text
+    # observation space this is the zero-shot frontier agent's signal, given to the model.
+    view_match: torch.Tensor | None = None  # (B, 36)
+    cand_match: torch.Tensor | None = None  # (B, C)
+    obj_match: torch.Tensor | None = None  # (B, O)
 
 
 class PanoramaTokens(NamedTuple):
@@ -65,6 +71,7 @@ class FutureBatch:
     """Inputs of the future encoder: the same topology, other node contents."""
 
     node_feats: torch.Tensor  # (B, G, Dq): unvisited = mean Q-feature predicted for it; visited = R(N); stop = 0
+    match: torch.Tensor | None = None  # (B, G): cosine of node_feats with the instruction embedding (None = 0)
 
 
 class StepOutput(NamedTuple):

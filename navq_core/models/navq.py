@@ -239,6 +239,19 @@ class TextEncoder(nn.Module):
         return self.ln_f(x)
 
 
+class MatchEmbedding(nn.Module):
+    """A scalar instruction-match score per token -> (..., H), added to the token."""
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(1, hidden), nn.GELU(), nn.Linear(hidden, hidden))
+
+    def forward(self, match: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
+        if match is None:
+            match = torch.zeros(like.shape[:-1], dtype=like.dtype, device=like.device)
+        return self.net(match.to(like.dtype)[..., None])  # (..., H)
+
+
 class PanoramaEncoder(nn.Module):
     """PE: view / candidate / object tokens and self-attention over [candidates; views; objects]."""
 
@@ -249,6 +262,7 @@ class PanoramaEncoder(nn.Module):
         self.obj_proj = nn.Sequential(nn.Linear(config.view_dim, H), nn.LayerNorm(H))
         self.angle_proj = nn.Sequential(nn.Linear(ANGLE_DIM, H), nn.LayerNorm(H))
         self.type_emb = nn.Embedding(NUM_TOKEN_TYPES, H)
+        self.match_emb = MatchEmbedding(H)
         self.drop = nn.Dropout(config.dropout)
         self.layers = nn.ModuleList(Block(config) for _ in range(config.pano_layers))
         self.ln_f = nn.LayerNorm(config.hidden)
@@ -263,6 +277,9 @@ class PanoramaEncoder(nn.Module):
         cands = self.view_proj(cand_feats) + self.angle_proj(pano.cand_angles) + types[TOKEN_CANDIDATE]
         views = self.view_proj(pano.view_feats) + self.angle_proj(pano.view_angles) + types[TOKEN_VIEW]
         objs = self.obj_proj(pano.obj_feats) + self.angle_proj(pano.obj_angles) + types[TOKEN_OBJECT]
+        cands = cands + self.match_emb(pano.cand_match, cands)
+        views = views + self.match_emb(pano.view_match, views)
+        objs = objs + self.match_emb(pano.obj_match, objs)
         x = self.drop(torch.cat([cands, views, objs], dim=1))  # (B, C + 36 + O, H)
         views_real = torch.ones(B, NUM_VIEWS, dtype=torch.bool, device=x.device)
         bias = padding_bias(torch.cat([pano.cand_mask, views_real, pano.obj_mask], dim=1), x.dtype)
@@ -284,6 +301,8 @@ class GraphEncoder(nn.Module):
         H = config.hidden
         self.max_steps = config.max_steps
         self.in_proj = nn.Identity() if in_dim is None else nn.Sequential(nn.Linear(in_dim, H), nn.LayerNorm(H))
+        # FE's inputs carry their instruction match (GE's come from already matched tokens).
+        self.match_emb = None if in_dim is None else MatchEmbedding(H)
         self.stop = nn.Parameter(torch.randn(H) * INIT_STD)  # the [stop] node's input
         self.step_emb = nn.Embedding(config.max_steps, H)
         self.pos_proj = nn.Sequential(nn.Linear(POS_DIM, H), nn.LayerNorm(H))
@@ -292,9 +311,12 @@ class GraphEncoder(nn.Module):
         self.ln_f = nn.LayerNorm(H)
 
     def forward(
-        self, node_inputs: torch.Tensor, graph: GraphBatch, text: torch.Tensor, text_bias: torch.Tensor
+        self, node_inputs: torch.Tensor, graph: GraphBatch, text: torch.Tensor, text_bias: torch.Tensor,
+        match: torch.Tensor | None = None,
     ) -> torch.Tensor:
         x = self.in_proj(node_inputs)  # (B, G, H)
+        if self.match_emb is not None:
+            x = x + self.match_emb(match, x)
         is_stop = torch.arange(x.shape[1], device=x.device).view(1, -1, 1) == STOP_SLOT  # (1, G, 1)
         x = torch.where(is_stop, self.stop, x)
         x = self.drop(x + self.step_emb(graph.step_ids) + self.pos_proj(graph.pos_feats))
@@ -498,7 +520,7 @@ class NavQModel(nn.Module):
         ge_out = self.ge(ge_inputs, graph, text_embeds, text_bias)  # (B, G, H)
         le_out = self.le(tokens, pano, text_embeds, text_bias)  # (B, 1+C+36+O, H)
         use_fe = self.fe is not None and not history_only
-        fe_out = self.fe(future.node_feats, graph, text_embeds, text_bias) if use_fe else None
+        fe_out = self.fe(future.node_feats, graph, text_embeds, text_bias, future.match) if use_fe else None
         return self._predict(ge_out, le_out, fe_out, pano, graph, unvisited)
 
     def _predict(

@@ -120,6 +120,10 @@ def collate(samples: list[Sample], seed: int = 0) -> tuple[TextBatch, PanoramaBa
         obj_angles=_pad([s.obj_angles for s in samples], 1, "randn", g)[0],
         obj_mask=obj_mask,
     )
+    # instruction-match scores, a function of each sample's own features (padding: garbage)
+    pano.view_match = pano.view_feats.mean(-1)
+    pano.cand_match = pano.cand_angles[..., 0]
+    pano.obj_match = obj_feats.mean(-1)
     graph = GraphBatch(
         node_embeds=node_embeds,
         node_mask=node_mask,
@@ -129,7 +133,8 @@ def collate(samples: list[Sample], seed: int = 0) -> tuple[TextBatch, PanoramaBa
         dist=dist.abs(),
         cand_slots=_pad([s.cand_slots for s in samples], 1, "zeros", g)[0],
     )
-    future = FutureBatch(node_feats=_pad([s.q_feats for s in samples], 1, "randn", g)[0])
+    q_feats = _pad([s.q_feats for s in samples], 1, "randn", g)[0]
+    future = FutureBatch(node_feats=q_feats, match=q_feats.mean(-1))
     return TextBatch(text, text_mask), pano, graph, future
 
 
@@ -375,3 +380,15 @@ def test_history_only_step_skips_the_future_branch() -> None:
     assert torch.allclose(out.fusion_weights.sum(1), torch.ones(len(SIZES)))
     with pytest.raises(ValueError, match="FutureBatch"):
         model.step(model.encode_text(text), text.mask, model.encode_panorama(pano), pano, graph, None)
+
+
+def test_instruction_match_changes_the_decision_inputs() -> None:
+    model = make_model().eval()
+    text, pano, graph, future = collate([make_sample(model.config, *s, seed=i) for i, s in enumerate(SIZES)])
+    out = run(model, (text, pano, graph, future))
+    pano.view_match, pano.cand_match = pano.view_match + 1.0, pano.cand_match + 1.0
+    future.match = future.match + 1.0
+    changed = run(model, (text, pano, graph, future))
+    assert not torch.equal(out.local_logits[0, 1:3], changed.local_logits[0, 1:3])  # small at init, never zero
+    finite = torch.isfinite(out.future_logits)
+    assert not torch.equal(out.future_logits[finite], changed.future_logits[finite])

@@ -1,0 +1,103 @@
+"""Episodes for the agent, as :class:`EpisodeSpec` s: synthetic houses or REVERIE scans.
+
+Scene features and instruction token embeddings are computed once per process (sentence
+embeddings are also cached on disk by the encoder's SQLite cache).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from navq_core.agent.batch_runner import EpisodeSpec
+from navq_core.encoders.base import TextEncoder
+from navq_core.features import SceneFeatures, encode_scene
+from navq_core.graph.navgraph import NavGraph
+from navq_core.scene import Scene
+from navq_core.types import Episode
+
+log = logging.getLogger(__name__)
+
+TOKEN_BATCH = 256  # instructions per token-embedding call
+
+
+@dataclass
+class EpisodePool:
+    """Scenes, their features and episodes, ready to be batched."""
+
+    scenes: dict[str, Scene] = field(default_factory=dict)
+    features: dict[str, SceneFeatures] = field(default_factory=dict)
+    episodes: list[Episode] = field(default_factory=list)
+    tokens: dict[str, np.ndarray] = field(default_factory=dict)  # instr_id -> (T, Dt)
+    goals: dict[str, np.ndarray] = field(default_factory=dict)  # instr_id -> (Dt,) sentence embedding
+
+    def graphs(self) -> dict[str, NavGraph]:
+        return {s: sc.graph for s, sc in self.scenes.items()}
+
+    def spec(self, episode: Episode) -> EpisodeSpec:
+        return EpisodeSpec(self.scenes[episode.scan], self.features[episode.scan], episode, self.tokens[episode.instr_id], self.goals.get(episode.instr_id))
+
+    def specs(self, episodes: Sequence[Episode] | None = None) -> list[EpisodeSpec]:
+        return [self.spec(e) for e in (self.episodes if episodes is None else episodes)]
+
+
+def instruction_tokens(encoder: TextEncoder, episodes: Sequence[Episode], max_len: int) -> dict[str, np.ndarray]:
+    """Per-token embeddings of every instruction, truncated to ``max_len`` tokens."""
+    out: dict[str, np.ndarray] = {}
+    texts = sorted({e.instruction for e in episodes})
+    by_text: dict[str, np.ndarray] = {}
+    for k in tqdm(range(0, len(texts), TOKEN_BATCH), desc="instruction tokens", unit="batch", disable=len(texts) <= TOKEN_BATCH):
+        chunk = texts[k : k + TOKEN_BATCH]
+        for t, emb in zip(chunk, encoder.encode_tokens(chunk)):
+            by_text[t] = np.asarray(emb[:max_len], dtype=np.float32)
+    for e in episodes:
+        out[e.instr_id] = by_text[e.instruction]
+    return out
+
+
+def instruction_goals(encoder: TextEncoder, episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
+    """Unit sentence embedding of every instruction (the instruction-match features' anchor)."""
+    texts = sorted({e.instruction for e in episodes})
+    table = dict(zip(texts, encoder.encode(texts))) if texts else {}
+    return {e.instr_id: table[e.instruction] for e in episodes}
+
+
+def build_pool(scenes: Sequence[Scene], episodes: Sequence[Episode], encoder: TextEncoder, max_text_len: int) -> EpisodePool:
+    """Encode the scenes' views and the episodes' instructions."""
+    pool = EpisodePool()
+    for scene in tqdm(scenes, desc="scene features", unit="scene", disable=len(scenes) < 4):
+        pool.scenes[scene.scan] = scene
+        pool.features[scene.scan] = encode_scene(scene, encoder)
+    missing = sorted({e.scan for e in episodes} - set(pool.scenes))
+    if missing:
+        raise ValueError(f"episodes name scenes that were not given: {missing[:5]}")
+    pool.episodes = list(episodes)
+    pool.tokens = instruction_tokens(encoder, pool.episodes, max_text_len)
+    pool.goals = instruction_goals(encoder, pool.episodes)
+    return pool
+
+
+def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: int, encoder: TextEncoder, max_text_len: int) -> EpisodePool:
+    """Synthetic houses of the given seeds with their episodes."""
+    from navq_core.synth import generate_house, make_episodes
+
+    houses = [generate_house(s) for s in seeds]
+    episodes = [e for h in houses for e in make_episodes(h, episodes_per_house, episode_seed)]
+    return build_pool([h.scene for h in houses], episodes, encoder, max_text_len)
+
+
+def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder, max_text_len: int, max_episodes: int | None = None, seed: int = 0) -> EpisodePool:
+    """REVERIE episodes of a split (optionally only some scans, a seeded subset)."""
+    from navq_core.data.reverie import ReverieDataset
+
+    ds = ReverieDataset(data_dir)
+    episodes = ds.episodes(split, scans=set(scans) if scans is not None else None)
+    if max_episodes is not None and len(episodes) > max_episodes:
+        pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)
+        episodes = [episodes[i] for i in sorted(pick)]
+    return build_pool([ds.scene(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len)

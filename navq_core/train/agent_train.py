@@ -1,0 +1,257 @@
+"""Training stages 2 and 3 of the NavQ agent (paper 3.4; DESIGN.md "Training").
+
+Stage 2 (pre-training): teacher-forced rollouts along the pseudo expert's moves with SAP
+on the fused, global, local and future logits, OG at the goal and the two progress
+tasks. Stage 3 (DAgger): a teacher-forced rollout (weight 0.2) plus a rollout sampled from
+the agent's own policy (weight 1.0), every visited state labelled by the pseudo expert.
+The Q-model is frozen throughout; it only provides Q-features.
+
+Single process::
+
+    navq train agent --config config/agent_small.yaml out_dir=runs/navq
+DDP on CPU (gloo) or GPU (nccl)::
+
+    torchrun --nproc_per_node=2 -m navq_core.cli train agent --config config/agent_small.yaml
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from navq_core.agent.bundle import Q_SOURCES
+from navq_core.agent.batch_runner import IGNORE, RolloutMode, StepRecord, run_batch
+from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.qsource import GroundTruthQSource, ModelQSource, ObservedQSource, QSource
+from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
+from navq_core.encoders import default_cache_dir, make_text_encoder
+from navq_core.encoders.base import TextEncoder
+from navq_core.eval.metrics import Metrics, score_results
+from navq_core.models.losses import og_loss, progress_loss, sap_loss
+from navq_core.models.navq import NavQConfig, NavQModel
+from navq_core.train import distributed
+from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
+
+log = logging.getLogger(__name__)
+
+
+
+@dataclass
+class AgentDataConfig:
+    source: str = "synthetic"  # synthetic | reverie
+    train_seeds: tuple[int, int] = (0, 300)  # synthetic: house seeds [start, stop)
+    dev_seeds: tuple[int, int] = (100_000, 100_030)  # synthetic unseen houses for model selection
+    dev_episode_seed: int = 2  # synthetic: episode seed of the dev houses (2 = val_unseen's; train's is 0)
+    episodes_per_house: int = 5
+    data_dir: str = ""  # reverie: a REVERIE-layout folder
+    train_split: str = "train"
+    dev_scans: tuple[str, ...] = ()  # reverie: train scans held out as dev-unseen (never trained on)
+    max_train_episodes: int = 0  # 0 = all
+    max_dev_episodes: int = 200
+
+
+@dataclass
+class AgentTrainConfig:
+    model: NavQConfig = field(default_factory=NavQConfig)
+    data: AgentDataConfig = field(default_factory=AgentDataConfig)
+    encoder: str = "minilm"  # text encoder spec (navq_core.encoders.make_text_encoder)
+    q_source: str = "model"  # model (the Q-model) | gt (exact Q, the upper bound) | observed (FE w/o QM) | none
+    qmodel: str = ""  # Q-model checkpoint for q_source=model
+    gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features for q_source=gt
+    pretrain_iters: int = 600  # stage 2: teacher-forced batches
+    dagger_iters: int = 600  # stage 3: DAgger batches
+    batch_size: int = 16
+    lr: float = 5e-4
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    teacher_weight: float = 0.2  # stage 3: the teacher-forced rollout's loss weight (paper)
+    sample_weight: float = 1.0  # stage 3: the sampled rollout's loss weight (paper)
+    og_weight: float = 1.0
+    progress_weight: float = 1.0  # 0 = the "without progress losses" ablation
+    max_steps: int = REVERIE_MAX_STEPS
+    eval_every: int = 200
+    seed: int = 0
+    out_dir: str = "runs/agent"
+    device: str = "cpu"
+    threads: int = 1  # torch intra-op threads: small per-step ops run ~20x faster on 1 thread than on oversubscribed cores
+
+
+# ----------------------------------------------------------------------------- losses
+def rollout_loss(records: list[StepRecord], cfg: AgentTrainConfig, device: torch.device) -> torch.Tensor:
+    """Sum over steps of SAP (fused + global + local + future) + OG + progress losses."""
+    total = torch.zeros((), device=device)
+    for rec in records:
+        out = rec.result.output
+        slot = torch.as_tensor(rec.expert_slot, device=device)
+        loss = sap_loss(out.fused, slot) + sap_loss(out.global_logits, slot)
+        loss = loss + sap_loss(out.local_logits, torch.as_tensor(rec.local_target, device=device))
+        if out.future_logits is not None:
+            loss = loss + sap_loss(out.future_logits, slot)
+        loss = loss + cfg.og_weight * og_loss(out.obj_logits, torch.as_tensor(rec.object_target, device=device))
+        if cfg.progress_weight > 0:
+            unvisited = rec.result.graph.node_mask & ~rec.result.graph.visited
+            unvisited[:, 0] = False
+            loss = loss + cfg.progress_weight * progress_loss(out.progress_history, torch.as_tensor(rec.progress_history, device=device), unvisited)
+            if out.progress_future is not None:
+                loss = loss + cfg.progress_weight * progress_loss(out.progress_future, torch.as_tensor(rec.progress_future, device=device), unvisited)
+        total = total + loss
+    return total / max(len(records), 1)
+
+
+# ----------------------------------------------------------------------------- set-up
+def make_q_source(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.device) -> QSource | None:
+    if cfg.q_source not in Q_SOURCES:
+        raise ValueError(f"q_source must be one of {Q_SOURCES}, got {cfg.q_source!r}")
+    if cfg.q_source == "none":
+        return None
+    if cfg.q_source == "observed":
+        return ObservedQSource()
+    if cfg.q_source == "gt":
+        graphs = {s: g for p in pools for s, g in p.graphs().items()}
+        features = {s: f for p in pools for s, f in p.features.items()}
+        return GroundTruthQSource.from_scenes(graphs, features, [e for p in pools for e in p.episodes], cfg.gamma)
+    from navq_core.train.checkpoint import load_qmodel
+
+    if not cfg.qmodel:
+        raise ValueError("q_source=model needs qmodel=<path to a Q-model checkpoint>")
+    return ModelQSource(load_qmodel(cfg.qmodel, device))
+
+
+def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder) -> tuple[EpisodePool, EpisodePool]:
+    d = cfg.data
+    max_len = cfg.model.max_text_len
+    if d.source == "synthetic":
+        from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
+
+        train = synthetic_pool(range(*d.train_seeds), d.episodes_per_house, SPLIT_EPISODE_SEEDS["train"], encoder, max_len)
+        per_house = max(1, d.max_dev_episodes // max(1, d.dev_seeds[1] - d.dev_seeds[0]))
+        dev = synthetic_pool(range(*d.dev_seeds), per_house, d.dev_episode_seed, encoder, max_len)
+        return train, dev
+    if d.source == "reverie":
+        from navq_core.data.reverie import ReverieDataset
+
+        scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
+        dev_scans = [s for s in scans if s in set(d.dev_scans)]
+        train_scans = [s for s in scans if s not in set(d.dev_scans)]
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed)
+        dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed)
+        return train, dev
+    raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
+
+
+def evaluate(policy: NavQPolicy, pool: EpisodePool, q_source: QSource | None, encoder: TextEncoder, batch_size: int, max_steps: int) -> Metrics:
+    """Greedy rollouts over a pool, scored like the REVERIE scorer."""
+    was_training = policy.model.training
+    policy.model.eval()
+    triples = []
+    with torch.no_grad():
+        for k in range(0, len(pool.episodes), batch_size):
+            specs = pool.specs(pool.episodes[k : k + batch_size])
+            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, max_steps)
+            triples += [(s.episode, r.trajectory, r.pred_obj_id) for s, r in zip(specs, runs)]
+    policy.model.train(was_training)
+    return score_results(triples, pool.graphs()).metrics
+
+
+# ----------------------------------------------------------------------------- loop
+def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
+    """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL)."""
+    from navq_core.agent.bundle import AGENT_KIND, agent_checkpoint
+    from navq_core.train.checkpoint import load_checkpoint, save_checkpoint
+
+    torch.set_num_threads(cfg.threads)
+    dist = distributed.init_distributed(torch.device(cfg.device).type)
+    device = distributed.device_for(dist, cfg.device)
+    torch.manual_seed(cfg.seed + dist.rank)
+    rng = np.random.default_rng([cfg.seed, dist.rank])
+    out = Path(cfg.out_dir)
+    if dist.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+    encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
+    train_pool, dev_pool = make_pools(cfg, encoder)
+    q_source = make_q_source(cfg, [train_pool, dev_pool], device)
+    model = NavQModel(cfg.model).to(device)
+    optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start_iter, best = 0, -1.0
+    if resume and (out / "last.pt").exists():
+        last = load_checkpoint(out / "last.pt", AGENT_KIND, map_location=device)
+        model.load_state_dict(last.model)
+        optim.load_state_dict(last.optimizer)
+        start_iter, best = last.iter, last.best_val if last.best_val is not None else -1.0
+        log.info("resumed from %s at iteration %d", out / "last.pt", start_iter)
+    distributed.broadcast_parameters(model, dist)
+    policy = NavQPolicy(model, device)
+    total = cfg.pretrain_iters + cfg.dagger_iters
+    qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
+
+    def checkpoint(iteration: int, with_optimizer: bool, best_val: float):
+        return agent_checkpoint(model, encoder=cfg.encoder, observation_space=f"text:{encoder.name}", q_source=cfg.q_source,
+                                qmodel=qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg), iteration=iteration,
+                                optimizer=optim if with_optimizer else None, best_val=best_val)
+
+    log_file = out / "metrics.jsonl"
+    gen = torch.Generator().manual_seed(cfg.seed + dist.rank)
+    t0 = time.perf_counter()
+    bar = tqdm(range(start_iter, total), desc="agent", unit="it", disable=not dist.is_main, initial=start_iter, total=total)
+    for it in bar:
+        model.train()
+        pick = rng.choice(len(train_pool.episodes), cfg.batch_size, replace=len(train_pool.episodes) < cfg.batch_size)
+        specs = train_pool.specs([train_pool.episodes[i] for i in pick])
+        stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
+        hist = policy.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
+        _, teacher = run_batch(policy, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
+        loss = rollout_loss(teacher, cfg, device)
+        if stage == "dagger":
+            _, sampled = run_batch(policy, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
+            loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        distributed.all_reduce_grads(model, dist)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optim.step()
+        bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
+        if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 == total):
+            m = evaluate(policy, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
+            row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1)}
+            with open(log_file, "a", encoding="utf-8") as f:
+                f.write(json.dumps(row) + "\n")
+            log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", it + 1, stage, loss.item(), m.sr, m.spl, m.rgs)
+            save_checkpoint(out / "last.pt", checkpoint(it + 1, True, max(best, m.spl)))
+            if m.spl > best:
+                best = m.spl
+                save_checkpoint(out / "best.pt", checkpoint(it + 1, False, best))
+    if dist.is_main:
+        plot_agent_metrics(log_file, out / "curves.png")
+    distributed.teardown(dist)
+    return out / "best.pt"
+
+
+def plot_agent_metrics(jsonl: Path, png: Path) -> None:
+    """Loss and dev SR / SPL over iterations (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in jsonl.read_text().splitlines() if line.strip()]
+    if not rows:
+        return
+    it = [r["iter"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(it, [r["loss"] for r in rows], marker="o")
+    a.set(title="training loss", xlabel="iteration")
+    for key in ("sr", "spl", "rgs"):
+        b.plot(it, [r["dev"][key] for r in rows], marker="o", label=key.upper())
+    b.set(title="dev (unseen)", xlabel="iteration")
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)

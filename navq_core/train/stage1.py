@@ -1,0 +1,464 @@
+"""Stage 1: train the Q-model (MAE warm-up, then Q-feature regression) on random walks.
+
+Single process::
+
+    python -m navq_core.train.stage1 config/qmodel_small.yaml out_dir=/tmp/qm iters=500
+
+DDP (gloo on CPU, nccl on CUDA), the batch size is global and split over the ranks::
+
+    torchrun --standalone --nproc_per_node=2 -m navq_core.train.stage1 config/qmodel_small.yaml
+
+Resume an interrupted run (same out_dir): add ``resume=True``. Every evaluation writes
+``out_dir/last.pt`` (model, optimizer, iteration, RNG state), ``best.pt`` when the
+validation MSE improves, a line of ``metrics.jsonl`` and ``loss.png``. Sampling is
+seeded per (seed, rank, iteration), so a resumed run repeats an uninterrupted one.
+Walks are drawn ``data.bucket`` batches at a time and grouped by length, which roughly
+halves the padded tokens.
+
+Validation compares against two baselines on the same held-out samples: the mean
+ground-truth Q of the training edges, and R(A), the candidate's own descriptor (which the
+model never sees: it only sees the views toward A from the current node).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import resource
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
+
+from navq_core import config
+from navq_core.constants import DEFAULT_GAMMA
+from navq_core.encoders import default_cache_dir, make_text_encoder
+from navq_core.errors import NavqInputError
+from navq_core.features import SceneFeatures, encode_scene
+from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
+from navq_core.graph.navgraph import NavGraph
+from navq_core.models.qmodel import QModel, QModelConfig, param_counts
+from navq_core.train.checkpoint import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, save_checkpoint
+from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
+from navq_core.train.qmodel_data import QModelDataset, WalkSample, build_scene_data
+
+logger = logging.getLogger(__name__)
+
+SOURCES = ("synthetic", "reverie")
+PHASE_MAE, PHASE_Q = "mae", "q"
+VAL_SEED_OFFSET = 1_000_003  # the validation walks use their own stream, apart from training's
+STREAM_STEP, STREAM_WALKS = 0, 1  # random streams: per-iteration (MAE masks, dropout), per-pool walks
+LAST_CKPT, BEST_CKPT = "last.pt", "best.pt"
+METRICS_FILE, PLOT_FILE = "metrics.jsonl", "loss.png"
+POSTFIX_EVERY = 10  # iterations between tqdm postfix updates
+KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+
+# ----------------------------------------------------------------------------- config
+@dataclass
+class DataConfig:
+    source: str = "synthetic"  # 'synthetic' (procedural houses) or 'reverie' (a REVERIE-layout folder)
+    train_seeds: tuple[int, int] = (0, 200)  # synthetic: [start, stop) house seeds to train on
+    val_seeds: tuple[int, int] = (100_000, 100_020)  # synthetic: held-out seeds (val_unseen houses)
+    reverie_dir: str = ""  # reverie: the data folder
+    scans: tuple[str, ...] = ()  # reverie: training scans; () = every connectivity scan not in dev_scans
+    dev_scans: tuple[str, ...] = ()  # reverie: held-out scans (required)
+    max_len: int = 20  # random walks have 1..max_len nodes
+    bucket: int = 8  # batches drawn together and grouped by walk length (less padding); 1 = off
+    val_samples: int = 512  # fixed held-out walks evaluated at every eval
+    workers: int = 1  # processes for the ground-truth Q precompute
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ValueError(f"data.source must be one of {SOURCES}, got {self.source!r}")
+        for name in ("train_seeds", "val_seeds"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo < hi:
+                raise ValueError(f"data.{name} must be a non-empty range [start, stop), got {(lo, hi)}")
+        if min(self.max_len, self.bucket, self.val_samples, self.workers) < 1:
+            raise ValueError("data.max_len, data.bucket, data.val_samples and data.workers must be >= 1")
+
+
+@dataclass
+class Stage1Config:
+    model: QModelConfig = field(default_factory=QModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    encoder: str = "minilm"  # text encoder spec (navq_core.encoders.make_text_encoder)
+    cache_dir: str = ""  # encoder disk cache; '' = default_cache_dir()
+    gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features
+    batch_size: int = 32  # global; split evenly over DDP ranks
+    lr: float = 3e-4  # peak learning rate of each phase
+    min_lr_ratio: float = 0.1  # cosine decay ends at lr * min_lr_ratio
+    warmup_iters: int = 100  # linear warm-up at the start of each phase
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0  # max gradient norm; 0 = off
+    mae_iters: int = 500  # MAE warm-up iterations (before the Q regression)
+    iters: int = 3000  # Q regression iterations
+    eval_every: int = 250
+    seed: int = 0
+    out_dir: str = "out/qmodel"
+    device: str = "cpu"  # 'cpu' or 'cuda' (DDP ranks use cuda:LOCAL_RANK)
+    resume: bool = False  # continue from out_dir/last.pt when it exists
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1 or self.eval_every < 1 or self.mae_iters < 0 or self.iters < 0:
+            raise ValueError("batch_size and eval_every must be >= 1, mae_iters and iters >= 0")
+        if self.mae_iters + self.iters == 0:
+            raise ValueError("nothing to train: mae_iters + iters == 0")
+        if not 0.0 <= self.gamma <= 1.0 or self.lr <= 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
+            raise ValueError(f"need gamma in [0, 1], lr > 0, min_lr_ratio in [0, 1]; got {self.gamma}, {self.lr}, {self.min_lr_ratio}")
+
+
+def load_config(path: str | Path | None, overrides: Sequence[str] = ()) -> Stage1Config:
+    """Defaults, then the YAML file (if any), then ``a.b=value`` overrides (navq_core.config)."""
+    return config.load_config(Stage1Config, path, overrides)
+
+
+# ----------------------------------------------------------------------------- scenes
+SceneList = list[tuple[NavGraph, SceneFeatures]]
+
+
+def load_scenes(cfg: Stage1Config) -> tuple[SceneList, SceneList]:
+    """(training, held-out) scenes with their encoded view features."""
+    encoder = make_text_encoder(cfg.encoder, cache_dir=cfg.cache_dir or default_cache_dir())
+    d = cfg.data
+    if d.source == "synthetic":
+        from navq_core.synth import generate_house
+
+        train, val = range(*d.train_seeds), range(*d.val_seeds)
+        if set(train) & set(val):
+            raise NavqInputError(f"data.train_seeds {d.train_seeds} and data.val_seeds {d.val_seeds} overlap")
+
+        def houses(seeds: Iterable[int]) -> SceneList:
+            return [(h.graph, encode_scene(h.scene, encoder)) for h in map(generate_house, seeds)]
+
+        return houses(tqdm(train, desc="train houses", leave=False)), houses(val)
+    from navq_core.data.reverie import CONNECTIVITY_DIR, ReverieDataset
+
+    ds = ReverieDataset(d.reverie_dir)
+    if not d.dev_scans:
+        raise NavqInputError("data.dev_scans must name the held-out scans of a 'reverie' source")
+    available = sorted(p.name[:-len(CONNECTIVITY_SUFFIX)] for p in (ds.root / CONNECTIVITY_DIR).glob(f"*{CONNECTIVITY_SUFFIX}"))
+    scans = list(d.scans) or [s for s in available if s not in set(d.dev_scans)]
+    missing = sorted(set(scans + list(d.dev_scans)) - set(available))
+    if missing or set(scans) & set(d.dev_scans):
+        raise NavqInputError(f"scans without connectivity {missing[:5]} or in both scans and dev_scans", ds.root)
+
+    def scenes(names: Iterable[str]) -> SceneList:
+        return [(ds.graph(s), encode_scene(ds.scene(s), encoder)) for s in names]
+
+    return scenes(tqdm(scans, desc="train scans", leave=False)), scenes(d.dev_scans)
+
+
+# ----------------------------------------------------------------------------- metrics
+@dataclass
+class MetricsRecord:
+    """One line of metrics.jsonl (written at every evaluation)."""
+
+    iter: int  # iterations done
+    phase: str  # 'mae' or 'q'
+    loss: float  # mean training loss since the previous record (squared L2 error, see q_loss)
+    val_mse: float  # per-element MSE of the predicted Q on the held-out walks
+    val_cosine: float  # mean cosine similarity of predicted vs ground-truth Q
+    val_recon: float  # MAE reconstruction error (as recon_loss) at masked held-out view tokens
+    baseline_mean_q_mse: float  # predicting the training edges' mean Q
+    baseline_mean_q_cosine: float
+    baseline_ra_mse: float  # predicting R(A), the candidate's own descriptor
+    baseline_ra_cosine: float
+    lr: float
+    seconds: float  # since this process started training
+    samples_per_s: float  # training samples per second since the previous record (all ranks)
+    peak_rss_mb: float  # this process's peak resident memory
+
+
+@dataclass(frozen=True)
+class QScore:
+    mse: float
+    cosine: float
+
+
+# Training losses sum the squared error over feature dims (mean over candidates / tokens):
+# per-element means of unit-norm text features are ~1e-3, and gradients that small reach
+# Adam's eps and slow learning. Reported metrics (val_mse) are per-element means.
+def q_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
+    """Squared L2 error per real candidate, averaged: q, target (B, C, Dq), cand_mask (B, C)."""
+    return (q - target).pow(2).sum(dim=-1)[cand_mask].mean()
+
+
+def recon_loss(recon: torch.Tensor, views: torch.Tensor, mae_mask: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+    """Squared L2 error at the masked real view tokens, averaged: recon, views (B, Tn, 12, D)."""
+    masked = mae_mask & node_mask[..., None]  # (B, Tn, 12)
+    err = (recon - views).pow(2).sum(dim=-1)  # (B, Tn, 12)
+    return err[masked].mean() if bool(masked.any()) else err.sum() * 0.0
+
+
+def score(preds: Iterable[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]) -> QScore:
+    """Pooled MSE and mean cosine over (pred (B, C, Dq), target, cand_mask (B, C)) triples."""
+    sq_err, n_elem, cos_sum, n_cand = 0.0, 0, 0.0, 0
+    for pred, target, mask in preds:
+        pred, target = pred.expand_as(target)[mask], target[mask]  # (n, Dq)
+        sq_err += float((pred - target).pow(2).sum())
+        n_elem += target.numel()
+        cos_sum += float(F.cosine_similarity(pred, target, dim=-1).sum())
+        n_cand += target.shape[0]
+    return QScore(sq_err / max(n_elem, 1), cos_sum / max(n_cand, 1))
+
+
+def read_metrics(path: str | Path) -> list[MetricsRecord]:
+    lines = Path(path).read_text().splitlines()
+    return [MetricsRecord(**json.loads(line)) for line in lines if line.strip()]
+
+
+def plot_metrics(records: Sequence[MetricsRecord], path: str | Path) -> None:
+    """Training loss and validation MSE (with both baselines) to a PNG; pyplot's backend is untouched."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4))
+    FigureCanvasAgg(fig)
+    ax_train, ax_val = fig.subplots(1, 2)
+    for phase, label in ((PHASE_MAE, "MAE reconstruction"), (PHASE_Q, "Q regression")):
+        recs = [r for r in records if r.phase == phase]
+        ax_train.plot([r.iter for r in recs], [r.loss for r in recs], marker=".", label=label)
+    q_recs = [r for r in records if r.phase == PHASE_Q]
+    if q_recs:
+        ax_val.plot([r.iter for r in q_recs], [r.val_mse for r in q_recs], marker="o", label="Q-model")
+        ax_val.axhline(q_recs[-1].baseline_mean_q_mse, color="gray", linestyle="--", label="mean Q")
+        ax_val.axhline(q_recs[-1].baseline_ra_mse, color="gray", linestyle=":", label="R(A) (candidate's own R)")
+    ax_train.set(xlabel="iteration", ylabel="squared L2 error", yscale="log", title="training loss")
+    ax_val.set(xlabel="iteration", ylabel="per-element MSE", title="held-out Q MSE")
+    for ax in (ax_train, ax_val):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+# ----------------------------------------------------------------------------- training
+def lr_at(it: int, cfg: Stage1Config) -> float:
+    """Linear warm-up then cosine decay, restarted at the start of the Q phase."""
+    start, length = (0, cfg.mae_iters) if it < cfg.mae_iters else (cfg.mae_iters, cfg.iters)
+    t = it - start
+    warmup = min(cfg.warmup_iters, max(length - 1, 0))
+    if t < warmup:
+        return cfg.lr * (t + 1) / (warmup + 1)
+    progress = (t - warmup) / max(length - warmup, 1)
+    min_lr = cfg.lr * cfg.min_lr_ratio
+    return min_lr + 0.5 * (1.0 + math.cos(math.pi * progress)) * (cfg.lr - min_lr)
+
+
+def _seed(seed: int, stream: int, rank: int, index: int) -> int:
+    """A 32-bit seed for (run seed, stream, rank, iteration or pool index): stateless, so resumable."""
+    return int(np.random.SeedSequence((seed, stream, rank, index)).generate_state(1)[0])
+
+
+class Stage1Trainer:
+    """The stage-1 loop; ``run()`` trains and returns the best checkpoint's path."""
+
+    def __init__(self, cfg: Stage1Config, dist_ctx: DistContext | None = None) -> None:
+        self.cfg = cfg
+        self.dist = dist_ctx or DistContext()
+        if cfg.batch_size % self.dist.world_size:
+            raise ValueError(f"batch_size {cfg.batch_size} must split evenly over {self.dist.world_size} ranks")
+        self.device = device_for(self.dist, cfg.device)
+        self.out_dir = Path(cfg.out_dir)
+        self.train_data, self.val_data = self._datasets()
+        torch.manual_seed(cfg.seed)  # the same initial weights on every rank and every run
+        self.model = QModel(cfg.model).to(self.device)
+        # what training calls: under DDP the wrapper (it all-reduces gradients); each phase leaves one head unused
+        self.net = DistributedDataParallel(self.model, find_unused_parameters=True) if self.dist.world_size > 1 else self.model
+        self.optimizer = self._optimizer()
+        self.start_iter, self.best_val = 0, float("inf")
+        self._pool_id, self._pool = -1, []  # the current pool of length-bucketed batches (see _walks)
+        with torch.no_grad():  # the Q head starts out predicting the mean target: training learns the residual
+            self.model.q_head.weight.zero_()
+            self.model.q_head.bias.copy_(torch.from_numpy(self.train_data.mean_q()))
+        self._resume()
+        if self.dist.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._prepare_eval()
+            logger.info("Q-model parameters: %s", param_counts(self.model))
+
+    def _datasets(self) -> tuple[QModelDataset, QModelDataset]:
+        # rank 0 encodes first (filling the encoder's disk cache), the others then hit it
+        if not self.dist.is_main:
+            self.dist.barrier()
+        train, val = load_scenes(self.cfg)
+        if self.dist.is_main:
+            self.dist.barrier()
+        dim = train[0][1].dim
+        if (self.cfg.model.in_dim, self.cfg.model.q_dim) != (dim, dim):
+            raise NavqInputError(f"encoder {self.cfg.encoder!r} gives {dim}-d features but model.in_dim = "
+                                 f"{self.cfg.model.in_dim}, model.q_dim = {self.cfg.model.q_dim}", "config")
+
+        def dataset(scenes: SceneList) -> QModelDataset:
+            return QModelDataset(build_scene_data(scenes, self.cfg.gamma, self.cfg.data.workers), self.cfg.data.max_len)
+
+        return dataset(train), dataset(val)
+
+    def _optimizer(self) -> torch.optim.Optimizer:
+        # nanoGPT: weight decay on matrices only, not on biases, LayerNorms or embeddings' 1-d params
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": self.cfg.weight_decay},
+                  {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
+        return torch.optim.AdamW(groups, lr=self.cfg.lr, betas=(0.9, 0.95))
+
+    def _resume(self) -> None:
+        path = self.out_dir / LAST_CKPT
+        if not self.cfg.resume:
+            return
+        if not path.is_file():
+            logger.info("resume: no %s yet, starting from scratch", path)
+            return
+        ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
+        if ckpt.config != asdict(self.cfg.model):
+            raise NavqInputError(f"resume: the checkpoint's model config {ckpt.config} differs from {asdict(self.cfg.model)}", path)
+        check_state_dict(self.model, ckpt.model, path)
+        self.model.load_state_dict(ckpt.model)
+        if ckpt.optimizer is not None:
+            self.optimizer.load_state_dict(ckpt.optimizer)
+        if ckpt.rng_state is not None:
+            torch.set_rng_state(ckpt.rng_state.cpu())
+        self.start_iter, self.best_val = ckpt.iter, ckpt.best_val if ckpt.best_val is not None else float("inf")
+        logger.info("resumed from %s at iteration %d", path, self.start_iter)
+
+    def _prepare_eval(self) -> None:
+        cfg = self.cfg
+        self.val_batches = self.val_data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, self.device)
+        mask_rng = np.random.default_rng(cfg.seed + VAL_SEED_OFFSET)
+        self.val_mae_masks = [torch.from_numpy(mask_rng.random(tuple(b.inputs.views.shape[:3])) < cfg.model.mask_ratio).to(self.device)
+                              for b in self.val_batches]
+        mean_q = torch.from_numpy(self.train_data.mean_q()).to(self.device)
+        self.base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.val_batches)
+        self.base_ra = score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in self.val_batches)
+        logger.info("baselines on %d held-out walks: mean Q %s, R(A) %s", cfg.data.val_samples, self.base_mean, self.base_ra)
+
+    @torch.no_grad()
+    def evaluate(self) -> tuple[QScore, float]:
+        """(Q score, MAE reconstruction MSE) on the fixed held-out walks."""
+        self.model.eval()
+        q = score((self.model(b.inputs).q, b.target, b.inputs.cand_mask) for b in self.val_batches)
+        recon = []
+        for b, m in zip(self.val_batches, self.val_mae_masks):
+            inputs = dataclasses.replace(b.inputs, mae_mask=m)
+            recon.append(float(recon_loss(self.model(inputs).recon, inputs.views, m, inputs.node_mask)))
+        self.model.train()
+        return q, float(np.mean(recon))
+
+    def step(self, it: int) -> float:
+        """One optimisation step; returns the loss."""
+        cfg, mae = self.cfg, it < self.cfg.mae_iters
+        rng = np.random.default_rng(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # MAE masks
+        torch.manual_seed(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # dropout: reproducible, hence resumable
+        batch = self.train_data.collate(self._walks(it), self.device, cfg.model.mask_ratio if mae else 0.0, rng)
+        lr = lr_at(it, cfg)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        out = self.net(batch.inputs)
+        if mae:
+            loss = recon_loss(out.recon, batch.inputs.views, batch.inputs.mae_mask, batch.inputs.node_mask)
+        else:
+            loss = q_loss(out.q, batch.target, batch.inputs.cand_mask)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        return float(loss.detach())
+
+    def _walks(self, it: int) -> list[WalkSample]:
+        """This rank's walks for iteration ``it``: one of the length-bucketed batches of its pool."""
+        pool_id, k = divmod(it, self.cfg.data.bucket)
+        if self._pool_id != pool_id:  # pools are seeded by their id, so a resumed run draws the same ones
+            rng = np.random.default_rng(_seed(self.cfg.seed, STREAM_WALKS, self.dist.rank, pool_id))
+            self._pool = self.train_data.length_buckets(self.cfg.data.bucket, self.cfg.batch_size // self.dist.world_size, rng)
+            self._pool_id = pool_id
+        return self._pool[k]
+
+    def run(self, stop_after: int | None = None) -> Path:
+        """Train to mae_iters + iters (or stop, resumably, after ``stop_after`` iterations)."""
+        cfg, total = self.cfg, self.cfg.mae_iters + self.cfg.iters
+        end = total if stop_after is None else min(total, stop_after)
+        if self.dist.is_main and self.start_iter == 0:  # a fresh run: a fresh log, no stale best.pt
+            (self.out_dir / METRICS_FILE).write_text("")
+            (self.out_dir / BEST_CKPT).unlink(missing_ok=True)
+        t0 = t_last = time.time()
+        losses: list[float] = []
+        bar = tqdm(range(self.start_iter, end), initial=self.start_iter, total=total, desc="stage1",
+                   disable=not self.dist.is_main)
+        for it in bar:
+            losses.append(self.step(it))
+            if it % POSTFIX_EVERY == 0:
+                bar.set_postfix(phase=PHASE_MAE if it < cfg.mae_iters else PHASE_Q, loss=f"{losses[-1]:.4g}")
+            done = it + 1
+            if done % cfg.eval_every == 0 or done in (end, cfg.mae_iters):
+                if self.dist.is_main:
+                    now = time.time()
+                    self._record(it, float(np.mean(losses)), now - t0, len(losses) * cfg.batch_size / max(now - t_last, 1e-9))
+                    t_last = time.time()
+                losses = []
+                self.dist.barrier()
+        best = self.out_dir / BEST_CKPT
+        return best if best.is_file() else self.out_dir / LAST_CKPT
+
+    def _record(self, it: int, loss: float, seconds: float, samples_per_s: float) -> MetricsRecord:
+        """Evaluate, append to metrics.jsonl, redraw the plot and save checkpoints (rank 0)."""
+        q, recon = self.evaluate()
+        phase = PHASE_MAE if it < self.cfg.mae_iters else PHASE_Q
+        rec = MetricsRecord(it + 1, phase, loss, q.mse, q.cosine, recon, self.base_mean.mse, self.base_mean.cosine,
+                            self.base_ra.mse, self.base_ra.cosine, lr_at(it, self.cfg), seconds, samples_per_s,
+                            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / KIB_PER_MIB)
+        with open(self.out_dir / METRICS_FILE, "a") as f:
+            f.write(json.dumps(asdict(rec)) + "\n")
+        plot_metrics(read_metrics(self.out_dir / METRICS_FILE), self.out_dir / PLOT_FILE)
+        if phase == PHASE_Q and q.mse < self.best_val:
+            self.best_val = q.mse
+            save_checkpoint(self.out_dir / BEST_CKPT, self._checkpoint(it + 1, full=False))
+        save_checkpoint(self.out_dir / LAST_CKPT, self._checkpoint(it + 1, full=True))
+        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f",
+                    rec.iter, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine)
+        return rec
+
+    def _checkpoint(self, done: int, full: bool) -> Checkpoint:
+        return Checkpoint(kind=QMODEL_KIND, config=asdict(self.cfg.model), model=self.model.state_dict(),
+                          train_config=asdict(self.cfg), iter=done,
+                          optimizer=self.optimizer.state_dict() if full else None,
+                          rng_state=torch.get_rng_state() if full else None,
+                          best_val=None if self.best_val == float("inf") else self.best_val)
+
+
+
+def train_qmodel(cfg: Stage1Config) -> Path:
+    """Train stage 1 as configured (DDP under torchrun); returns best.pt, else last.pt."""
+    ctx = init_distributed(torch.device(cfg.device).type)
+    try:
+        with torch.random.fork_rng(devices=[]):  # training seeds torch's RNG; the caller's is restored
+            return Stage1Trainer(cfg, ctx).run()
+    finally:
+        teardown(ctx)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m navq_core.train.stage1 [CONFIG.yaml] [key=value ...]``; prints a JSON summary."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    path = args.pop(0) if args and "=" not in args[0] else None
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load_config(path, args)
+    ckpt = train_qmodel(cfg)
+    if int(os.environ.get("RANK", "0")) == 0:
+        last = read_metrics(Path(cfg.out_dir) / METRICS_FILE)[-1]
+        print(json.dumps({"checkpoint": str(ckpt), **asdict(last)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""Stage 1: random-walk data, configs and overrides, a tiny training run, resume, DDP."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from navq_core.encoders import make_text_encoder
+from navq_core.errors import NavqInputError
+from navq_core.features import SceneFeatures, encode_scene
+from navq_core.graph.geometry import angle_features
+from navq_core.graph.navgraph import NavGraph
+from navq_core.qgt.shortest_path import q_features
+from navq_core.synth import generate_house
+from navq_core.train.checkpoint import load_checkpoint, load_qmodel
+from navq_core.train.qmodel_data import QModelDataset, build_scene_data
+from navq_core.train.stage1 import (
+    METRICS_FILE,
+    PLOT_FILE,
+    Stage1Config,
+    Stage1Trainer,
+    load_config,
+    read_metrics,
+    train_qmodel,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+CPU = torch.device("cpu")
+HASH_DIM = 64
+GAMMA = 0.5
+
+
+@pytest.fixture(scope="module")
+def scenes() -> list[tuple[NavGraph, SceneFeatures]]:
+    enc = make_text_encoder(f"hash:{HASH_DIM}")
+    return [(h.graph, encode_scene(h.scene, enc)) for h in map(generate_house, range(3))]
+
+
+def _tiny(tmp_path: Path, *overrides: str) -> Stage1Config:
+    """A config that trains in seconds on a few houses with the hash encoder."""
+    return load_config(None, [
+        f"encoder=hash:{HASH_DIM}", f"model.in_dim={HASH_DIM}", f"model.q_dim={HASH_DIM}", "model.d_model=32",
+        "model.n_head=2", "model.n_layer=2", "model.dropout=0.0", "data.train_seeds=(0, 4)",
+        "data.val_seeds=(100000, 100002)", "data.max_len=6", "data.val_samples=64", "batch_size=16",
+        "mae_iters=4", "iters=8", "eval_every=4", "warmup_iters=2", "lr=3e-3", f"out_dir={tmp_path / 'run'}",
+        f"cache_dir={tmp_path / 'cache'}", *overrides])
+
+
+# ----------------------------------------------------------------------------- data
+def test_random_walks_follow_the_paper(scenes):
+    data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=8)
+    rng = np.random.default_rng(0)
+    lengths = set()
+    for _ in range(200):
+        s = data.sample(rng)
+        graph, feats = scenes[s.scene]
+        ids = [graph.ids[i] for i in s.nodes]
+        lengths.add(len(ids))
+        assert 1 <= len(ids) <= 8 and len(set(ids)) == len(ids), "walks visit distinct nodes"
+        scene = data.scenes[s.scene]
+        for k, (a, b) in enumerate(zip(ids, ids[1:])):
+            assert graph.has_edge(a, b)
+            assert scene.edge_dst[s.moves[k]] == s.nodes[k + 1]
+            np.testing.assert_allclose(scene.edge_angles[s.moves[k]], angle_features(*graph.heading_elevation(a, b)), atol=1e-6)
+        assert sorted(graph.ids[d] for d in scene.edge_dst[s.cands]) == graph.neighbors(ids[-1])
+    assert len(lengths) > 4, "lengths are drawn at random"
+
+
+def test_targets_are_the_ground_truth_q_of_the_last_edge(scenes):
+    data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=5)
+    rng = np.random.default_rng(1)
+    samples = [data.sample(rng) for _ in range(6)]
+    batch = data.collate(samples, CPU)
+    for b, s in enumerate(samples):
+        graph, feats = scenes[s.scene]
+        gt = q_features(graph, feats.descriptors, GAMMA).as_dict(graph)
+        last = graph.ids[s.nodes[-1]]
+        for j, row in enumerate(s.cands):
+            cand = graph.ids[data.scenes[s.scene].edge_dst[row]]
+            np.testing.assert_allclose(batch.target[b, j].numpy(), gt[(last, cand)], atol=1e-6)
+            np.testing.assert_allclose(batch.cand_descriptor[b, j].numpy(), feats.descriptor(cand), atol=1e-6)
+        assert int(batch.inputs.node_mask[b].sum()) == len(s.nodes)
+        np.testing.assert_allclose(batch.inputs.views[b, 0].numpy(), feats.view(graph.ids[s.nodes[0]]).reshape(3, 12, -1).mean(0), atol=1e-6)
+
+
+def test_walks_stop_when_every_neighbour_is_visited():
+    graph = NavGraph(["a", "b", "c"], np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]]), [("a", "b"), ("b", "c")])
+    feats = SceneFeatures("line", graph.ids, np.ones((3, 36, 4), np.float32))
+    data = QModelDataset(build_scene_data([(graph, feats)], GAMMA), max_len=10)
+    rng = np.random.default_rng(0)
+    walks = [data.sample(rng).nodes.tolist() for _ in range(100)]
+    assert max(len(w) for w in walks) == 3, "no revisits, so at most the whole line"
+    assert all(w in ([0, 1, 2], [2, 1, 0]) for w in walks if len(w) == 3)
+
+
+def test_sampling_is_seeded(scenes):
+    data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=6)
+    a = [data.sample(np.random.default_rng(7)).nodes.tolist() for _ in range(3)]
+    b = [data.sample(np.random.default_rng(7)).nodes.tolist() for _ in range(3)]
+    assert a == b
+
+
+def test_length_buckets_group_similar_walks(scenes):
+    data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=10)
+    buckets = data.length_buckets(4, 8, np.random.default_rng(0))
+    assert [len(b) for b in buckets] == [8] * 4
+    spans = sorted((min(len(s.nodes) for s in b), max(len(s.nodes) for s in b)) for b in buckets)
+    assert all(hi <= lo_next for (_, hi), (lo_next, _) in zip(spans, spans[1:])), "buckets do not overlap"
+
+
+@pytest.mark.slow
+def test_parallel_precompute_matches_serial(scenes):
+    serial = build_scene_data(scenes, GAMMA, workers=1)
+    parallel = build_scene_data(scenes, GAMMA, workers=2)
+    for s, p in zip(serial, parallel):
+        assert s.scan == p.scan
+        np.testing.assert_array_equal(s.edge_q, p.edge_q)
+        np.testing.assert_array_equal(s.edge_angles, p.edge_angles)
+
+
+# ----------------------------------------------------------------------------- config
+@pytest.mark.parametrize("name", ["qmodel_small.yaml", "qmodel_paper.yaml"])
+def test_shipped_configs_load(name: str):
+    cfg = load_config(REPO / "config" / name)
+    assert cfg.model.n_layer == 4 and cfg.encoder == "minilm" and cfg.data.source == "synthetic"
+    if name == "qmodel_paper.yaml":
+        assert (cfg.model.d_model, cfg.model.n_head, cfg.batch_size, cfg.lr, cfg.iters) == (768, 12, 128, 1e-5, 30_000)
+    else:
+        assert (cfg.model.d_model, cfg.model.n_head, cfg.batch_size) == (128, 4, 32)
+
+
+def test_overrides():
+    cfg = load_config(REPO / "config" / "qmodel_small.yaml",
+                      ["model.d_model=64", "--lr=1", "data.train_seeds=[0, 5]", "encoder=hash:32",
+                       "out_dir=/tmp/x y", "resume=True", "data.scans=('a', 'b')"])
+    assert cfg.model.d_model == 64 and cfg.lr == 1.0 and isinstance(cfg.lr, float)
+    assert cfg.data.train_seeds == (0, 5) and cfg.data.scans == ("a", "b")
+    assert cfg.encoder == "hash:32" and cfg.out_dir == "/tmp/x y" and cfg.resume is True
+    assert cfg.model.n_layer == 4, "the file's values survive"
+
+
+@pytest.mark.parametrize("override, match", [
+    ("model.d_modle=64", "unknown config key 'model.d_modle'"),
+    ("lerning_rate=1e-3", "unknown config key 'lerning_rate'"),
+    ("lr.x=1", "lr has no fields"),
+    ("model.d_model=1.5", "model.d_model: expected int"),
+    ("resume=3", "resume: expected bool"),
+    ("data.train_seeds=[1, 2, 3]", "data.train_seeds"),
+    ("model=3", "names a section"),
+    ("lr", "key=value"),
+    ("model.n_head=5", "multiple of n_head"),
+])
+def test_bad_overrides(override: str, match: str):
+    with pytest.raises(ValueError, match=match):
+        load_config(None, [override])
+
+
+def test_unknown_yaml_key_names_the_file(tmp_path):
+    path = tmp_path / "typo.yaml"
+    path.write_text("model:\n  d_model: 64\n  n_layers: 2\n")
+    with pytest.raises(NavqInputError, match=r"typo\.yaml.*unknown config key.*n_layers"):
+        load_config(path)
+
+
+# ----------------------------------------------------------------------------- training
+@pytest.mark.slow
+def test_training_beats_the_mean_q_baseline(tmp_path):
+    """Must be able to fail: a model that ignores its input scores the mean-Q baseline at best."""
+    cfg = _tiny(tmp_path, "model.d_model=64", "data.train_seeds=(0, 20)", "data.val_seeds=(100000, 100003)", "data.val_samples=128",
+                "mae_iters=10", "iters=500", "eval_every=100", "warmup_iters=10")
+    best = train_qmodel(cfg)
+    records = read_metrics(Path(cfg.out_dir) / METRICS_FILE)
+    final = records[-1]
+    assert final.iter == 510 and final.phase == "q" and records[0].phase == "mae"
+    assert final.val_mse < 0.97 * final.baseline_mean_q_mse, records
+    assert final.val_cosine > final.baseline_mean_q_cosine
+    assert (Path(cfg.out_dir) / PLOT_FILE).stat().st_size > 0
+    assert best.name == "best.pt" and (Path(cfg.out_dir) / "last.pt").is_file()
+    ckpt = load_checkpoint(best, "qmodel")
+    assert ckpt.train_config["encoder"] == cfg.encoder and ckpt.config == dataclasses.asdict(cfg.model)
+    assert load_qmodel(best).config == cfg.model
+
+
+def test_resume_repeats_an_uninterrupted_run(tmp_path):
+    straight = _tiny(tmp_path / "a")
+    train_qmodel(straight)
+    interrupted = _tiny(tmp_path / "b")
+    Stage1Trainer(interrupted).run(stop_after=8)  # after the MAE phase and one Q eval
+    assert load_checkpoint(Path(interrupted.out_dir) / "last.pt", "qmodel").iter == 8
+    train_qmodel(dataclasses.replace(interrupted, resume=True))
+    a = load_checkpoint(Path(straight.out_dir) / "last.pt", "qmodel")
+    b = load_checkpoint(Path(interrupted.out_dir) / "last.pt", "qmodel")
+    assert a.iter == b.iter == 12
+    for k in a.model:
+        torch.testing.assert_close(a.model[k], b.model[k], atol=0, rtol=0, msg=k)
+    strip = lambda recs: [dataclasses.replace(r, seconds=0, samples_per_s=0, peak_rss_mb=0) for r in recs]  # noqa: E731
+    assert strip(read_metrics(Path(straight.out_dir) / METRICS_FILE)) == strip(read_metrics(Path(interrupted.out_dir) / METRICS_FILE))
+
+
+def test_resume_with_another_model_config_is_an_error(tmp_path):
+    cfg = _tiny(tmp_path, "mae_iters=0", "iters=2", "eval_every=2")
+    train_qmodel(cfg)
+    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=64), resume=True)
+    with pytest.raises(NavqInputError, match=r"last\.pt.*model config"):
+        train_qmodel(other)
+
+
+def test_encoder_dim_must_match_the_model(tmp_path):
+    with pytest.raises(NavqInputError, match="32-d features but model.in_dim = 64"):
+        train_qmodel(_tiny(tmp_path, "encoder=hash:32"))
+
+
+@pytest.mark.slow
+def test_ddp_under_torchrun(tmp_path):
+    out = tmp_path / "ddp"
+    args = [f"--{a}" for a in (
+        f"encoder=hash:{HASH_DIM}", f"model.in_dim={HASH_DIM}", f"model.q_dim={HASH_DIM}", "model.d_model=32",
+        "model.n_head=2", "model.n_layer=1", "data.train_seeds=(0, 2)", "data.val_seeds=(100000, 100001)",
+        "data.max_len=4", "data.val_samples=16", "batch_size=8", "mae_iters=2", "iters=3", "eval_every=5",
+        f"out_dir={out}", f"cache_dir={tmp_path / 'cache'}")]
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+                           "-m", "navq_core.train.stage1", *args], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["iter"] == 5 and Path(summary["checkpoint"]).is_file()
+    assert len(read_metrics(out / METRICS_FILE)) == 2  # the end of MAE and the end: rank 0 alone writes

@@ -48,3 +48,17 @@ def featurize(obs: Observation, features: SceneFeatures, object_encoder: TextEnc
     feats = object_encoder.encode([o.name for o in objs]) if objs else np.zeros((0, features.dim), np.float32)
     objects = tuple(ObjectInput(o.obj_id, feats[k], o.heading, o.elevation, o.size) for k, o in enumerate(objs))
     return StepInput(obs.instr_id, obs.step, obs.node_id, np.asarray(obs.position, dtype=np.float64), obs.heading, features.view(obs.node_id), obs.candidates, objects)
+
+
+@dataclass(frozen=True)
+class InstructionInput:
+    """An instruction as the agent consumes it."""
+
+    tokens: np.ndarray  # (T, Dt) per-token embeddings (truncated to the model's max_text_len)
+    goal: np.ndarray  # (Dt,) unit sentence embedding: the anchor of the instruction-match features
+
+
+def encode_instruction(encoder: TextEncoder, text: str, max_len: int) -> InstructionInput:
+    """Encode one instruction (agent_node, benchmarks); batch code uses agent_data's helpers."""
+    tokens = np.asarray(encoder.encode_tokens([text])[0][:max_len], dtype=np.float32)
+    return InstructionInput(tokens, encoder.encode([text])[0])

@@ -1,0 +1,121 @@
+"""``navq eval``: run an agent checkpoint over a split; write the REVERIE submission file.
+
+On a REVERIE-layout folder (``--data-dir DIR --split NAME``) or on synthetic houses
+(``--synthetic val_unseen``). Prints OSR / SR / SPL / RGS / RGSPL when the split has
+ground truth; ``navq score`` on the written file gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from navq_core.agent.batch_runner import RolloutMode, run_batch
+from navq_core.agent.bundle import AgentBundle, load_agent
+from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.qsource import GroundTruthQSource, ModelQSource, ObservedQSource, QSource
+from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.encoders import default_cache_dir, make_text_encoder
+from navq_core.errors import NavqInputError
+from navq_core.eval.metrics import Prediction, TrajectoryStep, format_metrics, score_results, write_predictions
+from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BATCH = 16
+EVAL_THREADS = 1  # see AgentTrainConfig.threads: tiny per-step ops are fastest single-threaded
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate an agent checkpoint, write predictions", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data-dir", type=Path, help="a REVERIE-layout folder")
+    src.add_argument("--synthetic", metavar="SPLIT", help="synthetic houses of a split: val_unseen, test_unseen, val_seen, train")
+    p.add_argument("--split", help="REVERIE split name (with --data-dir), e.g. val_seen")
+    p.add_argument("--scans", nargs="*", default=None, help="only these scans (REVERIE)")
+    p.add_argument("--houses", type=int, default=50, help="synthetic: number of houses (default 50)")
+    p.add_argument("--episodes-per-house", type=int, default=2, help="synthetic: episodes per house (default 2)")
+    p.add_argument("--max-episodes", type=int, default=0, help="a seeded subset of this many episodes (0 = all)")
+    p.add_argument("--checkpoint", type=Path, required=True, help="an agent checkpoint (navq.pt or baseline.pt)")
+    p.add_argument("--out", type=Path, required=True, help="predictions JSON (REVERIE submission format)")
+    p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH, help=f"episodes run side by side (default {DEFAULT_BATCH})")
+    p.add_argument("--max-steps", type=int, default=REVERIE_MAX_STEPS, help=f"decision budget (default {REVERIE_MAX_STEPS})")
+    p.add_argument("--q-source", choices=["checkpoint", "gt", "observed"], default="checkpoint", help="override where Q-features come from (gt = the upper bound)")
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.set_defaults(func=run)
+
+
+def make_q_source(bundle: AgentBundle, pool: EpisodePool, which: str) -> QSource | None:
+    """The Q-feature source the checkpoint names (or the override)."""
+    if not bundle.model.config.uses_future_batch:
+        return None
+    kind = bundle.q_source if which == "checkpoint" else which
+    if kind == "model":
+        return ModelQSource(bundle.qmodel)
+    if kind == "observed":
+        return ObservedQSource()
+    if kind == "gt":
+        return GroundTruthQSource.from_scenes(pool.graphs(), pool.features, pool.episodes, bundle.gamma)
+    raise NavqInputError(f"q_source {kind!r} needs Q-features this command cannot make", bundle.source)
+
+
+def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) -> Prediction:
+    steps = []
+    for k, vp in enumerate(trajectory):
+        heading = episode.heading if k == 0 else graph.heading_elevation(trajectory[k - 1], vp)[0]
+        steps.append(TrajectoryStep(vp, float(heading), 0.0))
+    obj_id = int(obj) if obj is not None and str(obj).lstrip("-").isdigit() else None
+    return Prediction(episode.instr_id, tuple(steps), obj_id)
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.data_dir is not None and not args.split:
+        raise NavqInputError("--data-dir needs --split", "navq eval")
+    if args.batch_size < 1 or args.max_steps < 1:
+        raise NavqInputError("--batch-size and --max-steps must be >= 1", "navq eval")
+    torch.set_num_threads(EVAL_THREADS)
+    bundle = load_agent(args.checkpoint, args.device)
+    encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
+    max_len = bundle.model.config.max_text_len
+    if args.data_dir is not None:
+        from navq_core.data.reverie import ReverieDataset
+
+        ds = ReverieDataset(args.data_dir)
+        if args.split not in ds.splits():
+            raise NavqInputError(f"no split {args.split!r}; available: {ds.splits()}", args.data_dir)
+        pool = reverie_pool(args.data_dir, args.split, args.scans, encoder, max_len, args.max_episodes or None)
+        has_gt, split = ds.has_ground_truth(args.split), args.split
+    else:
+        from navq_core.synth import split_seeds
+        from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
+
+        if args.synthetic not in SPLIT_EPISODE_SEEDS:
+            raise NavqInputError(f"unknown synthetic split {args.synthetic!r}; choose from {sorted(SPLIT_EPISODE_SEEDS)}", "--synthetic")
+        seeds = split_seeds(args.synthetic)[: args.houses]
+        pool = synthetic_pool(seeds, args.episodes_per_house, SPLIT_EPISODE_SEEDS[args.synthetic], encoder, max_len)
+        if args.max_episodes:
+            pool.episodes = pool.episodes[: args.max_episodes]
+        has_gt, split = True, f"synthetic:{args.synthetic}"
+    policy = NavQPolicy(bundle.model, args.device)
+    q_source = make_q_source(bundle, pool, args.q_source)
+    graphs = pool.graphs()
+    preds, triples = [], []
+    with torch.no_grad():
+        for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
+            specs = pool.specs(pool.episodes[k : k + args.batch_size])
+            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
+            for spec, r in zip(specs, runs):
+                preds.append(_prediction(spec.episode, r.trajectory, r.pred_obj_id, graphs[spec.episode.scan]))
+                triples.append((spec.episode, r.trajectory, r.pred_obj_id))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_predictions(args.out, preds)
+    summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint), "out": str(args.out), "episodes": len(preds)}
+    if has_gt:
+        metrics = score_results(triples, graphs).metrics
+        print(format_metrics(metrics))
+        summary.update(metrics.as_dict())
+    return summary

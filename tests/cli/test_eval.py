@@ -1,0 +1,68 @@
+"""``navq eval`` end to end: predictions in the submission format, metrics that
+``navq score`` reproduces, clear errors for bad checkpoints."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from navq_core.agent.bundle import save_agent
+from navq_core.models.navq import NavQConfig, NavQModel
+from navq_core.models.qmodel import QModel, QModelConfig
+
+REPO = Path(__file__).resolve().parents[2]
+SMALL = dict(hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1, fe_layers=1, max_text_len=64)
+
+
+def navq(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "navq.pt"
+    qmodel = QModel(QModelConfig(in_dim=384, q_dim=384, d_model=32, n_layer=1, n_head=2))
+    save_agent(path, NavQModel(NavQConfig(**SMALL)).eval(), encoder="hash", observation_space="text:hash-384", q_source="model", qmodel=qmodel.eval())
+    return path
+
+
+def test_eval_on_synthetic_houses(tmp_path: Path, checkpoint: Path) -> None:
+    proc = navq("eval", "--synthetic", "val_unseen", "--houses", "3", "--episodes-per-house", "2", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "p.json"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    preds = json.loads((tmp_path / "p.json").read_text())
+    assert summary["episodes"] == len(preds) == 6 and summary["invalid"] == 0
+    for p in preds:
+        assert set(p) == {"instr_id", "trajectory", "predObjId"}
+        assert all(len(step) == 3 for step in p["trajectory"])
+
+
+def test_eval_metrics_agree_with_navq_score(tmp_path: Path, checkpoint: Path, reverie_dir: Path) -> None:
+    out = tmp_path / "p.json"
+    proc = navq("eval", "--data-dir", str(reverie_dir), "--split", "val_seen", "--scans", "1pXnuDYAj8r", "--max-episodes", "12",
+                "--checkpoint", str(checkpoint), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ev = json.loads(proc.stdout.strip().splitlines()[-1])
+    sc = navq("score", "--data-dir", str(reverie_dir), "--split", "val_seen", "--preds", str(out), "--allow-missing")
+    assert sc.returncode == 0, sc.stderr[-2000:]
+    score = json.loads(sc.stdout.strip().splitlines()[-1])
+    assert ev["n"] == score["n"] == 12
+    for key in ("sr", "osr", "spl", "rgs", "rgspl", "tl", "invalid"):
+        assert ev[key] == pytest.approx(score[key]), key
+
+
+def test_mismatched_checkpoint_is_a_one_line_error(tmp_path: Path, checkpoint: Path) -> None:
+    raw = torch.load(checkpoint, weights_only=True)
+    raw["config"]["hidden"] = 64  # weights no longer fit
+    torch.save(raw, tmp_path / "bad.pt")
+    proc = navq("eval", "--synthetic", "val_unseen", "--houses", "1", "--checkpoint", str(tmp_path / "bad.pt"), "--out", str(tmp_path / "p.json"))
+    assert proc.returncode == 2 and str(tmp_path / "bad.pt") in proc.stderr and "Traceback" not in proc.stderr
+    torch.save({"kind": "qmodel", "config": {}, "model": {}}, tmp_path / "q.pt")
+    proc = navq("eval", "--synthetic", "val_unseen", "--houses", "1", "--checkpoint", str(tmp_path / "q.pt"), "--out", str(tmp_path / "p.json"))
+    assert proc.returncode == 2 and "expected a 'navq'" in proc.stderr

@@ -1,0 +1,62 @@
+"""A tiny end-to-end run of training stages 2 + 3 and evaluation on synthetic houses."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from navq_core.agent import RandomWalkAgent, run_episode
+from navq_core.agent.bundle import load_agent
+from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.qsource import GroundTruthQSource
+from navq_core.config import load_config
+from navq_core.encoders import HashTextEncoder
+from navq_core.eval.metrics import score_results
+from navq_core.sim import NavEnv
+from navq_core.train.agent_train import AgentTrainConfig, evaluate, make_pools, train_agent
+
+TINY = [
+    "encoder=hash", "q_source=gt", "model.hidden=32", "model.n_head=2", "model.text_layers=1", "model.pano_layers=1",
+    "model.ge_layers=1", "model.le_layers=1", "model.fe_layers=1", "model.max_text_len=48", "model.dropout=0.0",
+    # dev = the training episodes themselves: a check that the loop learns, in CI time
+    "data.train_seeds=(0,6)", "data.dev_seeds=(0,6)", "data.dev_episode_seed=0", "data.episodes_per_house=4", "data.max_dev_episodes=24",
+    "batch_size=8", "lr=3e-3", "eval_every=40",
+]
+
+
+@pytest.mark.slow
+def test_tiny_training_beats_a_random_walk(tmp_path: Path) -> None:
+    cfg = load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=100", "dagger_iters=20", f"out_dir={tmp_path}"])
+    best = train_agent(cfg)
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iter"] for r in rows] == [40, 80, 120] and (tmp_path / "curves.png").exists()
+    bundle = load_agent(best)
+    assert bundle.q_source == "gt" and bundle.encoder == "hash"
+    # the same episodes, walked at random
+    enc = HashTextEncoder()
+    train_pool, dev_pool = make_pools(cfg, enc)
+    walks = [run_episode(RandomWalkAgent(seed=0), NavEnv(dev_pool.scenes[e.scan], e)) for e in dev_pool.episodes]
+    random_sr = score_results([(e, w.trajectory, w.pred_obj_id) for e, w in zip(dev_pool.episodes, walks)], dev_pool.graphs()).metrics.sr
+    q_source = GroundTruthQSource.from_scenes(dev_pool.graphs(), dev_pool.features, dev_pool.episodes, cfg.gamma)
+    trained = evaluate(NavQPolicy(bundle.model), dev_pool, q_source, enc, 8, cfg.max_steps)
+    assert trained.sr >= random_sr + 20, (trained, random_sr)
+    assert max(r["dev"]["spl"] for r in rows) == pytest.approx(torch.load(best, weights_only=True)["best_val"])
+
+
+def test_resume_continues_from_last(tmp_path: Path) -> None:
+    cfg = load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=4", "dagger_iters=0", "eval_every=2", "data.max_dev_episodes=4", f"out_dir={tmp_path}"])
+    train_agent(cfg)
+    more = load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=4", "dagger_iters=2", "eval_every=2", "data.max_dev_episodes=4", f"out_dir={tmp_path}"])
+    train_agent(more, resume=True)
+    iters = [json.loads(line)["iter"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert iters == [2, 4, 6]
+
+
+def test_unknown_q_source_and_missing_qmodel_are_errors(tmp_path: Path) -> None:
+    with pytest.raises(Exception, match="q_source"):
+        train_agent(load_config(AgentTrainConfig, None, [*TINY, "q_source=magic", "pretrain_iters=1", "dagger_iters=0", f"out_dir={tmp_path}"]))
+    with pytest.raises(ValueError, match="qmodel"):
+        train_agent(load_config(AgentTrainConfig, None, [*TINY, "q_source=model", "qmodel=", "pretrain_iters=1", "dagger_iters=0", f"out_dir={tmp_path}"]))

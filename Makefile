@@ -9,7 +9,7 @@ BUILD  := build
 STAMPS := $(VENV)/.stamps
 
 MSG_SOURCES := $(wildcard msgs_spec/msg/*.msg msgs_spec/srv/*.srv) msgs_spec/CMakeLists.txt msgs_spec/package.xml
-PKG_SOURCES := setup.py setup.cfg package.xml resource/navq_ros $(wildcard config/*.yaml) $(wildcard navq_ros/bin/*) \
+PKG_SOURCES := setup.py setup.cfg package.xml resource/navq_ros $(wildcard config/*.yaml) $(wildcard launch/*.py) \
                $(shell find navq_core navq_ros -name '*.py' 2>/dev/null)
 
 # The ROS wheels' Python bootstrapper needs no sourcing; cmake needs the venv as the ament prefix.

@@ -5,12 +5,18 @@ find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
-  "msg/Instruction.msg"
   "msg/Candidate.msg"
+  "msg/ObservedObject.msg"
+  "msg/Instruction.msg"
+  "msg/Observation.msg"
   "msg/QFeatures.msg"
-  DEPENDENCIES std_msgs geometry_msgs
+  "msg/Decision.msg"
+  "msg/EpisodeResult.msg"
+  "srv/StartEpisode.srv"
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

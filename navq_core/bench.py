@@ -77,3 +77,75 @@ def qgt_graphs(connectivity_dir: Path | None, synthetic: int) -> tuple[str, dict
 
     houses = [generate_house(seed) for seed in split_seeds("train")[:synthetic]]
     return f"synthetic:{synthetic}", {h.graph.name: h.graph for h in houses}
+
+
+def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
+    """Per-decision latency at batch 1 on CPU: NavQ (Q-model + FE) vs the history-only agent.
+
+    The same small-config models (random weights: latency does not depend on them), the same
+    episodes, interleaved so that machine noise hits both alike; medians over all decisions.
+    """
+    import torch
+
+    from navq_core.agent.batch_runner import run_batch
+    from navq_core.agent.policy import NavQPolicy
+    from navq_core.agent.qsource import ModelQSource
+    from navq_core.encoders import HashTextEncoder
+    from navq_core.models.navq import NavQConfig, NavQModel
+    from navq_core.models.qmodel import QModel, QModelConfig
+    from navq_core.synth import split_seeds
+    from navq_core.train.agent_data import synthetic_pool
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    encoder = HashTextEncoder()
+    pool = synthetic_pool(split_seeds("val_unseen")[:episodes], 1, 2, encoder, NavQConfig().max_text_len)
+    navq = NavQPolicy(NavQModel(NavQConfig()).eval())
+    base = NavQPolicy(NavQModel(NavQConfig(future=False)).eval())
+    qsource = _TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
+    times: dict[str, list[float]] = {"navq": [], "baseline": []}
+    with torch.no_grad():
+        for _ in range(repeat):
+            for spec in pool.specs():
+                for name, policy, q in (("navq", navq, qsource), ("baseline", base, None)):
+                    timed = _TimedPolicy(policy)
+                    run_batch(timed, [spec], q, encoder)
+                    times[name] += [s + (qsource.pop() if q is not None else 0.0) for s in timed.seconds]
+    navq_ms = 1000 * float(np.median(times["navq"]))
+    base_ms = 1000 * float(np.median(times["baseline"]))
+    return {"navq_ms": round(navq_ms, 3), "baseline_ms": round(base_ms, 3), "ratio": round(navq_ms / base_ms, 3), "decisions": len(times["navq"]) + len(times["baseline"])}
+
+
+class _TimedPolicy:
+    """Times NavQPolicy.step (the decision) for each step of a batch-1 rollout."""
+
+    def __init__(self, policy) -> None:
+        self.policy, self.seconds = policy, []
+
+    def __getattr__(self, name: str):
+        return getattr(self.policy, name)
+
+    def step(self, *args, **kwargs):
+        t = time.perf_counter()
+        out = self.policy.step(*args, **kwargs)
+        self.seconds.append(time.perf_counter() - t)
+        return out
+
+
+class _TimedQSource:
+    """Times the Q-model's prediction of each step (part of NavQ's decision latency)."""
+
+    def __init__(self, source) -> None:
+        self.source, self._pending = source, []
+
+    def reset(self, key: str) -> None:
+        self.source.reset(key)
+
+    def predict(self, key: str, step):
+        t = time.perf_counter()
+        out = self.source.predict(key, step)
+        self._pending.append(time.perf_counter() - t)
+        return out
+
+    def pop(self) -> float:
+        return self._pending.pop(0)

@@ -1,5 +1,10 @@
-# The instruction of an episode (latched: reliable + transient_local, depth 1).
-std_msgs/Header header
-string episode_id      # unique per episode; every dynamic message of the episode carries it
-string scan            # scene / map name
-string text            # the natural-language instruction
+# The instruction of an episode. Latched: reliable + transient_local, depth 1, so a node that
+# starts late still receives the current episode's instruction.
+std_msgs/Header header       # stamp: when the episode started; frame_id: the map frame
+string episode_id            # unique per run of an episode ("<instr_id>#<run>.<sim session>"); every dynamic message of the episode carries it
+uint32 step                  # always 0 (the instruction precedes the first decision)
+string instr_id              # the dataset's instruction id (REVERIE "<id>_<k>"); several runs may share it
+string scan                  # scene / map name
+string text                  # the natural-language instruction
+string feature_space         # the encoder that made the view and object features, e.g. "hash-384", "minilm-l6-v2"
+uint32 max_steps             # the episode's decision budget

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 from pathlib import Path
 
 from navq_core import bench
 from navq_core.errors import NavqInputError
 
-BENCHES = ("qgt",)  # latency, ros and train benchmarks arrive with the models and nodes
+BENCHES = ("qgt", "ros")  # latency and train benchmarks arrive with the models
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,6 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--synthetic", type=int, default=50, help="qgt: number of synthetic houses when no connectivity folder is found")
     p.add_argument("--repeat", type=int, default=3, help="qgt: best of this many runs of the fast path")
     p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
+    p.add_argument("--checkpoint", type=Path, default=None, help="ros: agent checkpoint (default checkpoints/synthetic/navq.pt if present, else a random-init one)")
+    p.add_argument("--ros-episodes", type=int, default=6, help="ros: episodes timed (after one warm-up episode)")
     p.set_defaults(func=run)
 
 
@@ -31,4 +34,7 @@ def run(args: argparse.Namespace) -> dict:
     if "qgt" in which:
         source, graphs = bench.qgt_graphs(args.connectivity_dir or (None if args.no_shared else bench.default_connectivity_dir()), args.synthetic)
         out["qgt"] = {"source": source, **bench.bench_qgt(graphs, repeat=args.repeat, reference=not args.no_reference)}
+    if "ros" in which:
+        ros_bench = importlib.import_module("navq_ros.bench")  # navq_core never imports ROS itself
+        out["ros"] = ros_bench.bench_ros(args.checkpoint, args.ros_episodes)
     return out

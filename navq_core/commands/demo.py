@@ -1,13 +1,26 @@
 """``navq demo``: navq's main job on the embedded default (synthetic unseen houses).
 
-Runs REVERIE-style episodes on procedurally generated houses that no training uses,
-with the zero-shot text-similarity frontier agent and a random walk side by side, scores
-them exactly like the REVERIE scorer and prints the metrics table.
+By default it brings up sim_node, qmodel_node and agent_node as separate ROS 2
+processes with the trained agent (``checkpoints/synthetic/navq.pt``, or ``--checkpoint``),
+runs N REVERIE-style episodes on procedurally generated houses that no training uses
+through the ``start_episode`` service, prints the metrics table (scored exactly like the
+REVERIE scorer), and writes the metrics JSON (``--metrics``) and a Rerun recording of
+every decision (``--rrd``; view it with ``rerun FILE``).
+
+``--baselines`` runs, without ROS and without a checkpoint, the zero-shot
+text-similarity frontier agent and a random walk side by side instead.
+
+Examples::
+
+    navq demo --episodes 10 --rrd demo.rrd --metrics demo.json
+    navq demo --checkpoint checkpoints/synthetic/baseline.pt
+    navq demo --baselines --encoder hash
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 from pathlib import Path
@@ -22,16 +35,21 @@ from navq_core.synth import iter_split
 
 log = logging.getLogger(__name__)
 
-DEFAULT_EPISODES = 20
+DEFAULT_EPISODES = 20  # about two minutes through the ROS nodes on 2 cores, start-up included
 EPISODES_PER_HOUSE = 2  # spread the demo's episodes over several houses
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run navq on synthetic unseen houses and print metrics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("demo", help="run the agent through the ROS 2 nodes on synthetic unseen houses, print metrics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help=f"number of episodes (default {DEFAULT_EPISODES})")
     p.add_argument("--split", default="val_unseen", help="synthetic split: val_unseen (default), test_unseen, val_seen, train")
-    p.add_argument("--encoder", default="minilm", help="text encoder spec (default minilm; 'hash' needs no model)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="agent checkpoint (default checkpoints/synthetic/navq.pt)")
+    p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default config/navq.yaml)")
+    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording of every step here")
     p.add_argument("--metrics", type=Path, default=None, help="also write the metrics JSON here")
+    p.add_argument("--show-node-output", action="store_true", help="print every line the nodes log (default: warnings and errors)")
+    p.add_argument("--baselines", action="store_true", help="no ROS: the zero-shot text-frontier agent and a random walk instead")
+    p.add_argument("--encoder", default="minilm", help="--baselines: text encoder spec (default minilm; 'hash' needs no model)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +58,15 @@ def run(args: argparse.Namespace) -> dict:
         from navq_core.errors import NavqInputError
 
         raise NavqInputError(f"must be >= 1, got {args.episodes}", "--episodes")
+    if not args.baselines:
+        demo = importlib.import_module("navq_ros.demo")  # navq_core never imports ROS itself
+        return demo.run_demo(args.episodes, args.checkpoint, args.rrd, args.metrics, args.params, args.split,
+                             EPISODES_PER_HOUSE, verbose=args.show_node_output)
+    return run_baselines(args)
+
+
+def run_baselines(args: argparse.Namespace) -> dict:
+    """The zero-shot baselines in process (no ROS, no checkpoint)."""
     encoder = make_text_encoder(args.encoder, cache_dir=default_cache_dir())
     agents = {"text_frontier": TextFrontierAgent(encoder), "random_walk": RandomWalkAgent(seed=0)}
     houses = []

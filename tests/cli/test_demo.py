@@ -15,7 +15,7 @@ def navq(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_demo_runs_and_writes_metrics(tmp_path: Path) -> None:
-    proc = navq("demo", "--episodes", "4", "--encoder", "hash", "--metrics", str(tmp_path / "m.json"))
+    proc = navq("demo", "--baselines", "--episodes", "4", "--encoder", "hash", "--metrics", str(tmp_path / "m.json"))
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     saved = json.loads((tmp_path / "m.json").read_text())
@@ -27,7 +27,7 @@ def test_demo_runs_and_writes_metrics(tmp_path: Path) -> None:
 
 
 def test_demo_rejects_zero_episodes() -> None:
-    proc = navq("demo", "--episodes", "0", "--encoder", "hash")
+    proc = navq("demo", "--baselines", "--episodes", "0", "--encoder", "hash")
     assert proc.returncode == 2 and "--episodes" in proc.stderr
 
 

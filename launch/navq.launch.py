@@ -1,0 +1,36 @@
+"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC]
+
+sim_node, qmodel_node and agent_node with one params file (the installed
+share/navq_ros/config/navq.yaml by default). ``checkpoint`` overrides agent_node's and
+qmodel_node's checkpoint; ``encoder`` must then be that checkpoint's text encoder
+(``navq launch --checkpoint`` sets it for you). Where ros2 launch is not installed,
+``navq launch`` does the same.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description() -> LaunchDescription:
+    default_params = os.path.join(get_package_share_directory("navq_ros"), "config", "navq.yaml")
+    params = LaunchConfiguration("params_file")
+    checkpoint = LaunchConfiguration("checkpoint")
+    encoder = LaunchConfiguration("encoder")
+    return LaunchDescription([
+        DeclareLaunchArgument("params_file", default_value=default_params, description="ROS params YAML of the three nodes"),
+        DeclareLaunchArgument("checkpoint", default_value="checkpoints/synthetic/navq.pt", description="agent checkpoint"),
+        DeclareLaunchArgument("encoder", default_value="minilm", description="the checkpoint's text encoder spec"),
+        DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
+        Node(package="navq_ros", executable="sim_node", name="sim_node", output="screen",
+             parameters=[params, {"encoder": encoder}]),
+        Node(package="navq_ros", executable="qmodel_node", name="qmodel_node", output="screen",
+             parameters=[params, {"checkpoint": checkpoint}], condition=IfCondition(LaunchConfiguration("use_qmodel"))),
+        Node(package="navq_ros", executable="agent_node", name="agent_node", output="screen",
+             parameters=[params, {"checkpoint": checkpoint}]),
+    ])

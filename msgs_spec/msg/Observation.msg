@@ -1,0 +1,12 @@
+# What the agent observes at one decision step: exactly navq_core.agent.inputs.StepInput.
+std_msgs/Header header       # stamp: when sim_node published it (the latency clock starts here); frame_id: map frame
+string episode_id            # the episode (Instruction.episode_id)
+uint32 step                  # decision index within the episode: 0 at the start, +1 per decision
+string node_id               # the agent's current viewpoint
+geometry_msgs/Pose pose      # its position (map frame, metres); orientation: the agent's heading as a yaw quaternion
+float64 heading              # rad, the agent's heading (along the last edge walked), from +y clockwise (MP3D)
+uint32 num_views             # 36: 3 elevation rows (-30, 0, +30 deg) x 12 headings, view k = 12 * row + heading step
+uint32 dim                   # feature dimension D of the views and objects
+float32[] data               # num_views x dim view features, row-major (view k = data[k*dim:(k+1)*dim])
+Candidate[] candidates       # the navigable neighbours, in the simulator's order
+ObservedObject[] objects     # objects visible from here (the agent grounds one of them when it stops)

@@ -1,0 +1,40 @@
+"""``navq launch``: bring up sim_node, qmodel_node and agent_node as separate processes.
+
+One params file for all of them (``--ros-args --params-file``), their output streamed
+with ``[node]`` prefixes; Ctrl-C stops them cleanly (SIGINT, then SIGTERM after a
+timeout), and so does the death of any node (then the exit status is non-zero). The same
+as ``ros2 launch navq_ros navq.launch.py`` where ros2 launch is installed.
+
+Examples::
+
+    navq launch
+    navq launch --checkpoint checkpoints/synthetic/navq.pt --params config/navq.yaml
+    navq launch --nodes sim_node agent_node --checkpoint checkpoints/synthetic/baseline.pt
+
+navq_core never imports ROS: the launcher (navq_ros.launcher) is loaded only when this
+command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import tempfile
+from pathlib import Path
+
+NODES = ("sim_node", "qmodel_node", "agent_node")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("launch", help="start the three ROS 2 nodes (Ctrl-C stops them)", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--params", type=Path, default=None, help="ROS params YAML (default: config/navq.yaml)")
+    p.add_argument("--checkpoint", default=None, help="agent checkpoint for agent_node and qmodel_node (also sets sim_node's encoder)")
+    p.add_argument("--nodes", nargs="+", choices=NODES, default=list(NODES), help="which nodes to start (default: all three)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> dict:
+    launcher = importlib.import_module("navq_ros.launcher")  # ROS only from here on
+    with tempfile.TemporaryDirectory(prefix="navq-launch-") as tmp:
+        return launcher.run(args.params, args.checkpoint, args.nodes, Path(tmp))

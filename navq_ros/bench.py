@@ -1,0 +1,187 @@
+"""``navq bench ros``: observation -> decision latency through the three ROS processes vs in process.
+
+ROS: sim_node stamps each observation as it publishes it; the driver node (in this
+process) notes when the matching decision arrives; the difference is one step through
+observation -> qmodel_node -> q_features -> agent_node -> decision, serialization and
+DDS included. In process: the same episodes through run_batch (the in-process evaluator,
+batch 1, one thread), a step timed as its Q-model predict plus its NavQPolicy.step, run
+after the nodes are stopped so both runs have the machine to themselves. The first
+episode of each run is a warm-up and not counted. Reports medians (``ros_ms``,
+``inprocess_ms``, ``overhead_ms``) and whether both runs walked the same trajectories."""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.errors import NavqInputError
+from navq_ros.scenes import EpisodeSource, synthetic_source
+
+log = logging.getLogger(__name__)
+
+DEFAULT_EPISODES = 6  # plus one warm-up episode
+BENCH_Q_DEADLINE_MS = 60_000.0  # never decide history-only in the benchmark: time the full NavQ step
+STARTUP_TIMEOUT_S = 180.0
+# A node sleeps between its messages, and a step that starts from sleep runs slower than one
+# right after the last (caches, CPU given away): on a busy machine that alone costs several ms.
+# The in-process run is repeated with this much sleep before each step to show that share.
+IDLE_S = 0.01
+
+
+def random_checkpoint(path: Path) -> Path:
+    """A random-init agent of the default (CPU) size with its Q-model, hash-encoder features."""
+    import torch
+
+    from navq_core.agent.bundle import save_agent
+    from navq_core.encoders.hashing import HashTextEncoder
+    from navq_core.models.navq import NavQConfig, NavQModel
+    from navq_core.models.qmodel import QModel, QModelConfig
+
+    torch.manual_seed(0)
+    encoder = HashTextEncoder()
+    return save_agent(path, NavQModel(NavQConfig()), encoder="hash", observation_space=f"text:{encoder.name}",
+                      q_source="model", qmodel=QModel(QModelConfig()))
+
+
+def _median(xs: list[float]) -> float:
+    return round(statistics.median(xs), 3) if xs else math.nan
+
+
+def _p90(xs: list[float]) -> float:
+    return round(float(np.percentile(xs, 90)), 3) if xs else math.nan
+
+
+def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path) -> list:
+    import rclpy
+
+    from navq_ros.driver import EpisodeDriver
+    from navq_ros.launcher import Bringup, launch_specs
+
+    nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
+    overrides = {"sim_node": {**source_args, "min_listeners": len(nodes) - 1},  # agent (+ Q-model); the driver skips them
+                 "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}}
+    specs = launch_specs(params, str(ckpt), nodes, tmp, overrides)
+    rclpy.init()
+    driver = None
+    traces = []
+    try:
+        with Bringup(specs, sink=None) as bringup:
+            def check() -> None:
+                dead = bringup.failed()
+                if dead is not None:
+                    raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(bringup.output(dead[0])[-3:])}", "ros benchmark")
+
+            driver = EpisodeDriver("navq_bench_driver", watch_observations=False)  # a fourth reader would skew the timing
+            driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+            for k in range(episodes):
+                traces.append(driver.run_episode(index=k, timeout=120.0, check=check))
+    finally:
+        if driver is not None:
+            driver.destroy_node()
+        rclpy.try_shutdown()
+    return traces
+
+
+def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: float = 0.0) -> tuple[list[list[float]], list[tuple[str, ...]]]:
+    """Per-episode step times (ms) and trajectories of the same episodes through run_batch (batch 1).
+
+    A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms).
+    ``idle_s`` sleeps before each step (untimed), as a node sleeps between its messages.
+    """
+    import torch
+
+    from navq_core.agent.batch_runner import EpisodeSpec, RolloutMode, run_batch
+    from navq_core.agent.inputs import encode_instruction
+    from navq_core.agent.bundle import load_agent
+    from navq_core.agent.policy import NavQPolicy
+    from navq_core.agent.qsource import ModelQSource
+    from navq_core.encoders import default_cache_dir, make_text_encoder
+
+    class TimedPolicy(NavQPolicy):
+        def step(self, *args, **kwargs):
+            t0 = time.perf_counter()
+            out = super().step(*args, **kwargs)
+            policy_ms.append(1e3 * (time.perf_counter() - t0))
+            return out
+
+    class TimedQSource(ModelQSource):
+        def predict(self, key, step):
+            if idle_s:
+                time.sleep(idle_s)
+            t0 = time.perf_counter()
+            out = super().predict(key, step)
+            q_ms.append(1e3 * (time.perf_counter() - t0))
+            return out
+
+    torch.set_num_threads(1)
+    bundle = load_agent(ckpt)
+    encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
+    policy = TimedPolicy(bundle.model)
+    q_source = TimedQSource(bundle.qmodel) if policy.uses_future else None
+    max_len = bundle.model.config.max_text_len
+    times, walks = [], []
+    with torch.no_grad():
+        for episode in source.episodes[:episodes]:
+            instruction = encode_instruction(encoder, episode.instruction, max_len)
+            spec = EpisodeSpec(source.scene(episode.scan), source.features(episode.scan, encoder), episode, instruction.tokens, instruction.goal)
+            policy_ms: list[float] = []
+            q_ms: list[float] = []
+            run = run_batch(policy, [spec], q_source, encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
+            times.append([p + (q_ms[k] if q_ms else 0.0) for k, p in enumerate(policy_ms)])
+            walks.append(run.trajectory)
+    return times, walks
+
+
+def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
+              split: str = "val_unseen", episodes_per_house: int = 2) -> dict:
+    """The ROS-overhead benchmark (see the module docstring)."""
+    from navq_ros.demo import DEFAULT_CHECKPOINT, needs_q_model
+
+    if episodes < 1:
+        raise NavqInputError(f"must be >= 1, got {episodes}", "--ros-episodes")
+    total = episodes + 1  # the first is a warm-up
+    houses = math.ceil(total / episodes_per_house)
+    source = synthetic_source(split, 0, houses, episodes_per_house)
+    source_args = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
+                   "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house}
+    with tempfile.TemporaryDirectory(prefix="navq-bench-ros-") as tmp:
+        if checkpoint is None and DEFAULT_CHECKPOINT.is_file():
+            checkpoint = DEFAULT_CHECKPOINT
+        ckpt = checkpoint if checkpoint is not None else random_checkpoint(Path(tmp) / "random_navq.pt")
+        if not ckpt.is_file():
+            raise NavqInputError("checkpoint file not found", ckpt)
+        with_q = needs_q_model(ckpt)
+        traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp))
+        times, walks = inprocess_run(ckpt, source, total)
+        idle_times, _ = inprocess_run(ckpt, source, total, IDLE_S)
+    ros = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
+    inproc = [ms for ep in times[1:] for ms in ep]
+    inproc_idle = [ms for ep in idle_times[1:] for ms in ep]
+    agent_ms = [s.decision.inference_ms for t in traces[1:] for s in t.steps if s.decision is not None]
+    q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
+    same = [tuple(t.result.trajectory) for t in traces] == walks
+    ros_ms, in_ms = _median(ros), _median(inproc)
+    return {
+        "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
+        "episodes": episodes,
+        "steps": len(ros),
+        "ros_ms": ros_ms,
+        "inprocess_ms": in_ms,
+        "overhead_ms": round(ros_ms - in_ms, 3),
+        "ros_p90_ms": _p90(ros),
+        "inprocess_p90_ms": _p90(inproc),
+        "inprocess_after_idle_ms": _median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
+        "agent_inference_ms": _median(agent_ms),
+        "qmodel_inference_ms": _median(q_ms),
+        "same_trajectories": same,
+    }
+
+
+__all__ = ["bench_ros", "inprocess_run", "random_checkpoint", "ros_run"]

@@ -1,0 +1,257 @@
+"""Messages <-> navq_core types, with the validation every subscriber relies on.
+
+An Observation message is exactly a :class:`navq_core.agent.inputs.StepInput` (plus the
+objects' names); a QFeatures message is the (C, Dq) array of
+:meth:`navq_core.agent.qsource.ModelQSource.predict` labelled by candidate id. Angles and
+positions travel as float64 and features as float32, so a round trip is exact and the
+nodes decide exactly like the in-process evaluator.
+
+Every ``*_from_msg`` raises :class:`navq_core.errors.NavqInputError` naming the topic and
+what is wrong (wrong dimension, non-finite values, unknown or duplicate ids); the nodes log
+that reason and drop the message.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from navq_msgs.msg import Candidate as CandidateMsg
+from navq_msgs.msg import Decision, ObservedObject, Observation, QFeatures
+from std_msgs.msg import Header
+
+from navq_core.agent.inputs import ObjectInput, StepInput
+from navq_core.constants import NUM_VIEWS
+from navq_core.errors import NavqInputError
+from navq_core.sim.env import Candidate
+
+NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
+
+
+# ----------------------------------------------------------------------------- arrays
+def floats(x: np.ndarray) -> array.array:
+    """float32 ``array.array`` for a float32[] field (assigning numpy element-wise is ~400x slower)."""
+    out = array.array("f")
+    out.frombytes(np.ascontiguousarray(x, dtype=np.float32).tobytes())
+    return out
+
+
+def matrix(data: Sequence[float], rows: int, cols: int, what: str, source: str) -> np.ndarray:
+    """A (rows, cols) float32 copy of a float32[] field; NavqInputError on size or NaN/inf."""
+    flat = np.frombuffer(data, dtype=np.float32) if isinstance(data, array.array) else np.asarray(data, dtype=np.float32)
+    if flat.size != rows * cols:
+        raise NavqInputError(f"wrong dimension: {what} has {flat.size} values, expected {rows} x {cols} = {rows * cols}", source)
+    if not np.isfinite(flat).all():
+        raise NavqInputError(f"{what} contains NaN or inf ({int((~np.isfinite(flat)).sum())} values)", source)
+    return flat.reshape(rows, cols).copy()
+
+
+def _finite(value: float, what: str, source: str) -> float:
+    if not math.isfinite(value):
+        raise NavqInputError(f"{what} must be finite, got {value}", source)
+    return float(value)
+
+
+# ----------------------------------------------------------------------------- poses
+def yaw_quaternion(heading: float) -> Quaternion:
+    """ROS orientation of an MP3D heading (from +y clockwise) = yaw pi/2 - heading about z."""
+    yaw = math.pi / 2.0 - heading
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def pose(position: Sequence[float], heading: float | None = None) -> Pose:
+    p = Pose(position=Point(x=float(position[0]), y=float(position[1]), z=float(position[2])))
+    if heading is not None:
+        p.orientation = yaw_quaternion(heading)
+    return p
+
+
+def position_of(p: Pose, what: str, source: str) -> np.ndarray:
+    xyz = np.array([p.position.x, p.position.y, p.position.z], dtype=np.float64)
+    if not np.isfinite(xyz).all():
+        raise NavqInputError(f"{what} position must be finite, got {xyz.tolist()}", source)
+    return xyz
+
+
+def pose_stamped(position: Sequence[float], heading: float | None, frame_id: str, stamp: Time) -> PoseStamped:
+    return PoseStamped(header=Header(stamp=stamp, frame_id=frame_id), pose=pose(position, heading))
+
+
+# ----------------------------------------------------------------------------- observation
+def step_to_msg(step: StepInput, episode_id: str, *, object_names: Sequence[str] | None = None,
+                stamp: Time | None = None, frame_id: str = "map") -> Observation:
+    """The Observation message of a StepInput (``object_names`` aligned with ``step.objects``)."""
+    names = list(object_names) if object_names is not None else [""] * len(step.objects)
+    if len(names) != len(step.objects):
+        raise ValueError(f"{len(names)} object names for {len(step.objects)} objects")
+    views = np.asarray(step.views, dtype=np.float32)
+    return Observation(
+        header=Header(stamp=stamp or Time(), frame_id=frame_id),
+        episode_id=episode_id,
+        step=int(step.step),
+        node_id=step.node_id,
+        pose=pose(step.position, step.heading),
+        heading=float(step.heading),
+        num_views=int(views.shape[0]),
+        dim=int(views.shape[1]),
+        data=floats(views),
+        candidates=[
+            CandidateMsg(id=c.node_id, pose=pose(c.position), heading=float(c.heading), elevation=float(c.elevation),
+                         view_index=int(c.view_index), distance=float(c.distance))
+            for c in step.candidates
+        ],
+        objects=[
+            ObservedObject(id=o.obj_id, name=name, feature=floats(o.feature), heading=float(o.heading),
+                           elevation=float(o.elevation), size=float(o.size))
+            for o, name in zip(step.objects, names)
+        ],
+    )
+
+
+def _candidates(msg: Observation, source: str) -> tuple[Candidate, ...]:
+    out, seen = [], set()
+    for j, c in enumerate(msg.candidates):
+        if not c.id:
+            raise NavqInputError(f"candidate {j} has an empty id", source)
+        if c.id in seen or c.id == msg.node_id:
+            raise NavqInputError(f"candidate id {c.id!r} is {'duplicated' if c.id in seen else 'the current node'}", source)
+        seen.add(c.id)
+        if c.view_index >= NUM_VIEWS:
+            raise NavqInputError(f"candidate {c.id!r}: view_index {c.view_index} is not in 0-{NUM_VIEWS - 1}", source)
+        where = f"candidate {c.id!r}"
+        distance = _finite(c.distance, f"{where} distance", source)
+        if distance < 0.0:
+            raise NavqInputError(f"{where}: negative distance {distance}", source)
+        out.append(Candidate(c.id, tuple(float(v) for v in position_of(c.pose, where, source)),
+                             _finite(c.heading, f"{where} heading", source), _finite(c.elevation, f"{where} elevation", source),
+                             int(c.view_index), distance))
+    return tuple(out)
+
+
+def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str = "observation") -> StepInput:
+    """Rebuild the StepInput; NavqInputError when anything is malformed.
+
+    ``expected_dim`` is the model's feature size (a mismatch means sim_node encodes in
+    another observation space than the checkpoint was trained in).
+    """
+    where = f"{source} (episode {msg.episode_id!r}, step {msg.step})"
+    if not msg.episode_id or not msg.node_id:
+        raise NavqInputError("empty episode_id or node_id", where)
+    if msg.num_views != NUM_VIEWS:
+        raise NavqInputError(f"wrong dimension: num_views is {msg.num_views}, expected {NUM_VIEWS}", where)
+    if msg.dim == 0 or (expected_dim is not None and msg.dim != expected_dim):
+        raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, the model takes {expected_dim}-d", where)
+    views = matrix(msg.data, NUM_VIEWS, msg.dim, "view features", where)
+    objects = []
+    for j, o in enumerate(msg.objects):
+        if not o.id:
+            raise NavqInputError(f"object {j} has an empty id", where)
+        feature = matrix(o.feature, 1, msg.dim, f"object {o.id!r} feature", where)[0]
+        objects.append(ObjectInput(o.id, feature, _finite(o.heading, f"object {o.id!r} heading", where),
+                                   _finite(o.elevation, f"object {o.id!r} elevation", where), _finite(o.size, f"object {o.id!r} size", where)))
+    return StepInput(
+        instr_id=msg.episode_id,
+        step=int(msg.step),
+        node_id=msg.node_id,
+        position=position_of(msg.pose, "agent", where),
+        heading=_finite(msg.heading, "heading", where),
+        views=views,
+        candidates=_candidates(msg, where),
+        objects=tuple(objects),
+    )
+
+
+# ----------------------------------------------------------------------------- Q-features
+def q_to_msg(episode_id: str, step: int, candidate_ids: Sequence[str], q: np.ndarray, *, history_nodes: int,
+             inference_ms: float, stamp: Time | None = None, frame_id: str = "map") -> QFeatures:
+    q = np.asarray(q, dtype=np.float32).reshape(len(candidate_ids), -1)
+    return QFeatures(header=Header(stamp=stamp or Time(), frame_id=frame_id), episode_id=episode_id, step=int(step),
+                     candidate_ids=list(candidate_ids), dim=int(q.shape[1]), data=floats(q),
+                     history_nodes=int(history_nodes), inference_ms=float(inference_ms))
+
+
+def q_from_msg(msg: QFeatures, candidate_ids: Sequence[str], expected_dim: int, source: str = "q_features") -> np.ndarray:
+    """(C, Dq) Q-features in the order of the observation's ``candidate_ids``.
+
+    Raises NavqInputError for a wrong dimension, NaN, or ids that are unknown, duplicated
+    or missing.
+    """
+    where = f"{source} (episode {msg.episode_id!r}, step {msg.step})"
+    if msg.dim != expected_dim:
+        raise NavqInputError(f"wrong dimension: Q-features are {msg.dim}-d, the model takes {expected_dim}-d", where)
+    rows = matrix(msg.data, len(msg.candidate_ids), msg.dim, "Q-features", where)
+    index = {c: j for j, c in enumerate(msg.candidate_ids)}
+    if len(index) != len(msg.candidate_ids):
+        raise NavqInputError("duplicate candidate ids", where)
+    unknown = sorted(set(index) - set(candidate_ids))
+    if unknown:
+        raise NavqInputError(f"unknown candidate id(s) {unknown[:5]}: not candidates of the observation", where)
+    missing = [c for c in candidate_ids if c not in index]
+    if missing:
+        raise NavqInputError(f"no Q-feature for candidate(s) {missing[:5]}", where)
+    return rows[[index[c] for c in candidate_ids]] if candidate_ids else np.zeros((0, expected_dim), np.float32)
+
+
+# ----------------------------------------------------------------------------- decisions
+def slot_scores(values: np.ndarray | None, n_slots: int) -> array.array:
+    """A per-slot float32[] (empty when the branch is absent)."""
+    return floats(np.zeros(0, np.float32) if values is None else np.asarray(values, dtype=np.float32)[:n_slots])
+
+
+def local_to_slots(local: np.ndarray, cand_slots: Sequence[int], n_slots: int) -> np.ndarray:
+    """LE's [stop] + candidates logits placed on the global slots (-inf on the others)."""
+    out = np.full(n_slots, NO_SCORE, dtype=np.float32)
+    out[0] = local[0]
+    for j, slot in enumerate(cand_slots):
+        out[int(slot)] = local[1 + j]
+    return out
+
+
+def candidate_scores(msg: Decision, candidate_ids: Sequence[str]) -> list[tuple[str, float, float, float, float | None]]:
+    """(id, fused, GE, LE, FE or None) of each candidate, read from a Decision's slots."""
+    where = {s: k for k, s in enumerate(msg.slot_ids)}
+    fe = np.asarray(msg.future_scores) if len(msg.future_scores) else None
+    out = []
+    for c in candidate_ids:
+        k = where.get(c)
+        if k is None:
+            continue
+        out.append((c, float(msg.fused_scores[k]), float(msg.global_scores[k]), float(msg.local_scores[k]),
+                    None if fe is None else float(fe[k])))
+    return out
+
+
+def check_decision(msg: Decision, source: str = "decision") -> None:
+    """Structural checks of a Decision (sim_node then checks the waypoint against its map)."""
+    where = f"{source} (episode {msg.episode_id!r}, step {msg.step})"
+    if msg.stop and msg.waypoint_id:
+        raise NavqInputError(f"stop with a waypoint {msg.waypoint_id!r}", where)
+    if not msg.stop and not msg.waypoint_id:
+        raise NavqInputError("neither stop nor a waypoint", where)
+    n = len(msg.slot_ids)
+    for name in ("fused_scores", "global_scores", "local_scores"):
+        if len(getattr(msg, name)) not in (0, n):
+            raise NavqInputError(f"wrong dimension: {name} has {len(getattr(msg, name))} values for {n} slots", where)
+
+
+__all__ = [
+    "NO_SCORE",
+    "candidate_scores",
+    "check_decision",
+    "floats",
+    "local_to_slots",
+    "matrix",
+    "pose",
+    "pose_stamped",
+    "position_of",
+    "q_from_msg",
+    "q_to_msg",
+    "slot_scores",
+    "step_from_msg",
+    "step_to_msg",
+    "yaw_quaternion",
+]

@@ -1,0 +1,180 @@
+"""``navq demo``: the trained agent on synthetic unseen houses, through the three ROS nodes.
+
+Brings up sim_node, qmodel_node and agent_node as separate processes (navq launch's
+bring-up), runs N episodes from a driver node in this process through the
+``start_episode`` service, prints the metrics table (the REVERIE scorer's), and writes
+the metrics JSON and a Rerun recording of every step (``rerun demo.rrd`` shows it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import re
+import tempfile
+from pathlib import Path
+
+from navq_core.errors import NavqInputError
+from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
+from navq_core.eval.metrics import format_metrics, score_episode, summarize
+from navq_ros.driver import EpisodeDriver, EpisodeTrace
+from navq_ros.launcher import Bringup, launch_specs
+from navq_ros.scenes import EpisodeSource, synthetic_source
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CHECKPOINT = Path("checkpoints/synthetic/navq.pt")
+TRAIN_HINT = ("train one first (README, 'Training and evaluation'): `navq train qmodel --config config/qmodel_small.yaml`, "
+              "then `navq train agent --config config/agent_synthetic.yaml --set qmodel=<its best.pt>`, and copy the agent's "
+              "best.pt to checkpoints/synthetic/navq.pt; or pass --checkpoint PATH")
+STARTUP_TIMEOUT_S = 180.0  # three processes importing torch and loading encoders on 2 busy cores
+EPISODE_TIMEOUT_S = 120.0
+NORMAL_ENDINGS = ("stopped", "budget")
+_NOTEWORTHY = re.compile(r"\[(WARN|ERROR|FATAL)\]|Traceback|Error")
+
+
+def resolve_checkpoint(checkpoint: Path | None) -> Path:
+    """--checkpoint, else checkpoints/synthetic/navq.pt; a clear error when neither exists."""
+    path = checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        where = f"no checkpoint at {path}" if checkpoint is not None else f"no trained agent at {DEFAULT_CHECKPOINT}"
+        raise NavqInputError(f"{where}; {TRAIN_HINT}")
+    return path
+
+
+def needs_q_model(checkpoint: Path) -> bool:
+    """Whether the agent takes Q-features from an embedded Q-model (then qmodel_node runs)."""
+    from navq_core.agent.bundle import AGENT_KIND
+    from navq_core.train.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(checkpoint, AGENT_KIND)
+    future = bool(ckpt.config.get("future") or ckpt.config.get("q_into_ge"))
+    return future and (ckpt.extra or {}).get("q_source") == "model"
+
+
+def scored(trace: EpisodeTrace, source: EpisodeSource) -> ScoredEpisode:
+    """The REVERIE scorer's result of a traced episode (a rejected / timed-out one fails)."""
+    r = trace.result
+    episode = source.episodes[trace.index]
+    result = score_episode(episode, source.graph(episode.scan), list(r.trajectory), r.pred_object_id or None)
+    if r.outcome not in NORMAL_ENDINGS:
+        result = dataclasses.replace(result, success=False, spl=0.0, rgs=False, rgspl=0.0)
+    return result
+
+
+def record(recorder, k: int, trace: EpisodeTrace, source: EpisodeSource) -> None:
+    """Log one traced episode to an EpisodeRecorder (navq_core.viz)."""
+    from navq_core.viz import CandidateScore, EpisodeInfo, EpisodeSummary, FusionWeights, StepInfo
+    from navq_ros.conversions import candidate_scores
+
+    episode = source.episodes[trace.index]
+    graph = source.graph(episode.scan)
+    recorder.begin_episode(EpisodeInfo.from_episode(k, episode, graph))
+    walked = list(trace.result.trajectory)
+    pos, moved = 0, False
+    for st in trace.steps:
+        d = st.decision
+        if d is None:
+            continue
+        start = pos + 1 if moved else pos  # a move back to a node seen before must not match its old visit
+        hit = next((i for i in range(start, len(walked)) if walked[i] == st.node_id), None)
+        pos = hit if hit is not None else pos
+        prefix = walked[: pos + 1] if walked[pos] == st.node_id else [*walked[: pos + 1], st.node_id]
+        visited = set(prefix)
+        # The action space: every map node the fused scores allow (neighbours and farther frontier nodes).
+        allowed = [s for s, f in zip(d.slot_ids[1:], d.fused_scores[1:]) if math.isfinite(f)]
+        scores = [CandidateScore(c, fused, ge, le, fe) for c, fused, ge, le, fe in candidate_scores(d, allowed)]
+        recorder.log_step(StepInfo(
+            step=st.step, node_id=st.node_id, trajectory=prefix, visited=visited,
+            frontier={s for s in d.slot_ids[1:] if s not in visited}, candidates=scores,
+            chosen=None if d.stop else d.waypoint_id, grounded_obj_id=d.object_id or None,
+            fusion_weights=FusionWeights(*(float(w) for w in d.fusion_weights)), history_only=d.history_only,
+            ros_time_ns=st.obs_stamp_ns))
+        moved = not d.stop and d.waypoint_id != st.node_id
+    r = trace.result
+    recorder.end_episode(EpisodeSummary(success=r.success, spl=r.spl, rgs=r.rgs,
+                                        trajectory_length=0.0 if math.isnan(r.tl) else r.tl, stopped=r.stopped))
+
+
+def _sink(verbose: bool):
+    def sink(name: str, line: str) -> None:
+        if verbose or _NOTEWORTHY.search(line):
+            print(f"[{name}] {line}", flush=True)
+    return sink
+
+
+def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = None, metrics: Path | None = None,
+             params: Path | None = None, split: str = "val_unseen", episodes_per_house: int = 2, verbose: bool = False) -> dict:
+    """Bring up the nodes, run ``episodes`` episodes, print and return the metrics summary."""
+    import rclpy
+
+    if episodes < 1:
+        raise NavqInputError(f"must be >= 1, got {episodes}", "--episodes")
+    ckpt = resolve_checkpoint(checkpoint)
+    with_q = needs_q_model(ckpt)
+    houses = math.ceil(episodes / episodes_per_house)
+    source = synthetic_source(split, 0, houses, episodes_per_house)  # the sim's episodes, for scoring and the recording
+    nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
+    sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
+           "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
+           "min_listeners": len(nodes)}  # the agent, the Q-model and this driver get every observation
+    traces: list[EpisodeTrace] = []
+    with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
+        specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
+        rclpy.init()
+        driver = None
+        try:
+            with Bringup(specs, sink=_sink(verbose)) as bringup:
+                def check() -> None:
+                    dead = bringup.failed()
+                    if dead is not None:
+                        raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(bringup.output(dead[0])[-3:])}")
+
+                driver = EpisodeDriver("navq_demo_driver")
+                print(f"navq demo: starting {', '.join(nodes)} ({ckpt}) ...", flush=True)
+                driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                for k in range(episodes):
+                    trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
+                    r = trace.result
+                    hist = sum(1 for s in trace.steps if s.decision is not None and s.decision.history_only)
+                    print(f"episode {k + 1}/{episodes} {r.instr_id}: {r.outcome}, success {int(r.success)}, "
+                          f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
+                          + (f", {hist} history-only steps" if hist else ""), flush=True)
+                    traces.append(trace)
+        finally:
+            if driver is not None:
+                driver.destroy_node()
+            rclpy.try_shutdown()
+    report = summarize([scored(t, source) for t in traces])
+    print(f"\nNavQ agent ({ckpt}) on {len(traces)} {split} synthetic episodes, through ROS 2\n{format_metrics(report)}")
+    latencies = sorted(s.latency_ms for t in traces for s in t.steps if s.latency_ms is not None)
+    summary: dict = {"command": "demo", "split": split, "episodes": len(traces), "checkpoint": str(ckpt),
+                     "navq": report.as_dict(),
+                     "outcomes": {o: sum(t.result.outcome == o for t in traces) for o in sorted({t.result.outcome for t in traces})},
+                     "history_only_steps": sum(1 for t in traces for s in t.steps if s.decision is not None and s.decision.history_only),
+                     "median_step_latency_ms": round(latencies[len(latencies) // 2], 3) if latencies else None}
+    if rrd is not None:
+        from navq_core.viz import EpisodeRecorder
+
+        # LE scores only neighbours (-inf elsewhere): the recorder draws those as 0 and says so in the
+        # recording's decision text; its per-step log warning about it is noise here.
+        viz_log = logging.getLogger("navq_core.viz.recording")
+        level = viz_log.level
+        viz_log.setLevel(logging.ERROR)
+        try:
+            with EpisodeRecorder(rrd) as recorder:
+                for k, trace in enumerate(traces):
+                    record(recorder, k, trace, source)
+        finally:
+            viz_log.setLevel(level)
+        summary["rrd"] = str(rrd)
+        print(f"recording: {rrd} (view it with `rerun {rrd}`)")
+    if metrics is not None:
+        metrics.parent.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "resolve_checkpoint", "run_demo", "scored"]

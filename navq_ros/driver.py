@@ -1,0 +1,216 @@
+"""EpisodeDriver: a node that runs episodes on sim_node and watches them go.
+
+It starts episodes through the ``start_episode`` service, follows each step's
+observation and decision (node, candidates, scores, the observation -> decision latency)
+and returns the episode's result: what ``navq demo``, ``navq bench ros`` and the tests use.
+It spins its own executor, so callers stay plain sequential code (like
+nav2_simple_commander's verbs)::
+
+    rclpy.init()
+    driver = EpisodeDriver()
+    driver.wait_ready(need_q_model=True, timeout=60)
+    trace = driver.run_episode(index=0, timeout=60)
+    print(trace.result.success, trace.result.trajectory)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from navq_msgs.msg import Decision, EpisodeResult, Observation, QFeatures
+from navq_msgs.srv import StartEpisode
+
+from navq_ros import qos, topics
+
+SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
+RETRY_S = 0.5  # between refused start_episode calls
+LATE_S = 2.0  # how long a step's messages may trail the episode's result
+
+
+@dataclass
+class StepTrace:
+    """One decision step as the driver saw it."""
+
+    step: int
+    node_id: str  # "" when the driver does not watch observations
+    candidate_ids: list[str]
+    obs_stamp_ns: int  # sim_node's stamp when it published the observation
+    decision: Decision | None = None
+    decided_ns: int | None = None  # when the driver received the decision (same clock)
+    q_features: QFeatures | None = None
+
+    @property
+    def latency_ms(self) -> float | None:
+        """Observation published -> decision received, through the processes."""
+        return None if self.decided_ns is None else (self.decided_ns - self.obs_stamp_ns) / 1e6
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+@dataclass
+class EpisodeTrace:
+    episode_id: str
+    instr_id: str
+    index: int
+    steps: list[StepTrace] = field(default_factory=list)
+    result: EpisodeResult | None = None
+
+
+class EpisodeDriver(Node):
+    """Starts episodes and records their steps (see the module docstring).
+
+    ``watch_observations=False`` skips the (large) observation messages: the steps then
+    know only their decision and its observation stamp (enough for latencies).
+    """
+
+    def __init__(self, name: str = "navq_driver", watch_observations: bool = True, **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self._client = self.create_client(StartEpisode, topics.START_EPISODE)
+        self._traces: dict[str, EpisodeTrace] = {}
+        self._orphans: dict[str, list] = {}  # messages that came before the service response
+        self._watch_observations = watch_observations
+        if watch_observations:
+            self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP)
+        self.create_subscription(Decision, topics.DECISION, self._on_decision, qos.STEP)
+        self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q, qos.STEP)
+        self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
+
+    # ------------------------------------------------------------------ spinning
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self._executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def spin_until(self, done: Callable[[], bool], timeout: float, check: Callable[[], None] | None = None) -> bool:
+        """Spin until ``done()`` (True) or the timeout (False); ``check`` may raise to abort."""
+        end = time.monotonic() + timeout
+        while not done():
+            if check is not None:
+                check()
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            self._executor.spin_once(timeout_sec=min(left, 0.05))
+        return True
+
+    def wait_ready(self, need_q_model: bool, timeout: float, check: Callable[[], None] | None = None) -> None:
+        """Wait until sim_node serves, agent_node (and qmodel_node) listen and publish.
+
+        Raises:
+            TimeoutError: naming what is still missing.
+        """
+        others = 2 if need_q_model else 1  # observation subscribers besides this driver
+        mine = 1 if self._watch_observations else 0
+
+        def missing() -> list[str]:
+            out = []
+            if not self._client.service_is_ready():
+                out.append(f"service {topics.START_EPISODE}")
+            if self.count_publishers(topics.DECISION) < 1:
+                out.append(f"a {topics.DECISION} publisher (agent_node)")
+            if self.count_subscribers(topics.OBSERVATION) < mine + others:
+                out.append(f"{others} {topics.OBSERVATION} subscriber(s) (agent_node{', qmodel_node' if need_q_model else ''})")
+            if need_q_model and self.count_publishers(topics.Q_FEATURES) < 1:
+                out.append(f"a {topics.Q_FEATURES} publisher (qmodel_node)")
+            return out
+
+        if not self.spin_until(lambda: not missing(), timeout, check):
+            raise TimeoutError(f"nodes not ready after {timeout:g} s; missing: {'; '.join(missing())}")
+        self.spin_for(SETTLE_S)
+
+    # ------------------------------------------------------------------ episodes
+    def start_episode(self, index: int = -1, instr_id: str = "", timeout: float = 30.0,
+                      check: Callable[[], None] | None = None) -> StartEpisode.Response:
+        """Call start_episode until it is accepted (a refusal is retried until the timeout)."""
+        end = time.monotonic() + timeout
+        while True:
+            future = self._client.call_async(StartEpisode.Request(index=index, instr_id=instr_id))
+            if not self.spin_until(future.done, max(0.1, end - time.monotonic()), check):
+                raise TimeoutError(f"start_episode did not answer within {timeout:g} s")
+            response = future.result()
+            if response.accepted:
+                trace = EpisodeTrace(response.episode_id, response.instr_id, response.index)
+                self._traces[response.episode_id] = trace
+                for msg in self._orphans.pop(response.episode_id, []):
+                    self._dispatch(msg)
+                return response
+            if time.monotonic() > end:
+                raise TimeoutError(f"start_episode refused for {timeout:g} s: {response.message}")
+            self.spin_for(RETRY_S)
+
+    def run_episode(self, index: int = -1, instr_id: str = "", timeout: float = 120.0,
+                    check: Callable[[], None] | None = None) -> EpisodeTrace:
+        """Start an episode and wait for its result."""
+        response = self.start_episode(index, instr_id, timeout, check)
+        trace = self._traces[response.episode_id]
+        if not self.spin_until(lambda: trace.result is not None, timeout, check):
+            raise TimeoutError(f"episode {response.episode_id} did not end within {timeout:g} s")
+        # The result comes from sim_node, the last decision from agent_node: let the latter land too.
+        self.spin_until(lambda: sum(s.decision is not None for s in trace.steps) >= trace.result.step, LATE_S)
+        return trace
+
+    def trace(self, episode_id: str) -> EpisodeTrace:
+        return self._traces[episode_id]
+
+    # ------------------------------------------------------------------ callbacks
+    def _dispatch(self, msg) -> None:
+        {Observation: self._on_observation, Decision: self._on_decision, QFeatures: self._on_q,
+         EpisodeResult: self._on_result}[type(msg)](msg)
+
+    def _known(self, msg) -> EpisodeTrace | None:
+        trace = self._traces.get(msg.episode_id)
+        if trace is None:
+            self._orphans.setdefault(msg.episode_id, []).append(msg)
+        return trace
+
+    def _step(self, trace: EpisodeTrace, step: int) -> StepTrace:
+        """The trace of a step, opened by whichever of its messages comes first."""
+        found = next((s for s in reversed(trace.steps) if s.step == step), None)
+        if found is None:
+            found = StepTrace(step, "", [], 0)
+            trace.steps.append(found)
+            trace.steps.sort(key=lambda s: s.step)
+        return found
+
+    def _on_observation(self, msg: Observation) -> None:
+        trace = self._known(msg)
+        if trace is not None:
+            step = self._step(trace, msg.step)
+            step.node_id, step.candidate_ids = msg.node_id, [c.id for c in msg.candidates]
+            step.obs_stamp_ns = _ns(msg.header.stamp)
+
+    def _on_decision(self, msg: Decision) -> None:
+        now = self.get_clock().now().nanoseconds
+        trace = self._known(msg)
+        step = None if trace is None else self._step(trace, msg.step)
+        if step is not None and step.decision is None:
+            step.decision, step.decided_ns = msg, now
+            step.obs_stamp_ns = step.obs_stamp_ns or _ns(msg.observation_stamp)  # the same stamp, when both came
+
+    def _on_q(self, msg: QFeatures) -> None:
+        trace = self._known(msg)
+        step = None if trace is None else self._step(trace, msg.step)
+        if step is not None:
+            step.q_features = msg
+
+    def _on_result(self, msg: EpisodeResult) -> None:
+        trace = self._known(msg)
+        if trace is not None:
+            trace.result = msg
+
+    def destroy_node(self) -> None:
+        self._executor.remove_node(self)
+        self._executor.shutdown(timeout_sec=1.0)
+        super().destroy_node()
+
+
+__all__ = ["EpisodeDriver", "EpisodeTrace", "StepTrace"]

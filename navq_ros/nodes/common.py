@@ -1,0 +1,55 @@
+"""What the three nodes share: ``--help``, exit statuses, shutdown, a warm-up input."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+import rclpy
+from rclpy.utilities import remove_ros_args
+
+from navq_core.agent.inputs import StepInput
+from navq_core.constants import NUM_VIEWS
+from navq_core.sim.env import Candidate
+from navq_ros.params import Param, help_text
+
+EXIT_OK = 0
+EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
+
+
+def handle_help(args: Sequence[str] | None, name: str, summary: str, table: Sequence[Param]) -> bool:
+    """Print the parameter table and return True for ``--help``; reject stray arguments.
+
+    Only the non-ROS arguments are looked at (``--ros-args ...`` is rclpy's).
+    """
+    argv = remove_ros_args(list(sys.argv if args is None else args))[1:]
+    parser = argparse.ArgumentParser(prog=name, add_help=False, usage=f"{name} [--help] [--ros-args ...]")
+    parser.add_argument("-h", "--help", action="store_true")
+    ns = parser.parse_args(argv)  # exits 2 with a usage line on anything else
+    if ns.help:
+        print(help_text(name, summary, table))
+    return bool(ns.help)
+
+
+def try_shutdown() -> None:
+    """``rclpy.try_shutdown()``, tolerating rclpy's SIGINT handler shutting the context down first.
+
+    On rclpy 7.1 the signal handler's own shutdown can race the ``ok()`` check inside
+    ``try_shutdown`` ("rcl_shutdown already called"): the context is down either way.
+    """
+    try:
+        rclpy.try_shutdown()
+    except RuntimeError as err:  # rclpy's RCLError
+        if "already called" not in str(err):
+            raise
+
+
+def warm_up_step(dim: int, step: int = 0) -> StepInput:
+    """A made-up viewpoint (zero features, two candidates) to run a model once before real data."""
+    here = np.array([2.0 * step, 0.0, 0.0])
+    cands = (Candidate("warm-up-n", tuple(here + [0.0, 2.0, 0.0]), 0.0, 0.0, 12, 2.0),
+             Candidate("warm-up-e", tuple(here + [2.0, 0.0, 0.0]), math.pi / 2, 0.0, 15, 2.0))
+    return StepInput("warm-up", step, f"warm-up-{step}", here, 0.0, np.zeros((NUM_VIEWS, dim), np.float32), cands, ())

@@ -1,0 +1,275 @@
+"""qmodel_node: per-episode Q-model sessions; one QFeatures message per observation.
+
+For each ``observation`` it appends the viewpoint to that episode's Q-model session
+(:class:`navq_core.agent.qsource.ModelQSource`, an incremental K/V cache) and publishes
+the predicted Q-feature of every candidate on ``q_features``. Inference runs in its own
+MutuallyExclusiveCallbackGroup; with ``executor: multi`` a MultiThreadedExecutor keeps
+parameter services and diagnostics responsive while the model runs (the default is one
+thread: see :func:`make_executor`).
+
+A node that starts (or restarts) in the middle of an episode joins it at the current
+step: its Q-features then come from the trajectory seen since (like the Q-model's
+training samples, which start anywhere), and ``history_nodes`` says how much it saw.
+
+A lifecycle node: the checkpoint is loaded in ``on_configure`` and released in
+``on_cleanup``; with ``autostart`` (default) it configures and activates itself.
+
+    ros2 run navq_ros qmodel_node --ros-args --params-file config/navq.yaml
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import OrderedDict, deque
+
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+
+from diagnostic_msgs.msg import DiagnosticArray
+from navq_msgs.msg import EpisodeResult, Observation, QFeatures
+
+from navq_core.errors import NavqInputError
+from navq_ros import diagnostics, qos, topics
+from navq_ros.conversions import q_to_msg, step_from_msg
+from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, try_shutdown, warm_up_step
+from navq_ros.params import Param, declare_all, value
+
+ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
+EXECUTORS = ("single", "multi")
+
+PARAMS = (
+    Param("checkpoint", "checkpoints/synthetic/navq.pt", "an agent checkpoint with the embedded Q-model (navq.pt), "
+          "or a Q-model checkpoint (qmodel.pt)", read_only=True),
+    Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
+    Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
+    Param("max_sessions", 8, "episodes whose Q-model state is kept (the oldest is dropped first)", low=1, high=100_000),
+    Param("executor", "single", "single: one thread; multi: a MultiThreadedExecutor, inference in its own callback group "
+          "(parameter services and diagnostics answer during inference; on rclpy 7.1 it stalls now and then, see make_executor)",
+          read_only=True, choices=EXECUTORS),
+    Param("autostart", True, "configure and activate at start-up (false: wait for lifecycle transitions)", read_only=True),
+    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+)
+
+
+def load_q_model(path: str, device: str):
+    """The Q-model of a 'qmodel' checkpoint or embedded in a 'navq' agent checkpoint."""
+    import torch
+
+    from navq_core.agent.bundle import AGENT_KIND, load_agent
+    from navq_core.train.checkpoint import QMODEL_KIND, load_checkpoint, load_qmodel
+
+    try:
+        kind = torch.load(path, map_location="cpu", weights_only=True).get("kind")
+    except FileNotFoundError:
+        raise NavqInputError("checkpoint file not found", path) from None
+    except Exception:  # not a torch file at all: let load_checkpoint word the error
+        kind = None
+    if kind == AGENT_KIND:
+        bundle = load_agent(path, device)
+        if bundle.qmodel is None:
+            raise NavqInputError("this agent checkpoint embeds no Q-model (a history-only agent, or q_source is not "
+                                 "'model'): run it without qmodel_node", path)
+        return bundle.qmodel
+    if kind == QMODEL_KIND:
+        return load_qmodel(path, torch.device(device))
+    load_checkpoint(path, QMODEL_KIND)  # raises the precise NavqInputError
+    raise NavqInputError(f"a {kind!r} checkpoint holds no Q-model", path)
+
+
+def make_executor(kind: str):
+    """The node's executor.
+
+    ``multi`` runs the inference group (observation and episode_result callbacks, one at a
+    time) beside the default group (parameters, lifecycle, diagnostics) on two threads. On
+    rclpy 7.1 that executor now and then picks an arrived observation up only ~0.5-1 s late
+    (about once per 100 steps in ``navq demo`` here, with 2 or 4 threads, with or without a
+    periodic wake-up), which the agent then answers history-only; ``single`` showed no such
+    stall in the same runs, so it is the default. The callback groups stay as they are either way.
+    """
+    if kind == "multi":
+        return MultiThreadedExecutor(num_threads=2)
+    return SingleThreadedExecutor()
+
+
+class QModelNode(LifecycleNode):
+    """Q-features for every candidate of every observation."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("qmodel_node", **kwargs)
+        declare_all(self, PARAMS)
+        self._source = None  # ModelQSource once configured
+        self._in_dim = 0
+        self._active = False
+        self._last_step: OrderedDict[str, int] = OrderedDict()  # episode -> last step served (LRU)
+        self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
+        self._stats = diagnostics.Stats()
+        self._rejected = 0
+        self._late_joins = 0
+        self._inference = MutuallyExclusiveCallbackGroup()  # the model runs here, one step at a time
+        self._q_pub = None
+        self._subs: list = []
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
+        self._diag_timer = self.create_timer(value(self, "diagnostics_period_s"), self._publish_diagnostics)
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        import torch
+
+        from navq_core.agent.qsource import ModelQSource
+
+        torch.set_num_threads(value(self, "threads"))
+        path = value(self, "checkpoint")
+        try:
+            model = load_q_model(path, value(self, "device"))
+        except (NavqInputError, OSError, RuntimeError) as err:
+            self.get_logger().error(f"cannot load the Q-model: {err}")
+            return TransitionCallbackReturn.FAILURE
+        self._source = ModelQSource(model)
+        self._in_dim = model.config.in_dim
+        self._warm_up()
+        self._q_pub = self.create_lifecycle_publisher(QFeatures, topics.Q_FEATURES, qos.STEP)
+        self.get_logger().info(f"loaded Q-model from {path} ({model.config.in_dim}-d views -> {model.config.q_dim}-d Q-features)")
+        return super().on_configure(state)
+
+    def _warm_up(self) -> None:
+        """Two dummy steps, so the first real one does not pay torch's first-call costs."""
+        self._source.reset("warm-up")
+        for k in range(2):  # the first node, then one with a move into it
+            self._source.predict("warm-up", warm_up_step(self._in_dim, k))
+        self._drop("warm-up")
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._subs = [
+            self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP, callback_group=self._inference),
+            self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=self._inference),
+        ]
+        self._active = True
+        self.get_logger().info("active")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        self._release()
+        return super().on_shutdown(state)
+
+    def _release(self) -> None:
+        if self._q_pub is not None:
+            self.destroy_lifecycle_publisher(self._q_pub)
+            self._q_pub = None
+        self._source = None
+        self._last_step.clear()
+
+    # ------------------------------------------------------------------ episodes
+    def _reject(self, reason: str) -> None:
+        self._rejected += 1
+        self.get_logger().warning(f"rejected observation: {reason}")
+
+    def _open(self, episode_id: str, step: int) -> None:
+        if step > 0:
+            self._late_joins += 1
+            self.get_logger().info(f"joining episode {episode_id} at step {step}: Q-features from the trajectory seen from here on")
+        self._source.reset(episode_id)
+        self._last_step[episode_id] = -1
+        while len(self._last_step) > value(self, "max_sessions"):
+            self._drop(next(iter(self._last_step)))
+
+    def _drop(self, episode_id: str) -> None:
+        self._last_step.pop(episode_id, None)
+        if self._source is not None:
+            self._source.sessions.pop(episode_id, None)
+            self._source.last_pos.pop(episode_id, None)
+
+    def _on_result(self, msg: EpisodeResult) -> None:
+        self._ended.append(msg.episode_id)
+        self._drop(msg.episode_id)
+
+    def _on_observation(self, msg: Observation) -> None:
+        if not self._active or self._source is None:
+            return
+        if msg.episode_id in self._ended:
+            self._reject(f"stale episode id {msg.episode_id!r}: the episode has ended")
+            return
+        try:
+            step = step_from_msg(msg, self._in_dim)
+        except NavqInputError as err:
+            self._reject(str(err))
+            return
+        last = self._last_step.get(msg.episode_id)
+        if last is None:
+            self._open(msg.episode_id, msg.step)
+        elif msg.step <= last:
+            self._reject(f"episode {msg.episode_id}: step {msg.step} again (already served step {last})")
+            return
+        self._last_step.move_to_end(msg.episode_id)
+        t0 = time.perf_counter()
+        try:
+            q = self._source.predict(msg.episode_id, step)
+        except ValueError as err:  # e.g. a trajectory longer than the model's max_nodes
+            self.get_logger().error(f"episode {msg.episode_id} step {msg.step}: no Q-features: {err}")
+            return
+        ms = 1e3 * (time.perf_counter() - t0)
+        self._last_step[msg.episode_id] = msg.step
+        self._stats.add(ms)
+        session = self._source.sessions[msg.episode_id]
+        self._q_pub.publish(q_to_msg(
+            msg.episode_id, msg.step, [c.node_id for c in step.candidates], q, history_nodes=session.num_nodes,
+            inference_ms=ms, stamp=self.get_clock().now().to_msg(), frame_id=msg.header.frame_id))
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        configured = self._source is not None
+        level = diagnostics.OK if configured and self._active else diagnostics.WARN
+        message = "active" if self._active else ("configured, inactive" if configured else "unconfigured")
+        values = {"sessions": str(len(self._last_step)), "rejected_observations": str(self._rejected),
+                  "late_joins": str(self._late_joins), **self._stats.values("inference")}
+        status = diagnostics.status(f"{self.get_fully_qualified_name()}: Q-model", "navq", level, message, values)
+        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [status]))
+
+
+def main(args: list[str] | None = None) -> int:
+    if handle_help(args, "qmodel_node", __doc__.split("\n\n")[1], PARAMS):
+        return EXIT_OK
+    rclpy.init(args=args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = QModelNode()
+        if value(node, "autostart"):
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise NavqInputError("configure failed (see the error above)", "qmodel_node")
+            node.trigger_activate()
+        executor = make_executor(value(node, "executor"))
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (NavqInputError, ParameterException) as err:
+        rclpy.logging.get_logger("qmodel_node").fatal(f"cannot start: {err}")
+        code = EXIT_FAILED
+    finally:
+        if node is not None:
+            node.destroy_node()
+        try_shutdown()  # rclpy.try_shutdown(), see common.py
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

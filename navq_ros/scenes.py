@@ -1,0 +1,128 @@
+"""Where sim_node's episodes come from: synthetic houses or a REVERIE-layout folder.
+
+Pure Python over navq_core (no ROS): the demo driver builds the same source to know the
+episodes' graphs and goals for its recording. The episodes are exactly those of
+``navq eval`` / :func:`navq_core.train.agent_data.synthetic_pool` for the same settings.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from navq_core.encoders.base import TextEncoder
+from navq_core.errors import NavqInputError
+from navq_core.features import SceneFeatures, encode_scene
+from navq_core.graph.navgraph import NavGraph
+from navq_core.scene import Scene
+from navq_core.types import Episode
+
+log = logging.getLogger(__name__)
+
+SCENE_SOURCES = ("synthetic", "reverie")
+FEATURE_CACHE = 8  # scenes whose encoded views stay in memory
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """The scene-source parameters of sim_node."""
+
+    kind: str = "synthetic"
+    split: str = "val_unseen"  # synthetic split
+    house_offset: int = 0  # first house: index into the split's seeds
+    num_houses: int = 10
+    episodes_per_house: int = 2
+    data_dir: str = ""  # REVERIE-layout folder
+    reverie_split: str = "val_unseen"
+    scans: tuple[str, ...] = ()  # only these scans (empty = all)
+    max_episodes: int = 0  # a seeded subset of this many REVERIE episodes (0 = all)
+    seed: int = 0
+
+
+class EpisodeSource:
+    """A list of episodes and their scenes (scene features computed lazily, a few cached)."""
+
+    def __init__(self, name: str, episodes: list[Episode], scenes: dict[str, Scene] | None = None, loader=None) -> None:
+        if not episodes:
+            raise NavqInputError("the scene source has no episodes", name)
+        self.name = name
+        self.episodes = episodes
+        self._scenes: dict[str, Scene] = dict(scenes or {})
+        self._loader = loader  # scan -> Scene, for sources that load on demand
+        self._features: OrderedDict[str, SceneFeatures] = OrderedDict()
+        self._by_instr = {e.instr_id: i for i, e in enumerate(episodes)}
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def index_of(self, instr_id: str) -> int:
+        try:
+            return self._by_instr[instr_id]
+        except KeyError:
+            raise NavqInputError(f"no episode with instr_id {instr_id!r} (of {len(self.episodes)})", self.name) from None
+
+    def scene(self, scan: str) -> Scene:
+        if scan not in self._scenes:
+            if self._loader is None:
+                raise NavqInputError(f"unknown scene {scan!r}", self.name)
+            self._scenes[scan] = self._loader(scan)
+        return self._scenes[scan]
+
+    def graph(self, scan: str) -> NavGraph:
+        return self.scene(scan).graph
+
+    def features(self, scan: str, encoder: TextEncoder) -> SceneFeatures:
+        """Encoded views of a scene (the same as encode_scene in the in-process evaluator)."""
+        if scan in self._features:
+            self._features.move_to_end(scan)
+            return self._features[scan]
+        feats = self._features[scan] = encode_scene(self.scene(scan), encoder)
+        if len(self._features) > FEATURE_CACHE:
+            self._features.popitem(last=False)
+        return feats
+
+
+def synthetic_source(split: str, house_offset: int, num_houses: int, episodes_per_house: int) -> EpisodeSource:
+    """Houses ``split_seeds(split)[offset : offset + n]`` with their episodes (navq eval's)."""
+    from navq_core.synth import generate_house, make_episodes, split_seeds
+    from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
+
+    if split not in SPLIT_EPISODE_SEEDS:
+        raise NavqInputError(f"unknown synthetic split {split!r}; choose from {sorted(SPLIT_EPISODE_SEEDS)}", "synthetic.split")
+    seeds = split_seeds(split)[house_offset : house_offset + num_houses]
+    if len(seeds) == 0:
+        raise NavqInputError(f"split {split!r} has no houses from index {house_offset}", "synthetic.house_offset")
+    houses = [generate_house(s) for s in seeds]
+    episodes = [e for h in houses for e in make_episodes(h, episodes_per_house, SPLIT_EPISODE_SEEDS[split])]
+    return EpisodeSource(f"synthetic:{split}", episodes, {h.scene.scan: h.scene for h in houses})
+
+
+def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = (), max_episodes: int = 0, seed: int = 0) -> EpisodeSource:
+    """A REVERIE-layout folder's split (optionally some scans, a seeded subset like navq eval)."""
+    from navq_core.data.reverie import ReverieDataset
+
+    if not str(data_dir):
+        raise NavqInputError("scene_source 'reverie' needs reverie.data_dir", "reverie.data_dir")
+    ds = ReverieDataset(data_dir)
+    if split not in ds.splits():
+        raise NavqInputError(f"no split {split!r}; available: {ds.splits()}", data_dir)
+    episodes = ds.episodes(split, scans=set(scans) if scans else None)
+    if max_episodes and len(episodes) > max_episodes:
+        pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)
+        episodes = [episodes[i] for i in sorted(pick)]
+    return EpisodeSource(f"reverie:{split}", episodes, loader=ds.scene)
+
+
+def make_source(cfg: SourceConfig) -> EpisodeSource:
+    if cfg.kind == "synthetic":
+        return synthetic_source(cfg.split, cfg.house_offset, cfg.num_houses, cfg.episodes_per_house)
+    if cfg.kind == "reverie":
+        return reverie_source(cfg.data_dir, cfg.reverie_split, cfg.scans, cfg.max_episodes, cfg.seed)
+    raise NavqInputError(f"unknown scene source {cfg.kind!r}; choose from {list(SCENE_SOURCES)}", "scene_source")
+
+
+__all__ = ["SCENE_SOURCES", "EpisodeSource", "SourceConfig", "make_source", "reverie_source", "synthetic_source"]

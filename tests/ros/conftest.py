@@ -1,0 +1,136 @@
+"""Fixtures of the ROS tests: an isolated DDS domain, small random-init checkpoints, bring-ups.
+
+Every test here drives real processes over real DDS on loopback. The checkpoints are
+random-init models of the default (CPU) size with the hash text encoder, so nothing needs
+a model download or a trained file.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SPLIT = "val_unseen"
+HOUSES = 2
+EPISODES_PER_HOUSE = 2
+MAX_SEEDS = 16  # random inits tried for a checkpoint whose episodes end both ways
+LONG_EPISODE = 8  # viewpoints: the Q-model kill test needs an episode that goes on for a while
+STARTUP_S = 120.0  # three processes importing torch on 2 busy cores
+
+
+def _domain_id() -> int:
+    return 1 + os.getpid() % 100  # 1-100: one DDS domain per test session
+
+
+@pytest.fixture(scope="session")
+def ros_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
+    """Environment of this process and of every node it starts: own domain, loopback, temp logs."""
+    base = tmp_path_factory.mktemp("ros")
+    env = {
+        "ROS_DOMAIN_ID": str(_domain_id()),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "ROS_LOG_DIR": str(base / "ros-log"),
+        "NAVQ_CACHE_DIR": str(base / "navq-cache"),
+        "AMENT_PREFIX_PATH": sys.prefix,  # the venv is the ROS prefix (the bootstrapper does not set it)
+        "RCUTILS_COLORIZED_OUTPUT": "0",
+        "OMP_NUM_THREADS": "1",
+        "PYTHONPATH": os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p),
+    }
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    yield env
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@dataclass(frozen=True)
+class Checkpoints:
+    navq: Path  # NavQ agent with its Q-model embedded
+    baseline: Path  # history-only agent
+    reference: list  # [(EpisodeRun, scored EpisodeResult)] of navq.pt by the in-process evaluator
+
+
+def evaluate_inprocess(path: Path) -> list:
+    """run_batch (greedy, batch 1: agent_node's batch size) on the test episodes, scored."""
+    import torch
+
+    from navq_core.agent.batch_runner import RolloutMode, run_batch
+    from navq_core.agent.bundle import load_agent
+    from navq_core.agent.policy import NavQPolicy
+    from navq_core.agent.qsource import ModelQSource
+    from navq_core.encoders import make_text_encoder
+    from navq_core.eval.metrics import score_episode
+    from navq_core.synth import split_seeds
+    from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
+    from navq_core.train.agent_data import synthetic_pool
+
+    torch.set_num_threads(1)
+    bundle = load_agent(path)
+    encoder = make_text_encoder(bundle.encoder)
+    pool = synthetic_pool(split_seeds(SPLIT)[:HOUSES], EPISODES_PER_HOUSE, SPLIT_EPISODE_SEEDS[SPLIT], encoder, bundle.model.config.max_text_len)
+    policy, q_source = NavQPolicy(bundle.model), ModelQSource(bundle.qmodel)
+    out = []
+    with torch.no_grad():
+        for spec in pool.specs():
+            run = run_batch(policy, [spec], q_source, encoder, RolloutMode.GREEDY, 15)[0][0]
+            out.append((run, score_episode(spec.episode, spec.scene.graph, run.trajectory, run.pred_obj_id)))
+    return out
+
+
+@pytest.fixture(scope="session")
+def checkpoints(tmp_path_factory: pytest.TempPathFactory) -> Checkpoints:
+    """Random-init checkpoints; navq.pt is the first seed whose episodes both stop and run out of budget."""
+    import torch
+
+    from navq_core.agent.bundle import save_agent
+    from navq_core.models.navq import NavQConfig, NavQModel
+    from navq_core.models.qmodel import QModel, QModelConfig
+
+    out = tmp_path_factory.mktemp("checkpoints")
+    for seed in range(MAX_SEEDS):
+        torch.manual_seed(seed)
+        navq = save_agent(out / "navq.pt", NavQModel(NavQConfig()), encoder="hash", observation_space="text:hash-384",
+                          q_source="model", qmodel=QModel(QModelConfig()))
+        reference = evaluate_inprocess(navq)
+        stops = [run.stopped for run, _ in reference]
+        if any(stops) and not all(stops) and max(len(run.trajectory) for run, _ in reference) >= LONG_EPISODE:
+            break
+    baseline = save_agent(out / "baseline.pt", NavQModel(NavQConfig(future=False)), encoder="hash",
+                          observation_space="text:hash-384", q_source="none")
+    return Checkpoints(navq, baseline, reference)
+
+
+def sim_overrides(**extra: object) -> dict[str, object]:
+    """sim_node on the test houses with hash-encoded features."""
+    return {"scene_source": "synthetic", "synthetic.split": SPLIT, "synthetic.house_offset": 0, "synthetic.num_houses": HOUSES,
+            "synthetic.episodes_per_house": EPISODES_PER_HOUSE, "encoder": "hash", "decision_timeout_s": 60.0, **extra}
+
+
+@pytest.fixture(scope="session")
+def overlay_dir() -> Iterator[Path]:
+    with tempfile.TemporaryDirectory(prefix="navq-ros-test-") as tmp:
+        yield Path(tmp)
+
+
+class LineLog:
+    """Collects node output for assertions (and prints it, so pytest shows it on failure)."""
+
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str]] = []
+
+    def __call__(self, name: str, line: str) -> None:
+        self.lines.append((name, line))
+        print(f"[{name}] {line}")
+
+    def of(self, name: str) -> list[str]:
+        return [ln for n, ln in self.lines if n == name]

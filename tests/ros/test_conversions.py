@@ -1,0 +1,146 @@
+"""Messages <-> StepInput / Q-features: exact round trips and the validation the nodes rely on (no processes)."""
+
+from __future__ import annotations
+
+import array
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
+
+from navq_msgs.msg import Decision  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from navq_core.errors import NavqInputError  # noqa: E402
+from navq_ros import conversions as cv  # noqa: E402
+from navq_ros.nodes import agent_node, qmodel_node, sim_node  # noqa: E402
+from navq_ros.params import Param, help_text, validate  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def step():
+    from navq_core.agent.inputs import featurize
+    from navq_core.encoders import make_text_encoder
+    from navq_core.features import encode_scene
+    from navq_core.sim.env import Action, NavEnv
+    from navq_ros.scenes import synthetic_source
+
+    source = synthetic_source("val_unseen", 0, 1, 1)
+    ep = source.episodes[0]
+    encoder = make_text_encoder("hash")
+    env = NavEnv(source.scene(ep.scan), ep)
+    obs = env.reset()
+    obs = env.step(Action(obs.candidates[0].node_id))  # step 1: the heading is along the edge walked
+    return featurize(obs, encode_scene(source.scene(ep.scan), encoder), encoder), [o.name for o in obs.view.objects]
+
+
+def _wire(msg):
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
+def test_observation_round_trip_is_exact(step) -> None:
+    s, names = step
+    assert s.objects and len(s.candidates) >= 2 and s.step == 1
+    back = cv.step_from_msg(_wire(cv.step_to_msg(s, "ep#1", object_names=names)), expected_dim=s.views.shape[1])
+    assert back.step == s.step and back.node_id == s.node_id and back.heading == s.heading
+    np.testing.assert_array_equal(back.views, s.views)
+    np.testing.assert_array_equal(back.position, s.position)
+    assert back.candidates == s.candidates  # float64 angles and positions: equal, not close
+    assert [o.obj_id for o in back.objects] == [o.obj_id for o in s.objects]
+    for a, b in zip(back.objects, s.objects):
+        np.testing.assert_array_equal(a.feature, b.feature)
+        assert (a.heading, a.elevation, a.size) == (b.heading, b.elevation, b.size)
+
+
+@pytest.mark.parametrize("breakage, reason", [
+    (lambda m: setattr(m, "dim", 12), "wrong dimension"),
+    (lambda m: setattr(m, "num_views", 12), "num_views is 12"),
+    (lambda m: setattr(m, "data", m.data[:-1]), "wrong dimension: view features"),
+    (lambda m: m.data.__setitem__(5, math.nan), "NaN"),
+    (lambda m: setattr(m, "heading", math.inf), "heading must be finite"),
+    (lambda m: setattr(m.candidates[0], "id", m.candidates[1].id), "duplicated"),
+    (lambda m: setattr(m.candidates[0], "view_index", 36), "view_index 36"),
+    (lambda m: setattr(m, "episode_id", ""), "empty episode_id"),
+])
+def test_malformed_observations_raise_a_reason(step, breakage, reason) -> None:
+    s, names = step
+    msg = _wire(cv.step_to_msg(s, "ep#1", object_names=names))
+    assert len(msg.candidates) >= 2
+    breakage(msg)
+    with pytest.raises(NavqInputError, match=reason):
+        cv.step_from_msg(msg, expected_dim=s.views.shape[1])
+
+
+def test_q_features_follow_the_observation_order_and_are_checked(step) -> None:
+    s, _ = step
+    ids = [c.node_id for c in s.candidates]
+    q = np.arange(len(ids) * 4, dtype=np.float32).reshape(len(ids), 4)
+    msg = _wire(cv.q_to_msg("ep#1", 2, ids[::-1], q[::-1], history_nodes=3, inference_ms=1.0))
+    np.testing.assert_array_equal(cv.q_from_msg(msg, ids, 4), q)  # reordered to the candidates
+    with pytest.raises(NavqInputError, match="wrong dimension"):
+        cv.q_from_msg(msg, ids, 8)
+    with pytest.raises(NavqInputError, match=r"unknown candidate id\(s\) \['ghost'\]"):
+        cv.q_from_msg(_wire(cv.q_to_msg("e", 2, ["ghost", *ids[1:]], q, history_nodes=1, inference_ms=0)), ids, 4)
+    with pytest.raises(NavqInputError, match="no Q-feature for candidate"):
+        cv.q_from_msg(_wire(cv.q_to_msg("e", 2, ids[1:], q[1:], history_nodes=1, inference_ms=0)), ids, 4)
+    bad = q.copy()
+    bad[0, 0] = math.nan
+    with pytest.raises(NavqInputError, match="NaN"):
+        cv.q_from_msg(_wire(cv.q_to_msg("e", 2, ids, bad, history_nodes=1, inference_ms=0)), ids, 4)
+
+
+def test_decision_checks_and_slot_scores() -> None:
+    with pytest.raises(NavqInputError, match="neither stop nor a waypoint"):
+        cv.check_decision(Decision(episode_id="e", step=0))
+    with pytest.raises(NavqInputError, match="stop with a waypoint"):
+        cv.check_decision(Decision(episode_id="e", step=0, stop=True, waypoint_id="a"))
+    local = np.array([0.5, 1.0, 2.0], np.float32)  # [stop] + 2 candidates
+    slots = cv.local_to_slots(local, [3, 1], 4)
+    assert slots[0] == 0.5 and slots[3] == 1.0 and slots[1] == 2.0 and slots[2] == -math.inf
+    d = Decision(slot_ids=["", "a", "b", "c"], fused_scores=cv.floats(np.array([0, 1, 2, 3], np.float32)),
+                 global_scores=cv.floats(np.zeros(4, np.float32)), local_scores=cv.floats(slots))
+    assert cv.candidate_scores(d, ["c", "a"]) == [("c", 3.0, 0.0, 1.0, None), ("a", 1.0, 0.0, 2.0, None)]
+    assert isinstance(d.fused_scores, array.array)
+
+
+def test_parameter_tables_validate_with_reasons() -> None:
+    table = (Param("rate", 1.0, "r", low=0.0, high=2.0), Param("mode", "a", "m", choices=("a", "b")),
+             Param("name", "x", "n", check=lambda v: "" if v else "name must not be empty"))
+    assert validate(table, [Parameter("rate", value=1.5)]).successful
+    assert "rate must be in" in validate(table, [Parameter("rate", value=3.0)]).reason
+    assert "one of ['a', 'b']" in validate(table, [Parameter("mode", value="c")]).reason
+    assert validate(table, [Parameter("name", value="")]).reason == "name must not be empty"
+    assert validate(table, [Parameter("unrelated", value=1)]).successful
+    for module in (sim_node, qmodel_node, agent_node):  # every node: descriptors build, help lists every parameter
+        for p in module.PARAMS:
+            assert p.descriptor().description
+            assert p.reason(p.default) == "", p.name
+        text = help_text("x", "summary", module.PARAMS)
+        assert all(p.name in text for p in module.PARAMS)
+    assert sim_node.PARAMS[[p.name for p in sim_node.PARAMS].index("encoder")].reason("bogus").startswith("encoder must be")
+
+
+def test_checkpoint_kinds_for_the_nodes(checkpoints, tmp_path) -> None:
+    import dataclasses
+
+    from navq_core.models.qmodel import QModel, QModelConfig
+    from navq_core.train.checkpoint import QMODEL_KIND, Checkpoint, save_checkpoint
+    from navq_ros.demo import needs_q_model
+    from navq_ros.launcher import checkpoint_encoder
+
+    assert needs_q_model(checkpoints.navq) and not needs_q_model(checkpoints.baseline)
+    assert checkpoint_encoder(checkpoints.navq) == "hash"
+    assert qmodel_node.load_q_model(str(checkpoints.navq), "cpu").config.q_dim == 384  # the embedded Q-model
+    q = QModel(QModelConfig(d_model=32, n_head=2, n_layer=1))
+    path = save_checkpoint(tmp_path / "qmodel.pt", Checkpoint(QMODEL_KIND, dataclasses.asdict(q.config), q.state_dict()))
+    assert qmodel_node.load_q_model(str(path), "cpu").config.d_model == 32  # a Q-model checkpoint
+    with pytest.raises(NavqInputError, match="embeds no Q-model"):
+        qmodel_node.load_q_model(str(checkpoints.baseline), "cpu")
+    with pytest.raises(NavqInputError, match="not found"):
+        qmodel_node.load_q_model(str(tmp_path / "missing.pt"), "cpu")
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    with pytest.raises(NavqInputError, match="not a readable navq checkpoint"):
+        qmodel_node.load_q_model(str(tmp_path / "junk.pt"), "cpu")

@@ -1,0 +1,61 @@
+"""``navq demo`` through the three ROS processes, and ``navq bench ros``, end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
+
+from conftest import REPO  # noqa: E402
+
+
+def _navq(args: list[str], env: dict[str, str], cwd: Path = REPO) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=400)
+
+
+@pytest.fixture(scope="module")
+def env(ros_env) -> dict[str, str]:
+    return {**os.environ, **ros_env}
+
+
+@pytest.mark.slow
+def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, tmp_path: Path) -> None:
+    rrd, metrics = tmp_path / "demo.rrd", tmp_path / "demo.json"
+    proc = _navq(["demo", "--episodes", "2", "--checkpoint", str(checkpoints.navq), "--rrd", str(rrd), "--metrics", str(metrics)], env)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(proc.stdout[-4000:])  # shown when an assertion below fails
+    assert summary == json.loads(metrics.read_text())
+    assert summary["episodes"] == 2 and summary["navq"]["n"] == 2 and summary["navq"]["invalid"] == 0
+    # The demo keeps config/navq.yaml's q_deadline_ms (500 ms): on a busy machine a late step (and the
+    # degraded one after it) may go history-only; more would mean the Q-model is not connected.
+    assert summary["history_only_steps"] <= 4 and sum(summary["outcomes"].values()) == 2
+    assert "SR" in proc.stdout and "episode 2/2" in proc.stdout  # the table and the progress lines
+
+    from rerun.chunk import RrdReader
+
+    paths = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
+    assert {"/world/graph/nodes", "/world/agent/trajectory", "/scores/bars/fused", "/text/decisions", "/text/summary"} <= paths
+
+
+def test_demo_without_a_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:
+    proc = _navq(["demo", "--episodes", "1"], env, cwd=tmp_path)  # no checkpoints/ here
+    assert proc.returncode == 2
+    assert "no trained agent at checkpoints/synthetic/navq.pt" in proc.stderr and "navq train agent" in proc.stderr
+
+
+@pytest.mark.slow
+def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
+    proc = _navq(["bench", "ros", "--checkpoint", str(checkpoints.navq), "--ros-episodes", "1"], env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ros = json.loads(proc.stdout.strip().splitlines()[-1])["ros"]
+    assert {"ros_ms", "inprocess_ms", "overhead_ms"} <= set(ros)
+    assert ros["steps"] > 0 and ros["ros_ms"] > 0 and ros["inprocess_ms"] > 0
+    assert ros["overhead_ms"] == pytest.approx(ros["ros_ms"] - ros["inprocess_ms"], abs=1e-2)
+    assert ros["same_trajectories"] is True

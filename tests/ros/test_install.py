@@ -1,0 +1,71 @@
+"""The installed layout that ``ros2 run navq_ros <node>`` resolves, and the executables themselves.
+
+What ``ros2 run PKG EXE`` does: find PKG's prefix through the ament index and exec
+``<prefix>/lib/PKG/EXE``. ros2cli is not installable here, so this checks those two steps
+and runs the installed executables (without this checkout on PYTHONPATH: the installed
+package is what runs).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
+
+from conftest import LineLog  # noqa: E402
+from navq_ros.launcher import Bringup, NodeSpec  # noqa: E402
+
+NODES = ("sim_node", "qmodel_node", "agent_node")
+
+
+@pytest.fixture(scope="module")
+def prefix(ros_env) -> Path:
+    from ament_index_python.packages import get_package_prefix
+
+    return Path(get_package_prefix("navq_ros"))
+
+
+@pytest.fixture(scope="module")
+def installed_env(ros_env) -> dict[str, str]:
+    env = {**os.environ, **ros_env}
+    env.pop("PYTHONPATH")
+    return env
+
+
+def test_ament_layout(prefix: Path) -> None:
+    assert prefix == Path(sys.prefix)
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "navq_ros").is_file()
+    share = prefix / "share" / "navq_ros"
+    assert "<name>navq_ros</name>" in (share / "package.xml").read_text()
+    assert "agent_node:" in (share / "config" / "navq.yaml").read_text()
+    assert (share / "launch" / "navq.launch.py").is_file()
+    for name in NODES:
+        exe = prefix / "lib" / "navq_ros" / name
+        assert exe.is_file() and os.access(exe, os.X_OK), exe
+        shebang = exe.read_text().splitlines()[0]
+        assert shebang.startswith("#!") and Path(shebang[2:]).exists(), shebang
+
+
+def test_installed_executables_start_and_stop(prefix: Path, installed_env: dict[str, str]) -> None:
+    exe = prefix / "lib" / "navq_ros"
+    helped = subprocess.run([exe / "agent_node", "--help"], capture_output=True, text=True, env=installed_env, timeout=60)
+    assert helped.returncode == 0 and "q_deadline_ms" in helped.stdout and "[0, 600000]" in helped.stdout
+
+    params = prefix / "share" / "navq_ros" / "config" / "navq.yaml"
+    log = LineLog()
+    ros_args = ["--ros-args", "--params-file", str(params), "-p", "encoder:=hash", "-p", "synthetic.num_houses:=1"]
+    good = NodeSpec("sim_node", (str(exe / "sim_node"), *ros_args))
+    bad = NodeSpec("bad_sim_node", (str(exe / "sim_node"), *ros_args, "-p", "max_steps:=0"))
+    b = Bringup([good, bad], sink=log, env=installed_env).start()
+    try:
+        b.wait_for_line("sim_node", r"ready: 2 episodes", 60)
+        assert b.wait() == ("bad_sim_node", 1)  # refused at start-up, with the reason
+        b.wait_for_line("bad_sim_node", r"cannot start: .*max_steps", 10)  # and why
+    finally:
+        codes = b.stop()
+    assert codes["sim_node"] == 0  # SIGINT: the Jazzy shutdown path, exit 0

@@ -9,7 +9,7 @@ from pathlib import Path
 from navq_core import bench
 from navq_core.errors import NavqInputError
 
-BENCHES = ("qgt", "ros")  # latency and train benchmarks arrive with the models
+BENCHES = ("qgt", "latency", "ros")  # training-throughput benchmarks are still to come
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,6 +34,8 @@ def run(args: argparse.Namespace) -> dict:
     if "qgt" in which:
         source, graphs = bench.qgt_graphs(args.connectivity_dir or (None if args.no_shared else bench.default_connectivity_dir()), args.synthetic)
         out["qgt"] = {"source": source, **bench.bench_qgt(graphs, repeat=args.repeat, reference=not args.no_reference)}
+    if "latency" in which:
+        out["latency"] = bench.bench_latency()
     if "ros" in which:
         ros_bench = importlib.import_module("navq_ros.bench")  # navq_core never imports ROS itself
         out["ros"] = ros_bench.bench_ros(args.checkpoint, args.ros_episodes)

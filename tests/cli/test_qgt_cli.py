@@ -123,3 +123,9 @@ def test_bench_qgt_reports_the_speedup_side_by_side() -> None:
 def test_unknown_bench_is_an_error() -> None:
     proc = navq("bench", "nope")
     assert proc.returncode == 2 and "unknown benchmark" in proc.stderr
+
+
+def test_bench_latency_reports_navq_vs_baseline() -> None:
+    lat = last_json(navq("bench", "latency"))["latency"]
+    assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0
+    assert lat["ratio"] == pytest.approx(lat["navq_ms"] / lat["baseline_ms"], rel=0.01)

@@ -67,6 +67,9 @@ def default_params_file() -> Path:
         return here
     from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
+    # The venv installed from PyPI wheels is its own ROS prefix; nothing sources a setup
+    # script there, so look in this interpreter's prefix when no workspace is sourced.
+    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     try:
         return Path(get_package_share_directory("navq_ros")) / "config" / "navq.yaml"
     except PackageNotFoundError:

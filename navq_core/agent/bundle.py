@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from navq_core.agent.qsource import Q_SOURCE_KINDS
 from navq_core.errors import NavqInputError
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.train.checkpoint import (
@@ -26,7 +27,7 @@ from navq_core.train.checkpoint import (
 log = logging.getLogger(__name__)
 
 AGENT_KIND = "navq"
-Q_SOURCES = ("model", "gt", "observed", "none")  # see navq_core.agent.qsource
+Q_SOURCES = Q_SOURCE_KINDS  # see navq_core.agent.qsource
 
 
 @dataclass

@@ -105,3 +105,32 @@ class ModelQSource:
         if not step.candidates:
             return np.zeros((0, self.model.config.q_dim), dtype=np.float32)
         return session.predict(candidate_angles(step)).cpu().numpy()
+
+
+Q_SOURCE_KINDS = ("model", "gt", "observed", "none")
+
+
+def make_q_source(
+    kind: str,
+    *,
+    qmodel=None,
+    graphs: Mapping[str, NavGraph] | None = None,
+    features: Mapping[str, SceneFeatures] | None = None,
+    episodes: Iterable[Episode] = (),
+    gamma: float = 0.5,
+) -> QSource | None:
+    """The source a config or checkpoint names: ``model`` (needs ``qmodel``), ``gt`` (needs the
+    scenes' graphs, features and episodes), ``observed``, or ``none`` (None)."""
+    if kind not in Q_SOURCE_KINDS:
+        raise ValueError(f"q_source must be one of {Q_SOURCE_KINDS}, got {kind!r}")
+    if kind == "none":
+        return None
+    if kind == "observed":
+        return ObservedQSource()
+    if kind == "gt":
+        if graphs is None or features is None:
+            raise ValueError("q_source 'gt' needs the scenes' graphs and features")
+        return GroundTruthQSource.from_scenes(graphs, features, episodes, gamma)
+    if qmodel is None:
+        raise ValueError("q_source 'model' needs a Q-model")
+    return ModelQSource(qmodel)

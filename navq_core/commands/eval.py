@@ -17,7 +17,7 @@ from tqdm import tqdm
 from navq_core.agent.batch_runner import RolloutMode, run_batch
 from navq_core.agent.bundle import AgentBundle, load_agent
 from navq_core.agent.policy import NavQPolicy
-from navq_core.agent.qsource import GroundTruthQSource, ModelQSource, ObservedQSource, QSource
+from navq_core.agent.qsource import QSource, make_q_source
 from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.errors import NavqInputError
@@ -49,18 +49,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def make_q_source(bundle: AgentBundle, pool: EpisodePool, which: str) -> QSource | None:
-    """The Q-feature source the checkpoint names (or the override)."""
+def q_source_for(bundle: AgentBundle, pool: EpisodePool, which: str) -> QSource | None:
+    """The Q-feature source the checkpoint names (or the --q-source override)."""
     if not bundle.model.config.uses_future_batch:
         return None
     kind = bundle.q_source if which == "checkpoint" else which
-    if kind == "model":
-        return ModelQSource(bundle.qmodel)
-    if kind == "observed":
-        return ObservedQSource()
-    if kind == "gt":
-        return GroundTruthQSource.from_scenes(pool.graphs(), pool.features, pool.episodes, bundle.gamma)
-    raise NavqInputError(f"q_source {kind!r} needs Q-features this command cannot make", bundle.source)
+    try:
+        return make_q_source(kind, qmodel=bundle.qmodel, graphs=pool.graphs(), features=pool.features, episodes=pool.episodes, gamma=bundle.gamma)
+    except ValueError as err:
+        raise NavqInputError(str(err), bundle.source) from None
 
 
 def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) -> Prediction:
@@ -101,7 +98,7 @@ def run(args: argparse.Namespace) -> dict:
             pool.episodes = pool.episodes[: args.max_episodes]
         has_gt, split = True, f"synthetic:{args.synthetic}"
     policy = NavQPolicy(bundle.model, args.device)
-    q_source = make_q_source(bundle, pool, args.q_source)
+    q_source = q_source_for(bundle, pool, args.q_source)
     graphs = pool.graphs()
     preds, triples = [], []
     with torch.no_grad():

@@ -27,10 +27,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from navq_core.agent.bundle import Q_SOURCES
 from navq_core.agent.batch_runner import IGNORE, RolloutMode, StepRecord, run_batch
 from navq_core.agent.policy import NavQPolicy
-from navq_core.agent.qsource import GroundTruthQSource, ModelQSource, ObservedQSource, QSource
+from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
@@ -107,22 +106,18 @@ def rollout_loss(records: list[StepRecord], cfg: AgentTrainConfig, device: torch
 
 
 # ----------------------------------------------------------------------------- set-up
-def make_q_source(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.device) -> QSource | None:
-    if cfg.q_source not in Q_SOURCES:
-        raise ValueError(f"q_source must be one of {Q_SOURCES}, got {cfg.q_source!r}")
-    if cfg.q_source == "none":
-        return None
-    if cfg.q_source == "observed":
-        return ObservedQSource()
-    if cfg.q_source == "gt":
-        graphs = {s: g for p in pools for s, g in p.graphs().items()}
-        features = {s: f for p in pools for s, f in p.features.items()}
-        return GroundTruthQSource.from_scenes(graphs, features, [e for p in pools for e in p.episodes], cfg.gamma)
-    from navq_core.train.checkpoint import load_qmodel
+def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.device) -> QSource | None:
+    """The configured Q-feature source (q_source=model loads cfg.qmodel)."""
+    qmodel = None
+    if cfg.q_source == "model":
+        from navq_core.train.checkpoint import load_qmodel
 
-    if not cfg.qmodel:
-        raise ValueError("q_source=model needs qmodel=<path to a Q-model checkpoint>")
-    return ModelQSource(load_qmodel(cfg.qmodel, device))
+        if not cfg.qmodel:
+            raise ValueError("q_source=model needs qmodel=<path to a Q-model checkpoint>")
+        qmodel = load_qmodel(cfg.qmodel, device)
+    return make_q_source(cfg.q_source, qmodel=qmodel, graphs={s: g for p in pools for s, g in p.graphs().items()},
+                         features={s: f for p in pools for s, f in p.features.items()},
+                         episodes=[e for p in pools for e in p.episodes], gamma=cfg.gamma)
 
 
 def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder) -> tuple[EpisodePool, EpisodePool]:
@@ -177,7 +172,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
     train_pool, dev_pool = make_pools(cfg, encoder)
-    q_source = make_q_source(cfg, [train_pool, dev_pool], device)
+    q_source = q_source_for(cfg, [train_pool, dev_pool], device)
     model = NavQModel(cfg.model).to(device)
     optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start_iter, best = 0, -1.0

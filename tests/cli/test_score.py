@@ -4,7 +4,6 @@ and bad input reported as one line with exit code 2."""
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import random
@@ -28,13 +27,9 @@ UNKNOWN_VP = "f" * 32  # a well-formed viewpoint id that no scan has
 
 
 def score_module() -> ModuleType:
-    """navq_core.commands.score; loaded from its file while sibling commands are still missing."""
-    try:
-        from navq_core.commands import score
-    except ImportError:
-        spec = importlib.util.spec_from_file_location("navq_score_command", ROOT / "navq_core/commands/score.py")
-        score = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(score)
+    """navq_core.commands.score (the module under test)."""
+    from navq_core.commands import score
+
     return score
 
 

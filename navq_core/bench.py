@@ -62,6 +62,51 @@ def bench_qgt(graphs: dict[str, NavGraph], repeat: int = 3, reference: bool = Tr
     return out
 
 
+TRAIN_HOUSES = "(0,20)"  # bench train: training houses (the small configs' sizes, hash text features)
+AGENT_BATCH = 8  # bench train: episodes per agent iteration (config/agent_synthetic.yaml)
+
+
+def bench_train(iters: int = 10, device: str = "cpu") -> dict:
+    """Training throughput and peak memory of each stage: ``navq train`` on 20 synthetic houses
+    with the default (small CPU) model sizes and hash text features, one fresh process per
+    stage so each peak is its own. Stage 1 reports walks/s of its MAE and Q phases; stages
+    2 and 3 report training episodes/s (evaluation excluded; a DAgger iteration rolls each
+    episode out twice) and seconds per iteration."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    from navq_core.errors import NavqInputError
+
+    if iters < 1:
+        raise NavqInputError(f"must be >= 1, got {iters}", "--train-iters")
+
+    def train(what: str, out: Path, overrides: list[str]) -> list[dict]:
+        argv = [sys.executable, "-m", "navq_core.cli", "train", what, "--set", *overrides, f"out_dir={out}", f"device={device}"]
+        proc = subprocess.run(argv, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise NavqInputError(f"navq train {what} failed: {proc.stderr.strip().splitlines()[-1:]}", "bench train")
+        return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if line.strip()]
+
+    out: dict = {"iters": iters, "device": device, "houses": 20}
+    with tempfile.TemporaryDirectory(prefix="navq-bench-train-") as tmp:
+        tmp = Path(tmp)
+        q = train("qmodel", tmp / "q", ["encoder=hash", f"data.train_seeds={TRAIN_HOUSES}", "data.val_seeds=(100000,100002)",
+                                        "data.val_samples=32", "data.max_len=10", "batch_size=16", f"mae_iters={iters}",
+                                        f"iters={iters}", f"eval_every={iters}", "warmup_iters=1", f"cache_dir={tmp / 'cache'}"])
+        out["stage1_mae"] = {"walks_per_s": round(q[0]["samples_per_s"], 2), "batch_size": 16}
+        out["stage1_q"] = {"walks_per_s": round(q[-1]["samples_per_s"], 2), "batch_size": 16}
+        out["stage1_peak_rss_mb"] = round(q[-1]["peak_rss_mb"], 1)
+        agent = ["encoder=hash", "q_source=model", f"qmodel={tmp / 'q' / 'best.pt'}", f"data.train_seeds={TRAIN_HOUSES}",
+                 "data.dev_seeds=(100000,100001)", "data.max_dev_episodes=2", f"batch_size={AGENT_BATCH}", f"eval_every={iters}"]
+        for name, budget in (("stage2", [f"pretrain_iters={iters}", "dagger_iters=0"]), ("stage3", ["pretrain_iters=0", f"dagger_iters={iters}"])):
+            row = train("agent", tmp / name, agent + budget)[-1]
+            out[name] = {"episodes_per_s": row["episodes_per_s"], "s_per_iter": round(AGENT_BATCH / row["episodes_per_s"], 3),
+                         "batch_size": AGENT_BATCH, "peak_rss_mb": row["peak_rss_mb"]}
+    return out
+
+
 def default_connectivity_dir() -> Path | None:
     """``../shared/data/reverie/connectivity`` next to a source checkout, when present."""
     here = Path(__file__).resolve().parents[1]
@@ -84,6 +129,9 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
 
     The same small-config models (random weights: latency does not depend on them), the same
     episodes, interleaved so that machine noise hits both alike; medians over all decisions.
+    ``navq_ms`` is the default path (NavQPolicy.step_parallel: the Q-model and FE in a worker
+    thread while GE + LE run, one torch thread each); ``navq_sequential_ms`` runs the same
+    steps one after the other (the paper's order), the CPU time a decision costs.
     """
     import torch
 
@@ -103,24 +151,29 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
     navq = NavQPolicy(NavQModel(NavQConfig()).eval())
     base = NavQPolicy(NavQModel(NavQConfig(future=False)).eval())
     qsource = _TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
-    times: dict[str, list[float]] = {"navq": [], "baseline": []}
+    runs = (("navq", navq, qsource, True), ("navq_sequential", navq, qsource, False), ("baseline", base, None, False))
+    times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
-                for name, policy, q in (("navq", navq, qsource), ("baseline", base, None)):
-                    timed = _TimedPolicy(policy)
-                    run_batch(timed, [spec], q, encoder)
-                    times[name] += [s + (qsource.pop() if q is not None else 0.0) for s in timed.seconds]
-    navq_ms = 1000 * float(np.median(times["navq"]))
-    base_ms = 1000 * float(np.median(times["baseline"]))
-    return {"navq_ms": round(navq_ms, 3), "baseline_ms": round(base_ms, 3), "ratio": round(navq_ms / base_ms, 3), "decisions": len(times["navq"]) + len(times["baseline"])}
+                for name, policy, q, parallel in runs:
+                    timed = _TimedPolicy(policy, qsource)
+                    run_batch(timed, [spec], q, encoder, parallel=parallel)
+                    times[name] += timed.seconds
+    navq.close()
+    ms = {name: 1000 * float(np.median(t)) for name, t in times.items()}
+    return {"navq_ms": round(ms["navq"], 3), "navq_sequential_ms": round(ms["navq_sequential"], 3),
+            "baseline_ms": round(ms["baseline"], 3), "ratio": round(ms["navq"] / ms["baseline"], 3),
+            "sequential_ratio": round(ms["navq_sequential"] / ms["baseline"], 3),
+            "decisions": sum(len(t) for t in times.values())}
 
 
 class _TimedPolicy:
-    """Times NavQPolicy.step (the decision) for each step of a batch-1 rollout."""
+    """Times each decision of a batch-1 rollout: NavQPolicy.step plus the Q-model's predict
+    that preceded it, or NavQPolicy.step_parallel (which runs the predict itself)."""
 
-    def __init__(self, policy) -> None:
-        self.policy, self.seconds = policy, []
+    def __init__(self, policy, qsource: _TimedQSource) -> None:
+        self.policy, self.qsource, self.seconds = policy, qsource, []
 
     def __getattr__(self, name: str):
         return getattr(self.policy, name)
@@ -128,6 +181,14 @@ class _TimedPolicy:
     def step(self, *args, **kwargs):
         t = time.perf_counter()
         out = self.policy.step(*args, **kwargs)
+        q = self.qsource.pop() if args[-1] is not None else 0.0
+        self.seconds.append(time.perf_counter() - t + q)
+        return out
+
+    def step_parallel(self, *args, **kwargs):
+        t = time.perf_counter()
+        out = self.policy.step_parallel(*args, **kwargs)
+        self.qsource.pop()
         self.seconds.append(time.perf_counter() - t)
         return out
 

@@ -15,6 +15,6 @@ float32[] local_scores       # per slot: LE logit of stop / of the current candi
 float32[] future_scores      # per slot: FE logits (gated); empty without a future branch or when history_only
 float32[3] fusion_weights    # softmax weights of (GE, LE, FE); FE's is 0 when history_only
 builtin_interfaces/Time observation_stamp  # header.stamp of the Observation this answers (end-to-end latency)
-float32 q_wait_ms            # time spent waiting for the Q-features
-float32 inference_ms         # agent model time (text already encoded)
+float32 q_wait_ms            # idle wait for the Q-features after the history branch was done (0 if they came first)
+float32 inference_ms         # agent model time: history branch (on the observation) + future branch and fusion
 float32 latency_ms           # Observation receipt -> Decision publish in agent_node

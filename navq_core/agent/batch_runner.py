@@ -87,10 +87,14 @@ def run_batch(
     record: bool = False,
     generator: torch.Generator | None = None,
     history_only: bool = False,
+    parallel: bool = False,
 ) -> tuple[list[EpisodeRun], list[StepRecord]]:
     """Run the episodes to their end; returns the runs and (with ``record``) the step records.
 
     ``history_only`` runs a future-branch model without Q-features (its fallback path).
+    ``parallel`` computes the Q-features and the future branch in a worker thread while
+    the history branch runs (NavQPolicy.step_parallel): the same decisions, lower latency
+    when a second core is free (evaluation; training keeps one thread per run).
     """
     envs = [NavEnv(s.scene, s.episode, max_steps) for s in specs]
     states = [EpisodeState(s.episode.instr_id, s.goal) for s in specs]
@@ -108,10 +112,17 @@ def run_batch(
     active = list(range(len(specs)))
     while active:
         steps = [featurize(obs[i], specs[i].features, object_encoder) for i in active]
-        q = [q_source.predict(states[i].key, s) for i, s in zip(active, steps)] if use_q else None
         idx = torch.as_tensor(active, device=policy.device)
-        result = policy.step(text_embeds[idx], text_mask[idx], [states[i] for i in active], steps, q)
-        actions = decide(result, [states[i] for i in active], steps, sample=mode is RolloutMode.SAMPLE, generator=generator)
+        batch_states = [states[i] for i in active]
+
+        def q_feats(keys=[st.key for st in batch_states], steps=steps) -> list[np.ndarray]:
+            return [q_source.predict(key, s) for key, s in zip(keys, steps)]
+
+        if use_q and parallel:
+            result = policy.step_parallel(text_embeds[idx], text_mask[idx], batch_states, steps, q_feats)
+        else:
+            result = policy.step(text_embeds[idx], text_mask[idx], batch_states, steps, q_feats() if use_q else None)
+        actions = decide(result, batch_states, steps, sample=mode is RolloutMode.SAMPLE, generator=generator)
         if experts is not None:
             slots = np.array([experts[i].target_slot(states[i].map, s.node_id) for i, s in zip(active, steps)])
             if record:

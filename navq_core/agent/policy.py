@@ -9,6 +9,8 @@ back as node ids.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +20,7 @@ from navq_core.agent.inputs import StepInput
 from navq_core.agent.topo_map import TopoMap
 from navq_core.constants import NUM_VIEWS
 from navq_core.graph.geometry import view_angles
-from navq_core.models.batch import ANGLE_DIM, FutureBatch, GraphBatch, PanoramaBatch, StepOutput, TextBatch
+from navq_core.models.batch import ANGLE_DIM, FutureBatch, GraphBatch, PanoramaBatch, PanoramaTokens, StepOutput, TextBatch
 from navq_core.sim.env import Action
 
 _VIEW_ANGLES = np.array([view_angles(k) for k in range(NUM_VIEWS)])  # (36, 2) heading, elevation
@@ -38,6 +40,14 @@ class EpisodeState:
     map: TopoMap = field(default_factory=TopoMap)
     done: bool = False
     fallback: Action | None = None
+
+
+@dataclass(frozen=True)
+class FutureInputs:
+    """The map's Q-features for the step (and FE's output once computed)."""
+
+    batch: FutureBatch
+    fe_out: torch.Tensor | None = None  # (B, G, H)
 
 
 @dataclass(frozen=True)
@@ -110,17 +120,42 @@ def panorama_batch(steps: list[StepInput], device: torch.device, goals: list[np.
                          t(view_match), t(cand_match), t(obj_match))
 
 
+@dataclass(frozen=True)
+class Observed:
+    """A batched step after observation, before scoring: the maps hold the new viewpoints."""
+
+    text_embeds: torch.Tensor  # (B, T, H)
+    text_mask: torch.Tensor  # (B, T)
+    pano: PanoramaBatch
+    tokens: PanoramaTokens
+    graph: GraphBatch
+    slots: list[list[str]]  # per episode: node id of each global slot (slot 0 = "" for stop)
+
+
 class NavQPolicy:
-    """Batched steps of a NavQModel (or its history-only configuration)."""
+    """Batched steps of a NavQModel (or its history-only configuration).
+
+    ``step`` is ``observe`` -> ``history`` and ``future`` -> ``predict``. The history branch
+    (GE + LE) needs no Q-features (unless the model feeds them into GE), so a caller can run
+    it while the Q-features are being computed: ``step_parallel`` does that in a worker
+    thread of this process, agent_node while qmodel_node computes them. All three give the
+    same decisions.
+    """
 
     def __init__(self, model, device: torch.device | str = "cpu") -> None:
         self.model = model
         self.device = torch.device(device)
+        self._worker: ThreadPoolExecutor | None = None
 
     @property
     def uses_future(self) -> bool:
         """Whether the model needs Q-features (its FE, or Q-features fed into GE)."""
         return bool(self.model.config.uses_future_batch)
+
+    @property
+    def history_needs_q(self) -> bool:
+        """GE reads the Q-features (the "QM into GE" ablation): the history branch must wait for them."""
+        return bool(self.model.config.q_into_ge)
 
     def encode_text(self, tokens: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
         text = text_batch(tokens, self.device)
@@ -139,6 +174,39 @@ class NavQPolicy:
         ``q_feats`` holds each step's (C, Dq) candidate Q-features; None for a model with a
         future branch means they are missing (Q-model down or late): decide history-only.
         """
+        obs = self.observe(text_embeds, text_mask, states, steps)
+        future = self.future(obs, states, steps, q_feats)
+        history = self.history(obs, future)
+        return self.predict(obs, history, future)
+
+    def step_parallel(
+        self,
+        text_embeds: torch.Tensor,
+        text_mask: torch.Tensor,
+        states: list[EpisodeState],
+        steps: list[StepInput],
+        q_feats: Callable[[], list[np.ndarray]],
+    ) -> StepResult:
+        """``step`` with the Q-features computed by ``q_feats()`` in a worker thread, and the
+        future branch run there too, while this thread runs the history branch (torch ops
+        release the GIL: on two cores the branches overlap). Same result as ``step``."""
+        if not self.uses_future:
+            return self.step(text_embeds, text_mask, states, steps, None)
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navq-future")
+        grad = torch.is_grad_enabled()  # grad mode is per thread
+        q_job = self._worker.submit(_with_grad, grad, q_feats)
+        obs = self.observe(text_embeds, text_mask, states, steps)
+        # One worker: this job runs after q_job, and the maps' Q-features are only touched there.
+        future_job = self._worker.submit(_with_grad, grad, lambda: self.future(obs, states, steps, q_job.result(), encode=True))
+        if self.history_needs_q:
+            future = future_job.result()
+            return self.predict(obs, self.history(obs, future), future)
+        history = self.history(obs, None)
+        return self.predict(obs, history, future_job.result())
+
+    def observe(self, text_embeds: torch.Tensor, text_mask: torch.Tensor, states: list[EpisodeState], steps: list[StepInput]) -> Observed:
+        """Encode the panoramas and add the viewpoints and their candidates to the maps."""
         pano = panorama_batch(steps, self.device, [st.goal for st in states])
         tokens = self.model.encode_panorama(pano)
         node_emb = self.model.node_embedding(tokens)  # (B, H)
@@ -146,13 +214,47 @@ class NavQPolicy:
             st.map.visit(s.node_id, s.position, s.step + 1, node_emb[b], s.descriptor)
             for j, cand in enumerate(s.candidates):
                 st.map.see_candidate(s.node_id, cand.node_id, np.asarray(cand.position), cand.distance, tokens.candidates[b, j])
-                if q_feats is not None and not st.map.is_visited(cand.node_id):
-                    st.map.add_q(cand.node_id, q_feats[b][j])
         graph, slots = self._graph_batch(states, steps, pano.cand_mask.shape[1])
-        history_only = self.uses_future and q_feats is None
-        future = self._future_batch(states, graph.node_mask.shape[1]) if self.uses_future and not history_only else None
-        out = self.model.step(text_embeds, text_mask, tokens, pano, graph, future, history_only=history_only)
-        return StepResult(out, graph, history_only, slots)
+        return Observed(text_embeds, text_mask, pano, tokens, graph, slots)
+
+    def future(
+        self, obs: Observed, states: list[EpisodeState], steps: list[StepInput], q_feats: list[np.ndarray] | None, encode: bool = False
+    ) -> FutureInputs | None:
+        """Add each step's candidate Q-features to the maps and batch the map's Q-features;
+        None when the model has no future branch or the Q-features are missing. ``encode``
+        also runs FE (else ``predict`` does)."""
+        if not self.uses_future or q_feats is None:
+            return None
+        for st, s, q in zip(states, steps, q_feats):
+            for j, cand in enumerate(s.candidates):
+                if not st.map.is_visited(cand.node_id):
+                    st.map.add_q(cand.node_id, q[j])
+        batch = self._future_batch(states, obs.graph.node_mask.shape[1])
+        fe_out = self.model.future_branch(obs.text_embeds, obs.text_mask, obs.graph, batch) if encode else None
+        return FutureInputs(batch, fe_out)
+
+    def history(self, obs: Observed, future: FutureInputs | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """GE and LE outputs (``future`` is read only when GE takes the Q-features)."""
+        batch = future.batch if future is not None and self.history_needs_q else None
+        return self.model.history_branch(obs.text_embeds, obs.text_mask, obs.tokens, obs.pano, obs.graph, batch)
+
+    def predict(self, obs: Observed, history: tuple[torch.Tensor, torch.Tensor], future: FutureInputs | None) -> StepResult:
+        """Fuse the branches into the step's scores (history-only when ``future`` is None)."""
+        history_only = self.uses_future and future is None
+        self.model.check_inputs(obs.tokens, obs.pano, obs.graph, None if future is None else future.batch, history_only)
+        fe_out = None
+        if future is not None:
+            fe_out = future.fe_out
+            if fe_out is None:
+                fe_out = self.model.future_branch(obs.text_embeds, obs.text_mask, obs.graph, future.batch)
+        out = self.model.predict(*history, fe_out, obs.pano, obs.graph)
+        return StepResult(out, obs.graph, history_only, obs.slots)
+
+    def close(self) -> None:
+        """Stop the worker thread of ``step_parallel`` (if one was started)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+            self._worker = None
 
     def _graph_batch(self, states: list[EpisodeState], steps: list[StepInput], c: int) -> tuple[GraphBatch, list[list[str]]]:
         hidden = self.model.config.hidden
@@ -193,6 +295,11 @@ class NavQPolicy:
             feats[i, : len(f)] = f
             match[i, 1 : len(f)] = _cosine(f[1:], st.goal)
         return FutureBatch(torch.as_tensor(feats, device=self.device), torch.as_tensor(match, device=self.device))
+
+
+def _with_grad(enabled: bool, fn: Callable):
+    with torch.set_grad_enabled(enabled):
+        return fn()
 
 
 def decide(result: StepResult, states: list[EpisodeState], steps: list[StepInput], sample: bool = False, generator: torch.Generator | None = None) -> list[Action]:

@@ -21,6 +21,8 @@ navq_core.models.batch; this file never sees node ids. Per step it calls:
                              (of every visited node so far) that pointed at it
     out = model.step(text_embeds, text.mask, tokens, pano, graph, future)
 
+or the same in parts: history_branch (GE + LE), future_branch (FE), predict (fusion, heads).
+
 Pre-LN transformer layers (nanoGPT) with a final LayerNorm per encoder, not DUET's post-LN
 BERT layers: nothing is loaded from BERT here and pre-LN trains stably from scratch.
 """
@@ -509,29 +511,49 @@ class NavQModel(nn.Module):
         """One decision: text (B, T, H) from encode_text, tokens from encode_panorama.
 
         ``history_only`` skips the future branch (no Q-features available): GE and LE are
-        fused by the history gate and ``future_logits`` is None.
+        fused by the history gate and ``future_logits`` is None. The same as
+        history_branch + future_branch + predict, which callers may run apart (and in
+        parallel: the branches share no state).
         """
-        self._check_step(tokens, pano, graph, future, history_only)
-        text_bias = padding_bias(text_mask, text_embeds.dtype)  # (B, 1, 1, T)
-        unvisited = graph.node_mask & ~graph.visited  # (B, G), stop slot included (not visited)
-        ge_inputs = graph.node_embeds  # (B, G, H)
-        if self.q_to_ge is not None and not history_only:  # (slot 0 is then replaced by GE's stop embedding)
-            ge_inputs = ge_inputs + self.q_to_ge(future.node_feats) * unvisited[..., None]
-        ge_out = self.ge(ge_inputs, graph, text_embeds, text_bias)  # (B, G, H)
-        le_out = self.le(tokens, pano, text_embeds, text_bias)  # (B, 1+C+36+O, H)
-        use_fe = self.fe is not None and not history_only
-        fe_out = self.fe(future.node_feats, graph, text_embeds, text_bias, future.match) if use_fe else None
-        return self._predict(ge_out, le_out, fe_out, pano, graph, unvisited)
+        self.check_inputs(tokens, pano, graph, future, history_only)
+        use_future = future if not history_only else None
+        ge_out, le_out = self.history_branch(text_embeds, text_mask, tokens, pano, graph, use_future)
+        fe_out = self.future_branch(text_embeds, text_mask, graph, use_future)
+        return self.predict(ge_out, le_out, fe_out, pano, graph)
 
-    def _predict(
+    def history_branch(
         self,
-        ge_out: torch.Tensor,
-        le_out: torch.Tensor,
-        fe_out: torch.Tensor | None,
+        text_embeds: torch.Tensor,
+        text_mask: torch.Tensor,
+        tokens: PanoramaTokens,
         pano: PanoramaBatch,
         graph: GraphBatch,
-        unvisited: torch.Tensor,
+        future: FutureBatch | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """GE (B, G, H) and LE (B, 1+C+36+O, H) outputs. ``future`` is read only by the
+        "QM into GE" ablation (``q_into_ge``); otherwise this needs no Q-features."""
+        text_bias = padding_bias(text_mask, text_embeds.dtype)  # (B, 1, 1, T)
+        ge_inputs = graph.node_embeds  # (B, G, H)
+        if self.q_to_ge is not None and future is not None:  # (slot 0 is then replaced by GE's stop embedding)
+            unvisited = graph.node_mask & ~graph.visited  # (B, G)
+            ge_inputs = ge_inputs + self.q_to_ge(future.node_feats) * unvisited[..., None]
+        ge_out = self.ge(ge_inputs, graph, text_embeds, text_bias)
+        le_out = self.le(tokens, pano, text_embeds, text_bias)
+        return ge_out, le_out
+
+    def future_branch(
+        self, text_embeds: torch.Tensor, text_mask: torch.Tensor, graph: GraphBatch, future: FutureBatch | None
+    ) -> torch.Tensor | None:
+        """FE outputs (B, G, H) over the map's Q-features; None without FE or without Q-features."""
+        if self.fe is None or future is None:
+            return None
+        return self.fe(future.node_feats, graph, text_embeds, padding_bias(text_mask, text_embeds.dtype), future.match)
+
+    def predict(
+        self, ge_out: torch.Tensor, le_out: torch.Tensor, fe_out: torch.Tensor | None, pano: PanoramaBatch, graph: GraphBatch
     ) -> StepOutput:
+        """Fusion and heads over the branch outputs (``fe_out`` None: the history gate)."""
+        unvisited = graph.node_mask & ~graph.visited  # (B, G), stop slot included (not visited)
         C = pano.cand_mask.shape[1]
         heads = self.heads
         allowed = unvisited.clone()
@@ -557,9 +579,10 @@ class NavQModel(nn.Module):
             progress_future=None if heads.progress_future is None or fe_out is None else heads.progress_future(fe_out),
         )
 
-    def _check_step(
+    def check_inputs(
         self, tokens: PanoramaTokens, pano: PanoramaBatch, graph: GraphBatch, future: FutureBatch | None, history_only: bool
     ) -> None:
+        """Shape and mask contract of one step (AssertionError / ValueError on a broken batch)."""
         B, G = graph.node_mask.shape
         C = pano.cand_mask.shape[1]
         assert graph.node_embeds.shape == (B, G, self.config.hidden), f"node_embeds {tuple(graph.node_embeds.shape)}"

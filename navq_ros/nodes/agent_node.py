@@ -5,8 +5,9 @@ keeps the episode's topological map, and answers every ``observation`` with a
 ``decision``: the fused GE + LE + FE scores of every node of its map, the chosen
 waypoint (or stop and a grounded object) and where to end if the step budget runs out.
 
-Q-features: for each observation it waits up to ``q_deadline_ms`` for the matching
-``q_features``. If they do not come (the Q-model node is gone, or late) it decides
+Q-features: each observation is encoded and its history branch (GE + LE) run at once,
+while qmodel_node computes the Q-features in its own process; the future branch and the
+fusion run when the matching ``q_features`` arrive. It waits up to ``q_deadline_ms`` for them. If they do not come (the Q-model node is gone, or late) it decides
 history-only (GE + LE through the fallback gate), sets ``history_only`` and warns
 (throttled). After a miss it stops waiting (degraded), so a dead Q-model costs one
 deadline per episode, not one per step; the first Q-features to arrive again (or the
@@ -59,7 +60,7 @@ PARAMS = (
           read_only=True),
     Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
     Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
-    Param("q_deadline_ms", 500.0, "how long to wait for an observation's Q-features before deciding history-only "
+    Param("q_deadline_ms", 500.0, "how long to wait for an observation's Q-features (after its history branch) before deciding history-only "
           "(0 = never wait)", low=0.0, high=600_000.0),
     Param("publish_goal_pose", False, "also publish each chosen waypoint as a PoseStamped on goal_pose (robot / Nav2)"),
     Param("goal_frame_id", "map", "frame_id of the goal_pose messages"),
@@ -79,12 +80,16 @@ class _Episode:
 
 @dataclass
 class _Pending:
-    """An observation waiting for its Q-features."""
+    """An observation, observed into the map, its history branch done, waiting for its Q-features."""
 
     episode: _Episode
     step: StepInput
     header: Header
     received: float  # perf_counter when the observation arrived
+    observed: object = None  # navq_core.agent.policy.Observed
+    history: object = None  # GE, LE outputs (None: GE needs the Q-features, q_into_ge)
+    observed_at: float = 0.0  # perf_counter when the history branch was done
+    compute_s: float = 0.0  # model time so far
     timer: Timer | None = field(default=None, repr=False)
 
 
@@ -269,6 +274,8 @@ class AgentNode(LifecycleNode):
             self.get_logger().warning(f"episode {ep.episode_id}: step {msg.step} supersedes step {self._pending.step.step}")
             self._clear_pending()
         pending = _Pending(ep, step, msg.header, time.perf_counter())
+        if not self._observe(pending):
+            return
         if not self._policy.uses_future:
             self._decide(pending, None)
             return
@@ -342,19 +349,40 @@ class AgentNode(LifecycleNode):
             p.timer = None
 
     # ------------------------------------------------------------------ deciding
+    def _observe(self, pending: _Pending) -> bool:
+        """Add the observation to the map and run the history branch (while the Q-model works)."""
+        import torch
+
+        ep, step = pending.episode, pending.step
+        policy = self._policy
+        try:
+            with torch.no_grad():
+                pending.observed = policy.observe(ep.text_embeds, ep.text_mask, [ep.state], [step])
+                if not policy.history_needs_q:
+                    pending.history = policy.history(pending.observed, None)
+        except (ValueError, RuntimeError, IndexError, KeyError, AssertionError) as err:
+            self.get_logger().error(f"episode {ep.episode_id} step {step.step}: cannot observe: {err}")
+            return False
+        pending.observed_at = time.perf_counter()
+        pending.compute_s = pending.observed_at - pending.received
+        return True
+
     def _decide(self, pending: _Pending, q: np.ndarray | None, why_history_only: str = "") -> None:
         import torch
 
         from navq_core.agent.policy import decide, fallback_action
 
         ep, step = pending.episode, pending.step
+        policy = self._policy
         t0 = time.perf_counter()
         try:
             with torch.no_grad():
-                result = self._policy.step(ep.text_embeds, ep.text_mask, [ep.state], [step], None if q is None else [q])
+                future = policy.future(pending.observed, [ep.state], [step], None if q is None else [q])
+                history = pending.history if pending.history is not None else policy.history(pending.observed, future)
+                result = policy.predict(pending.observed, history, future)
                 action = decide(result, [ep.state], [step])[0]
                 fallback = fallback_action(ep.state)
-        except (ValueError, RuntimeError, IndexError, KeyError) as err:
+        except (ValueError, RuntimeError, IndexError, KeyError, AssertionError) as err:
             self.get_logger().error(f"episode {ep.episode_id} step {step.step}: cannot decide: {err}")
             return
         t1 = time.perf_counter()
@@ -363,8 +391,8 @@ class AgentNode(LifecycleNode):
             self._history_only += 1
             self.get_logger().warning(f"deciding history-only: {why_history_only}", throttle_duration_sec=WARN_THROTTLE_S)
         msg = self._decision_msg(pending, result, action, fallback)
-        msg.q_wait_ms = 1e3 * (t0 - pending.received)
-        msg.inference_ms = 1e3 * (t1 - t0)
+        msg.q_wait_ms = 1e3 * (t0 - pending.observed_at)
+        msg.inference_ms = 1e3 * (pending.compute_s + t1 - t0)
         msg.latency_ms = 1e3 * (time.perf_counter() - pending.received)
         msg.header.stamp = self.get_clock().now().to_msg()
         self._decision_pub.publish(msg)

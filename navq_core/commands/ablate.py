@@ -1,0 +1,46 @@
+"""``navq ablate``: the paper's ablation tables, trained and evaluated from one config.
+
+    navq ablate --config config/ablate_synthetic.yaml            # train + eval every row, write tables
+    navq ablate --config config/ablate_synthetic.yaml --dry-run  # print the commands only
+    navq ablate --config config/ablate_synthetic.yaml --tables-only
+
+Each row is ``navq train agent`` with the row's overrides then ``navq eval`` of its best
+checkpoint; the gamma table adds a ``navq train qmodel`` per gamma. Jobs whose output
+exists are skipped, so an interrupted run continues where it stopped. Writes
+``table4.md``, ``gamma.md``, ``results.json``, ``table4.png`` and ``gamma.png`` in out_dir.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tqdm import tqdm
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ablate", help="train and evaluate the paper's ablation rows, write the tables", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", type=Path, required=True, help="ablation YAML (see config/ablate_synthetic.yaml)")
+    p.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE", help="config overrides, e.g. --set jobs=1 out_dir=runs/abl")
+    p.add_argument("--dry-run", action="store_true", help="print the jobs and their commands, run nothing")
+    p.add_argument("--tables-only", action="store_true", help="write the tables from the finished jobs, run nothing")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> dict:
+    from navq_core.eval import ablation
+
+    cfg = ablation.load(args.config, args.overrides)
+    jobs = ablation.plan(cfg)
+    if args.dry_run:
+        for job in jobs:
+            print(f"{'done' if job.done else 'todo'}  {job.name:24s} {job.command()}")
+        return {"command": "ablate", "jobs": len(jobs), "todo": sum(not j.done for j in jobs)}
+    if not args.tables_only:
+        todo = [j for j in jobs if not j.done]
+        with tqdm(total=len(todo), desc="ablation jobs", unit="job") as bar:
+            ablation.run_jobs(jobs, cfg.jobs, progress=lambda job: bar.update(1))
+    res = ablation.write_tables(cfg)
+    print((Path(cfg.out_dir) / "table4.md").read_text())
+    print((Path(cfg.out_dir) / "gamma.md").read_text())
+    return {"command": "ablate", "out_dir": cfg.out_dir, "rows": len(res["table4"]), "gammas": len(res["gamma"])}

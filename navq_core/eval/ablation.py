@@ -1,0 +1,257 @@
+"""The paper's ablations (Table 4: the future branch; Table 5: the decay ratio gamma).
+
+An :class:`AblationConfig` (YAML, ``config/ablate_*.yaml``) names a base agent config, the
+budget every row shares, the rows of Table 4 as ``--set`` overrides, and the gammas of the
+gamma table. :func:`plan` turns it into jobs -- ``navq train qmodel`` (one Q-model per
+gamma other than the base's), ``navq train agent`` (one per row), ``navq eval`` (each
+agent's best checkpoint on the evaluation split) -- run as subprocesses of the documented
+CLI, ``jobs`` at a time, each skipped when its output exists (re-running resumes).
+:func:`write_tables` writes ``table4.md``, ``gamma.md``, ``results.json`` and two PNGs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import sys
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from navq_core import config
+from navq_core.errors import NavqInputError
+
+log = logging.getLogger(__name__)
+
+METRIC_KEYS = ("osr", "sr", "spl", "rgs", "rgspl")
+BEST_CKPT = "best.pt"
+EVAL_FILE, PRED_FILE, LOG_FILE = "eval.json", "predictions.json", "job.log"
+FULL_ROW = "full"  # the Table 4 row that is also the gamma table's row at the base gamma
+
+
+@dataclass
+class AblationRow:
+    name: str  # a short id (folder name)
+    label: str  # the table's row label
+    overrides: tuple[str, ...] = ()  # agent --set overrides on top of the shared ones
+
+
+@dataclass
+class AblationConfig:
+    agent_config: str = "config/agent_synthetic.yaml"
+    agent_overrides: tuple[str, ...] = ()  # shared by every row (the budget)
+    qmodel: str = "checkpoints/synthetic/qmodel.pt"  # the base Q-model (trained with base_gamma)
+    base_gamma: float = 0.5
+    qmodel_config: str = "config/qmodel_small.yaml"  # recipe of the gamma table's Q-models
+    qmodel_overrides: tuple[str, ...] = ()  # (should reproduce the base Q-model's recipe)
+    gammas: tuple[float, ...] = ()  # the paper: 0, 0.3, 0.5, 0.7
+    eval_args: tuple[str, ...] = ("--synthetic", "test_unseen", "--houses", "40", "--episodes-per-house", "2")
+    rows: tuple[AblationRow, ...] = ()
+    out_dir: str = "runs/ablate"
+    jobs: int = 2  # jobs run side by side (one torch thread each)
+
+    def __post_init__(self) -> None:
+        names = [r.name for r in self.rows]
+        if len(set(names)) != len(names):
+            raise ValueError(f"rows: duplicate row names in {names}")
+        if self.gammas and FULL_ROW not in names:
+            raise ValueError(f"the gamma table needs a row named {FULL_ROW!r} (the full model)")
+        if self.base_gamma not in self.gammas and self.gammas:
+            raise ValueError(f"gammas {self.gammas} must include base_gamma {self.base_gamma}")
+        if self.jobs < 1:
+            raise ValueError("jobs must be >= 1")
+
+
+def load(path: str | Path, overrides: Sequence[str] = ()) -> AblationConfig:
+    return config.load_config(AblationConfig, path, overrides)
+
+
+@dataclass
+class Job:
+    """One CLI call; ``output`` existing means it is done."""
+
+    name: str
+    argv: list[str]
+    output: Path
+    log: Path
+    after: tuple[str, ...] = field(default=())  # jobs that must finish first
+
+    @property
+    def done(self) -> bool:
+        return self.output.is_file()
+
+    def command(self) -> str:
+        return " ".join(["navq", *self.argv])
+
+
+def gamma_name(gamma: float) -> str:
+    return f"gamma_{gamma:g}".replace(".", "p")
+
+
+def plan(cfg: AblationConfig) -> list[Job]:
+    """Every job of the ablation, in dependency order."""
+    out = Path(cfg.out_dir)
+    jobs: list[Job] = []
+    agents: list[tuple[str, Path]] = []  # (job name, run folder)
+
+    def agent(name: str, folder: Path, overrides: Sequence[str], after: tuple[str, ...] = ()) -> None:
+        argv = ["train", "agent", "--config", cfg.agent_config, "--set", *cfg.agent_overrides, *overrides, f"out_dir={folder}"]
+        jobs.append(Job(f"train:{name}", argv, folder / BEST_CKPT, folder / LOG_FILE, after))
+        agents.append((name, folder))
+
+    others = [g for g in cfg.gammas if g != cfg.base_gamma]
+    for gamma in others:  # first: the gamma table's agents wait on these
+        qdir = out / "qmodels" / gamma_name(gamma)
+        argv = ["train", "qmodel", "--config", cfg.qmodel_config, "--set", *cfg.qmodel_overrides, f"gamma={gamma}", f"out_dir={qdir}"]
+        jobs.append(Job(f"qmodel:{gamma_name(gamma)}", argv, qdir / BEST_CKPT, qdir / LOG_FILE))
+    for row in cfg.rows:
+        agent(row.name, out / "rows" / row.name, [f"qmodel={cfg.qmodel}", *row.overrides])
+    full = next((r for r in cfg.rows if r.name == FULL_ROW), None)
+    for gamma in others:
+        g, qdir = gamma_name(gamma), out / "qmodels" / gamma_name(gamma)
+        agent(g, out / "gamma" / g, [*full.overrides, f"qmodel={qdir / BEST_CKPT}", f"gamma={gamma}"], (f"qmodel:{g}",))
+    for name, folder in agents:
+        argv = ["eval", *cfg.eval_args, "--checkpoint", str(folder / BEST_CKPT), "--out", str(folder / PRED_FILE)]
+        jobs.append(Job(f"eval:{name}", argv, folder / EVAL_FILE, folder / "eval.log", (f"train:{name}",)))
+    return jobs
+
+
+def _run(job: Job) -> dict:
+    """Run one job (``python -m navq_core.cli``); an eval's JSON summary is kept as its output."""
+    job.log.parent.mkdir(parents=True, exist_ok=True)
+    with open(job.log, "w", encoding="utf-8") as f:
+        f.write(f"$ {job.command()}\n")
+        f.flush()
+        proc = subprocess.run([sys.executable, "-m", "navq_core.cli", *job.argv], stdout=subprocess.PIPE, stderr=f, text=True)
+        f.write(proc.stdout)
+    if proc.returncode != 0:
+        raise NavqInputError(f"{job.name} failed with exit status {proc.returncode}; see its log", job.log)
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    if job.name.startswith("eval:"):
+        job.output.write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def run_jobs(jobs: list[Job], workers: int, progress=None) -> None:
+    """Run the jobs that are not done, ``workers`` at a time, each once its dependencies are done.
+
+    A failed job stops new starts; the running ones finish, then its error is raised.
+    """
+    by_name = {j.name: j for j in jobs}
+    for job in jobs:
+        unknown = [d for d in job.after if d not in by_name]
+        if unknown:
+            raise NavqInputError(f"{job.name} depends on {unknown}, which no job produces", "ablation plan")
+    todo = [j for j in jobs if not j.done]
+    for job in jobs:
+        if job.done:
+            log.info("skip %s (done: %s)", job.name, job.output)
+    running: dict = {}
+    error: BaseException | None = None
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        while (todo and error is None) or running:
+            ready = [j for j in todo if all(by_name[d].done for d in j.after)]
+            while error is None and ready and len(running) < workers:
+                job = ready.pop(0)
+                todo.remove(job)
+                log.info("start %s: %s", job.name, job.command())
+                running[pool.submit(_run, job)] = job
+            if not running:
+                raise NavqInputError(f"jobs {[j.name for j in todo]} wait on jobs that did not produce their output", "ablation plan")
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                job = running.pop(fut)
+                if fut.exception() is not None:
+                    error = error or fut.exception()
+                elif progress is not None:
+                    progress(job)
+    if error is not None:
+        raise error
+
+
+# ----------------------------------------------------------------------------- tables
+def _metrics(folder: Path) -> dict | None:
+    path = folder / EVAL_FILE
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    return {k: float(data[k]) for k in METRIC_KEYS} | {"episodes": int(data.get("episodes", 0))}
+
+
+def _dev(folder: Path) -> dict | None:
+    """The dev metrics of the selected checkpoint (the best dev SPL in metrics.jsonl)."""
+    path = folder / "metrics.jsonl"
+    if not path.is_file():
+        return None
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return max((r["dev"] for r in rows), key=lambda m: m["spl"], default=None)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def _fmt(m: dict | None) -> list[str]:
+    return [f"{m[k]:.1f}" for k in METRIC_KEYS] if m else ["–"] * len(METRIC_KEYS)
+
+
+def results(cfg: AblationConfig) -> dict:
+    out = Path(cfg.out_dir)
+    table4 = [{"name": r.name, "label": r.label, "test": _metrics(out / "rows" / r.name), "dev": _dev(out / "rows" / r.name)}
+              for r in cfg.rows]
+    gamma = []
+    for g in cfg.gammas:
+        folder = out / "rows" / FULL_ROW if g == cfg.base_gamma else out / "gamma" / gamma_name(g)
+        gamma.append({"gamma": g, "test": _metrics(folder), "dev": _dev(folder)})
+    return {"eval": " ".join(cfg.eval_args), "table4": table4, "gamma": gamma}
+
+
+def write_tables(cfg: AblationConfig) -> dict:
+    """table4.md, gamma.md, results.json, table4.png, gamma.png under out_dir."""
+    out = Path(cfg.out_dir)
+    res = results(cfg)
+    head = ["", *[k.upper() for k in METRIC_KEYS]]
+    t4 = _table(head, [[r["label"], *_fmt(r["test"])] for r in res["table4"]])
+    (out / "table4.md").write_text(f"Table 4 (future branch), `navq eval {res['eval']}`:\n\n{t4}")
+    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}", *_fmt(g["test"])] for g in res["gamma"]])
+    (out / "gamma.md").write_text(f"Decay ratio gamma (Q-model and agent retrained per gamma), `navq eval {res['eval']}`:\n\n{gt}")
+    (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+    _plot(res, out)
+    return res
+
+
+def _plot(res: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    rows = [r for r in res["table4"] if r["test"]]
+    if rows:
+        fig, ax = plt.subplots(figsize=(9, 4))
+        x = np.arange(len(rows))
+        for k, key in enumerate(("sr", "spl", "rgs")):
+            ax.bar(x + (k - 1) * 0.27, [r["test"][key] for r in rows], 0.27, label=key.upper())
+        ax.set_xticks(x, [r["name"] for r in rows], rotation=20)
+        ax.set(title="future-branch ablation", ylabel="%")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "table4.png")
+        plt.close(fig)
+    pts = [g for g in res["gamma"] if g["test"]]
+    if pts:
+        fig, ax = plt.subplots(figsize=(5, 4))
+        for key in ("sr", "spl", "rgs"):
+            ax.plot([g["gamma"] for g in pts], [g["test"][key] for g in pts], marker="o", label=key.upper())
+        ax.set(title="decay ratio", xlabel="gamma", ylabel="%")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "gamma.png")
+        plt.close(fig)
+
+
+__all__ = ["AblationConfig", "AblationRow", "Job", "load", "plan", "results", "run_jobs", "write_tables"]

@@ -1,0 +1,88 @@
+"""navq ablate: the plan of jobs, the scheduler, and a tiny end-to-end run through the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from navq_core.errors import NavqInputError
+from navq_core.eval import ablation
+
+REPO = Path(__file__).resolve().parents[2]
+ROWS = [{"name": "baseline", "label": "(1) history only", "overrides": ["model.future=False", "q_source=none", "qmodel="]},
+        {"name": "full", "label": "(5) NavQ", "overrides": []}]
+
+
+def _config(tmp_path: Path, **extra) -> Path:
+    data = {"agent_config": "a.yaml", "qmodel": "q.pt", "gammas": [0.0, 0.5], "rows": ROWS, "out_dir": str(tmp_path / "abl"), **extra}
+    path = tmp_path / "ablate.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_plan_orders_dependencies_and_shares_the_budget(tmp_path: Path) -> None:
+    cfg = ablation.load(_config(tmp_path, agent_overrides=["pretrain_iters=3"]))
+    jobs = ablation.plan(cfg)
+    names = [j.name for j in jobs]
+    assert names == ["qmodel:gamma_0", "train:baseline", "train:full", "train:gamma_0", "eval:baseline", "eval:full", "eval:gamma_0"]
+    by = {j.name: j for j in jobs}
+    assert by["train:gamma_0"].after == ("qmodel:gamma_0",) and by["eval:full"].after == ("train:full",)
+    assert all("pretrain_iters=3" in j.argv for j in jobs if j.name.startswith("train:"))
+    assert "gamma=0.0" in by["qmodel:gamma_0"].argv and f"qmodel={tmp_path / 'abl/qmodels/gamma_0/best.pt'}" in by["train:gamma_0"].argv
+    # the row's overrides come after the shared ones (qmodel= clears the base Q-model)
+    base = by["train:baseline"].argv
+    assert base.index("qmodel=") > base.index("qmodel=q.pt")
+
+
+@pytest.mark.parametrize("bad, match", [({"gammas": [0.0]}, "base_gamma"), ({"rows": ROWS[:1]}, "full"),
+                                        ({"rows": ROWS + ROWS[:1]}, "duplicate"), ({"jobs": 0}, "jobs")])
+def test_bad_configs_are_errors(tmp_path: Path, bad: dict, match: str) -> None:
+    with pytest.raises((NavqInputError, ValueError), match=match):
+        ablation.load(_config(tmp_path, **bad))
+
+
+def test_a_failed_job_stops_its_dependants(tmp_path: Path) -> None:
+    bad = ablation.Job("train:x", ["train", "agent", "--set", "no_such_key=1"], tmp_path / "x" / "best.pt", tmp_path / "x.log")
+    after = ablation.Job("eval:x", ["score", "--help"], tmp_path / "y.json", tmp_path / "y.log", ("train:x",))
+    with pytest.raises(NavqInputError, match="train:x failed"):
+        ablation.run_jobs([bad, after], workers=2)
+    assert not after.log.exists() and "no_such_key" in bad.log.read_text()
+
+
+@pytest.mark.slow
+def test_tiny_ablation_end_to_end(tmp_path: Path) -> None:
+    """Q-models, agents and evals through `navq ablate`; tables with every row's numbers."""
+    qrecipe = ["encoder=hash", "model.in_dim=384", "model.q_dim=384", "model.d_model=32", "model.n_head=2", "model.n_layer=1",
+               "data.train_seeds=(0,4)", "data.val_seeds=(100000,100002)", "data.max_len=6", "data.val_samples=32",
+               "batch_size=8", "mae_iters=2", "iters=4", "eval_every=4", "warmup_iters=1"]
+    base_q = tmp_path / "q"
+    subprocess.run([sys.executable, "-m", "navq_core.cli", "train", "qmodel", "--set", *qrecipe, f"out_dir={base_q}"],
+                   cwd=REPO, check=True, capture_output=True)
+    agent = tmp_path / "agent.yaml"
+    agent.write_text(yaml.safe_dump({
+        "encoder": "hash", "model": {"hidden": 32, "n_head": 2, "text_layers": 1, "pano_layers": 1, "ge_layers": 1, "le_layers": 1,
+                                     "fe_layers": 1, "max_text_len": 48, "dropout": 0.0},
+        "data": {"train_seeds": [0, 4], "dev_seeds": [100000, 100002], "episodes_per_house": 2, "max_dev_episodes": 4},
+        "pretrain_iters": 2, "dagger_iters": 1, "batch_size": 4, "eval_every": 3, "threads": 1}))
+    cfg = _config(tmp_path, agent_config=str(agent), qmodel=str(base_q / "best.pt"), qmodel_overrides=qrecipe,
+                  eval_args=["--synthetic", "test_unseen", "--houses", "2", "--episodes-per-house", "1"])
+    proc = subprocess.run([sys.executable, "-m", "navq_core.cli", "ablate", "--config", str(cfg)], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = tmp_path / "abl"
+    res = json.loads((out / "results.json").read_text())
+    assert [r["name"] for r in res["table4"]] == ["baseline", "full"] and [g["gamma"] for g in res["gamma"]] == [0.0, 0.5]
+    assert all(r["test"]["episodes"] == 2 and 0 <= r["test"]["sr"] <= 100 for r in res["table4"] + res["gamma"])
+    assert res["gamma"][1]["test"] == res["table4"][1]["test"]  # the base gamma's row is the full model
+    table = (out / "table4.md").read_text()
+    assert "(1) history only" in table and "–" not in table and (out / "table4.png").stat().st_size > 0
+    assert (out / "gamma.png").stat().st_size > 0
+    assert (out / "gamma/gamma_0/job.log").read_text().startswith("$ navq train agent")
+    # a second run has nothing left to do
+    again = subprocess.run([sys.executable, "-m", "navq_core.cli", "ablate", "--config", str(cfg), "--dry-run"], cwd=REPO,
+                           capture_output=True, text=True, check=True)
+    assert json.loads(again.stdout.strip().splitlines()[-1])["todo"] == 0

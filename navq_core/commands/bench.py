@@ -9,7 +9,7 @@ from pathlib import Path
 from navq_core import bench
 from navq_core.errors import NavqInputError
 
-BENCHES = ("qgt", "latency", "ros")  # training-throughput benchmarks are still to come
+BENCHES = ("qgt", "latency", "ros", "train")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
     p.add_argument("--checkpoint", type=Path, default=None, help="ros: agent checkpoint (default checkpoints/synthetic/navq.pt if present, else a random-init one)")
     p.add_argument("--ros-episodes", type=int, default=6, help="ros: episodes timed (after one warm-up episode)")
+    p.add_argument("--train-iters", type=int, default=10, help="train: iterations timed per stage (default 10)")
+    p.add_argument("--device", default="cpu", help="train: torch device (default cpu)")
     p.set_defaults(func=run)
 
 
@@ -39,4 +41,6 @@ def run(args: argparse.Namespace) -> dict:
     if "ros" in which:
         ros_bench = importlib.import_module("navq_ros.bench")  # navq_core never imports ROS itself
         out["ros"] = ros_bench.bench_ros(args.checkpoint, args.ros_episodes)
+    if "train" in which:
+        out["train"] = bench.bench_train(args.train_iters, args.device)
     return out

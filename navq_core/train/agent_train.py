@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +41,7 @@ from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 
 log = logging.getLogger(__name__)
-
+KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
 
 
 @dataclass
@@ -195,8 +196,10 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     log_file = out / "metrics.jsonl"
     gen = torch.Generator().manual_seed(cfg.seed + dist.rank)
     t0 = time.perf_counter()
+    window_s, window_episodes = 0.0, 0  # training time (evaluations excluded) and episodes since the last record
     bar = tqdm(range(start_iter, total), desc="agent", unit="it", disable=not dist.is_main, initial=start_iter, total=total)
     for it in bar:
+        t_iter = time.perf_counter()
         model.train()
         pick = rng.choice(len(train_pool.episodes), cfg.batch_size, replace=len(train_pool.episodes) < cfg.batch_size)
         specs = train_pool.specs([train_pool.episodes[i] for i in pick])
@@ -213,9 +216,16 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         optim.step()
         bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
+        window_s += time.perf_counter() - t_iter
+        window_episodes += len(specs) * dist.world_size
         if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 == total):
             m = evaluate(policy, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
-            row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1)}
+            row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
+                   # training episodes per second since the previous record (all ranks; a DAgger
+                   # episode is rolled out twice), and this process's peak resident memory
+                   "episodes_per_s": round(window_episodes / max(window_s, 1e-9), 3),
+                   "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / KIB_PER_MIB, 1)}
+            window_s, window_episodes = 0.0, 0
             with open(log_file, "a", encoding="utf-8") as f:
                 f.write(json.dumps(row) + "\n")
             log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", it + 1, stage, loss.item(), m.sr, m.spl, m.rgs)

@@ -127,5 +127,19 @@ def test_unknown_bench_is_an_error() -> None:
 
 def test_bench_latency_reports_navq_vs_baseline() -> None:
     lat = last_json(navq("bench", "latency"))["latency"]
-    assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0
+    assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0 and lat["navq_sequential_ms"] > 0
     assert lat["ratio"] == pytest.approx(lat["navq_ms"] / lat["baseline_ms"], rel=0.01)
+    assert lat["sequential_ratio"] == pytest.approx(lat["navq_sequential_ms"] / lat["baseline_ms"], rel=0.01)
+    # the sequential NavQ step does strictly more work than the history-only one
+    assert lat["sequential_ratio"] > 1.0
+
+
+@pytest.mark.slow
+def test_bench_train_reports_each_stage() -> None:
+    train = last_json(navq("bench", "train", "--train-iters", "2"))["train"]
+    assert train["iters"] == 2
+    for stage in ("stage1_mae", "stage1_q"):
+        assert train[stage]["walks_per_s"] > 0
+    for stage in ("stage2", "stage3"):
+        assert train[stage]["episodes_per_s"] > 0 and train[stage]["peak_rss_mb"] > 100
+        assert train[stage]["s_per_iter"] == pytest.approx(train[stage]["batch_size"] / train[stage]["episodes_per_s"], rel=0.01)

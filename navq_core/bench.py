@@ -129,9 +129,9 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
 
     The same small-config models (random weights: latency does not depend on them), the same
     episodes, interleaved so that machine noise hits both alike; medians over all decisions.
-    ``navq_ms`` is the default path (NavQPolicy.step_parallel: the Q-model and FE in a worker
-    thread while GE + LE run, one torch thread each); ``navq_sequential_ms`` runs the same
-    steps one after the other (the paper's order), the CPU time a decision costs.
+    A NavQ decision is the Q-model's predict plus NavQPolicy.step (one thread, in turn: see
+    NavQPolicy on why a worker thread does not help); in the ROS system the Q-model runs in
+    its own process while the agent's history branch runs (``navq bench ros``).
     """
     import torch
 
@@ -151,29 +151,28 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
     navq = NavQPolicy(NavQModel(NavQConfig()).eval())
     base = NavQPolicy(NavQModel(NavQConfig(future=False)).eval())
     qsource = _TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
-    runs = (("navq", navq, qsource, True), ("navq_sequential", navq, qsource, False), ("baseline", base, None, False))
+    runs = (("navq", navq, qsource), ("baseline", base, None))
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
+    q_times: list[float] = []
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
-                for name, policy, q, parallel in runs:
+                for name, policy, q in runs:
                     timed = _TimedPolicy(policy, qsource)
-                    run_batch(timed, [spec], q, encoder, parallel=parallel)
+                    run_batch(timed, [spec], q, encoder)
                     times[name] += timed.seconds
-    navq.close()
+                    q_times += timed.q_seconds
     ms = {name: 1000 * float(np.median(t)) for name, t in times.items()}
-    return {"navq_ms": round(ms["navq"], 3), "navq_sequential_ms": round(ms["navq_sequential"], 3),
-            "baseline_ms": round(ms["baseline"], 3), "ratio": round(ms["navq"] / ms["baseline"], 3),
-            "sequential_ratio": round(ms["navq_sequential"] / ms["baseline"], 3),
-            "decisions": sum(len(t) for t in times.values())}
+    return {"navq_ms": round(ms["navq"], 3), "baseline_ms": round(ms["baseline"], 3), "ratio": round(ms["navq"] / ms["baseline"], 3),
+            "qmodel_ms": round(1000 * float(np.median(q_times)), 3), "decisions": sum(len(t) for t in times.values())}
 
 
 class _TimedPolicy:
     """Times each decision of a batch-1 rollout: NavQPolicy.step plus the Q-model's predict
-    that preceded it, or NavQPolicy.step_parallel (which runs the predict itself)."""
+    that preceded it (when there are Q-features)."""
 
     def __init__(self, policy, qsource: _TimedQSource) -> None:
-        self.policy, self.qsource, self.seconds = policy, qsource, []
+        self.policy, self.qsource, self.seconds, self.q_seconds = policy, qsource, [], []
 
     def __getattr__(self, name: str):
         return getattr(self.policy, name)
@@ -181,15 +180,10 @@ class _TimedPolicy:
     def step(self, *args, **kwargs):
         t = time.perf_counter()
         out = self.policy.step(*args, **kwargs)
-        q = self.qsource.pop() if args[-1] is not None else 0.0
-        self.seconds.append(time.perf_counter() - t + q)
-        return out
-
-    def step_parallel(self, *args, **kwargs):
-        t = time.perf_counter()
-        out = self.policy.step_parallel(*args, **kwargs)
-        self.qsource.pop()
-        self.seconds.append(time.perf_counter() - t)
+        q = self.qsource.pop() if args[-1] is not None else None
+        if q is not None:
+            self.q_seconds.append(q)
+        self.seconds.append(time.perf_counter() - t + (q or 0.0))
         return out
 
 

@@ -5,12 +5,10 @@ process) notes when the matching decision arrives; the difference is one step th
 observation -> qmodel_node -> q_features -> agent_node -> decision, serialization and
 DDS included (agent_node runs its history branch while qmodel_node computes). In process:
 the same episodes through run_batch (the in-process evaluator, batch 1, one thread), a
-step timed as its Q-model predict plus its NavQPolicy.step (``inprocess_ms``), and again
-as NavQPolicy.step_parallel (``inprocess_parallel_ms``: the Q-model in a worker thread),
-run after the nodes are stopped so all runs have the machine to themselves. The first
-episode of each run is a warm-up and not counted. Reports medians (``ros_ms``,
-``inprocess_ms``, ``overhead_ms`` = ros - inprocess, ``overhead_vs_parallel_ms``) and
-whether all runs walked the same trajectories."""
+step timed as its Q-model predict plus its NavQPolicy.step, run after the nodes are
+stopped so both runs have the machine to themselves. The first episode of each run is a
+warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``, ``overhead_ms``)
+and whether both runs walked the same trajectories."""
 
 from __future__ import annotations
 
@@ -92,13 +90,11 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     return traces
 
 
-def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: float = 0.0,
-                  parallel: bool = False) -> tuple[list[list[float]], list[tuple[str, ...]]]:
+def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: float = 0.0) -> tuple[list[list[float]], list[tuple[str, ...]]]:
     """Per-episode step times (ms) and trajectories of the same episodes through run_batch (batch 1).
 
-    A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms),
-    or with ``parallel`` the wall time of NavQPolicy.step_parallel (the Q-model in a worker
-    thread). ``idle_s`` sleeps before each step (untimed), as a node sleeps between its messages.
+    A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms).
+    ``idle_s`` sleeps before each step (untimed), as a node sleeps between its messages.
     """
     import torch
 
@@ -118,18 +114,9 @@ def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: floa
             policy_ms.append(1e3 * (time.perf_counter() - t0))
             return out
 
-        def step_parallel(self, *args, **kwargs):
-            if idle_s:
-                time.sleep(idle_s)
-            t0 = time.perf_counter()
-            out = super().step_parallel(*args, **kwargs)
-            policy_ms.append(1e3 * (time.perf_counter() - t0))
-            q_ms.pop()  # inside the step's time
-            return out
-
     class TimedQSource(ModelQSource):
         def predict(self, key, step):
-            if idle_s and not parallel:
+            if idle_s:
                 time.sleep(idle_s)
             t0 = time.perf_counter()
             out = super().predict(key, step)
@@ -149,10 +136,9 @@ def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: floa
             spec = EpisodeSpec(source.scene(episode.scan), source.features(episode.scan, encoder), episode, instruction.tokens, instruction.goal)
             policy_ms: list[float] = []
             q_ms: list[float] = []
-            run = run_batch(policy, [spec], q_source, encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS, parallel=parallel)[0][0]
+            run = run_batch(policy, [spec], q_source, encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
             times.append([p + (q_ms[k] if q_ms else 0.0) for k, p in enumerate(policy_ms)])
             walks.append(run.trajectory)
-    policy.close()
     return times, walks
 
 
@@ -177,15 +163,13 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         with_q = needs_q_model(ckpt)
         traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp))
         times, walks = inprocess_run(ckpt, source, total)
-        par_times, par_walks = inprocess_run(ckpt, source, total, parallel=True)
         idle_times, _ = inprocess_run(ckpt, source, total, IDLE_S)
     ros = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
     inproc = [ms for ep in times[1:] for ms in ep]
     inproc_idle = [ms for ep in idle_times[1:] for ms in ep]
-    inproc_par = [ms for ep in par_times[1:] for ms in ep]
     agent_ms = [s.decision.inference_ms for t in traces[1:] for s in t.steps if s.decision is not None]
     q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
-    same = [tuple(t.result.trajectory) for t in traces] == walks == par_walks
+    same = [tuple(t.result.trajectory) for t in traces] == walks
     ros_ms, in_ms = _median(ros), _median(inproc)
     return {
         "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
@@ -197,8 +181,6 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "ros_p90_ms": _p90(ros),
         "inprocess_p90_ms": _p90(inproc),
         "inprocess_after_idle_ms": _median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
-        "inprocess_parallel_ms": _median(inproc_par),  # in process, the Q-model in a worker thread (step_parallel)
-        "overhead_vs_parallel_ms": round(ros_ms - _median(inproc_par), 3),
         "agent_inference_ms": _median(agent_ms),
         "qmodel_inference_ms": _median(q_ms),
         "same_trajectories": same,

@@ -87,14 +87,10 @@ def run_batch(
     record: bool = False,
     generator: torch.Generator | None = None,
     history_only: bool = False,
-    parallel: bool = False,
 ) -> tuple[list[EpisodeRun], list[StepRecord]]:
     """Run the episodes to their end; returns the runs and (with ``record``) the step records.
 
     ``history_only`` runs a future-branch model without Q-features (its fallback path).
-    ``parallel`` computes the Q-features and the future branch in a worker thread while
-    the history branch runs (NavQPolicy.step_parallel): the same decisions, lower latency
-    when a second core is free (evaluation; training keeps one thread per run).
     """
     envs = [NavEnv(s.scene, s.episode, max_steps) for s in specs]
     states = [EpisodeState(s.episode.instr_id, s.goal) for s in specs]
@@ -114,14 +110,8 @@ def run_batch(
         steps = [featurize(obs[i], specs[i].features, object_encoder) for i in active]
         idx = torch.as_tensor(active, device=policy.device)
         batch_states = [states[i] for i in active]
-
-        def q_feats(keys=[st.key for st in batch_states], steps=steps) -> list[np.ndarray]:
-            return [q_source.predict(key, s) for key, s in zip(keys, steps)]
-
-        if use_q and parallel:
-            result = policy.step_parallel(text_embeds[idx], text_mask[idx], batch_states, steps, q_feats)
-        else:
-            result = policy.step(text_embeds[idx], text_mask[idx], batch_states, steps, q_feats() if use_q else None)
+        q = [q_source.predict(st.key, s) for st, s in zip(batch_states, steps)] if use_q else None
+        result = policy.step(text_embeds[idx], text_mask[idx], batch_states, steps, q)
         actions = decide(result, batch_states, steps, sample=mode is RolloutMode.SAMPLE, generator=generator)
         if experts is not None:
             slots = np.array([experts[i].target_slot(states[i].map, s.node_id) for i, s in zip(active, steps)])

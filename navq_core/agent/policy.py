@@ -9,8 +9,6 @@ back as node ids.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,14 +38,6 @@ class EpisodeState:
     map: TopoMap = field(default_factory=TopoMap)
     done: bool = False
     fallback: Action | None = None
-
-
-@dataclass(frozen=True)
-class FutureInputs:
-    """The map's Q-features for the step (and FE's output once computed)."""
-
-    batch: FutureBatch
-    fe_out: torch.Tensor | None = None  # (B, G, H)
 
 
 @dataclass(frozen=True)
@@ -137,15 +127,16 @@ class NavQPolicy:
 
     ``step`` is ``observe`` -> ``history`` and ``future`` -> ``predict``. The history branch
     (GE + LE) needs no Q-features (unless the model feeds them into GE), so a caller can run
-    it while the Q-features are being computed: ``step_parallel`` does that in a worker
-    thread of this process, agent_node while qmodel_node computes them. All three give the
-    same decisions.
+    it while the Q-features are being computed elsewhere: agent_node does, while
+    qmodel_node computes them in its own process. Both give the same decisions.
+
+    (In one process a worker thread does not help: the per-step ops are tens of
+    microseconds, so the GIL serialises the two branches; measured slower than in turn.)
     """
 
     def __init__(self, model, device: torch.device | str = "cpu") -> None:
         self.model = model
         self.device = torch.device(device)
-        self._worker: ThreadPoolExecutor | None = None
 
     @property
     def uses_future(self) -> bool:
@@ -179,32 +170,6 @@ class NavQPolicy:
         history = self.history(obs, future)
         return self.predict(obs, history, future)
 
-    def step_parallel(
-        self,
-        text_embeds: torch.Tensor,
-        text_mask: torch.Tensor,
-        states: list[EpisodeState],
-        steps: list[StepInput],
-        q_feats: Callable[[], list[np.ndarray]],
-    ) -> StepResult:
-        """``step`` with the Q-features computed by ``q_feats()`` in a worker thread, and the
-        future branch run there too, while this thread runs the history branch (torch ops
-        release the GIL: on two cores the branches overlap). Same result as ``step``."""
-        if not self.uses_future:
-            return self.step(text_embeds, text_mask, states, steps, None)
-        if self._worker is None:
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navq-future")
-        grad = torch.is_grad_enabled()  # grad mode is per thread
-        q_job = self._worker.submit(_with_grad, grad, q_feats)
-        obs = self.observe(text_embeds, text_mask, states, steps)
-        # One worker: this job runs after q_job, and the maps' Q-features are only touched there.
-        future_job = self._worker.submit(_with_grad, grad, lambda: self.future(obs, states, steps, q_job.result(), encode=True))
-        if self.history_needs_q:
-            future = future_job.result()
-            return self.predict(obs, self.history(obs, future), future)
-        history = self.history(obs, None)
-        return self.predict(obs, history, future_job.result())
-
     def observe(self, text_embeds: torch.Tensor, text_mask: torch.Tensor, states: list[EpisodeState], steps: list[StepInput]) -> Observed:
         """Encode the panoramas and add the viewpoints and their candidates to the maps."""
         pano = panorama_batch(steps, self.device, [st.goal for st in states])
@@ -217,44 +182,29 @@ class NavQPolicy:
         graph, slots = self._graph_batch(states, steps, pano.cand_mask.shape[1])
         return Observed(text_embeds, text_mask, pano, tokens, graph, slots)
 
-    def future(
-        self, obs: Observed, states: list[EpisodeState], steps: list[StepInput], q_feats: list[np.ndarray] | None, encode: bool = False
-    ) -> FutureInputs | None:
+    def future(self, obs: Observed, states: list[EpisodeState], steps: list[StepInput], q_feats: list[np.ndarray] | None) -> FutureBatch | None:
         """Add each step's candidate Q-features to the maps and batch the map's Q-features;
-        None when the model has no future branch or the Q-features are missing. ``encode``
-        also runs FE (else ``predict`` does)."""
+        None when the model has no future branch or the Q-features are missing."""
         if not self.uses_future or q_feats is None:
             return None
         for st, s, q in zip(states, steps, q_feats):
             for j, cand in enumerate(s.candidates):
                 if not st.map.is_visited(cand.node_id):
                     st.map.add_q(cand.node_id, q[j])
-        batch = self._future_batch(states, obs.graph.node_mask.shape[1])
-        fe_out = self.model.future_branch(obs.text_embeds, obs.text_mask, obs.graph, batch) if encode else None
-        return FutureInputs(batch, fe_out)
+        return self._future_batch(states, obs.graph.node_mask.shape[1])
 
-    def history(self, obs: Observed, future: FutureInputs | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def history(self, obs: Observed, future: FutureBatch | None) -> tuple[torch.Tensor, torch.Tensor]:
         """GE and LE outputs (``future`` is read only when GE takes the Q-features)."""
-        batch = future.batch if future is not None and self.history_needs_q else None
-        return self.model.history_branch(obs.text_embeds, obs.text_mask, obs.tokens, obs.pano, obs.graph, batch)
+        return self.model.history_branch(obs.text_embeds, obs.text_mask, obs.tokens, obs.pano, obs.graph,
+                                         future if self.history_needs_q else None)
 
-    def predict(self, obs: Observed, history: tuple[torch.Tensor, torch.Tensor], future: FutureInputs | None) -> StepResult:
-        """Fuse the branches into the step's scores (history-only when ``future`` is None)."""
+    def predict(self, obs: Observed, history: tuple[torch.Tensor, torch.Tensor], future: FutureBatch | None) -> StepResult:
+        """FE (when there are Q-features), then the fusion into the step's scores."""
         history_only = self.uses_future and future is None
-        self.model.check_inputs(obs.tokens, obs.pano, obs.graph, None if future is None else future.batch, history_only)
-        fe_out = None
-        if future is not None:
-            fe_out = future.fe_out
-            if fe_out is None:
-                fe_out = self.model.future_branch(obs.text_embeds, obs.text_mask, obs.graph, future.batch)
+        self.model.check_inputs(obs.tokens, obs.pano, obs.graph, future, history_only)
+        fe_out = self.model.future_branch(obs.text_embeds, obs.text_mask, obs.graph, future)
         out = self.model.predict(*history, fe_out, obs.pano, obs.graph)
         return StepResult(out, obs.graph, history_only, obs.slots)
-
-    def close(self) -> None:
-        """Stop the worker thread of ``step_parallel`` (if one was started)."""
-        if self._worker is not None:
-            self._worker.shutdown(wait=True)
-            self._worker = None
 
     def _graph_batch(self, states: list[EpisodeState], steps: list[StepInput], c: int) -> tuple[GraphBatch, list[list[str]]]:
         hidden = self.model.config.hidden
@@ -295,11 +245,6 @@ class NavQPolicy:
             feats[i, : len(f)] = f
             match[i, 1 : len(f)] = _cosine(f[1:], st.goal)
         return FutureBatch(torch.as_tensor(feats, device=self.device), torch.as_tensor(match, device=self.device))
-
-
-def _with_grad(enabled: bool, fn: Callable):
-    with torch.set_grad_enabled(enabled):
-        return fn()
 
 
 def decide(result: StepResult, states: list[EpisodeState], steps: list[StepInput], sample: bool = False, generator: torch.Generator | None = None) -> list[Action]:

@@ -46,8 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=REVERIE_MAX_STEPS, help=f"decision budget (default {REVERIE_MAX_STEPS})")
     p.add_argument("--q-source", choices=["checkpoint", "gt", "observed"], default="checkpoint", help="override where Q-features come from (gt = the upper bound)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    p.add_argument("--sequential", action="store_true", help="compute the Q-features in the main thread (default: in a worker "
-                   "thread while the history branch runs; the same predictions)")
     p.set_defaults(func=run)
 
 
@@ -106,11 +104,10 @@ def run(args: argparse.Namespace) -> dict:
     with torch.no_grad():
         for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
             specs = pool.specs(pool.episodes[k : k + args.batch_size])
-            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps, parallel=not args.sequential)
+            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
             for spec, r in zip(specs, runs):
                 preds.append(_prediction(spec.episode, r.trajectory, r.pred_obj_id, graphs[spec.episode.scan]))
                 triples.append((spec.episode, r.trajectory, r.pred_obj_id))
-    policy.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_predictions(args.out, preds)
     summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint), "out": str(args.out), "episodes": len(preds)}

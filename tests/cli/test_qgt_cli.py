@@ -127,11 +127,8 @@ def test_unknown_bench_is_an_error() -> None:
 
 def test_bench_latency_reports_navq_vs_baseline() -> None:
     lat = last_json(navq("bench", "latency"))["latency"]
-    assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0 and lat["navq_sequential_ms"] > 0
+    assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0 and 0 < lat["qmodel_ms"] < lat["navq_ms"]
     assert lat["ratio"] == pytest.approx(lat["navq_ms"] / lat["baseline_ms"], rel=0.01)
-    assert lat["sequential_ratio"] == pytest.approx(lat["navq_sequential_ms"] / lat["baseline_ms"], rel=0.01)
-    # the sequential NavQ step does strictly more work than the history-only one
-    assert lat["sequential_ratio"] > 1.0
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""NavQPolicy: the split step (observe / history / future / predict) and its parallel form."""
+"""NavQPolicy: the split step (observe / history / future / predict), as agent_node runs it."""
 
 from __future__ import annotations
 
@@ -7,15 +7,18 @@ import pytest
 import torch
 
 from navq_core.agent.batch_runner import RolloutMode, run_batch
-from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.inputs import featurize
+from navq_core.agent.policy import EpisodeState, NavQPolicy
 from navq_core.agent.qsource import ModelQSource
 from navq_core.encoders import HashTextEncoder
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
+from navq_core.sim import NavEnv
 from navq_core.synth import split_seeds
 from navq_core.train.agent_data import synthetic_pool
 
-SMALL = dict(text_dim=384, view_dim=384, q_dim=384, hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1, fe_layers=1)
+SMALL = dict(hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1, fe_layers=1)
+DIM = 384  # the hash encoder's default dimension
 
 
 @pytest.fixture(scope="module")
@@ -23,60 +26,53 @@ def pool():
     return synthetic_pool(split_seeds("val_unseen")[:3], 1, 2, HashTextEncoder(), 32)
 
 
-def _runs(config: NavQConfig, pool, parallel: bool):
-    """Teacher-forced rollouts (a random-init agent would stop at once) and their fused scores."""
+class NodeOrderPolicy(NavQPolicy):
+    """``step`` in agent_node's order: observe and the history branch first, the Q-features after."""
+
+    def step(self, text_embeds, text_mask, states, steps, q_feats):
+        obs = self.observe(text_embeds, text_mask, states, steps)
+        history = None if self.history_needs_q else self.history(obs, None)
+        future = self.future(obs, states, steps, q_feats)
+        if history is None:
+            history = self.history(obs, future)
+        return self.predict(obs, history, future)
+
+
+def _scores(policy_cls, config: NavQConfig, pool):
+    """Teacher-forced rollouts (a random-init agent would stop at once): trajectories and fused scores."""
     torch.manual_seed(0)
-    policy = NavQPolicy(NavQModel(config).eval())
-    qsource = ModelQSource(QModel(QModelConfig(in_dim=384, q_dim=384, d_model=32, n_layer=1, n_head=2)).eval())
-    runs, records = [], []
+    policy = policy_cls(NavQModel(config).eval())
+    qsource = ModelQSource(QModel(QModelConfig(in_dim=DIM, q_dim=DIM, d_model=32, n_layer=1, n_head=2)).eval())
+    walks, scores = [], []
     with torch.no_grad():
         for spec in pool.specs():
-            run, recs = run_batch(policy, [spec], qsource, HashTextEncoder(), RolloutMode.TEACHER, record=True, parallel=parallel)
-            runs += run
-            records += [r.result.output.fused for r in recs]
-    policy.close()
-    return runs, records
+            runs, records = run_batch(policy, [spec], qsource, HashTextEncoder(), RolloutMode.TEACHER, record=True)
+            walks += [r.trajectory for r in runs]
+            scores += [r.result.output.fused for r in records]
+    return walks, scores
 
 
 @pytest.mark.parametrize("overrides", [{}, {"future": False, "q_into_ge": True}], ids=["navq", "q_into_ge"])
-def test_parallel_step_gives_the_sequential_decisions(pool, overrides) -> None:
+def test_history_first_gives_the_same_decisions(pool, overrides) -> None:
     config = NavQConfig(**SMALL, **overrides)
-    seq_runs, seq_scores = _runs(config, pool, parallel=False)
-    par_runs, par_scores = _runs(config, pool, parallel=True)
-    assert [r.trajectory for r in seq_runs] == [r.trajectory for r in par_runs]
-    assert len(seq_scores) == len(par_scores) > 3 * len(seq_runs)
-    for a, b in zip(seq_scores, par_scores):
-        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
+    walks, scores = _scores(NavQPolicy, config, pool)
+    node_walks, node_scores = _scores(NodeOrderPolicy, config, pool)
+    assert walks == node_walks and len(scores) == len(node_scores) > 3 * len(walks)
+    for a, b in zip(scores, node_scores):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
-def test_parallel_step_keeps_the_grad_mode(pool) -> None:
-    """The worker thread computes FE with the caller's grad mode (grad mode is per thread)."""
-    torch.manual_seed(0)
-    policy = NavQPolicy(NavQModel(NavQConfig(**SMALL)))
-    qsource = ModelQSource(QModel(QModelConfig(in_dim=384, q_dim=384, d_model=32, n_layer=1, n_head=2)).eval())
-    spec = pool.specs()[0]
-    _, records = run_batch(policy, [spec], qsource, HashTextEncoder(), RolloutMode.TEACHER, record=True, parallel=True)
-    fused = records[0].result.output.fused
-    assert fused.requires_grad
-    fused[torch.isfinite(fused)].sum().backward()
-    grads = [p.grad for p in policy.model.fe.parameters() if p.grad is not None]
-    assert grads and all(torch.isfinite(g).all() for g in grads)
-    policy.close()
-
-
-def test_split_step_without_q_features_is_history_only(pool) -> None:
+def test_without_q_features_the_split_step_is_history_only(pool) -> None:
     torch.manual_seed(0)
     policy = NavQPolicy(NavQModel(NavQConfig(**SMALL)).eval())
     spec = pool.specs()[0]
-    from navq_core.agent.inputs import featurize
-    from navq_core.agent.policy import EpisodeState
-    from navq_core.sim import NavEnv
-
     step = featurize(NavEnv(spec.scene, spec.episode, 15).reset(), spec.features, HashTextEncoder())
     embeds, mask = policy.encode_text([spec.tokens])
     with torch.no_grad():
         state = EpisodeState("a", spec.goal)
         obs = policy.observe(embeds, mask, [state], [step])
         result = policy.predict(obs, policy.history(obs, None), policy.future(obs, [state], [step], None))
+        whole = policy.step(embeds, mask, [EpisodeState("b", spec.goal)], [step], None)
     assert result.history_only and result.output.future_logits is None
     assert np.isclose(float(result.output.fusion_weights[0, 2]), 0.0)
+    torch.testing.assert_close(result.output.fused, whole.output.fused, rtol=0, atol=0)

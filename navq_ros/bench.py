@@ -8,7 +8,9 @@ the same episodes through run_batch (the in-process evaluator, batch 1, one thre
 step timed as its Q-model predict plus its NavQPolicy.step, run after the nodes are
 stopped so both runs have the machine to themselves. The first episode of each run is a
 warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``, ``overhead_ms``)
-and whether both runs walked the same trajectories."""
+and whether both runs walked the same trajectories; then the history-only agent
+(``baseline.pt`` beside the checkpoint) through sim_node + agent_node: ``baseline_ros_ms``
+and ``ros_ratio``, what the future branch costs a decision in the ROS system."""
 
 from __future__ import annotations
 
@@ -36,8 +38,8 @@ STARTUP_TIMEOUT_S = 180.0
 IDLE_S = 0.01
 
 
-def random_checkpoint(path: Path) -> Path:
-    """A random-init agent of the default (CPU) size with its Q-model, hash-encoder features."""
+def random_checkpoint(path: Path, future: bool = True) -> Path:
+    """A random-init agent of the default (CPU) size (with its Q-model), hash-encoder features."""
     import torch
 
     from navq_core.agent.bundle import save_agent
@@ -47,6 +49,8 @@ def random_checkpoint(path: Path) -> Path:
 
     torch.manual_seed(0)
     encoder = HashTextEncoder()
+    if not future:
+        return save_agent(path, NavQModel(NavQConfig(future=False)), encoder="hash", observation_space=f"text:{encoder.name}", q_source="none")
     return save_agent(path, NavQModel(NavQConfig()), encoder="hash", observation_space=f"text:{encoder.name}",
                       q_source="model", qmodel=QModel(QModelConfig()))
 
@@ -164,6 +168,9 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp))
         times, walks = inprocess_run(ckpt, source, total)
         idle_times, _ = inprocess_run(ckpt, source, total, IDLE_S)
+        # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
+        base = ckpt.with_name("baseline.pt") if checkpoint is not None else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
+        base_traces = ros_run(base, source_args, total, False, params, Path(tmp)) if with_q and base.is_file() else []
     ros = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
     inproc = [ms for ep in times[1:] for ms in ep]
     inproc_idle = [ms for ep in idle_times[1:] for ms in ep]
@@ -171,6 +178,7 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
     same = [tuple(t.result.trajectory) for t in traces] == walks
     ros_ms, in_ms = _median(ros), _median(inproc)
+    base_ros = _median([s.latency_ms for t in base_traces[1:] for s in t.steps if s.latency_ms is not None]) if base_traces else None
     return {
         "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
         "episodes": episodes,
@@ -184,6 +192,10 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "agent_inference_ms": _median(agent_ms),
         "qmodel_inference_ms": _median(q_ms),
         "same_trajectories": same,
+        # the history-only agent (baseline.pt next to the checkpoint) through sim_node + agent_node
+        "baseline_checkpoint": str(base) if base_traces else None,
+        "baseline_ros_ms": base_ros,
+        "ros_ratio": round(ros_ms / base_ros, 3) if base_ros else None,
     }
 
 

@@ -100,11 +100,10 @@ class ModelQSource:
     def predict(self, key: str, step: StepInput) -> np.ndarray:
         session = self.sessions[key]
         prev = self.last_pos.get(key)
-        session.add_node(step.views, None if prev is None else move_angles(prev, step.position))
+        move = None if prev is None else move_angles(prev, step.position)
+        q = session.step(step.views, move, candidate_angles(step))  # add_node + predict in one pass
         self.last_pos[key] = step.position
-        if not step.candidates:
-            return np.zeros((0, self.model.config.q_dim), dtype=np.float32)
-        return session.predict(candidate_angles(step)).cpu().numpy()
+        return q.cpu().numpy()
 
 
 Q_SOURCE_KINDS = ("model", "gt", "observed", "none")

@@ -379,6 +379,37 @@ class QModelSession:
     @torch.no_grad()
     def add_node(self, views: np.ndarray | torch.Tensor, move: np.ndarray | torch.Tensor | None) -> None:
         """Append a node: views (36, in_dim); move (4,) from the previous node (None for the first)."""
+        x, new = self._node_tokens(views, move)
+        self._cache = self._run(x, self._mask(new))[1]
+        self._num_nodes += 1
+
+    @torch.no_grad()
+    def step(self, views: np.ndarray | torch.Tensor, move: np.ndarray | torch.Tensor | None,
+             cand_angles: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """``add_node`` then ``predict`` in one pass through the layers (half the ops):
+        the node's tokens and the candidates' run together, the candidates masked out of
+        the node's attention and of the cache. Returns (C, q_dim)."""
+        x_node, new = self._node_tokens(views, move)
+        n, T = x_node.shape[1], self._num_nodes
+        cands = self._tensor(cand_angles).view(1, -1, ANGLE_FEATS)  # (1, C, 4)
+        C = cands.shape[1]
+        if C == 0:
+            self._cache = self._run(x_node, self._mask(new))[1]
+            self._num_nodes += 1
+            return torch.zeros(0, self.model.config.q_dim, device=self.device)
+        x_cand = self.model.embed.moves(cands, torch.full((1, C), T, device=self.device))  # (1, C, d)
+        both = torch.zeros(n + C, n + C, dtype=torch.bool, device=self.device)
+        both[:n, :n] = new  # the node's tokens never see the candidates
+        both[n:, :n] = True  # a candidate sees the whole new node ...
+        both[n:, n:] = torch.eye(C, dtype=torch.bool, device=self.device)  # ... and itself
+        x, kvs = self._run(torch.cat([x_node, x_cand], dim=1), self._mask(both))
+        past = 0 if self._cache is None else self._cache[0][0].shape[2]
+        self._cache = [(k[:, :, : past + n], v[:, :, : past + n]) for k, v in kvs]  # the candidates are not kept
+        self._num_nodes += 1
+        return self.model.q_head(self.model.ln_f(x[:, n:]))[0]
+
+    def _node_tokens(self, views: np.ndarray | torch.Tensor, move: np.ndarray | torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The new node's tokens (1, n, d) (the move token first, then 12 views) and their mask (n, n)."""
         assert not self.model.training, "QModelSession needs model.eval() (dropout would break the cache)"
         T = self._num_nodes
         if (move is None) != (T == 0):
@@ -394,9 +425,7 @@ class QModelSession:
         new = torch.ones(n, n, dtype=torch.bool, device=self.device)
         if move is not None:
             new[0, 1:] = False  # the move token sees only the past and itself
-        mask = self._mask(new)
-        self._cache = self._run(x, mask)[1]
-        self._num_nodes = T + 1
+        return x, new
 
     @torch.no_grad()
     def predict(self, cand_angles: np.ndarray | torch.Tensor) -> torch.Tensor:

@@ -141,6 +141,29 @@ def test_incremental_equals_full_forward(seed: int):
     assert session.num_nodes == 1
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_one_pass_step_equals_add_node_then_predict(seed: int):
+    """session.step (node and candidate tokens in one pass) == add_node + predict, and the
+    caches stay equal (the next steps agree too); a node without candidates works."""
+    rng = np.random.default_rng(20 + seed)
+    model = _model(seed=seed)
+    T = int(rng.integers(2, 8))
+    t = _traj(rng, T, 1)
+    two, one = QModelSession(model), QModelSession(model)
+    for step in range(T):
+        move = None if step == 0 else t.moves[step - 1]
+        cands = rng.normal(size=(int(rng.integers(0, 6)) if step else 3, ANGLE_FEATS)).astype(np.float32)
+        two.add_node(t.views[step], move)
+        expected = two.predict(cands) if len(cands) else torch.zeros(0, Q_DIM)
+        got = one.step(t.views[step], move, cands)
+        assert got.shape == (len(cands), Q_DIM)
+        torch.testing.assert_close(got, expected, atol=ATOL, rtol=0)
+    assert one.num_nodes == two.num_nodes == T
+    for (k1, v1), (k2, v2) in zip(one._cache, two._cache):
+        torch.testing.assert_close(k1, k2, atol=ATOL, rtol=0)
+        torch.testing.assert_close(v1, v2, atol=ATOL, rtol=0)
+
+
 def test_predict_batch_zeroes_padding_and_matches_single_episodes():
     rng = np.random.default_rng(5)
     model = _model()

@@ -59,3 +59,4 @@ def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
     assert ros["steps"] > 0 and ros["ros_ms"] > 0 and ros["inprocess_ms"] > 0
     assert ros["overhead_ms"] == pytest.approx(ros["ros_ms"] - ros["inprocess_ms"], abs=1e-2)
     assert ros["same_trajectories"] is True
+    assert ros["baseline_ros_ms"] > 0 and ros["ros_ratio"] == pytest.approx(ros["ros_ms"] / ros["baseline_ros_ms"], rel=0.01)

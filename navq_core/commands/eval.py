@@ -2,7 +2,12 @@
 
 On a REVERIE-layout folder (``--data-dir DIR --split NAME``) or on synthetic houses
 (``--synthetic val_unseen``). Prints OSR / SR / SPL / RGS / RGSPL when the split has
-ground truth; ``navq score`` on the written file gives the same numbers.
+ground truth; ``navq score`` on the written file gives the same numbers. ``--agent``
+runs a zero-shot reference agent (text-similarity frontier search, random walk) instead
+of a checkpoint.
+
+    navq eval --data-dir ../shared/data/reverie --split val_seen --checkpoint checkpoints/reverie_text/navq.pt --out p.json
+    navq eval --synthetic test_unseen --houses 40 --agent text-frontier --out tf.json
 """
 
 from __future__ import annotations
@@ -22,11 +27,13 @@ from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.errors import NavqInputError
 from navq_core.eval.metrics import Prediction, TrajectoryStep, format_metrics, score_results, write_predictions
+from navq_core.models.navq import NavQConfig
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 
 log = logging.getLogger(__name__)
 
 DEFAULT_BATCH = 16
+REFERENCE_AGENTS = ("text-frontier", "random-walk")
 EVAL_THREADS = 1  # see AgentTrainConfig.threads: tiny per-step ops are fastest single-threaded
 
 
@@ -40,7 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--houses", type=int, default=50, help="synthetic: number of houses (default 50)")
     p.add_argument("--episodes-per-house", type=int, default=2, help="synthetic: episodes per house (default 2)")
     p.add_argument("--max-episodes", type=int, default=0, help="a seeded subset of this many episodes (0 = all)")
-    p.add_argument("--checkpoint", type=Path, required=True, help="an agent checkpoint (navq.pt or baseline.pt)")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--checkpoint", type=Path, help="an agent checkpoint (navq.pt or baseline.pt)")
+    who.add_argument("--agent", choices=sorted(REFERENCE_AGENTS), help="a reference agent instead of a checkpoint: the zero-shot "
+                     "text-similarity frontier search or a random walk (seed 0)")
+    p.add_argument("--encoder", default="minilm", help="--agent text-frontier: text encoder spec (default minilm)")
     p.add_argument("--out", type=Path, required=True, help="predictions JSON (REVERIE submission format)")
     p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH, help=f"episodes run side by side (default {DEFAULT_BATCH})")
     p.add_argument("--max-steps", type=int, default=REVERIE_MAX_STEPS, help=f"decision budget (default {REVERIE_MAX_STEPS})")
@@ -75,9 +86,9 @@ def run(args: argparse.Namespace) -> dict:
     if args.batch_size < 1 or args.max_steps < 1:
         raise NavqInputError("--batch-size and --max-steps must be >= 1", "navq eval")
     torch.set_num_threads(EVAL_THREADS)
-    bundle = load_agent(args.checkpoint, args.device)
-    encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
-    max_len = bundle.model.config.max_text_len
+    bundle = load_agent(args.checkpoint, args.device) if args.checkpoint is not None else None
+    encoder = make_text_encoder(bundle.encoder if bundle else args.encoder, cache_dir=default_cache_dir())
+    max_len = bundle.model.config.max_text_len if bundle else NavQConfig().max_text_len
     if args.data_dir is not None:
         from navq_core.data.reverie import ReverieDataset
 
@@ -97,22 +108,44 @@ def run(args: argparse.Namespace) -> dict:
         if args.max_episodes:
             pool.episodes = pool.episodes[: args.max_episodes]
         has_gt, split = True, f"synthetic:{args.synthetic}"
-    policy = NavQPolicy(bundle.model, args.device)
-    q_source = q_source_for(bundle, pool, args.q_source)
     graphs = pool.graphs()
     preds, triples = [], []
-    with torch.no_grad():
-        for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
-            specs = pool.specs(pool.episodes[k : k + args.batch_size])
-            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
-            for spec, r in zip(specs, runs):
-                preds.append(_prediction(spec.episode, r.trajectory, r.pred_obj_id, graphs[spec.episode.scan]))
-                triples.append((spec.episode, r.trajectory, r.pred_obj_id))
+    runs = _run_checkpoint(bundle, pool, encoder, args) if bundle else _run_reference(args.agent, pool, encoder, args.max_steps)
+    for episode, trajectory, obj in runs:
+        preds.append(_prediction(episode, trajectory, obj, graphs[episode.scan]))
+        triples.append((episode, trajectory, obj))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_predictions(args.out, preds)
-    summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint), "out": str(args.out), "episodes": len(preds)}
+    summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint) if bundle else None, "agent": args.agent or "checkpoint",
+                     "out": str(args.out), "episodes": len(preds)}
     if has_gt:
         metrics = score_results(triples, graphs).metrics
         print(format_metrics(metrics))
         summary.update(metrics.as_dict())
     return summary
+
+
+def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argparse.Namespace) -> list[tuple]:
+    """(episode, trajectory, object) of every episode, greedy, ``--batch-size`` at a time."""
+    policy = NavQPolicy(bundle.model, args.device)
+    q_source = q_source_for(bundle, pool, args.q_source)
+    out = []
+    with torch.no_grad():
+        for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
+            specs = pool.specs(pool.episodes[k : k + args.batch_size])
+            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
+            out += [(spec.episode, r.trajectory, r.pred_obj_id) for spec, r in zip(specs, runs)]
+    return out
+
+
+def _run_reference(name: str, pool: EpisodePool, encoder, max_steps: int) -> list[tuple]:
+    """The zero-shot reference agents, one episode at a time."""
+    from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
+    from navq_core.sim import NavEnv
+
+    agent = TextFrontierAgent(encoder) if name == "text-frontier" else RandomWalkAgent(seed=0)
+    out = []
+    for episode in tqdm(pool.episodes, desc=name, unit="ep"):
+        result = run_episode(agent, NavEnv(pool.scenes[episode.scan], episode, max_steps))
+        out.append((episode, result.trajectory, result.pred_obj_id))
+    return out

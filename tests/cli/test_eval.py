@@ -66,3 +66,25 @@ def test_mismatched_checkpoint_is_a_one_line_error(tmp_path: Path, checkpoint: P
     torch.save({"kind": "qmodel", "config": {}, "model": {}}, tmp_path / "q.pt")
     proc = navq("eval", "--synthetic", "val_unseen", "--houses", "1", "--checkpoint", str(tmp_path / "q.pt"), "--out", str(tmp_path / "p.json"))
     assert proc.returncode == 2 and "expected a 'navq'" in proc.stderr
+
+
+def test_reference_agents_on_reverie_agree_with_navq_score(tmp_path: Path, reverie_dir: Path) -> None:
+    """--agent runs the zero-shot agents through the same writer and scorer as a checkpoint."""
+    metrics = {}
+    for agent in ("random-walk", "text-frontier"):
+        out = tmp_path / f"{agent}.json"
+        proc = navq("eval", "--data-dir", str(reverie_dir), "--split", "val_seen", "--max-episodes", "40",
+                    "--agent", agent, "--encoder", "hash", "--out", str(out))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        ev = json.loads(proc.stdout.strip().splitlines()[-1])
+        assert ev["agent"] == agent and ev["checkpoint"] is None and ev["n"] == 40
+        sc = json.loads(navq("score", "--data-dir", str(reverie_dir), "--split", "val_seen", "--preds", str(out), "--allow-missing").stdout.strip().splitlines()[-1])
+        for key in ("sr", "spl", "rgs", "tl"):
+            assert ev[key] == pytest.approx(sc[key]), (agent, key)
+        metrics[agent] = ev
+    assert metrics["random-walk"]["invalid"] == metrics["text-frontier"]["invalid"] == 0
+
+
+def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
+    proc = navq("eval", "--synthetic", "val_unseen", "--out", str(tmp_path / "p.json"))
+    assert proc.returncode == 2 and "--checkpoint" in proc.stderr

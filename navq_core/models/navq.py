@@ -51,6 +51,7 @@ from navq_core.models.batch import (
 FFN_EXPANSION = 4  # transformer FFN width = 4 x hidden (BERT / DUET: 3072 for 768)
 INIT_STD = 0.02  # nanoGPT / BERT initialiser
 NEG_INF = float("-inf")
+OBJ_MATCH_SCALE_INIT = 10.0  # obj_match_logit: a 0.1 higher cosine is +1 logit at the start (MiniLM cosines span ~0-0.7)
 STOP_SLOT = 0  # index of [stop] on every global-graph axis and on LE's local axis
 # Token types of the panorama encoder.
 TOKEN_VIEW, TOKEN_CANDIDATE, TOKEN_OBJECT = 0, 1, 2
@@ -79,6 +80,10 @@ class NavQConfig:
     # Training batches run history-only with this probability, so the fallback gate used when
     # Q-features are missing at run time (Q-model node down or late) is trained too.
     future_dropout: float = 0.1
+    # Object logits also get a learned multiple of each object's instruction match (cosine of
+    # its name with the instruction): grounding from the first iteration, where the OG head
+    # alone learns slowly (REVERIE's many objects per viewpoint).
+    obj_match_logit: bool = False
 
     def __post_init__(self) -> None:
         assert self.hidden % self.n_head == 0, f"hidden {self.hidden} not divisible by n_head {self.n_head}"
@@ -364,6 +369,7 @@ class Heads(nn.Module):
         self.local_sap = PredictionHead(H, H, 1)
         self.future_sap = PredictionHead(H, H, 1) if config.future else None
         self.obj = PredictionHead(H, H, 1)
+        self.obj_match_scale = nn.Parameter(torch.tensor(OBJ_MATCH_SCALE_INIT)) if config.obj_match_logit else None
         # Input: the [stop] tokens of the branches; out: DUET's 1 gate logit or NavQ's 3 weights.
         self.fuse = PredictionHead(NUM_BRANCHES * H, H, NUM_BRANCHES) if config.future else PredictionHead(2 * H, H, 1)
         # NavQ's fallback when no Q-features are available: DUET's gate over (GE, LE).
@@ -567,7 +573,10 @@ class NavQModel(nn.Module):
         future_raw = None if fe_out is None else heads.future_sap(fe_out).squeeze(-1)  # (B, G)
         fused = fuse_logits(global_raw, local_raw, future_raw, weights, graph.cand_slots,
                             cand_visited, pano.cand_mask, allowed)
-        obj_logits = heads.obj(le_out[:, 1 + C + NUM_VIEWS:]).squeeze(-1).masked_fill(~pano.obj_mask, NEG_INF)
+        obj_logits = heads.obj(le_out[:, 1 + C + NUM_VIEWS:]).squeeze(-1)  # (B, O)
+        if heads.obj_match_scale is not None:
+            obj_logits = obj_logits + heads.obj_match_scale * pano.obj_match
+        obj_logits = obj_logits.masked_fill(~pano.obj_mask, NEG_INF)
         return StepOutput(
             fused=fused,
             global_logits=_gate(global_raw, weights[:, 0], allowed),

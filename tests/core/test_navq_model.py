@@ -20,7 +20,7 @@ from navq_core.models.batch import (
     TextBatch,
 )
 from navq_core.models.losses import IGNORE_INDEX, og_loss, progress_bins, progress_loss, sap_loss
-from navq_core.models.navq import NavQConfig, NavQModel, fuse_logits
+from navq_core.models.navq import OBJ_MATCH_SCALE_INIT, NavQConfig, NavQModel, fuse_logits
 
 INF = float("inf")
 TINY = dict(text_dim=24, view_dim=20, q_dim=16, hidden=32, n_head=4, text_layers=1, pano_layers=1,
@@ -310,7 +310,7 @@ def _losses(out: StepOutput, graph: GraphBatch, pano: PanoramaBatch) -> torch.Te
     return loss
 
 
-@pytest.mark.parametrize("overrides", [{}, {"future": False}, {"future": False, "q_into_ge": True}])
+@pytest.mark.parametrize("overrides", [{}, {"future": False}, {"future": False, "q_into_ge": True}, {"obj_match_logit": True}])
 def test_gradients_reach_every_parameter(overrides: dict[str, bool]) -> None:
     model = make_model(**overrides).train()
     _, pano, graph, _ = batch = collate([make_sample(model.config, *s, seed=i) for i, s in enumerate(SIZES)])
@@ -392,3 +392,18 @@ def test_instruction_match_changes_the_decision_inputs() -> None:
     assert not torch.equal(out.local_logits[0, 1:3], changed.local_logits[0, 1:3])  # small at init, never zero
     finite = torch.isfinite(out.future_logits)
     assert not torch.equal(out.future_logits[finite], changed.future_logits[finite])
+
+
+def test_obj_match_logit_adds_the_scaled_match() -> None:
+    """obj_match_logit: the object logits move by obj_match_scale * (change of obj_match); padding stays -inf."""
+    model = make_model(obj_match_logit=True).eval()
+    text, pano, graph, future = collate([make_sample(model.config, *s, seed=i) for i, s in enumerate(SIZES)])
+    out = run(model, (text, pano, graph, future))
+    pano.obj_match = pano.obj_match + 0.1
+    moved = run(model, (text, pano, graph, future))
+    real = pano.obj_mask
+    torch.testing.assert_close(moved.obj_logits[real] - out.obj_logits[real], torch.full_like(out.obj_logits[real], 0.1 * OBJ_MATCH_SCALE_INIT),
+                               atol=1e-4, rtol=0)
+    assert bool(torch.isinf(moved.obj_logits[~real]).all())
+    # an older checkpoint's config has no such key: off, the same parameters as before
+    assert make_model().heads.obj_match_scale is None

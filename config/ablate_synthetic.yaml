@@ -4,7 +4,7 @@
 # below (the same budget and seed for every row), selects its checkpoint by dev SPL on
 # val_unseen houses, and is evaluated once on test_unseen houses.
 agent_config: config/agent_synthetic.yaml
-agent_overrides: [pretrain_iters=60, dagger_iters=100, eval_every=40, data.max_dev_episodes=60]
+agent_overrides: [pretrain_iters=60, dagger_iters=40, eval_every=50, data.max_dev_episodes=40]
 qmodel: checkpoints/synthetic/qmodel.pt   # gamma 0.5 (checkpoints/synthetic/MANIFEST.md)
 base_gamma: 0.5
 # The gamma table's Q-models: the recipe of checkpoints/synthetic/qmodel.pt with another gamma.

@@ -5,7 +5,9 @@ budget every row shares, the rows of Table 4 as ``--set`` overrides, and the gam
 gamma table. :func:`plan` turns it into jobs -- ``navq train qmodel`` (one Q-model per
 gamma other than the base's), ``navq train agent`` (one per row), ``navq eval`` (each
 agent's best checkpoint on the evaluation split) -- run as subprocesses of the documented
-CLI, ``jobs`` at a time, each skipped when its output exists (re-running resumes).
+CLI, ``jobs`` at a time. A finished job leaves its CLI summary (``train.json`` /
+``eval.json``) and is skipped next time; an interrupted training continues from its
+``last.pt`` (``--resume``).
 :func:`write_tables` writes ``table4.md``, ``gamma.md``, ``results.json`` and two PNGs.
 """
 
@@ -27,7 +29,7 @@ log = logging.getLogger(__name__)
 
 METRIC_KEYS = ("osr", "sr", "spl", "rgs", "rgspl")
 BEST_CKPT = "best.pt"
-EVAL_FILE, PRED_FILE, LOG_FILE = "eval.json", "predictions.json", "job.log"
+TRAIN_FILE, EVAL_FILE, PRED_FILE, LOG_FILE = "train.json", "eval.json", "predictions.json", "job.log"
 FULL_ROW = "full"  # the Table 4 row that is also the gamma table's row at the base gamma
 
 
@@ -70,7 +72,7 @@ def load(path: str | Path, overrides: Sequence[str] = ()) -> AblationConfig:
 
 @dataclass
 class Job:
-    """One CLI call; ``output`` existing means it is done."""
+    """One CLI call; its JSON summary is written to ``output`` when it succeeds (= done)."""
 
     name: str
     argv: list[str]
@@ -97,15 +99,15 @@ def plan(cfg: AblationConfig) -> list[Job]:
     agents: list[tuple[str, Path]] = []  # (job name, run folder)
 
     def agent(name: str, folder: Path, overrides: Sequence[str], after: tuple[str, ...] = ()) -> None:
-        argv = ["train", "agent", "--config", cfg.agent_config, "--set", *cfg.agent_overrides, *overrides, f"out_dir={folder}"]
-        jobs.append(Job(f"train:{name}", argv, folder / BEST_CKPT, folder / LOG_FILE, after))
+        argv = ["train", "agent", "--config", cfg.agent_config, "--resume", "--set", *cfg.agent_overrides, *overrides, f"out_dir={folder}"]
+        jobs.append(Job(f"train:{name}", argv, folder / TRAIN_FILE, folder / LOG_FILE, after))
         agents.append((name, folder))
 
     others = [g for g in cfg.gammas if g != cfg.base_gamma]
     for gamma in others:  # first: the gamma table's agents wait on these
         qdir = out / "qmodels" / gamma_name(gamma)
-        argv = ["train", "qmodel", "--config", cfg.qmodel_config, "--set", *cfg.qmodel_overrides, f"gamma={gamma}", f"out_dir={qdir}"]
-        jobs.append(Job(f"qmodel:{gamma_name(gamma)}", argv, qdir / BEST_CKPT, qdir / LOG_FILE))
+        argv = ["train", "qmodel", "--config", cfg.qmodel_config, "--resume", "--set", *cfg.qmodel_overrides, f"gamma={gamma}", f"out_dir={qdir}"]
+        jobs.append(Job(f"qmodel:{gamma_name(gamma)}", argv, qdir / TRAIN_FILE, qdir / LOG_FILE))
     for row in cfg.rows:
         agent(row.name, out / "rows" / row.name, [f"qmodel={cfg.qmodel}", *row.overrides])
     full = next((r for r in cfg.rows if r.name == FULL_ROW), None)
@@ -119,7 +121,7 @@ def plan(cfg: AblationConfig) -> list[Job]:
 
 
 def _run(job: Job) -> dict:
-    """Run one job (``python -m navq_core.cli``); an eval's JSON summary is kept as its output."""
+    """Run one job (``python -m navq_core.cli``); its JSON summary becomes its output."""
     job.log.parent.mkdir(parents=True, exist_ok=True)
     with open(job.log, "w", encoding="utf-8") as f:
         f.write(f"$ {job.command()}\n")
@@ -129,8 +131,7 @@ def _run(job: Job) -> dict:
     if proc.returncode != 0:
         raise NavqInputError(f"{job.name} failed with exit status {proc.returncode}; see its log", job.log)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    if job.name.startswith("eval:"):
-        job.output.write_text(json.dumps(summary, indent=2) + "\n")
+    job.output.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 

@@ -30,6 +30,7 @@ BERT layers: nothing is loaded from BERT here and pre-LN trains stably from scra
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
 import torch
 import torch.nn as nn
@@ -84,6 +85,9 @@ class NavQConfig:
     # its name with the instruction): grounding from the first iteration, where the OG head
     # alone learns slowly (REVERIE's many objects per viewpoint).
     obj_match_logit: bool = False
+
+    # Fields newer than the shipped checkpoints; their defaults are those checkpoints' behaviour.
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit",)
 
     def __post_init__(self) -> None:
         assert self.hidden % self.n_head == 0, f"hidden {self.hidden} not divisible by n_head {self.n_head}"

@@ -80,9 +80,12 @@ def load_checkpoint(path: str | Path, expected_kind: str, map_location: torch.de
 
 
 def config_from_dict(cls: type[ConfigT], data: Mapping[str, Any], source: str | Path) -> ConfigT:
-    """Rebuild a config dataclass from a checkpoint's dict: every field present, no extras."""
+    """Rebuild a config dataclass from a checkpoint's dict: every field present, no extras --
+    except fields the class lists in ``ADDED_LATER``, whose defaults are the behaviour of
+    the checkpoints written before they existed."""
     names = {f.name for f in dataclasses.fields(cls)}
-    missing, unknown = sorted(names - set(data)), sorted(set(data) - names)
+    optional = set(getattr(cls, "ADDED_LATER", ()))
+    missing, unknown = sorted(names - set(data) - optional), sorted(set(data) - names)
     if missing or unknown:
         raise NavqInputError(f"{cls.__name__} in the checkpoint does not match this code: "
                              f"missing keys {missing}, unknown keys {unknown}", source)

@@ -407,3 +407,20 @@ def test_obj_match_logit_adds_the_scaled_match() -> None:
     assert bool(torch.isinf(moved.obj_logits[~real]).all())
     # an older checkpoint's config has no such key: off, the same parameters as before
     assert make_model().heads.obj_match_scale is None
+
+
+def test_checkpoints_from_before_a_field_was_added_still_load(tmp_path) -> None:
+    """A config key listed in NavQConfig.ADDED_LATER may be missing (its default is the old
+    behaviour); any other missing key is still a clear error."""
+    from navq_core.agent.bundle import load_agent, save_agent
+    from navq_core.errors import NavqInputError
+
+    path = save_agent(tmp_path / "a.pt", make_model(), encoder="hash", observation_space="text:hash-384", q_source="none")
+    raw = torch.load(path, weights_only=True)
+    del raw["config"]["obj_match_logit"]
+    torch.save(raw, tmp_path / "old.pt")
+    assert load_agent(tmp_path / "old.pt").model.config.obj_match_logit is False
+    del raw["config"]["hidden"]
+    torch.save(raw, tmp_path / "older.pt")
+    with pytest.raises(NavqInputError, match=r"older\.pt.*missing keys \['hidden'\]"):
+        load_agent(tmp_path / "older.pt")

@@ -88,3 +88,32 @@ def test_reference_agents_on_reverie_agree_with_navq_score(tmp_path: Path, rever
 def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
     proc = navq("eval", "--synthetic", "val_unseen", "--out", str(tmp_path / "p.json"))
     assert proc.returncode == 2 and "--checkpoint" in proc.stderr
+
+
+@pytest.mark.parametrize("folder", ["synthetic", "reverie_text"])
+def test_shipped_checkpoints_load_and_match_their_manifest(folder: str) -> None:
+    """Each shipped folder holds qmodel.pt, navq.pt (embedding that Q-model) and baseline.pt."""
+    from navq_core.agent.bundle import load_agent
+    from navq_core.train.checkpoint import load_qmodel
+
+    root = REPO / "checkpoints" / folder
+    assert (root / "MANIFEST.md").is_file()
+    qmodel = load_qmodel(root / "qmodel.pt")
+    navq_agent, baseline = load_agent(root / "navq.pt"), load_agent(root / "baseline.pt")
+    assert navq_agent.model.config.future and navq_agent.q_source == "model" and navq_agent.qmodel is not None
+    for a, b in zip(navq_agent.qmodel.state_dict().values(), qmodel.state_dict().values()):
+        assert torch.equal(a, b)
+    assert not baseline.model.config.future and baseline.qmodel is None
+    assert navq_agent.encoder == baseline.encoder
+
+
+def test_shipped_reverie_agent_on_val_seen_agrees_with_navq_score(tmp_path: Path, reverie_dir: Path) -> None:
+    out = tmp_path / "p.json"
+    proc = navq("eval", "--data-dir", str(reverie_dir), "--split", "val_seen", "--max-episodes", "24",
+                "--checkpoint", str(REPO / "checkpoints/reverie_text/navq.pt"), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ev = json.loads(proc.stdout.strip().splitlines()[-1])
+    score = json.loads(navq("score", "--data-dir", str(reverie_dir), "--split", "val_seen", "--preds", str(out), "--allow-missing").stdout.strip().splitlines()[-1])
+    assert ev["n"] == score["n"] == 24 and ev["invalid"] == 0
+    for key in ("sr", "osr", "spl", "rgs", "rgspl", "tl"):
+        assert ev[key] == pytest.approx(score[key]), key

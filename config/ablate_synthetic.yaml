@@ -3,6 +3,10 @@
 # Every row trains stages 2 + 3 from config/agent_synthetic.yaml with the shared overrides
 # below (the same budget and seed for every row), selects its checkpoint by dev SPL on
 # val_unseen houses, and is evaluated once on test_unseen houses.
+# The budget below (60 teacher-forced + 40 DAgger iterations) is what fitted one 2-core CPU
+# session: at it the agents are barely trained (see runs/.../table4.md), so the rows differ
+# by noise. For the paper's comparison raise it, e.g. --set "agent_overrides=['pretrain_iters=250','dagger_iters=150',
+# 'eval_every=100','data.max_dev_episodes=90']" out_dir=runs/ablate_long (~40 min per row here).
 agent_config: config/agent_synthetic.yaml
 agent_overrides: [pretrain_iters=60, dagger_iters=40, eval_every=50, data.max_dev_episodes=40]
 qmodel: checkpoints/synthetic/qmodel.pt   # gamma 0.5 (checkpoints/synthetic/MANIFEST.md)

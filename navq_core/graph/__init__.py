@@ -9,6 +9,7 @@ from navq_core.graph.loaders import (
     save_geojson,
 )
 from navq_core.graph.navgraph import DirectedEdges, NavGraph
+from navq_core.graph.tmap2 import load_tmap2
 
 __all__ = [
     "DirectedEdges",
@@ -19,6 +20,7 @@ __all__ = [
     "load_connectivity_dir",
     "load_geojson",
     "load_graph",
+    "load_tmap2",
     "save_geojson",
     "view_angles",
     "view_index",

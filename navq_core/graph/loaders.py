@@ -187,9 +187,17 @@ def load_geojson(path: str | Path, name: str | None = None) -> NavGraph:
         raise NavqInputError(str(err), path) from None
 
 
+TMAP2_SUFFIXES = (".tmap2", ".yaml", ".yml")
+
+
 def load_graph(path: str | Path) -> NavGraph:
-    """Load an MP3D connectivity JSON or a Nav2 route-graph GeoJSON, by content."""
+    """Load an MP3D connectivity JSON or a Nav2 route-graph GeoJSON (by content), or an
+    LCAS tmap2 YAML map (by its suffix: .tmap2, .yaml, .yml)."""
     path = Path(path)
+    if path.suffix.lower() in TMAP2_SUFFIXES:
+        from navq_core.graph.tmap2 import load_tmap2
+
+        return load_tmap2(path)
     data = read_json(path)
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
         return load_geojson(path)

@@ -13,6 +13,7 @@ import logging
 import os
 import sqlite3
 import threading
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,9 @@ DEFAULT_CACHE_DIR = Path("~/.cache/navq")  # per-user, XDG-style; expanded when 
 CACHE_FILENAME = "text_embeddings.sqlite3"
 SCHEMA_VERSION = 1  # bump when the table layout changes; stored in PRAGMA user_version
 SQLITE_TIMEOUT_S = 60.0  # another process may hold the write lock while it commits a chunk
+# Switching a new file to WAL needs an exclusive lock, and SQLite's busy handler does not
+# always wait for it (two processes creating the cache at once): retry this often.
+WAL_RETRY_S = 0.05
 SQLITE_MAX_PARAMS = 500  # '?' per query, well below SQLite's limit (999 on old builds)
 # Encode and commit new texts this many at a time: a crash loses one chunk, and a chunk is
 # small enough that the wrapped encoder shows no progress bar of its own.
@@ -164,7 +168,7 @@ class CachedTextEncoder(TextEncoder):
 
     def _init_schema(self, conn: sqlite3.Connection) -> int:
         """Create the tables if needed, register this encoder; return its stored dim."""
-        conn.execute("PRAGMA journal_mode=WAL")  # readers never block the one writer
+        _enable_wal(conn)  # readers never block the one writer
         conn.execute("PRAGMA synchronous=NORMAL")  # safe with WAL; a crash loses at most the last commit
         version = conn.execute("PRAGMA user_version").fetchone()[0]
         if version not in (0, SCHEMA_VERSION):
@@ -204,3 +208,15 @@ class CachedTextEncoder(TextEncoder):
             conn.execute("ROLLBACK")
             raise
         conn.execute("COMMIT")
+
+def _enable_wal(conn: sqlite3.Connection) -> None:
+    """PRAGMA journal_mode=WAL, retried while another process holds the lock (SQLITE_TIMEOUT_S at most)."""
+    deadline = time.monotonic() + SQLITE_TIMEOUT_S
+    while True:
+        try:
+            conn.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as err:
+            if "locked" not in str(err) or time.monotonic() > deadline:
+                raise
+            time.sleep(WAL_RETRY_S)

@@ -67,22 +67,26 @@ def instruction_goals(encoder: TextEncoder, episodes: Sequence[Episode]) -> dict
     return {e.instr_id: table[e.instruction] for e in episodes}
 
 
-def build_pool(scenes: Sequence[Scene], episodes: Sequence[Episode], encoder: TextEncoder, max_text_len: int) -> EpisodePool:
-    """Encode the scenes' views and the episodes' instructions."""
+def build_pool(scenes: Sequence[Scene], episodes: Sequence[Episode], encoder: TextEncoder | None, max_text_len: int) -> EpisodePool:
+    """Encode the scenes' views and the episodes' instructions (``encoder`` None: scenes and
+    episodes only, for agents that read the raw observations)."""
     pool = EpisodePool()
-    for scene in tqdm(scenes, desc="scene features", unit="scene", disable=len(scenes) < 4):
+    for scene in tqdm(scenes, desc="scene features", unit="scene", disable=len(scenes) < 4 or encoder is None):
         pool.scenes[scene.scan] = scene
-        pool.features[scene.scan] = encode_scene(scene, encoder)
+        if encoder is not None:
+            pool.features[scene.scan] = encode_scene(scene, encoder)
     missing = sorted({e.scan for e in episodes} - set(pool.scenes))
     if missing:
         raise ValueError(f"episodes name scenes that were not given: {missing[:5]}")
     pool.episodes = list(episodes)
+    if encoder is None:
+        return pool
     pool.tokens = instruction_tokens(encoder, pool.episodes, max_text_len)
     pool.goals = instruction_goals(encoder, pool.episodes)
     return pool
 
 
-def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: int, encoder: TextEncoder, max_text_len: int) -> EpisodePool:
+def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: int, encoder: TextEncoder | None, max_text_len: int) -> EpisodePool:
     """Synthetic houses of the given seeds with their episodes."""
     from navq_core.synth import generate_house, make_episodes
 
@@ -91,7 +95,7 @@ def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: 
     return build_pool([h.scene for h in houses], episodes, encoder, max_text_len)
 
 
-def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder, max_text_len: int, max_episodes: int | None = None, seed: int = 0) -> EpisodePool:
+def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0) -> EpisodePool:
     """REVERIE episodes of a split (optionally only some scans, a seeded subset)."""
     from navq_core.data.reverie import ReverieDataset
 

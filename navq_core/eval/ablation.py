@@ -19,7 +19,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from navq_core import config
@@ -78,7 +78,7 @@ class Job:
     argv: list[str]
     output: Path
     log: Path
-    after: tuple[str, ...] = field(default=())  # jobs that must finish first
+    after: tuple[str, ...] = ()  # jobs that must finish first
 
     @property
     def done(self) -> bool:

@@ -389,14 +389,13 @@ class QModelSession:
         """``add_node`` then ``predict`` in one pass through the layers (half the ops):
         the node's tokens and the candidates' run together, the candidates masked out of
         the node's attention and of the cache. Returns (C, q_dim)."""
-        x_node, new = self._node_tokens(views, move)
-        n, T = x_node.shape[1], self._num_nodes
         cands = self._tensor(cand_angles).view(1, -1, ANGLE_FEATS)  # (1, C, 4)
         C = cands.shape[1]
         if C == 0:
-            self._cache = self._run(x_node, self._mask(new))[1]
-            self._num_nodes += 1
+            self.add_node(views, move)
             return torch.zeros(0, self.model.config.q_dim, device=self.device)
+        x_node, new = self._node_tokens(views, move)
+        n, T = x_node.shape[1], self._num_nodes
         x_cand = self.model.embed.moves(cands, torch.full((1, C), T, device=self.device))  # (1, C, d)
         both = torch.zeros(n + C, n + C, dtype=torch.bool, device=self.device)
         both[:n, :n] = new  # the node's tokens never see the candidates

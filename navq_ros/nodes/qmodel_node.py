@@ -152,10 +152,7 @@ class QModelNode(LifecycleNode):
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = False
-        for sub in self._subs:
-            self.destroy_subscription(sub)
-        self._subs = []
+        self._stop_listening()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -163,12 +160,15 @@ class QModelNode(LifecycleNode):
         return super().on_cleanup(state)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_listening()
+        self._release()
+        return super().on_shutdown(state)
+
+    def _stop_listening(self) -> None:
         self._active = False
         for sub in self._subs:
             self.destroy_subscription(sub)
         self._subs = []
-        self._release()
-        return super().on_shutdown(state)
 
     def _release(self) -> None:
         if self._q_pub is not None:

@@ -22,6 +22,8 @@ NODES = {  # executable -> module with main()
     "sim_node": "navq_ros.nodes.sim_node",
     "qmodel_node": "navq_ros.nodes.qmodel_node",
     "agent_node": "navq_ros.nodes.agent_node",
+    "map_bridge_node": "navq_ros.nodes.map_bridge_node",
+    "fake_robot_node": "navq_ros.nodes.fake_robot_node",
 }
 WRAPPER_DIR = Path("build") / "ros_executables"
 WRAPPER = """#!{python}

@@ -9,6 +9,9 @@ find_package(builtin_interfaces REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Candidate.msg"
+  "msg/Edge.msg"
+  "msg/LabelledDetection.msg"
+  "msg/ViewDetections.msg"
   "msg/ObservedObject.msg"
   "msg/Instruction.msg"
   "msg/Observation.msg"

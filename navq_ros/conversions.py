@@ -21,12 +21,13 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from navq_msgs.msg import Candidate as CandidateMsg
-from navq_msgs.msg import Decision, ObservedObject, Observation, QFeatures
+from navq_msgs.msg import Decision, Edge, ObservedObject, Observation, QFeatures, ViewDetections
 from std_msgs.msg import Header
 
 from navq_core.agent.inputs import ObjectInput, StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
+from navq_core.robot.labels import Detection
 from navq_core.sim.env import Candidate
 
 NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
@@ -61,6 +62,11 @@ def yaw_quaternion(heading: float) -> Quaternion:
     """ROS orientation of an MP3D heading (from +y clockwise) = yaw pi/2 - heading about z."""
     yaw = math.pi / 2.0 - heading
     return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def yaw_of(q: Quaternion) -> float:
+    """The ROS yaw (rad, about z) of an orientation."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def pose(position: Sequence[float], heading: float | None = None) -> Pose:
@@ -109,6 +115,7 @@ def step_to_msg(step: StepInput, episode_id: str, *, object_names: Sequence[str]
                            elevation=float(o.elevation), size=float(o.size))
             for o, name in zip(step.objects, names)
         ],
+        blocked=[Edge(source_id=a, target_id=b) for a, b in step.blocked],
     )
 
 
@@ -162,7 +169,34 @@ def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str
         views=views,
         candidates=_candidates(msg, where),
         objects=tuple(objects),
+        blocked=_blocked(msg, where),
     )
+
+
+def _blocked(msg: Observation, source: str) -> tuple[tuple[str, str], ...]:
+    for j, e in enumerate(msg.blocked):
+        if not e.source_id or not e.target_id:
+            raise NavqInputError(f"blocked edge {j} has an empty node id", source)
+    return tuple((e.source_id, e.target_id) for e in msg.blocked)
+
+
+# ----------------------------------------------------------------------------- detections
+def detections_from_msg(msg: ViewDetections, min_score: float = 0.0, source: str = "detections") -> list[Detection]:
+    """The labelled detections of one view with score >= ``min_score``; NavqInputError when malformed."""
+    _finite(msg.view_heading, "view_heading", source)
+    _finite(msg.view_elevation, "view_elevation", source)
+    out = []
+    for j, d in enumerate(msg.detections):
+        where = f"detection {j} ({d.label!r})"
+        if not d.id or not d.label.strip():
+            raise NavqInputError(f"{where}: empty id or label", source)
+        values = [_finite(v, f"{where} {name}", source) for name, v in
+                  (("score", d.score), ("heading", d.heading), ("elevation", d.elevation), ("distance", d.distance), ("size", d.size))]
+        if values[3] < 0.0 or not 0.0 <= values[4] <= 1.0:
+            raise NavqInputError(f"{where}: distance must be >= 0 and size in [0, 1], got {values[3]}, {values[4]}", source)
+        if values[0] >= min_score:
+            out.append(Detection(d.id, d.label.strip(), tuple(d.attributes), *values))
+    return out
 
 
 # ----------------------------------------------------------------------------- Q-features
@@ -251,6 +285,7 @@ __all__ = [
     "q_from_msg",
     "q_to_msg",
     "slot_scores",
+    "yaw_of",
     "step_from_msg",
     "step_to_msg",
     "yaw_quaternion",

@@ -129,11 +129,11 @@ class EpisodeDriver(Node):
 
     # ------------------------------------------------------------------ episodes
     def start_episode(self, index: int = -1, instr_id: str = "", timeout: float = 30.0,
-                      check: Callable[[], None] | None = None) -> StartEpisode.Response:
+                      check: Callable[[], None] | None = None, text: str = "") -> StartEpisode.Response:
         """Call start_episode until it is accepted (a refusal is retried until the timeout)."""
         end = time.monotonic() + timeout
         while True:
-            future = self._client.call_async(StartEpisode.Request(index=index, instr_id=instr_id))
+            future = self._client.call_async(StartEpisode.Request(index=index, instr_id=instr_id, text=text))
             if not self.spin_until(future.done, max(0.1, end - time.monotonic()), check):
                 raise TimeoutError(f"start_episode did not answer within {timeout:g} s")
             response = future.result()
@@ -148,9 +148,9 @@ class EpisodeDriver(Node):
             self.spin_for(RETRY_S)
 
     def run_episode(self, index: int = -1, instr_id: str = "", timeout: float = 120.0,
-                    check: Callable[[], None] | None = None) -> EpisodeTrace:
-        """Start an episode and wait for its result."""
-        response = self.start_episode(index, instr_id, timeout, check)
+                    check: Callable[[], None] | None = None, text: str = "") -> EpisodeTrace:
+        """Start an episode and wait for its result (``text``: the instruction, for map_bridge_node)."""
+        response = self.start_episode(index, instr_id, timeout, check, text)
         trace = self._traces[response.episode_id]
         if not self.spin_until(lambda: trace.result is not None, timeout, check):
             raise TimeoutError(f"episode {response.episode_id} did not end within {timeout:g} s")

@@ -38,7 +38,9 @@ from navq_core.errors import NavqInputError
 
 log = logging.getLogger(__name__)
 
-NODES = ("sim_node", "qmodel_node", "agent_node")
+NODES = ("sim_node", "qmodel_node", "agent_node")  # navq launch's default bring-up
+ROBOT_NODES = ("map_bridge_node", "fake_robot_node")  # the robot path (navq robot-demo)
+ALL_NODES = (*NODES, *ROBOT_NODES)
 STOP_TIMEOUT_S = 10.0  # SIGINT -> SIGTERM
 KILL_TIMEOUT_S = 3.0  # SIGTERM -> SIGKILL
 POLL_S = 0.1
@@ -88,8 +90,8 @@ def node_specs(nodes: Iterable[str], params_files: Sequence[Path], extra_ros_arg
     """The command lines of navq nodes with the given params files (later files win)."""
     specs = []
     for name in nodes:
-        if name not in NODES:
-            raise NavqInputError(f"unknown node {name!r}; choose from {list(NODES)}", "--nodes")
+        if name not in ALL_NODES:
+            raise NavqInputError(f"unknown node {name!r}; choose from {list(ALL_NODES)}", "--nodes")
         argv = [sys.executable, "-m", f"navq_ros.nodes.{name}", "--ros-args"]
         for f in params_files:
             if not Path(f).is_file():
@@ -256,11 +258,13 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
     ``checkpoint`` sets agent_node's and qmodel_node's checkpoint, and sim_node's encoder to
     the checkpoint's (the view features must be in the space the agent was trained in).
     """
-    extra: dict[str, dict[str, object]] = {name: dict((overrides or {}).get(name, {})) for name in NODES}
+    extra: dict[str, dict[str, object]] = {name: dict((overrides or {}).get(name, {})) for name in ALL_NODES}
     if checkpoint is not None:
         extra["agent_node"]["checkpoint"] = str(checkpoint)
         extra["qmodel_node"]["checkpoint"] = str(checkpoint)
-        extra["sim_node"].setdefault("encoder", checkpoint_encoder(checkpoint))
+        encoder = checkpoint_encoder(checkpoint)
+        extra["sim_node"].setdefault("encoder", encoder)
+        extra["map_bridge_node"].setdefault("encoder", encoder)
     files = [params or default_params_file()]
     if any(extra.values()):
         files.append(overlay_params(overlay_dir / "navq_overrides.yaml", extra))
@@ -310,5 +314,5 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
     return {"command": "launch", "nodes": list(bringup.specs), "exit_codes": codes}
 
 
-__all__ = ["NODES", "Bringup", "NodeSpec", "checkpoint_encoder", "default_params_file", "launch_specs", "node_specs",
+__all__ = ["ALL_NODES", "NODES", "ROBOT_NODES", "Bringup", "NodeSpec", "checkpoint_encoder", "default_params_file", "launch_specs", "node_specs",
            "overlay_params", "print_sink", "run"]

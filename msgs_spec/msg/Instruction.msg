@@ -6,5 +6,5 @@ uint32 step                  # always 0 (the instruction precedes the first deci
 string instr_id              # the dataset's instruction id (REVERIE "<id>_<k>"); several runs may share it
 string scan                  # scene / map name
 string text                  # the natural-language instruction
-string feature_space         # the encoder that made the view and object features, e.g. "hash-384", "minilm-l6-v2"
+string feature_space         # observation space of the views and objects: "text:<encoder>" (e.g. "text:minilm-l6-v2") or "image:<encoder>"
 uint32 max_steps             # the episode's decision budget

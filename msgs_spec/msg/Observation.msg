@@ -10,3 +10,4 @@ uint32 dim                   # feature dimension D of the views and objects
 float32[] data               # num_views x dim view features, row-major (view k = data[k*dim:(k+1)*dim])
 Candidate[] candidates       # the navigable neighbours, in the simulator's order
 ObservedObject[] objects     # objects visible from here (the agent grounds one of them when it stops)
+Edge[] blocked               # edges the robot failed to traverse in this episode (map_bridge_node): the agent drops them

@@ -33,6 +33,7 @@ class StepInput:
     views: np.ndarray  # (36, D) view features
     candidates: tuple[Candidate, ...]
     objects: tuple[ObjectInput, ...]
+    blocked: tuple[tuple[str, str], ...] = ()  # edges (from, to) a robot failed to drive this episode; the agent drops them
 
     @property
     def descriptor(self) -> np.ndarray:

@@ -176,6 +176,8 @@ class NavQPolicy:
         tokens = self.model.encode_panorama(pano)
         node_emb = self.model.node_embedding(tokens)  # (B, H)
         for b, (st, s) in enumerate(zip(states, steps)):
+            for a, z in s.blocked:  # a robot's failed moves (map_bridge_node); never in simulation
+                st.map.block(a, z, s.node_id)
             st.map.visit(s.node_id, s.position, s.step + 1, node_emb[b], s.descriptor)
             for j, cand in enumerate(s.candidates):
                 st.map.see_candidate(s.node_id, cand.node_id, np.asarray(cand.position), cand.distance, tokens.candidates[b, j])

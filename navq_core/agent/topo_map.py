@@ -79,6 +79,23 @@ class TopoMap:
             node.cand_sum = token if node.cand_sum is None else node.cand_sum + token
             node.cand_count += 1
 
+    def block(self, a: str, b: str, current: str) -> None:
+        """The robot could not drive a <-> b: drop the edge, and every unvisited node only it reached.
+
+        Visited nodes stay (they hold the stop scores of the end-of-budget fallback).
+        """
+        if self.graph.has_edge(a, b):
+            self.graph.remove_edge(a, b)
+        if current not in self.graph:
+            return
+        reachable = nx.node_connected_component(self.graph, current)
+        gone = {n.node_id for n in self.nodes if not n.visited and n.node_id not in reachable}
+        if not gone:
+            return
+        self.graph.remove_nodes_from(gone)
+        self.nodes = [n for n in self.nodes if n.node_id not in gone]
+        self._slot = {n.node_id: k for k, n in enumerate(self.nodes, start=1)}
+
     def add_q(self, node_id: str, q: np.ndarray) -> None:
         node = self.nodes[self._slot[node_id] - 1]
         node.q_sum = q.astype(np.float32) if node.q_sum is None else node.q_sum + q

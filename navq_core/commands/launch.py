@@ -10,6 +10,7 @@ Examples::
     navq launch
     navq launch --checkpoint checkpoints/synthetic/navq.pt --params config/navq.yaml
     navq launch --nodes sim_node agent_node --checkpoint checkpoints/synthetic/baseline.pt
+    navq launch --nodes map_bridge_node qmodel_node agent_node --params my_robot.yaml   # on a robot (README)
 
 navq_core never imports ROS: the launcher (navq_ros.launcher) is loaded only when this
 command runs.
@@ -22,7 +23,8 @@ import importlib
 import tempfile
 from pathlib import Path
 
-NODES = ("sim_node", "qmodel_node", "agent_node")
+NODES = ("sim_node", "qmodel_node", "agent_node")  # the default bring-up
+ROBOT_NODES = ("map_bridge_node", "fake_robot_node")  # on a robot: map_bridge_node instead of sim_node
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,7 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML (default: config/navq.yaml)")
     p.add_argument("--checkpoint", default=None, help="agent checkpoint for agent_node and qmodel_node (also sets sim_node's encoder)")
-    p.add_argument("--nodes", nargs="+", choices=NODES, default=list(NODES), help="which nodes to start (default: all three)")
+    p.add_argument("--nodes", nargs="+", choices=(*NODES, *ROBOT_NODES), default=list(NODES),
+                   help="which nodes to start (default: sim_node qmodel_node agent_node; on a robot: map_bridge_node qmodel_node agent_node)")
     p.set_defaults(func=run)
 
 

@@ -46,3 +46,13 @@ def view_angles(k: int) -> tuple[float, float]:
 def angle_features(heading: float, elevation: float) -> np.ndarray:
     """DUET's angle encoding: (sin h, cos h, sin e, cos e)."""
     return np.array([math.sin(heading), math.cos(heading), math.sin(elevation), math.cos(elevation)], dtype=np.float32)
+
+
+def heading_from_yaw(yaw: float) -> float:
+    """MP3D heading (from +y, clockwise) of a ROS yaw (from +x, counter-clockwise), in [0, 2pi)."""
+    return (math.pi / 2.0 - yaw) % (2.0 * math.pi)
+
+
+def yaw_from_heading(heading: float) -> float:
+    """ROS yaw of an MP3D heading (the inverse of :func:`heading_from_yaw`, in (-pi, pi])."""
+    return math.remainder(math.pi / 2.0 - heading, 2.0 * math.pi)

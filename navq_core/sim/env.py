@@ -11,9 +11,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from collections.abc import Container
+
 import networkx as nx
 
 from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
 from navq_core.types import Episode, NodeObservation
 
@@ -28,6 +31,18 @@ class Candidate:
     elevation: float
     view_index: int
     distance: float
+
+
+def candidates_of(graph: NavGraph, node: str, exclude: Container[str] = ()) -> tuple[Candidate, ...]:
+    """The navigable neighbours of ``node`` in the graph's order (``exclude``: left out)."""
+    out = []
+    for nb in graph.neighbors(node):
+        if nb in exclude:
+            continue
+        heading, elevation = graph.heading_elevation(node, nb)
+        out.append(Candidate(nb, tuple(float(v) for v in graph.position(nb)), heading, elevation, graph.view_index(node, nb),
+                             graph.edge_length(node, nb)))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -128,10 +143,6 @@ class NavEnv:
         g = self.scene.graph
         node = self.current
         self._add_to_map(node)
-        cands = []
-        for nb in g.neighbors(node):
-            heading, elevation = g.heading_elevation(node, nb)
-            cands.append(Candidate(nb, tuple(float(v) for v in g.position(nb)), heading, elevation, g.view_index(node, nb), g.edge_length(node, nb)))
         heading = g.heading_elevation(self.trajectory[-2], node)[0] if len(self.trajectory) > 1 else self.episode.heading
         return Observation(
             self.episode.instr_id,
@@ -140,5 +151,5 @@ class NavEnv:
             tuple(float(v) for v in g.position(node)),
             float(heading),
             self.scene.observation(node),
-            tuple(cands),
+            candidates_of(g, node),
         )

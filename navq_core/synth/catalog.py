@@ -123,7 +123,5 @@ GENERIC_OBJECTS = (
 DOOR = _spec("door", 0.0, 2.0, 0.45, COLOURS, WOODS)  # one per opening between two rooms
 FRONT_DOOR = _spec("front door", 0.0, 2.1, 0.5, COLOURS, WOODS)  # the entrance, in the living room
 
-CEILING_CUE = "the ceiling"  # empty upward view
-WALL_CUE = "a wall"  # empty level view
 
 NON_TARGET_OBJECTS = frozenset({DOOR.name, FRONT_DOOR.name, "stairs", "railing"})  # structure, not a goal

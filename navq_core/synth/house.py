@@ -27,6 +27,7 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
 from navq_core.synth import catalog as cat
 from navq_core.synth.vision import HouseVision
+from navq_core.view_text import object_phrase
 
 logger = logging.getLogger(__name__)
 
@@ -116,7 +117,7 @@ class HouseObject:
     @property
     def phrase(self) -> str:
         """'a white ceramic sink' (how view texts name it)."""
-        return ("an " if self.words[0] in "aeiou" else "a ") + self.words
+        return object_phrase(self.name, self.attributes)
 
 
 @dataclass(frozen=True)

@@ -18,11 +18,11 @@ from navq_core.constants import ELEVATION_ROW_OFFSET, ELEVATION_STEP, HEADING_ST
 from navq_core.graph.navgraph import NavGraph
 from navq_core.synth import catalog as cat
 from navq_core.types import NodeObservation, SceneObject
+from navq_core.view_text import view_text
 
 if TYPE_CHECKING:
     from navq_core.synth.house import Door, HouseObject, Room
 
-MAX_NAMES_PER_VIEW = 5  # nearest objects named in one view text; more would drown the cue
 MIN_RANGE_M = 0.05  # horizontal distance floor, so an object right above a viewpoint has a direction
 VIEW_AREA = HEADING_STEP * ELEVATION_STEP  # angular area of one view cell (for SceneObject.size)
 
@@ -94,18 +94,10 @@ class HouseVision:
         in_view = (in_row[:, :, None] & in_col[:, None, :]).reshape(len(idx), NUM_VIEWS)  # (M, 36), k = 12 row + step
         size = np.minimum(1.0, 2 * half_width * (elev_hi - elev_lo) / VIEW_AREA)
         order = np.argsort(np.linalg.norm(delta, axis=1), kind="stable")  # nearest first
-        texts = [self._view_text(k, [self.objects[idx[m]].phrase for m in order if in_view[m, k]], node_id)
-                 for k in range(NUM_VIEWS)]
+        floor_cue = self.floor_cue[self.node_room[node_id]]
+        texts = [view_text(k, [self.objects[idx[m]].phrase for m in order if in_view[m, k]], floor_cue) for k in range(NUM_VIEWS)]
         scene_objects = tuple(
             SceneObject(o.obj_id, o.name, tuple(int(k) for k in np.flatnonzero(in_view[m])), float(heading[m]),
                         float(elevation[m]), o.attributes, float(size[m]))
             for m, o in ((m, self.objects[idx[m]]) for m in range(len(idx))))
         return NodeObservation(node_id, tuple(texts), scene_objects)
-
-    def _view_text(self, k: int, phrases: list[str], node_id: str) -> str:
-        if phrases:
-            return ", ".join(phrases[:MAX_NAMES_PER_VIEW])
-        row = k // NUM_HEADINGS
-        if row == 0:
-            return self.floor_cue[self.node_room[node_id]]
-        return cat.WALL_CUE if row == ELEVATION_ROW_OFFSET else cat.CEILING_CUE

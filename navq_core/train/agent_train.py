@@ -31,6 +31,7 @@ from tqdm import tqdm
 from navq_core.agent.batch_runner import IGNORE, RolloutMode, StepRecord, run_batch
 from navq_core.agent.policy import NavQPolicy
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
+from navq_core.agent.spaces import TEXT_SPACE, observation_space
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
@@ -189,7 +190,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
 
     def checkpoint(iteration: int, with_optimizer: bool, best_val: float):
-        return agent_checkpoint(model, encoder=cfg.encoder, observation_space=f"text:{encoder.name}", q_source=cfg.q_source,
+        return agent_checkpoint(model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, encoder.name), q_source=cfg.q_source,
                                 qmodel=qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg), iteration=iteration,
                                 optimizer=optim if with_optimizer else None, best_val=best_val)
 

@@ -44,6 +44,7 @@ from geometry_msgs.msg import PoseStamped
 from navq_msgs.msg import Decision, EpisodeResult, Instruction, Observation, QFeatures
 from std_msgs.msg import Header
 
+from navq_core.agent.spaces import same_space
 from navq_core.agent.inputs import StepInput
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
@@ -101,6 +102,7 @@ class AgentNode(LifecycleNode):
         declare_all(self, PARAMS)
         self._policy = None
         self._encoder = None
+        self._space = ""  # the checkpoint's observation space, e.g. "text:minilm-l6-v2"
         self._max_text_len = 0
         self._active = False
         self._episode: _Episode | None = None
@@ -138,6 +140,7 @@ class AgentNode(LifecycleNode):
             self.get_logger().error(f"cannot load the agent: {err}")
             return TransitionCallbackReturn.FAILURE
         self._policy = NavQPolicy(bundle.model, value(self, "device"))
+        self._space = bundle.observation_space
         self._max_text_len = bundle.model.config.max_text_len
         self._warm_up()
         self._decision_pub = self.create_lifecycle_publisher(Decision, topics.DECISION, qos.STEP)
@@ -214,8 +217,9 @@ class AgentNode(LifecycleNode):
             return  # the latched copy of an episode we already have (or had)
         if msg.episode_id in self._refused:
             return
-        if msg.feature_space and msg.feature_space != self._encoder.name:
-            why = f"sim_node encodes features with {msg.feature_space}, this checkpoint was trained with {self._encoder.name}"
+        if msg.feature_space and not same_space(msg.feature_space, self._space):
+            why = (f"the observations are in space {msg.feature_space}, this checkpoint was trained in {self._space} "
+                   "(run the bridge / simulator in the checkpoint's mode and encoder, or use a checkpoint of that space)")
             _keep(self._refused, msg.episode_id, why)
             self._reject("instruction", f"episode {msg.episode_id}: {why}; not answering its observations")
             return

@@ -30,6 +30,7 @@ from navq_msgs.srv import StartEpisode
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
+from navq_core.agent.spaces import TEXT_SPACE, observation_space
 from navq_core.agent.inputs import featurize
 from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.errors import NavqInputError
@@ -192,7 +193,7 @@ class SimNode(Node):
         self._markers_pub.publish(graph_markers(scene.graph, episode.goal_viewpoints, episode.start, frame, stamp))
         self._instruction_pub.publish(Instruction(
             header=Header(stamp=stamp, frame_id=frame), episode_id=run.episode_id, step=0, instr_id=episode.instr_id, scan=episode.scan,
-            text=episode.instruction, feature_space=self.encoder.name, max_steps=env.max_steps))
+            text=episode.instruction, feature_space=observation_space(TEXT_SPACE, self.encoder.name), max_steps=env.max_steps))
         self.get_logger().info(f"episode {run.episode_id} (index {index}): {episode.instruction!r}")
         self._publish_observation(run, obs)
 

@@ -10,6 +10,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
+from navq_core.view_text import CEILING_CUE, WALL_CUE
 from navq_core.commands import synth as synth_cmd
 from navq_core.constants import NUM_HEADINGS, NUM_VIEWS
 from navq_core.errors import NavqInputError
@@ -172,7 +173,7 @@ def test_every_viewpoint_has_36_view_texts_without_room_names(houses):
             for text in obs.view_texts:
                 assert not any(t in text for t in cat.ROOM_TYPES), text
             seen = {k for o in obs.objects for k in o.view_indices}
-            cues = (cat.ROOM_SPECS[h.room_of(n).room_type].floor_cue, cat.WALL_CUE, cat.CEILING_CUE)
+            cues = (cat.ROOM_SPECS[h.room_of(n).room_type].floor_cue, WALL_CUE, CEILING_CUE)
             for k in set(range(NUM_VIEWS)) - seen:  # an empty view shows floor, wall or ceiling by its row
                 assert obs.view_texts[k] == cues[k // NUM_HEADINGS]
 

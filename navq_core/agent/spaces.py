@@ -1,0 +1,25 @@
+"""Observation spaces: what an agent checkpoint was trained on, and what a source announces.
+
+A checkpoint records ``observation_space`` (e.g. ``"text:minilm-l6-v2"``); sim_node and
+map_bridge_node announce theirs in every Instruction's ``feature_space``; agent_node refuses
+an episode whose space differs (no torch here, so the simulator and the bridge import it cheaply).
+"""
+
+from __future__ import annotations
+
+TEXT_SPACE = "text"  # views and objects are sentence embeddings of their descriptions / names
+IMAGE_SPACE = "image"  # views are image embeddings of camera frames (e.g. CLIP), objects their names in the same space
+
+
+def observation_space(kind: str, encoder_name: str) -> str:
+    """The observation-space tag a checkpoint records and an Instruction announces, e.g. "text:minilm-l6-v2"."""
+    if kind not in (TEXT_SPACE, IMAGE_SPACE):
+        raise ValueError(f"observation space kind must be {TEXT_SPACE!r} or {IMAGE_SPACE!r}, got {kind!r}")
+    return f"{kind}:{encoder_name}"
+
+
+def same_space(announced: str, expected: str) -> bool:
+    """Does a source's announced space match the checkpoint's? (A bare encoder name is a text space.)"""
+    if not announced.startswith((f"{TEXT_SPACE}:", f"{IMAGE_SPACE}:")):
+        announced = observation_space(TEXT_SPACE, announced)
+    return announced == expected

@@ -1,0 +1,54 @@
+"""Arrival detection: is the robot at its goal waypoint yet, or has the leg timed out?"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class LegStatus(enum.Enum):
+    MOVING = "moving"
+    ARRIVED = "arrived"
+    TIMED_OUT = "timed_out"
+
+
+@dataclass
+class Leg:
+    """One goal sent to the robot: drive from waypoint ``source`` to waypoint ``target``."""
+
+    source: str
+    target: str
+    goal: np.ndarray  # (3,) the target's map position
+    started: float  # seconds (any monotonic clock)
+
+
+@dataclass(frozen=True)
+class ArrivalMonitor:
+    """Arrival within ``tolerance_m`` (horizontal distance), failure after ``timeout_s``.
+
+    ``timeout_s = 0`` waits forever (not advised on a robot: a stuck robot then hangs the episode).
+    """
+
+    tolerance_m: float
+    timeout_s: float
+
+    def __post_init__(self) -> None:
+        if not (self.tolerance_m > 0 and math.isfinite(self.tolerance_m)):
+            raise ValueError(f"tolerance_m must be a positive number, got {self.tolerance_m}")
+        if not (self.timeout_s >= 0 and math.isfinite(self.timeout_s)):
+            raise ValueError(f"timeout_s must be >= 0, got {self.timeout_s}")
+
+    def at(self, position: np.ndarray, goal: np.ndarray) -> bool:
+        d = np.asarray(position, dtype=float)[:2] - np.asarray(goal, dtype=float)[:2]
+        return float(math.hypot(d[0], d[1])) <= self.tolerance_m
+
+    def status(self, leg: Leg, position: np.ndarray | None, now: float) -> LegStatus:
+        """MOVING, ARRIVED (``position`` within tolerance) or TIMED_OUT; ``position`` None = no pose yet."""
+        if position is not None and self.at(position, leg.goal):
+            return LegStatus.ARRIVED
+        if self.timeout_s > 0 and now - leg.started >= self.timeout_s:
+            return LegStatus.TIMED_OUT
+        return LegStatus.MOVING

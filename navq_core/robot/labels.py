@@ -1,0 +1,78 @@
+"""Labels mode: a detector's labelled views -> the text observation the agent was trained on.
+
+Each camera view brings the objects detected in it. A view's text names them nearest first
+(unknown distances after known ones, higher score first) with :func:`navq_core.view_text.view_text`,
+exactly as the synthetic houses describe their views; a view without detections, or one
+the robot never looked at, shows the floor / a wall / the ceiling. The floor cue comes
+from the map node's ``metadata.floor_cue``, else from its ``metadata.class`` when that is a
+room type of the training houses (``kitchen`` -> "a tiled floor"), else "the floor".
+The objects the agent may ground are the detections merged by id over the views.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from navq_core.constants import NUM_VIEWS
+from navq_core.synth.catalog import ROOM_SPECS
+from navq_core.types import NodeObservation, SceneObject
+from navq_core.view_text import DEFAULT_FLOOR_CUE, object_phrase, view_text
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One labelled detection in one view (navq_msgs/LabelledDetection)."""
+
+    obj_id: str
+    label: str
+    attributes: tuple[str, ...] = ()
+    score: float = 1.0
+    heading: float = 0.0  # rad, absolute, MP3D convention
+    elevation: float = 0.0
+    distance: float = 0.0  # metres; 0 = unknown
+    size: float = 0.0  # normalised box area
+
+    @property
+    def phrase(self) -> str:
+        return object_phrase(self.label, self.attributes)
+
+    def order_key(self) -> tuple[float, float]:
+        return (self.distance if self.distance > 0 else math.inf, -self.score)
+
+
+def floor_cue_of(metadata: Mapping[str, object]) -> str:
+    """The empty downward view's text at a map node (see the module docstring)."""
+    cue = metadata.get("floor_cue")
+    if isinstance(cue, str) and cue:
+        return cue
+    spec = ROOM_SPECS.get(str(metadata.get("class", "")).lower())
+    return spec.floor_cue if spec is not None else DEFAULT_FLOOR_CUE
+
+
+def _id_key(obj_id: str) -> tuple[int, int, str]:
+    return (0, int(obj_id), "") if obj_id.isdigit() else (1, 0, obj_id)
+
+
+def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], floor_cue: str = DEFAULT_FLOOR_CUE,
+                       description: str = "") -> NodeObservation:
+    """The NodeObservation of a waypoint from its views' detections (view index -> detections)."""
+    texts = []
+    merged: dict[str, list[tuple[int, Detection]]] = {}
+    for k in range(NUM_VIEWS):
+        seen: set[str] = set()
+        ordered = []
+        for det in sorted(views.get(k, ()), key=Detection.order_key):  # stable: ties keep the detector's order
+            if det.obj_id not in seen:
+                seen.add(det.obj_id)
+                ordered.append(det)
+                merged.setdefault(det.obj_id, []).append((k, det))
+        texts.append(view_text(k, [d.phrase for d in ordered], floor_cue))
+    objects = []
+    for obj_id in sorted(merged, key=_id_key):
+        views_of = merged[obj_id]
+        best = max((d for _, d in views_of), key=lambda d: d.size)  # its direction from the view that shows it best
+        objects.append(SceneObject(obj_id, best.label, tuple(k for k, _ in views_of), best.heading, best.elevation,
+                                   best.attributes, max(d.size for _, d in views_of)))
+    return NodeObservation(node_id, tuple(texts), tuple(objects), description=description)

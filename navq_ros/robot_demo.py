@@ -1,0 +1,196 @@
+"""``navq robot-demo``: the robot path end to end, here: fake robot + map bridge + Q-model + agent.
+
+For each synthetic unseen house it writes the house's map as a Nav2 route-graph GeoJSON,
+starts fake_robot_node in that house and map_bridge_node on that map (labels or clip
+mode), and runs the house's episodes: the robot is put on the episode's start through
+``initialpose``, the instruction goes to ``start_episode``, every move is driven through
+``goal_pose`` and detected on arrival. Episodes are scored against the houses' ground
+truth here (a robot map has none). ``compare_sim`` runs the same episodes through sim_node
+afterwards, with the same agent processes, and reports both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from rclpy.qos import QoSProfile
+
+from geometry_msgs.msg import PoseWithCovariance, PoseWithCovarianceStamped
+from std_msgs.msg import Header
+
+from navq_core.errors import NavqInputError
+from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
+from navq_core.eval.metrics import format_metrics, score_episode, summarize
+from navq_core.types import Episode
+from navq_ros import qos, topics
+from navq_ros.conversions import pose
+from navq_ros.demo import NORMAL_ENDINGS, STARTUP_TIMEOUT_S, _sink, needs_q_model, resolve_checkpoint
+from navq_ros.driver import EpisodeDriver, EpisodeTrace
+from navq_ros.launcher import Bringup, launch_specs
+from navq_ros.scenes import synthetic_source
+
+MODES = ("labels", "clip")
+PLACE_TIMEOUT_S = 30.0  # the fake robot confirms a teleport on amcl_pose well within this
+SETTLE_S = 0.3  # after the robot's pose is confirmed: the bridge gets the same sample
+EPISODE_TIMEOUT_S = 300.0  # a 15-step episode at demo speed, panoramas and encoding included
+
+
+class RobotDriver(EpisodeDriver):
+    """EpisodeDriver that can also put the fake robot somewhere (initialpose) and see it there."""
+
+    def __init__(self, name: str = "navq_robot_driver", **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self._place_pub = self.create_publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE, qos.VIEW)
+        self._pose: np.ndarray | None = None
+        self.create_subscription(PoseWithCovarianceStamped, topics.ROBOT_POSE, self._on_pose, QoSProfile(depth=50))
+
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        p = msg.pose.pose.position
+        self._pose = np.array([p.x, p.y, p.z])
+
+    def place(self, position: np.ndarray, heading: float, frame: str = "map") -> None:
+        """Teleport the fake robot and wait until its pose says it is there."""
+        msg = PoseWithCovarianceStamped(header=Header(stamp=self.get_clock().now().to_msg(), frame_id=frame),
+                                        pose=PoseWithCovariance(pose=pose(position, heading)))
+
+        def there() -> bool:
+            return self._pose is not None and float(np.hypot(*(self._pose - position)[:2])) < 1e-3
+
+        for _ in range(int(PLACE_TIMEOUT_S / 0.5)):
+            self._place_pub.publish(msg)
+            if self.spin_until(there, 0.5):
+                self.spin_for(SETTLE_S)
+                return
+        raise TimeoutError(f"the robot did not report the pose {position.round(2).tolist()} within {PLACE_TIMEOUT_S:g} s")
+
+
+def score(trace: EpisodeTrace, episode: Episode, graph) -> ScoredEpisode:
+    r = trace.result
+    result = score_episode(episode, graph, list(r.trajectory), r.pred_object_id or None)
+    if r.outcome not in NORMAL_ENDINGS:
+        result = dataclasses.replace(result, success=False, spl=0.0, rgs=False, rgspl=0.0)
+    return result
+
+
+def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str = "labels", split: str = "val_unseen",
+                   episodes_per_house: int = 2, speed_mps: float = 5.0, compare_sim: bool = False, metrics: Path | None = None,
+                   params: Path | None = None, bridge: dict | None = None, robot: dict | None = None,
+                   verbose: bool = False) -> dict:
+    """Run ``episodes`` episodes on the robot path; print and return the summary (see the module docstring).
+
+    ``bridge`` / ``robot``: extra map_bridge_node / fake_robot_node parameters.
+    """
+    import rclpy
+
+    from navq_core.robot.house_map import save_house_map
+    from navq_core.synth import generate_house, split_seeds
+
+    if episodes < 1:
+        raise NavqInputError(f"must be >= 1, got {episodes}", "--episodes")
+    if mode not in MODES:
+        raise NavqInputError(f"mode must be one of {MODES}, got {mode!r}", "--mode")
+    ckpt = resolve_checkpoint(checkpoint)
+    with_q = needs_q_model(ckpt)
+    houses = math.ceil(episodes / episodes_per_house)
+    source = synthetic_source(split, 0, houses, episodes_per_house)
+    runs = source.episodes[:episodes]
+    seeds = split_seeds(split)[:houses]
+    agents = ["qmodel_node", "agent_node"] if with_q else ["agent_node"]
+    listeners = len(agents) + 1  # + this driver
+    robot_traces: list[tuple[EpisodeTrace, Episode]] = []
+    sim_traces: list[tuple[EpisodeTrace, Episode]] = []
+    with tempfile.TemporaryDirectory(prefix="navq-robot-demo-") as tmp:
+        tmp = Path(tmp)
+        rclpy.init()
+        driver = None
+        try:
+            with Bringup(launch_specs(params, str(ckpt), agents, tmp), sink=_sink(verbose)) as agent_side:
+                driver = RobotDriver()
+                print(f"navq robot-demo: {', '.join(agents)} ({ckpt}), {mode} mode ...", flush=True)
+                for seed in seeds:
+                    house = generate_house(seed)
+                    todo = [e for e in runs if e.scan == house.name]
+                    if not todo:
+                        continue
+                    map_path = save_house_map(house, tmp / f"{house.name}.geojson")
+                    overrides = {
+                        "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners, **(bridge or {})},
+                        "fake_robot_node": {"map": str(map_path), "house_seed": seed, "speed_mps": speed_mps,
+                                            "labels": True, "camera": mode == "clip", **(robot or {})},
+                    }
+                    specs = launch_specs(params, str(ckpt), ["fake_robot_node", "map_bridge_node"], tmp / house.name, overrides)
+                    with Bringup(specs, sink=_sink(verbose)) as robot_side:
+                        check = _checker(agent_side, robot_side)
+                        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                        for episode in todo:
+                            driver.place(house.graph.position(episode.start), episode.heading)
+                            trace = driver.run_episode(instr_id=episode.instr_id, text=episode.instruction,
+                                                       timeout=EPISODE_TIMEOUT_S, check=check)
+                            if trace.result.trajectory[:1] != [episode.start]:
+                                raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
+                                                     f"not at {episode.start}")
+                            robot_traces.append((trace, episode))
+                            _report("robot", len(robot_traces), episodes, trace, score(trace, episode, house.graph))
+                if compare_sim:
+                    sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
+                           "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
+                           "min_listeners": listeners}
+                    specs = launch_specs(params, str(ckpt), ["sim_node"], tmp / "sim", {"sim_node": sim})
+                    with Bringup(specs, sink=_sink(verbose)) as sim_side:
+                        check = _checker(agent_side, sim_side)
+                        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                        for k, episode in enumerate(runs):
+                            trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
+                            sim_traces.append((trace, episode))
+                            _report("sim", k + 1, episodes, trace, score(trace, episode, source.graph(episode.scan)))
+        finally:
+            if driver is not None:
+                driver.destroy_node()
+            rclpy.try_shutdown()
+    return _summary(robot_traces, sim_traces, source, ckpt, mode, split, metrics)
+
+
+def _checker(*bringups: Bringup):
+    def check() -> None:
+        for b in bringups:
+            dead = b.failed()
+            if dead is not None:
+                raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(b.output(dead[0])[-3:])}")
+    return check
+
+
+def _report(where: str, k: int, n: int, trace: EpisodeTrace, result: ScoredEpisode) -> None:
+    r = trace.result
+    print(f"{where} episode {k}/{n} {r.instr_id}: {r.outcome}, success {int(result.success)}, SPL {result.spl:.2f}, "
+          f"{len(r.trajectory)} waypoints", flush=True)
+
+
+def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str, metrics: Path | None) -> dict:
+    robot = summarize([score(t, e, source.graph(e.scan)) for t, e in robot_traces])
+    print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} {split} synthetic houses through the robot path ({mode} mode)\n"
+          f"{format_metrics(robot)}")
+    summary: dict = {
+        "command": "robot-demo", "mode": mode, "split": split, "episodes": len(robot_traces), "checkpoint": str(ckpt),
+        "robot": robot.as_dict(),
+        "outcomes": {o: sum(t.result.outcome == o for t, _ in robot_traces) for o in sorted({t.result.outcome for t, _ in robot_traces})},
+        "trajectories": {e.instr_id: list(t.result.trajectory) for t, e in robot_traces},
+    }
+    if sim_traces:
+        sim = summarize([score(t, e, source.graph(e.scan)) for t, e in sim_traces])
+        same = sum(list(a.result.trajectory) == list(b.result.trajectory) for (a, _), (b, _) in zip(robot_traces, sim_traces))
+        print(f"\nthe same episodes through sim_node\n{format_metrics(sim)}\nsame trajectory in {same} of {len(sim_traces)} episodes")
+        summary["sim"] = sim.as_dict()
+        summary["same_trajectories"] = same
+        summary["sim_trajectories"] = {e.instr_id: list(t.result.trajectory) for t, e in sim_traces}
+    if metrics is not None:
+        metrics.parent.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+__all__ = ["RobotDriver", "run_robot_demo", "score"]

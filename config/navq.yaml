@@ -40,3 +40,40 @@ agent_node:
     goal_frame_id: map
     autostart: true
     diagnostics_period_s: 1.0
+
+# ---- On a robot: map_bridge_node replaces sim_node (README, "Run it on your robot") ----
+map_bridge_node:
+  ros__parameters:
+    map: ""                          # the robot's map: Nav2 route-graph GeoJSON or LCAS tmap2 YAML (required)
+    frame_id: ""                     # "" = the map file's frame
+    mode: labels                     # labels (detector labels -> text: the shipped agents) | clip (camera images)
+    encoder: minilm                  # labels mode: the agent checkpoint's text encoder (navq launch sets it from --checkpoint)
+    clip.model: ViT-B-32             # clip mode: open_clip architecture ...
+    clip.weights: ""                 # ... and its local weights file (never downloaded)
+    clip.allow_random: false         # random weights: tests only
+    cameras: ["camera/image_raw:0:0"]    # clip mode: topic:yaw_offset_deg:pitch_deg per camera
+    panorama_rows: [down, level, up] # rows the sensors cover; clip mode copies them into the missing ones
+    panorama_timeout_s: 5.0          # then fill the missing views
+    min_score: 0.0                   # labels mode: ignore weaker detections
+    pose_topic: amcl_pose            # the robot pose in the map frame ...
+    pose_type: amcl                  # ... as amcl (PoseWithCovarianceStamped) | odom (Odometry) | pose (PoseStamped)
+    goal_interface: topic            # topic: goal_pose (bt_navigator) | action: NavigateToPose (needs nav2_msgs)
+    arrival_tolerance_m: 0.3
+    arrival_timeout_s: 60.0          # a leg not reached in this long blocks its edge; the agent replans
+    max_steps: 15
+    decision_timeout_s: 60.0
+    min_listeners: 1
+    diagnostics_period_s: 1.0
+
+fake_robot_node:                     # the stand-in robot of navq robot-demo and the tests
+  ros__parameters:
+    map: ""                          # the map it drives on (navq robot-demo writes it)
+    house_seed: -1                   # the synthetic house it is in
+    start_node: ""
+    speed_mps: 2.0                   # 0 = a robot that never moves
+    rate_hz: 20.0
+    sensor_period_s: 0.5
+    labels: true                     # per-view object labels on detections
+    camera: false                    # turn in place, rendered images on camera/image_raw
+    image_size: 96
+    frame_id: map

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from rclpy.qos import QoSProfile
 
-from geometry_msgs.msg import PoseWithCovariance, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped
 from std_msgs.msg import Header
 
 from navq_core.errors import NavqInputError
@@ -47,7 +47,12 @@ class RobotDriver(EpisodeDriver):
         super().__init__(name, **kwargs)
         self._place_pub = self.create_publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE, qos.VIEW)
         self._pose: np.ndarray | None = None
+        self.goals = 0  # goal_pose messages seen (what Nav2 would get)
         self.create_subscription(PoseWithCovarianceStamped, topics.ROBOT_POSE, self._on_pose, QoSProfile(depth=50))
+        self.create_subscription(PoseStamped, topics.GOAL_POSE, self._on_goal, qos.VIEW)
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        self.goals += 1
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         p = msg.pose.pose.position
@@ -152,7 +157,8 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
             if driver is not None:
                 driver.destroy_node()
             rclpy.try_shutdown()
-    return _summary(robot_traces, sim_traces, source, ckpt, mode, split, metrics)
+        goals = driver.goals if driver is not None else 0
+    return _summary(robot_traces, sim_traces, source, ckpt, mode, split, metrics, goals)
 
 
 def _checker(*bringups: Bringup):
@@ -170,7 +176,7 @@ def _report(where: str, k: int, n: int, trace: EpisodeTrace, result: ScoredEpiso
           f"{len(r.trajectory)} waypoints", flush=True)
 
 
-def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str, metrics: Path | None) -> dict:
+def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str, metrics: Path | None, goals: int) -> dict:
     robot = summarize([score(t, e, source.graph(e.scan)) for t, e in robot_traces])
     print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} {split} synthetic houses through the robot path ({mode} mode)\n"
           f"{format_metrics(robot)}")
@@ -178,7 +184,9 @@ def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str
         "command": "robot-demo", "mode": mode, "split": split, "episodes": len(robot_traces), "checkpoint": str(ckpt),
         "robot": robot.as_dict(),
         "outcomes": {o: sum(t.result.outcome == o for t, _ in robot_traces) for o in sorted({t.result.outcome for t, _ in robot_traces})},
-        "trajectories": {e.instr_id: list(t.result.trajectory) for t, e in robot_traces},
+        "goal_poses": goals,
+        "runs": [{"instr_id": e.instr_id, "outcome": t.result.outcome, "object": t.result.pred_object_id,
+                  "trajectory": list(t.result.trajectory)} for t, e in robot_traces],
     }
     if sim_traces:
         sim = summarize([score(t, e, source.graph(e.scan)) for t, e in sim_traces])
@@ -186,7 +194,8 @@ def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str
         print(f"\nthe same episodes through sim_node\n{format_metrics(sim)}\nsame trajectory in {same} of {len(sim_traces)} episodes")
         summary["sim"] = sim.as_dict()
         summary["same_trajectories"] = same
-        summary["sim_trajectories"] = {e.instr_id: list(t.result.trajectory) for t, e in sim_traces}
+        summary["sim_runs"] = [{"instr_id": e.instr_id, "outcome": t.result.outcome, "object": t.result.pred_object_id,
+                                "trajectory": list(t.result.trajectory)} for t, e in sim_traces]
     if metrics is not None:
         metrics.parent.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps(summary, indent=1))

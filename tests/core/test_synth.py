@@ -29,7 +29,7 @@ from navq_core.synth import (
 )
 from navq_core.synth import catalog as cat
 from navq_core.synth.episodes import MIN_GOAL_DISTANCE_M, MIN_GOAL_HOPS
-from navq_core.synth.vision import MAX_NAMES_PER_VIEW
+from navq_core.view_text import MAX_NAMES_PER_VIEW
 
 STAT_SEEDS = range(200)  # enough houses for the layout statistics, ~2 s to generate
 EPISODE_SEEDS = range(40)

@@ -144,3 +144,42 @@ def test_checkpoint_kinds_for_the_nodes(checkpoints, tmp_path) -> None:
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     with pytest.raises(NavqInputError, match="not a readable navq checkpoint"):
         qmodel_node.load_q_model(str(tmp_path / "junk.pt"), "cpu")
+
+
+def test_blocked_edges_survive_the_round_trip(step) -> None:
+    import dataclasses
+
+    blocked = dataclasses.replace(step[0], blocked=(("a", "b"), ("c", "d")))
+    back = cv.step_from_msg(_wire(cv.step_to_msg(blocked, "ep")))
+    assert back.blocked == (("a", "b"), ("c", "d"))
+    msg = cv.step_to_msg(blocked, "ep")
+    msg.blocked[0].target_id = ""
+    with pytest.raises(NavqInputError, match="blocked edge 0 has an empty node id"):
+        cv.step_from_msg(msg)
+
+
+def test_detections_are_validated_and_filtered_by_score() -> None:
+    from navq_msgs.msg import LabelledDetection, ViewDetections
+
+    good = LabelledDetection(id="3", label=" sink ", attributes=["white"], score=0.8, heading=1.0, elevation=0.0, distance=2.0, size=0.1)
+    weak = LabelledDetection(id="4", label="cup", score=0.1)
+    dets = cv.detections_from_msg(ViewDetections(view_heading=0.0, view_elevation=0.0, detections=[good, weak]), min_score=0.5)
+    assert [(d.obj_id, d.label, d.attributes, d.phrase) for d in dets] == [("3", "sink", ("white",), "a white sink")]
+    for bad, match in ((LabelledDetection(id="", label="x"), "empty id or label"),
+                       (LabelledDetection(id="1", label="x", heading=math.nan), "heading must be finite"),
+                       (LabelledDetection(id="1", label="x", size=2.0), "size in")):
+        with pytest.raises(NavqInputError, match=match):
+            cv.detections_from_msg(ViewDetections(detections=[bad]))
+    with pytest.raises(NavqInputError, match="view_heading must be finite"):
+        cv.detections_from_msg(ViewDetections(view_heading=math.inf))
+
+
+def test_observation_spaces_match_and_legacy_names_are_text() -> None:
+    from navq_core.agent.spaces import IMAGE_SPACE, TEXT_SPACE, observation_space, same_space
+
+    text = observation_space(TEXT_SPACE, "minilm-l6-v2")
+    assert same_space("text:minilm-l6-v2", text) and same_space("minilm-l6-v2", text)  # sim_node before the tag
+    assert not same_space(observation_space(IMAGE_SPACE, "open_clip:ViT-B-32:random-s0"), text)
+    assert not same_space("text:hash-384", text)
+    with pytest.raises(ValueError, match="observation space kind"):
+        observation_space("audio", "x")

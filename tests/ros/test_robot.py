@@ -1,0 +1,127 @@
+"""The robot path over real DDS: fake_robot_node + map_bridge_node + qmodel_node + agent_node.
+
+Labels mode with the shipped synthetic checkpoints must walk the same episodes exactly like
+sim_node; clip mode runs end to end with random open_clip weights; a robot that never moves
+ends every episode through the arrival timeout; bad maps stop the bridge with a clear error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
+
+from conftest import REPO  # noqa: E402
+
+SHIPPED = REPO / "checkpoints" / "synthetic" / "navq.pt"
+
+
+def _navq(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=REPO, env=env, capture_output=True, text=True,
+                          timeout=900)
+
+
+def _summary(proc: subprocess.CompletedProcess) -> dict:
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    print(proc.stdout[-6000:])  # shown when an assertion fails
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _params(path: Path, **nodes: dict) -> Path:
+    path.write_text(yaml.safe_dump({name: {"ros__parameters": values} for name, values in nodes.items()}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def env(ros_env) -> dict[str, str]:
+    return {**os.environ, **ros_env}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="the shipped synthetic checkpoint is not in this checkout")
+def test_labels_mode_walks_like_sim_node_with_the_shipped_agent(env, tmp_path: Path) -> None:
+    metrics = tmp_path / "robot.json"
+    summary = _summary(_navq(["robot-demo", "--episodes", "4", "--speed", "20", "--compare-sim", "--metrics", str(metrics)], env))
+    assert summary == json.loads(metrics.read_text())
+    runs = summary["runs"]
+    assert summary["episodes"] == 4 and summary["robot"]["n"] == 4 and summary["robot"]["invalid"] == 0
+    assert summary["same_trajectories"] == 4, (runs, summary["sim_runs"])
+    assert summary["robot"]["sr"] == summary["sim"]["sr"] and summary["robot"]["spl"] == pytest.approx(summary["sim"]["spl"])
+    assert [r["object"] for r in runs] == [r["object"] for r in summary["sim_runs"]]
+    assert all(r["outcome"] in ("stopped", "budget") for r in runs)
+    assert any(r["outcome"] == "stopped" and r["object"] for r in runs)  # a stop grounds an object
+    # One goal_pose per waypoint driven (far moves go waypoint by waypoint), every one reached.
+    assert summary["goal_poses"] >= sum(len(r["trajectory"]) - 1 for r in runs) > 0
+
+
+@pytest.mark.slow
+def test_clip_mode_runs_end_to_end_with_random_weights(env, tmp_path: Path) -> None:
+    import torch
+
+    from navq_core.agent.bundle import save_agent
+    from navq_core.agent.spaces import IMAGE_SPACE, observation_space
+    from navq_core.encoders import ClipEncoder
+    from navq_core.models.navq import NavQConfig, NavQModel
+    from navq_core.models.qmodel import QModel, QModelConfig
+
+    dim = 512  # ViT-B-32's embedding
+    torch.manual_seed(0)
+    space = observation_space(IMAGE_SPACE, ClipEncoder("ViT-B-32", allow_random=True).name)
+    # Instructions through a 512-d hash encoder: the instruction-match features compare them with the views.
+    ckpt = save_agent(tmp_path / "clip_agent.pt", NavQModel(NavQConfig(text_dim=dim, view_dim=dim, q_dim=dim)), encoder=f"hash:{dim}",
+                      observation_space=space, q_source="model", qmodel=QModel(QModelConfig(in_dim=dim, q_dim=dim)))
+    params = _params(tmp_path / "p.yaml", map_bridge_node={"max_steps": 3, "decision_timeout_s": 120.0})
+    summary = _summary(_navq(["robot-demo", "--mode", "clip", "--clip-random", "--checkpoint", str(ckpt), "--episodes", "1",
+                              "--speed", "20", "--params", str(params), "--metrics", str(tmp_path / "m.json")], env))
+    (run,) = summary["runs"]
+    assert summary["mode"] == "clip" and run["outcome"] in ("stopped", "budget")
+    assert summary["goal_poses"] >= len(run["trajectory"]) - 1
+
+
+@pytest.mark.slow
+def test_a_robot_that_never_arrives_times_out_blocks_edges_and_ends(env, checkpoints, tmp_path: Path) -> None:
+    params = _params(tmp_path / "p.yaml", map_bridge_node={"max_steps": 3, "arrival_timeout_s": 1.0, "encoder": "hash"})
+    proc = _navq(["robot-demo", "--checkpoint", str(checkpoints.navq), "--episodes", "4", "--speed", "0", "--params", str(params)], env)
+    summary = _summary(proc)
+    moved = [ref.trajectory for ref, _ in checkpoints.reference if len(ref.trajectory) > 1]
+    assert moved, "the test checkpoint moves in at least one episode"
+    assert all(r["trajectory"] == r["trajectory"][:1] for r in summary["runs"])  # it never left its start
+    assert all(r["outcome"] in ("stopped", "budget") for r in summary["runs"])
+    assert "blocked" in proc.stdout and "the agent replans" in proc.stdout
+
+
+BAD_MAPS = {
+    "duplicate.geojson": ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}, "properties": {"id": 1}},
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [1, 0]}, "properties": {"id": 1}}]},
+        "duplicate node id '1'"),
+    "unknown.geojson": ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}, "properties": {"id": 1}},
+        {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 0]]},
+         "properties": {"id": 9, "startid": 1, "endid": 7}}]}, "endid 7 is not a node of this map"),
+    "coords.geojson": ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": ["a", 0]}, "properties": {"id": 1}}]},
+        "Point coordinates must be 2 or 3 finite numbers"),
+    "missing.tmap2": ({"meta": {}, "nodes": [{"meta": {"node": "A"}, "node": {
+        "name": "A", "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}},
+        "edges": [{"edge_id": "A_B", "node": "B"}]}}]}, "'B'"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_MAPS))
+def test_bad_maps_stop_the_bridge_with_a_clear_error(env, tmp_path: Path, name: str) -> None:
+    content, message = BAD_MAPS[name]
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(content) if name.endswith(".tmap2") else json.dumps(content))
+    proc = subprocess.run([sys.executable, "-m", "navq_ros.nodes.map_bridge_node", "--ros-args", "-p", f"map:={path}"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    assert "cannot start" in out and message in out and name in out

@@ -5,14 +5,18 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
 from navq_core.agent.inputs import StepInput
 from navq_core.constants import NUM_VIEWS
+from navq_core.errors import NavqInputError
 from navq_core.sim.env import Candidate
 from navq_ros.params import Param, help_text
 
@@ -45,6 +49,37 @@ def try_shutdown() -> None:
     except RuntimeError as err:  # rclpy's RCLError
         if "already called" not in str(err):
             raise
+
+
+def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[Param], make: Callable[[], Node],
+              on_shutdown: Callable[[Node], None] | None = None) -> int:
+    """The ``main`` of a plain node: ``--help``, init, spin until Ctrl-C, the Jazzy shutdown idiom.
+
+    A node that cannot start (bad parameters, files or encoders: NavqInputError,
+    ParameterException, OSError) logs why as fatal and gives EXIT_FAILED. ``on_shutdown``
+    runs before the node is destroyed while the context is still up (e.g. to end a running
+    episode as aborted).
+    """
+    if handle_help(args, name, doc.split("\n\n")[1], table):
+        return EXIT_OK
+    rclpy.init(args=args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = make()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (NavqInputError, ParameterException, OSError) as err:
+        rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
+        code = EXIT_FAILED
+    finally:
+        if node is not None:
+            if on_shutdown is not None and rclpy.ok():
+                on_shutdown(node)
+            node.destroy_node()
+        try_shutdown()  # rclpy.try_shutdown(), see below
+    return code
 
 
 def warm_up_step(dim: int, step: int = 0) -> StepInput:

@@ -24,9 +24,7 @@ import sys
 import time
 
 import numpy as np
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.time import Time
 from rclpy.node import Node
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped
@@ -40,7 +38,7 @@ from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_from_yaw, view_angles, yaw_from_heading
 from navq_ros import qos, topics
 from navq_ros.conversions import pose, yaw_of
-from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, try_shutdown
+from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
 
 NODE_SNAP_M = 0.05  # a goal this close to a waypoint is that waypoint
@@ -181,7 +179,7 @@ class FakeRobotNode(Node):
         for i in range(NUM_HEADINGS):
             heading = (start_heading + i * HEADING_STEP) % (2 * math.pi)
             k = NUM_HEADINGS + int(round(heading / HEADING_STEP)) % NUM_HEADINGS  # the level row
-            stamp = rclpy.time.Time(nanoseconds=base + i * STAMP_STEP_NS).to_msg()
+            stamp = Time(nanoseconds=base + i * STAMP_STEP_NS).to_msg()
             self._publish_pose(yaw_from_heading(heading), stamp)
             image = self._images.get((node, k))
             if image is None:
@@ -192,24 +190,7 @@ class FakeRobotNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    if handle_help(args, "fake_robot_node", __doc__.split("\n\n")[1], PARAMS):
-        return EXIT_OK
-    rclpy.init(args=args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = FakeRobotNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (NavqInputError, ParameterException, OSError) as err:
-        rclpy.logging.get_logger("fake_robot_node").fatal(f"cannot start: {err}")
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()
-    return code
+    return spin_node(args, "fake_robot_node", __doc__, PARAMS, FakeRobotNode)
 
 
 if __name__ == "__main__":

@@ -38,9 +38,6 @@ from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -66,7 +63,7 @@ from navq_core.robot.walk import MapWalk
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import check_decision, detections_from_msg, pose_stamped, step_to_msg, yaw_of
 from navq_ros.markers import graph_markers, trajectory_path
-from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, try_shutdown
+from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
 
 MODES = ("labels", "clip")
@@ -632,26 +629,7 @@ def _image_array(msg: Image, topic: str) -> np.ndarray:
 
 
 def main(args: list[str] | None = None) -> int:
-    if handle_help(args, "map_bridge_node", __doc__.split("\n\n")[1], PARAMS):
-        return EXIT_OK
-    rclpy.init(args=args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = MapBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (NavqInputError, ParameterException, OSError) as err:  # bad map, parameters or encoder: say why
-        rclpy.logging.get_logger("map_bridge_node").fatal(f"cannot start: {err}")
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            if rclpy.ok():
-                node.abort("map_bridge_node shutting down")
-            node.destroy_node()
-        try_shutdown()
-    return code
+    return spin_node(args, "map_bridge_node", __doc__, PARAMS, MapBridgeNode, lambda node: node.abort("map_bridge_node shutting down"))
 
 
 if __name__ == "__main__":

@@ -18,9 +18,6 @@ import sys
 import time
 from dataclasses import dataclass
 
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -43,7 +40,7 @@ from navq_core.types import Episode
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import check_decision, step_to_msg
 from navq_ros.markers import graph_markers, trajectory_path
-from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, try_shutdown
+from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
 from navq_ros.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, make_source
 
@@ -309,26 +306,7 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    if handle_help(args, "sim_node", __doc__.split("\n\n")[1], PARAMS):
-        return EXIT_OK
-    rclpy.init(args=args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (NavqInputError, ParameterException, OSError) as err:  # bad parameters, scenes or encoder: say why
-        rclpy.logging.get_logger("sim_node").fatal(f"cannot start: {err}")
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            if rclpy.ok():
-                node.abort("sim_node shutting down")
-            node.destroy_node()
-        try_shutdown()  # rclpy.try_shutdown(), see common.py
-    return code
+    return spin_node(args, "sim_node", __doc__, PARAMS, SimNode, lambda node: node.abort("sim_node shutting down"))
 
 
 if __name__ == "__main__":

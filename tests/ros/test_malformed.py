@@ -147,7 +147,7 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
 
     other = "test-episode#other-space"  # features from another encoder than the checkpoint's: refused
     pubs.instruction.publish(Instruction(episode_id=other, text="go to the sink", feature_space="minilm-l6-v2", max_steps=15))
-    assert _logged(pair, "agent_node", "sim_node encodes features with minilm-l6-v2, this checkpoint was trained with hash-384")
+    assert _logged(pair, "agent_node", "the observations are in space minilm-l6-v2, this checkpoint was trained in text:hash-384")
     pubs.observation.publish(_obs(episode, other))
     assert _logged(pair, "agent_node", f"episode {other} was refused")
 

@@ -41,6 +41,11 @@ from navq_ros.conversions import pose, yaw_of
 from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
 
+def _edges(specs: tuple[str, ...]) -> str:
+    bad = [e for e in specs if len(e.split(">")) != 2 or not all(e.split(">"))]
+    return f"edges must be 'a>b' (two waypoint ids), got {bad}" if bad else ""
+
+
 NODE_SNAP_M = 0.05  # a goal this close to a waypoint is that waypoint
 STAMP_STEP_NS = 1_000_000  # 1 ms between the stamps of one turn's steps (each image has its own pose)
 
@@ -57,6 +62,8 @@ PARAMS = (
     Param("camera", False, "turn in place and publish rendered camera images (clip mode)", read_only=True),
     Param("image_size", 96, "rendered image width = height, pixels", read_only=True, low=16, high=1024),
     Param("frame_id", "map", "frame of the poses it publishes", read_only=True),
+    Param("refuse_edges", (), "edges 'a>b' it will not drive (either way), like a closed door: a goal whose path starts "
+          "with one is ignored, so the bridge's arrival timeout fires", read_only=True, check=_edges),
 )
 
 
@@ -83,6 +90,7 @@ class FakeRobotNode(Node):
         self.route: list[np.ndarray] = []  # positions still to drive through
         self.final_yaw = 0.0
         self._images: dict[tuple[str, int], np.ndarray] = {}
+        self.refused = {frozenset(e.split(">", 1)) for e in value(self, "refuse_edges")}
         self._last_sensed = 0.0
         self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.ROBOT_POSE, qos.LATCHED)
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.VIEW)
@@ -115,7 +123,11 @@ class FakeRobotNode(Node):
         target = self._snap(goal)
         here = self.node or self._snap(self.position)
         if target is not None and here is not None:
-            self.route = [self.graph.position(n).copy() for n in self.graph.shortest_path(here, target)[1:]]
+            path = self.graph.shortest_path(here, target)
+            if len(path) > 1 and frozenset(path[:2]) in self.refused:
+                self.get_logger().info(f"not driving {path[0]} -> {path[1]} (refuse_edges)")
+                return
+            self.route = [self.graph.position(n).copy() for n in path[1:]]
         else:
             self.route = [goal]
         self.final_yaw = yaw_of(msg.pose.orientation)

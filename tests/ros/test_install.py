@@ -20,7 +20,7 @@ pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this enviro
 from conftest import LineLog  # noqa: E402
 from navq_ros.launcher import Bringup, NodeSpec  # noqa: E402
 
-NODES = ("sim_node", "qmodel_node", "agent_node")
+NODES = ("sim_node", "qmodel_node", "agent_node", "map_bridge_node", "fake_robot_node")
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +43,7 @@ def test_ament_layout(prefix: Path) -> None:
     share = prefix / "share" / "navq_ros"
     assert "<name>navq_ros</name>" in (share / "package.xml").read_text()
     assert "agent_node:" in (share / "config" / "navq.yaml").read_text()
-    assert (share / "launch" / "navq.launch.py").is_file()
+    assert (share / "launch" / "navq.launch.py").is_file() and (share / "launch" / "robot.launch.py").is_file()
     for name in NODES:
         exe = prefix / "lib" / "navq_ros" / name
         assert exe.is_file() and os.access(exe, os.X_OK), exe

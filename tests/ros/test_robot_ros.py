@@ -86,6 +86,16 @@ def test_clip_mode_runs_end_to_end_with_random_weights(env, tmp_path: Path) -> N
 
 
 @pytest.mark.slow
+def test_a_text_agent_refuses_a_clip_bridge(env, checkpoints, tmp_path: Path) -> None:
+    params = _params(tmp_path / "p.yaml", map_bridge_node={"decision_timeout_s": 5.0})
+    proc = _navq(["robot-demo", "--mode", "clip", "--clip-random", "--checkpoint", str(checkpoints.navq), "--episodes", "1",
+                  "--speed", "20", "--params", str(params)], env)
+    summary = _summary(proc)
+    assert summary["runs"][0]["outcome"] == "timeout"  # nobody answers: the bridge ends the episode, nothing hangs
+    assert "the observations are in space image:open_clip:ViT-B-32:random-s0, this checkpoint was trained in text:hash-384" in proc.stdout
+
+
+@pytest.mark.slow
 def test_a_robot_that_never_arrives_times_out_blocks_edges_and_ends(env, checkpoints, tmp_path: Path) -> None:
     params = _params(tmp_path / "p.yaml", map_bridge_node={"max_steps": 3, "arrival_timeout_s": 1.0, "encoder": "hash"})
     proc = _navq(["robot-demo", "--checkpoint", str(checkpoints.navq), "--episodes", "4", "--speed", "0", "--params", str(params)], env)
@@ -95,6 +105,21 @@ def test_a_robot_that_never_arrives_times_out_blocks_edges_and_ends(env, checkpo
     assert all(r["trajectory"] == r["trajectory"][:1] for r in summary["runs"])  # it never left its start
     assert all(r["outcome"] in ("stopped", "budget") for r in summary["runs"])
     assert "blocked" in proc.stdout and "the agent replans" in proc.stdout
+
+
+@pytest.mark.slow
+def test_a_refused_edge_is_blocked_and_the_agent_replans_around_it(env, checkpoints, tmp_path: Path) -> None:
+    k, walked = next((k, run.trajectory) for k, (run, _) in enumerate(checkpoints.reference) if len(run.trajectory) > 1)
+    door = (walked[0], walked[1])  # the agent's first move in this episode (in process): the robot will not take it
+    params = _params(tmp_path / "p.yaml", map_bridge_node={"arrival_timeout_s": 2.0, "encoder": "hash"},
+                     fake_robot_node={"refuse_edges": [f"{door[0]}>{door[1]}"]})
+    proc = _navq(["robot-demo", "--checkpoint", str(checkpoints.navq), "--episodes", str(k + 1), "--speed", "20",
+                  "--params", str(params)], env)
+    summary = _summary(proc)
+    run = summary["runs"][k]
+    assert run["outcome"] in ("stopped", "budget")
+    assert all({a, b} != set(door) for a, b in zip(run["trajectory"], run["trajectory"][1:]))  # never through the door
+    assert f"edge {door[0]} -> {door[1]} blocked" in proc.stdout and "the agent replans" in proc.stdout
 
 
 BAD_MAPS = {

@@ -59,6 +59,7 @@ map_bridge_node:
     pose_type: amcl                  # ... as amcl (PoseWithCovarianceStamped) | odom (Odometry) | pose (PoseStamped)
     goal_interface: topic            # topic: goal_pose (bt_navigator) | action: NavigateToPose (needs nav2_msgs)
     arrival_tolerance_m: 0.3
+    match_z: false                   # true: heights count too (multi-floor maps with z in the poses)
     arrival_timeout_s: 60.0          # a leg not reached in this long blocks its edge; the agent replans
     max_steps: 15
     decision_timeout_s: 60.0

@@ -64,7 +64,7 @@ class RobotDriver(EpisodeDriver):
                                         pose=PoseWithCovariance(pose=pose(position, heading)))
 
         def there() -> bool:
-            return self._pose is not None and float(np.hypot(*(self._pose - position)[:2])) < 1e-3
+            return self._pose is not None and float(np.linalg.norm(self._pose - position)) < 1e-3
 
         for _ in range(int(PLACE_TIMEOUT_S / 0.5)):
             self._place_pub.publish(msg)
@@ -124,7 +124,8 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                         continue
                     map_path = save_house_map(house, tmp / f"{house.name}.geojson")
                     overrides = {
-                        "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners, **(bridge or {})},
+                        "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners,
+                                            "match_z": True, **(bridge or {})},  # two-floor houses: stairs stack waypoints
                         "fake_robot_node": {"map": str(map_path), "house_seed": seed, "speed_mps": speed_mps,
                                             "labels": True, "camera": mode == "clip", **(robot or {})},
                     }
@@ -178,7 +179,9 @@ def _report(where: str, k: int, n: int, trace: EpisodeTrace, result: ScoredEpiso
 
 def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str, metrics: Path | None, goals: int) -> dict:
     robot = summarize([score(t, e, source.graph(e.scan)) for t, e in robot_traces])
-    print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} {split} synthetic houses through the robot path ({mode} mode)\n"
+    houses = len({e.scan for _, e in robot_traces})
+    print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} episodes in {houses} {split} synthetic houses, through the robot path "
+          f"({mode} mode)\n"
           f"{format_metrics(robot)}")
     summary: dict = {
         "command": "robot-demo", "mode": mode, "split": split, "episodes": len(robot_traces), "checkpoint": str(ckpt),

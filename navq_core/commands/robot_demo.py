@@ -23,7 +23,7 @@ import argparse
 import importlib
 from pathlib import Path
 
-DEFAULT_EPISODES = 4  # about two minutes here, start-up included
+DEFAULT_EPISODES = 4  # about a minute here (53 s measured), start-up included
 DEFAULT_SPEED_MPS = 5.0  # faster than a real robot, so the walkthrough stays short
 
 

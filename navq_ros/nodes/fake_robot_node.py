@@ -104,7 +104,7 @@ class FakeRobotNode(Node):
 
     # ------------------------------------------------------------------ commands
     def _snap(self, xyz: np.ndarray) -> str | None:
-        d = np.hypot(*(self.graph.positions[:, :2] - xyz[:2]).T)
+        d = np.linalg.norm(self.graph.positions - xyz[:3], axis=1)  # 3D: a waypoint right above another is another
         k = int(np.argmin(d))
         return self.graph.ids[k] if d[k] <= NODE_SNAP_M else None
 
@@ -141,8 +141,8 @@ class FakeRobotNode(Node):
             budget = speed * self._dt
             while self.route and budget > 0.0:
                 delta = self.route[0] - self.position
-                dist = float(np.linalg.norm(delta[:2]))
-                if dist > 1e-9:
+                dist = float(np.linalg.norm(delta))
+                if math.hypot(delta[0], delta[1]) > 1e-9:  # face the way it drives (not on a vertical step)
                     self.yaw = math.atan2(delta[1], delta[0])
                 if dist <= budget:
                     self.position = self.route.pop(0).copy()

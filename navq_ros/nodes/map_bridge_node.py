@@ -117,6 +117,8 @@ PARAMS = (
           "(needs nav2_msgs, a failed goal blocks its edge at once)", read_only=True, choices=GOAL_INTERFACES),
     Param("arrival_tolerance_m", 0.3, "a waypoint is reached within this horizontal distance (Nav2's xy_goal_tolerance is 0.25)",
           low=0.01, high=100.0),
+    Param("match_z", False, "compare heights too (multi-floor maps whose poses carry z; AMCL's 2D poses have z = 0)",
+          read_only=True),
     Param("arrival_timeout_s", 60.0, "a leg not reached in this long blocks its edge (0 = wait forever)", low=0.0, high=86_400.0),
     Param("max_steps", REVERIE_MAX_STEPS, "decision budget per episode", low=1, high=1000),
     Param("decision_timeout_s", 60.0, "end the episode when no decision comes for this long (0 = wait forever)",
@@ -179,7 +181,7 @@ class MapBridgeNode(Node):
         self.encoder = self._make_encoder()
         kind = TEXT_SPACE if self.mode == "labels" else IMAGE_SPACE
         self.space = observation_space(kind, self.encoder.name)
-        self.arrival = ArrivalMonitor(value(self, "arrival_tolerance_m"), value(self, "arrival_timeout_s"))
+        self.arrival = ArrivalMonitor(value(self, "arrival_tolerance_m"), value(self, "arrival_timeout_s"), value(self, "match_z"))
         self.rows = sorted({ROWS[r] for r in value(self, "panorama_rows")})
         self._run: _Run | None = None
         self._runs = 0
@@ -281,10 +283,8 @@ class MapBridgeNode(Node):
 
     def _waypoint_here(self) -> tuple[str, float]:
         """The nearest waypoint to the robot and its distance."""
-        xy = self._pose[0][:2]
-        d = np.hypot(*(self.graph.positions[:, :2] - xy).T)
-        k = int(np.argmin(d))
-        return self.graph.ids[k], float(d[k])
+        k, d = self.arrival.nearest(self._pose[0], self.graph.positions)
+        return self.graph.ids[k], d
 
     # ------------------------------------------------------------------ start
     def _on_start(self, request: StartEpisode.Request, response: StartEpisode.Response) -> StartEpisode.Response:

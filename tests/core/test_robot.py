@@ -146,6 +146,9 @@ def test_arrival_monitor() -> None:
     assert mon.status(leg, np.array([1.2, 1.1, 5.0]), 11.0) is LegStatus.ARRIVED  # horizontal distance only
     assert mon.status(leg, np.array([0.0, 0.0, 0.0]), 12.0) is LegStatus.TIMED_OUT
     assert ArrivalMonitor(0.3, 0.0).status(leg, np.zeros(3), 1e9) is LegStatus.MOVING  # 0 = wait forever
+    upstairs = ArrivalMonitor(0.3, 2.0, use_z=True)  # a waypoint right above the goal is not the goal
+    assert upstairs.status(leg, np.array([1.0, 1.0, 2.6]), 11.0) is LegStatus.MOVING
+    assert upstairs.nearest(np.array([0.0, 0.0, 2.5]), np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 2.6]])) == (1, pytest.approx(math.hypot(0.1, 0.1)))
     with pytest.raises(ValueError, match="tolerance_m"):
         ArrivalMonitor(0.0, 1.0)
 

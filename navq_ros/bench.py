@@ -5,8 +5,8 @@ process) notes when the matching decision arrives; the difference is one step th
 observation -> qmodel_node -> q_features -> agent_node -> decision, serialization and
 DDS included (agent_node runs its history branch while qmodel_node computes). In process:
 the same episodes through run_batch (the in-process evaluator, batch 1, one thread), a
-step timed as its Q-model predict plus its NavQPolicy.step, run after the nodes are
-stopped so both runs have the machine to themselves. The first episode of each run is a
+step timed as its Q-model predict plus its NavQPolicy.step, each right after the same
+episode went through the nodes (they idle meanwhile), so both sample the same machine. The first episode of each run is a
 warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``, ``overhead_ms``)
 and whether both runs walked the same trajectories; then the history-only agent
 (``baseline.pt`` beside the checkpoint) through sim_node + agent_node: ``baseline_ros_ms``
@@ -19,6 +19,7 @@ import math
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +64,9 @@ def _p90(xs: list[float]) -> float:
     return round(float(np.percentile(xs, 90)), 3) if xs else math.nan
 
 
-def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path) -> list:
+def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path,
+            between: Callable[[int], None] | None = None) -> list:
+    """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and idle."""
     import rclpy
 
     from navq_ros.driver import EpisodeDriver
@@ -87,6 +90,8 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
             driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
             for k in range(episodes):
                 traces.append(driver.run_episode(index=k, timeout=120.0, check=check))
+                if between is not None:
+                    between(k)
     finally:
         if driver is not None:
             driver.destroy_node()
@@ -94,56 +99,73 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     return traces
 
 
-def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: float = 0.0) -> tuple[list[list[float]], list[tuple[str, ...]]]:
-    """Per-episode step times (ms) and trajectories of the same episodes through run_batch (batch 1).
+class InProcess:
+    """The same episodes through run_batch (the in-process evaluator, batch 1, one thread).
 
     A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms).
     ``idle_s`` sleeps before each step (untimed), as a node sleeps between its messages.
     """
-    import torch
 
-    from navq_core.agent.batch_runner import EpisodeSpec, RolloutMode, run_batch
-    from navq_core.agent.inputs import encode_instruction
-    from navq_core.agent.bundle import load_agent
-    from navq_core.agent.policy import NavQPolicy
-    from navq_core.agent.qsource import ModelQSource
-    from navq_core.encoders import default_cache_dir, make_text_encoder
+    def __init__(self, ckpt: Path, source: EpisodeSource, idle_s: float = 0.0) -> None:
+        import torch
 
-    class TimedPolicy(NavQPolicy):
-        def step(self, *args, **kwargs):
-            if idle_s and args[-1] is None:  # (a NavQ step slept in its Q-model's predict)
-                time.sleep(idle_s)
-            t0 = time.perf_counter()
-            out = super().step(*args, **kwargs)
-            policy_ms.append(1e3 * (time.perf_counter() - t0))
-            return out
+        from navq_core.agent.bundle import load_agent
+        from navq_core.agent.policy import NavQPolicy
+        from navq_core.agent.qsource import ModelQSource
+        from navq_core.encoders import default_cache_dir, make_text_encoder
 
-    class TimedQSource(ModelQSource):
-        def predict(self, key, step):
-            if idle_s:
-                time.sleep(idle_s)
-            t0 = time.perf_counter()
-            out = super().predict(key, step)
-            q_ms.append(1e3 * (time.perf_counter() - t0))
-            return out
+        runner = self
 
-    torch.set_num_threads(1)
-    bundle = load_agent(ckpt)
-    encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
-    policy = TimedPolicy(bundle.model)
-    q_source = TimedQSource(bundle.qmodel) if policy.uses_future else None
-    max_len = bundle.model.config.max_text_len
-    times, walks = [], []
-    with torch.no_grad():
-        for episode in source.episodes[:episodes]:
-            instruction = encode_instruction(encoder, episode.instruction, max_len)
-            spec = EpisodeSpec(source.scene(episode.scan), source.features(episode.scan, encoder), episode, instruction.tokens, instruction.goal)
-            policy_ms: list[float] = []
-            q_ms: list[float] = []
-            run = run_batch(policy, [spec], q_source, encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
-            times.append([p + (q_ms[k] if q_ms else 0.0) for k, p in enumerate(policy_ms)])
-            walks.append(run.trajectory)
-    return times, walks
+        class TimedPolicy(NavQPolicy):
+            def step(self, *args, **kwargs):
+                if idle_s and args[-1] is None:  # (a NavQ step slept in its Q-model's predict)
+                    time.sleep(idle_s)
+                t0 = time.perf_counter()
+                out = super().step(*args, **kwargs)
+                runner._policy_ms.append(1e3 * (time.perf_counter() - t0))
+                return out
+
+        class TimedQSource(ModelQSource):
+            def predict(self, key, step):
+                if idle_s:
+                    time.sleep(idle_s)
+                t0 = time.perf_counter()
+                out = super().predict(key, step)
+                runner._q_ms.append(1e3 * (time.perf_counter() - t0))
+                return out
+
+        torch.set_num_threads(1)
+        bundle = load_agent(ckpt)
+        self.source = source
+        self.encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
+        self.policy = TimedPolicy(bundle.model)
+        self.q_source = TimedQSource(bundle.qmodel) if self.policy.uses_future else None
+        self.max_len = bundle.model.config.max_text_len
+        self._policy_ms: list[float] = []
+        self._q_ms: list[float] = []
+
+    def episode(self, k: int) -> tuple[list[float], tuple[str, ...]]:
+        """Step times (ms) and trajectory of episode k."""
+        import torch
+
+        from navq_core.agent.batch_runner import EpisodeSpec, RolloutMode, run_batch
+        from navq_core.agent.inputs import encode_instruction
+
+        episode = self.source.episodes[k]
+        instruction = encode_instruction(self.encoder, episode.instruction, self.max_len)
+        spec = EpisodeSpec(self.source.scene(episode.scan), self.source.features(episode.scan, self.encoder), episode,
+                           instruction.tokens, instruction.goal)
+        self._policy_ms, self._q_ms = [], []
+        with torch.no_grad():
+            run = run_batch(self.policy, [spec], self.q_source, self.encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
+        return [p + (self._q_ms[j] if self._q_ms else 0.0) for j, p in enumerate(self._policy_ms)], tuple(run.trajectory)
+
+
+def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: float = 0.0) -> tuple[list[list[float]], list[tuple[str, ...]]]:
+    """Per-episode step times (ms) and trajectories of the first ``episodes`` episodes (see InProcess)."""
+    runner = InProcess(ckpt, source, idle_s)
+    out = [runner.episode(k) for k in range(episodes)]
+    return [t for t, _ in out], [w for _, w in out]
 
 
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
@@ -165,9 +187,19 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         if not ckpt.is_file():
             raise NavqInputError("checkpoint file not found", ckpt)
         with_q = needs_q_model(ckpt)
-        traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp))
-        times, walks = inprocess_run(ckpt, source, total)
-        idle_times, _ = inprocess_run(ckpt, source, total, IDLE_S)
+        # Interleaved: each ROS episode is followed by the same episode in process (the nodes idle
+        # meanwhile), so both sample the same machine. This machine's speed drifts between two
+        # levels ~30% apart over tens of seconds; two runs one after the other compare those levels.
+        plain, idle = InProcess(ckpt, source), InProcess(ckpt, source, IDLE_S)
+        times, walks, idle_times = [], [], []
+
+        def in_process(k: int) -> None:
+            t, w = plain.episode(k)
+            times.append(t)
+            walks.append(w)
+            idle_times.append(idle.episode(k)[0])
+
+        traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp), in_process)
         # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
         base = ckpt.with_name("baseline.pt") if checkpoint is not None else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
         base_traces = ros_run(base, source_args, total, False, params, Path(tmp)) if with_q and base.is_file() else []
@@ -199,4 +231,4 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     }
 
 
-__all__ = ["bench_ros", "inprocess_run", "random_checkpoint", "ros_run"]
+__all__ = ["InProcess", "bench_ros", "inprocess_run", "random_checkpoint", "ros_run"]

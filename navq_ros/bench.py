@@ -81,11 +81,7 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     traces = []
     try:
         with Bringup(specs, sink=None) as bringup:
-            def check() -> None:
-                dead = bringup.failed()
-                if dead is not None:
-                    raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(bringup.output(dead[0])[-3:])}", "ros benchmark")
-
+            check = bringup.check
             driver = EpisodeDriver("navq_bench_driver", watch_observations=False)  # a fourth reader would skew the timing
             driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
             for k in range(episodes):
@@ -161,13 +157,6 @@ class InProcess:
         return [p + (self._q_ms[j] if self._q_ms else 0.0) for j, p in enumerate(self._policy_ms)], tuple(run.trajectory)
 
 
-def inprocess_run(ckpt: Path, source: EpisodeSource, episodes: int, idle_s: float = 0.0) -> tuple[list[list[float]], list[tuple[str, ...]]]:
-    """Per-episode step times (ms) and trajectories of the first ``episodes`` episodes (see InProcess)."""
-    runner = InProcess(ckpt, source, idle_s)
-    out = [runner.episode(k) for k in range(episodes)]
-    return [t for t, _ in out], [w for _, w in out]
-
-
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
               split: str = "val_unseen", episodes_per_house: int = 2) -> dict:
     """The ROS-overhead benchmark (see the module docstring)."""
@@ -231,4 +220,4 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     }
 
 
-__all__ = ["InProcess", "bench_ros", "inprocess_run", "random_checkpoint", "ros_run"]
+__all__ = ["InProcess", "bench_ros", "random_checkpoint", "ros_run"]

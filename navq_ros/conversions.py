@@ -276,6 +276,7 @@ __all__ = [
     "NO_SCORE",
     "candidate_scores",
     "check_decision",
+    "detections_from_msg",
     "floats",
     "local_to_slots",
     "matrix",
@@ -285,8 +286,8 @@ __all__ = [
     "q_from_msg",
     "q_to_msg",
     "slot_scores",
-    "yaw_of",
     "step_from_msg",
     "step_to_msg",
+    "yaw_of",
     "yaw_quaternion",
 ]

@@ -17,6 +17,8 @@ import tempfile
 from pathlib import Path
 
 from navq_core.errors import NavqInputError
+from navq_core.graph.navgraph import NavGraph
+from navq_core.types import Episode
 from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
 from navq_core.eval.metrics import format_metrics, score_episode, summarize
 from navq_ros.driver import EpisodeDriver, EpisodeTrace
@@ -54,14 +56,19 @@ def needs_q_model(checkpoint: Path) -> bool:
     return future and (ckpt.extra or {}).get("q_source") == "model"
 
 
-def scored(trace: EpisodeTrace, source: EpisodeSource) -> ScoredEpisode:
-    """The REVERIE scorer's result of a traced episode (a rejected / timed-out one fails)."""
+def score_trace(trace: EpisodeTrace, episode: Episode, graph: NavGraph) -> ScoredEpisode:
+    """The REVERIE scorer's result of a traced run of ``episode`` (a rejected / timed-out one fails)."""
     r = trace.result
-    episode = source.episodes[trace.index]
-    result = score_episode(episode, source.graph(episode.scan), list(r.trajectory), r.pred_object_id or None)
+    result = score_episode(episode, graph, list(r.trajectory), r.pred_object_id or None)
     if r.outcome not in NORMAL_ENDINGS:
         result = dataclasses.replace(result, success=False, spl=0.0, rgs=False, rgspl=0.0)
     return result
+
+
+def scored(trace: EpisodeTrace, source: EpisodeSource) -> ScoredEpisode:
+    """:func:`score_trace` of a traced sim_node episode (its index into ``source``)."""
+    episode = source.episodes[trace.index]
+    return score_trace(trace, episode, source.graph(episode.scan))
 
 
 def record(recorder, k: int, trace: EpisodeTrace, source: EpisodeSource) -> None:
@@ -127,11 +134,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
         driver = None
         try:
             with Bringup(specs, sink=_sink(verbose)) as bringup:
-                def check() -> None:
-                    dead = bringup.failed()
-                    if dead is not None:
-                        raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(bringup.output(dead[0])[-3:])}")
-
+                check = bringup.check
                 driver = EpisodeDriver("navq_demo_driver")
                 print(f"navq demo: starting {', '.join(nodes)} ({ckpt}) ...", flush=True)
                 driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
@@ -177,4 +180,4 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     return summary
 
 
-__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "resolve_checkpoint", "run_demo", "scored"]
+__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "resolve_checkpoint", "run_demo", "score_trace", "scored"]

@@ -199,6 +199,13 @@ class Bringup:
                 return name, rc
         return None
 
+    def check(self) -> None:
+        """Raise NavqInputError naming a node that exited on its own, with its status and last lines
+        (the ``check`` callback of EpisodeDriver's waits)."""
+        dead = self.failed()
+        if dead is not None:
+            raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(self.output(dead[0])[-3:])}")
+
     def wait(self, stop_event: threading.Event | None = None) -> tuple[str, int] | None:
         """Block until a node exits on its own (returned) or ``stop_event`` is set (None)."""
         while stop_event is None or not stop_event.is_set():

@@ -11,7 +11,6 @@ afterwards, with the same agent processes, and reports both.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import tempfile
@@ -25,11 +24,11 @@ from std_msgs.msg import Header
 
 from navq_core.errors import NavqInputError
 from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
-from navq_core.eval.metrics import format_metrics, score_episode, summarize
+from navq_core.eval.metrics import format_metrics, summarize
 from navq_core.types import Episode
 from navq_ros import qos, topics
 from navq_ros.conversions import pose
-from navq_ros.demo import NORMAL_ENDINGS, STARTUP_TIMEOUT_S, _sink, needs_q_model, resolve_checkpoint
+from navq_ros.demo import STARTUP_TIMEOUT_S, _sink, needs_q_model, resolve_checkpoint, score_trace
 from navq_ros.driver import EpisodeDriver, EpisodeTrace
 from navq_ros.launcher import Bringup, launch_specs
 from navq_ros.scenes import synthetic_source
@@ -72,14 +71,6 @@ class RobotDriver(EpisodeDriver):
                 self.spin_for(SETTLE_S)
                 return
         raise TimeoutError(f"the robot did not report the pose {position.round(2).tolist()} within {PLACE_TIMEOUT_S:g} s")
-
-
-def score(trace: EpisodeTrace, episode: Episode, graph) -> ScoredEpisode:
-    r = trace.result
-    result = score_episode(episode, graph, list(r.trajectory), r.pred_object_id or None)
-    if r.outcome not in NORMAL_ENDINGS:
-        result = dataclasses.replace(result, success=False, spl=0.0, rgs=False, rgspl=0.0)
-    return result
 
 
 def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str = "labels", split: str = "val_unseen",
@@ -141,7 +132,7 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                                 raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
                                                      f"not at {episode.start}")
                             robot_traces.append((trace, episode))
-                            _report("robot", len(robot_traces), episodes, trace, score(trace, episode, house.graph))
+                            _report("robot", len(robot_traces), episodes, trace, score_trace(trace, episode, house.graph))
                 if compare_sim:
                     sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
                            "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
@@ -153,7 +144,7 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                         for k, episode in enumerate(runs):
                             trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
                             sim_traces.append((trace, episode))
-                            _report("sim", k + 1, episodes, trace, score(trace, episode, source.graph(episode.scan)))
+                            _report("sim", k + 1, episodes, trace, score_trace(trace, episode, source.graph(episode.scan)))
         finally:
             if driver is not None:
                 driver.destroy_node()
@@ -165,9 +156,7 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
 def _checker(*bringups: Bringup):
     def check() -> None:
         for b in bringups:
-            dead = b.failed()
-            if dead is not None:
-                raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(b.output(dead[0])[-3:])}")
+            b.check()
     return check
 
 
@@ -178,7 +167,7 @@ def _report(where: str, k: int, n: int, trace: EpisodeTrace, result: ScoredEpiso
 
 
 def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str, metrics: Path | None, goals: int) -> dict:
-    robot = summarize([score(t, e, source.graph(e.scan)) for t, e in robot_traces])
+    robot = summarize([score_trace(t, e, source.graph(e.scan)) for t, e in robot_traces])
     houses = len({e.scan for _, e in robot_traces})
     print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} episodes in {houses} {split} synthetic houses, through the robot path "
           f"({mode} mode)\n"
@@ -192,7 +181,7 @@ def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str
                   "trajectory": list(t.result.trajectory)} for t, e in robot_traces],
     }
     if sim_traces:
-        sim = summarize([score(t, e, source.graph(e.scan)) for t, e in sim_traces])
+        sim = summarize([score_trace(t, e, source.graph(e.scan)) for t, e in sim_traces])
         same = sum(list(a.result.trajectory) == list(b.result.trajectory) for (a, _), (b, _) in zip(robot_traces, sim_traces))
         print(f"\nthe same episodes through sim_node\n{format_metrics(sim)}\nsame trajectory in {same} of {len(sim_traces)} episodes")
         summary["sim"] = sim.as_dict()
@@ -205,4 +194,4 @@ def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str
     return summary
 
 
-__all__ = ["RobotDriver", "run_robot_demo", "score"]
+__all__ = ["RobotDriver", "run_robot_demo"]

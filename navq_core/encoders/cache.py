@@ -209,6 +209,7 @@ class CachedTextEncoder(TextEncoder):
             raise
         conn.execute("COMMIT")
 
+
 def _enable_wal(conn: sqlite3.Connection) -> None:
     """PRAGMA journal_mode=WAL, retried while another process holds the lock (SQLITE_TIMEOUT_S at most)."""
     deadline = time.monotonic() + SQLITE_TIMEOUT_S

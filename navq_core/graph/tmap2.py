@@ -27,7 +27,6 @@ ids, so ``save_geojson`` writes a valid route graph); each node keeps its tmap2 
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -35,13 +34,10 @@ import numpy as np
 import yaml
 
 from navq_core.errors import NavqInputError
+from navq_core.graph.loaders import _is_number
 from navq_core.graph.navgraph import NavGraph
 
 AXES = ("x", "y", "z")
-
-
-def _number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _position(node: dict, where: str, path: Path) -> list[float]:
@@ -51,7 +47,7 @@ def _position(node: dict, where: str, path: Path) -> list[float]:
     out = []
     for axis in AXES:
         value = pos.get(axis, 0.0 if axis == "z" else None)
-        if not _number(value):
+        if not _is_number(value):
             raise NavqInputError(f"{where}: pose.position.{axis} must be a finite number, got {value!r}", path)
         out.append(float(value))
     return out

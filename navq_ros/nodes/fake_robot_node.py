@@ -90,6 +90,7 @@ class FakeRobotNode(Node):
         self.route: list[np.ndarray] = []  # positions still to drive through
         self.final_yaw = 0.0
         self._images: dict[tuple[str, int], np.ndarray] = {}
+        self._labels: dict[str, list[list[LabelledDetection]]] = {}  # waypoint -> each view's detections
         self.refused = {frozenset(e.split(">", 1)) for e in value(self, "refuse_edges")}
         self._last_sensed = 0.0
         self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.ROBOT_POSE, qos.LATCHED)
@@ -172,14 +173,17 @@ class FakeRobotNode(Node):
     def _publish_labels(self, node: str) -> None:
         from navq_core.robot.house_map import view_detections
 
+        views = self._labels.get(node)
+        if views is None:  # what the detector sees at a waypoint never changes: build the messages once
+            views = self._labels[node] = [
+                [LabelledDetection(id=d.obj_id, label=d.label, attributes=list(d.attributes), score=float(d.score),
+                                   heading=d.heading, elevation=d.elevation, distance=d.distance, size=d.size) for d in dets]
+                for dets in view_detections(self.house, node)]
         stamp = self.get_clock().now().to_msg()
-        for k, dets in enumerate(view_detections(self.house, node)):
+        for k, dets in enumerate(views):
             heading, elevation = view_angles(k)
-            self._det_pub.publish(ViewDetections(
-                header=Header(stamp=stamp, frame_id=self.frame), view_heading=heading, view_elevation=elevation,
-                detections=[LabelledDetection(id=d.obj_id, label=d.label, attributes=list(d.attributes), score=float(d.score),
-                                              heading=d.heading, elevation=d.elevation, distance=d.distance, size=d.size)
-                            for d in dets]))
+            self._det_pub.publish(ViewDetections(header=Header(stamp=stamp, frame_id=self.frame), view_heading=heading,
+                                                 view_elevation=elevation, detections=dets))
 
     def _publish_turn(self, node: str) -> None:
         """Turn in place through the 12 headings: a pose, then the level camera's image, per step."""

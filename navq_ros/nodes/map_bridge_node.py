@@ -40,6 +40,7 @@ import networkx as nx
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
@@ -186,7 +187,7 @@ class MapBridgeNode(Node):
         self._run: _Run | None = None
         self._runs = 0
         self._session = secrets.token_hex(3)
-        self._pose: tuple[np.ndarray, float, int] | None = None  # position, yaw, stamp ns
+        self._pose: tuple[np.ndarray, float] | None = None  # the latest position and yaw
         self._yaws: deque[tuple[int, float]] = deque(maxlen=POSE_HISTORY)  # (stamp ns, yaw)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navq-encode")
         self._encoded: deque[tuple[str, int, Future]] = deque()  # (episode, step, future) done by the worker
@@ -268,9 +269,8 @@ class MapBridgeNode(Node):
         if not (np.isfinite(xyz).all() and math.isfinite(yaw)):
             self.get_logger().warning("ignoring a pose with NaN/inf values", throttle_duration_sec=5.0)
             return
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self._pose = (xyz, yaw, stamp)
-        self._yaws.append((stamp, yaw))
+        self._pose = (xyz, yaw)
+        self._yaws.append((Time.from_msg(msg.header.stamp).nanoseconds, yaw))
         self._check_leg()
 
     def _yaw_at(self, stamp_ns: int) -> float | None:
@@ -337,7 +337,7 @@ class MapBridgeNode(Node):
         run = self._run
         if run is None or run.phase is not Phase.SENSING:
             return None
-        return run if stamp.sec * 1_000_000_000 + stamp.nanosec >= run.sense_after_ns else None
+        return run if Time.from_msg(stamp).nanoseconds >= run.sense_after_ns else None
 
     def _on_detections(self, msg: ViewDetections) -> None:
         run = self._sensing(msg.header.stamp)
@@ -355,8 +355,7 @@ class MapBridgeNode(Node):
         run = self._sensing(msg.header.stamp)
         if run is None:
             return
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        yaw = self._yaw_at(stamp)
+        yaw = self._yaw_at(Time.from_msg(msg.header.stamp).nanoseconds)
         try:
             image = _image_array(msg, cam.topic)
         except NavqInputError as err:

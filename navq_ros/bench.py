@@ -7,8 +7,9 @@ DDS included (agent_node runs its history branch while qmodel_node computes). In
 the same episodes through run_batch (the in-process evaluator, batch 1, one thread), a
 step timed as its Q-model predict plus its NavQPolicy.step, each right after the same
 episode went through the nodes (they idle meanwhile), so both sample the same machine. The first episode of each run is a
-warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``, ``overhead_ms``)
-and whether both runs walked the same trajectories; then the history-only agent
+warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``, ``overhead_ms``),
+the median of the per-step differences (``paired_overhead_ms``: each ROS step minus the same
+step in process) and whether both runs walked the same trajectories; then the history-only agent
 (``baseline.pt`` beside the checkpoint) through sim_node + agent_node: ``baseline_ros_ms``
 and ``ros_ratio``, what the future branch costs a decision in the ROS system."""
 
@@ -98,8 +99,10 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
 class InProcess:
     """The same episodes through run_batch (the in-process evaluator, batch 1, one thread).
 
-    A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms).
-    ``idle_s`` sleeps before each step (untimed), as a node sleeps between its messages.
+    A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms);
+    step 0 also counts encoding the instruction (tokens and text encoder), as agent_node does
+    it when the instruction arrives just before the first observation. ``idle_s`` sleeps
+    before each step (untimed), as a node sleeps between its messages.
     """
 
     def __init__(self, ckpt: Path, source: EpisodeSource, idle_s: float = 0.0) -> None:
@@ -113,6 +116,12 @@ class InProcess:
         runner = self
 
         class TimedPolicy(NavQPolicy):
+            def encode_text(self, tokens):
+                t0 = time.perf_counter()
+                out = super().encode_text(tokens)
+                runner._text_ms += 1e3 * (time.perf_counter() - t0)
+                return out
+
             def step(self, *args, **kwargs):
                 if idle_s and args[-1] is None:  # (a NavQ step slept in its Q-model's predict)
                     time.sleep(idle_s)
@@ -139,6 +148,8 @@ class InProcess:
         self.max_len = bundle.model.config.max_text_len
         self._policy_ms: list[float] = []
         self._q_ms: list[float] = []
+        self._text_ms = 0.0
+        self.last_q_ms: list[float] = []
 
     def episode(self, k: int) -> tuple[list[float], tuple[str, ...]]:
         """Step times (ms) and trajectory of episode k."""
@@ -148,13 +159,18 @@ class InProcess:
         from navq_core.agent.inputs import encode_instruction
 
         episode = self.source.episodes[k]
+        t0 = time.perf_counter()
         instruction = encode_instruction(self.encoder, episode.instruction, self.max_len)
+        self._text_ms = 1e3 * (time.perf_counter() - t0)
         spec = EpisodeSpec(self.source.scene(episode.scan), self.source.features(episode.scan, self.encoder), episode,
                            instruction.tokens, instruction.goal)
         self._policy_ms, self._q_ms = [], []
+        self.last_q_ms = self._q_ms  # the Q-model's share of each step of the last episode
         with torch.no_grad():
             run = run_batch(self.policy, [spec], self.q_source, self.encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
-        return [p + (self._q_ms[j] if self._q_ms else 0.0) for j, p in enumerate(self._policy_ms)], tuple(run.trajectory)
+        steps = [p + (self._q_ms[j] if self._q_ms else 0.0) for j, p in enumerate(self._policy_ms)]
+        steps[0] += self._text_ms  # the instruction, encoded before step 0 (see the class docstring)
+        return steps, tuple(run.trajectory)
 
 
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
@@ -180,11 +196,12 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         # meanwhile), so both sample the same machine. This machine's speed drifts between two
         # levels ~30% apart over tens of seconds; two runs one after the other compare those levels.
         plain, idle = InProcess(ckpt, source), InProcess(ckpt, source, IDLE_S)
-        times, walks, idle_times = [], [], []
+        times, walks, idle_times, q_times = [], [], [], []
 
         def in_process(k: int) -> None:
             t, w = plain.episode(k)
             times.append(t)
+            q_times.append(list(plain.last_q_ms))
             walks.append(w)
             idle_times.append(idle.episode(k)[0])
 
@@ -198,6 +215,9 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     agent_ms = [s.decision.inference_ms for t in traces[1:] for s in t.steps if s.decision is not None]
     q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
     same = [tuple(t.result.trajectory) for t in traces] == walks
+    # Paired: each step's ROS latency minus the same step in process, seconds apart (robust to the drift).
+    paired = [s.latency_ms - ms for t, w, ep in zip(traces[1:], walks[1:], times[1:]) if tuple(t.result.trajectory) == w
+              for s, ms in zip(t.steps, ep) if s.latency_ms is not None]
     ros_ms, in_ms = _median(ros), _median(inproc)
     base_ros = _median([s.latency_ms for t in base_traces[1:] for s in t.steps if s.latency_ms is not None]) if base_traces else None
     return {
@@ -207,11 +227,13 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "ros_ms": ros_ms,
         "inprocess_ms": in_ms,
         "overhead_ms": round(ros_ms - in_ms, 3),
+        "paired_overhead_ms": _median(paired),  # median over steps of (ROS - in process) for the same step
         "ros_p90_ms": _p90(ros),
         "inprocess_p90_ms": _p90(inproc),
         "inprocess_after_idle_ms": _median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
         "agent_inference_ms": _median(agent_ms),
         "qmodel_inference_ms": _median(q_ms),
+        "inprocess_qmodel_ms": _median([ms for ep in q_times[1:] for ms in ep]),  # in series there, beside GE + LE in ROS
         "same_trajectories": same,
         # the history-only agent (baseline.pt next to the checkpoint) through sim_node + agent_node
         "baseline_checkpoint": str(base) if base_traces else None,

@@ -7,7 +7,9 @@ waypoint (or stop and a grounded object) and where to end if the step budget run
 
 Q-features: each observation is encoded and its history branch (GE + LE) run at once,
 while qmodel_node computes the Q-features in its own process; the future branch and the
-fusion run when the matching ``q_features`` arrive. It waits up to ``q_deadline_ms`` for them. If they do not come (the Q-model node is gone, or late) it decides
+fusion run when the matching ``q_features`` arrive (if they came while the history branch
+ran, they are taken straight from the subscription, without another executor turn). It
+waits up to ``q_deadline_ms`` for them. If they do not come (the Q-model node is gone, or late) it decides
 history-only (GE + LE through the fallback gate), sets ``history_only`` and warns
 (throttled). After a miss it stops waiting (degraded), so a dead Q-model costs one
 deadline per episode, not one per step; the first Q-features to arrive again (or the
@@ -29,7 +31,7 @@ import math
 import sys
 import time
 from collections import OrderedDict, deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -37,7 +39,6 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.timer import Timer
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
@@ -49,7 +50,7 @@ from navq_core.agent.inputs import StepInput
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
-from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, try_shutdown, warm_up_step
+from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, take_waiting, try_shutdown, warm_up_step
 from navq_ros.params import Param, declare_all, value
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
@@ -91,7 +92,6 @@ class _Pending:
     history: object = None  # GE, LE outputs (None: GE needs the Q-features, q_into_ge)
     observed_at: float = 0.0  # perf_counter when the history branch was done
     compute_s: float = 0.0  # model time so far
-    timer: Timer | None = field(default=None, repr=False)
 
 
 class AgentNode(LifecycleNode):
@@ -120,6 +120,8 @@ class AgentNode(LifecycleNode):
         self._decision_pub = None
         self._goal_pub = None
         self._subs: list = []
+        self._q_sub = None
+        self._deadline_timer = None  # one timer, armed per waiting step (creating one per step wakes the executor)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
         self._diag_timer = self.create_timer(value(self, "diagnostics_period_s"), self._publish_diagnostics)
 
@@ -169,12 +171,14 @@ class AgentNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         group = self._group
+        self._q_sub = self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q_features, qos.STEP, callback_group=group)
         self._subs = [
             self.create_subscription(Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED, callback_group=group),
             self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP, callback_group=group),
-            self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q_features, qos.STEP, callback_group=group),
+            self._q_sub,
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=group),
         ]
+        self._deadline_timer = self.create_timer(1.0, self._on_deadline, callback_group=group, autostart=False)
         self._active = True
         self.get_logger().info("active")
         return super().on_activate(state)
@@ -194,10 +198,13 @@ class AgentNode(LifecycleNode):
 
     def _stop_listening(self) -> None:
         self._active = False
+        self._clear_pending()
         for sub in self._subs:
             self.destroy_subscription(sub)
-        self._subs = []
-        self._clear_pending()
+        self._subs, self._q_sub = [], None
+        if self._deadline_timer is not None:
+            self.destroy_timer(self._deadline_timer)
+            self._deadline_timer = None
 
     def _release(self) -> None:
         for pub in (self._decision_pub, self._goal_pub):
@@ -293,7 +300,14 @@ class AgentNode(LifecycleNode):
             self._decide(pending, None, "Q-features missed before (degraded)" if self._degraded else "q_deadline_ms is 0")
             return
         self._pending = pending
-        pending.timer = self.create_timer(deadline_ms / 1e3, lambda: self._on_deadline(pending), callback_group=self._group)
+        # The Q-features usually arrived while the history branch ran: take them now rather than
+        # through another turn of the executor (a wait-set rebuild, ~1 ms of the decision here).
+        while self._pending is pending and (waiting := take_waiting(self._q_sub)) is not None:
+            self._on_q_features(waiting)
+        if self._pending is pending:
+            timer = self._deadline_timer
+            timer.timer_period_ns = int(deadline_ms * 1e6)
+            timer.reset()
 
     def _on_q_features(self, msg: QFeatures) -> None:
         if not self._active:
@@ -333,10 +347,11 @@ class AgentNode(LifecycleNode):
             self._reject("q_features", str(err))
             return None
 
-    def _on_deadline(self, pending: _Pending) -> None:
-        if self._pending is not pending:
-            return
+    def _on_deadline(self) -> None:
+        pending = self._pending
         self._clear_pending()
+        if pending is None:
+            return
         self._degraded = True
         self._decide(pending, None, f"no Q-features within q_deadline_ms = {value(self, 'q_deadline_ms'):g}")
 
@@ -346,11 +361,9 @@ class AgentNode(LifecycleNode):
             self.get_logger().info("Q-features are back: deciding with foresight again")
 
     def _clear_pending(self) -> None:
-        p, self._pending = self._pending, None
-        if p is not None and p.timer is not None:
-            p.timer.cancel()
-            self.destroy_timer(p.timer)
-            p.timer = None
+        self._pending = None
+        if self._deadline_timer is not None:
+            self._deadline_timer.cancel()
 
     # ------------------------------------------------------------------ deciding
     def _observe(self, pending: _Pending) -> bool:

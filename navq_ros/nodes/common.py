@@ -1,4 +1,4 @@
-"""What the three nodes share: ``--help``, exit statuses, shutdown, a warm-up input."""
+"""What the nodes share: ``--help``, exit statuses, shutdown, a warm-up input, taking a waiting message."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 
 from navq_core.agent.inputs import StepInput
@@ -80,6 +81,18 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
             node.destroy_node()
         try_shutdown()  # rclpy.try_shutdown(), see below
     return code
+
+
+def take_waiting(sub: Subscription):
+    """The next message already waiting on ``sub`` (None if none), taken now inside a callback.
+
+    What the executor does before it calls ``sub``'s callback (rclpy 7.1 has no public
+    ``take``): a callback that expects a message on another topic takes it directly instead of
+    returning to the executor for another wait-set turn. Single-threaded use only.
+    """
+    with sub.handle:
+        got = sub.handle.take_message(sub.msg_type, sub.raw)
+    return None if got is None else got[0]
 
 
 def warm_up_step(dim: int, step: int = 0) -> StepInput:

@@ -415,10 +415,10 @@ class MapBridgeNode(Node):
         step = StepInput(run.episode_id, walk.steps, walk.current, self.graph.position(walk.current).copy(),
                          walk.heading(run.start_heading), views, walk.candidates(), objects, tuple(sorted(walk.blocked)))
         msg = step_to_msg(step, run.episode_id, object_names=names, frame_id=self.frame)
+        self._publish_path(run)  # first: the path is not on the observation -> decision critical path
         msg.header.stamp = self.get_clock().now().to_msg()
         self._enter(run, Phase.DECIDING)
         self._obs_pub.publish(msg)
-        self._publish_path(run)
 
     # ------------------------------------------------------------------ decisions
     def _reject(self, reason: str) -> None:

@@ -198,10 +198,10 @@ class SimNode(Node):
     def _publish_observation(self, run: _Run, obs: SimObservation) -> None:
         step = featurize(obs, run.features, self.encoder)
         msg = step_to_msg(step, run.episode_id, object_names=[o.name for o in obs.view.objects], frame_id=value(self, "frame_id"))
+        self._publish_path(run)  # first: the path is not on the observation -> decision critical path
         msg.header.stamp = self.get_clock().now().to_msg()  # the latency clock starts here
         run.sent_at = time.monotonic()
         self._obs_pub.publish(msg)
-        self._publish_path(run)
 
     def _publish_path(self, run: _Run) -> None:
         stamp = self.get_clock().now().to_msg()

@@ -1,17 +1,20 @@
 """``navq bench ros``: observation -> decision latency through the three ROS processes vs in process.
 
-ROS: sim_node stamps each observation as it publishes it; the driver node (in this
-process) notes when the matching decision arrives; the difference is one step through
-observation -> qmodel_node -> q_features -> agent_node -> decision, serialization and
-DDS included (agent_node runs its history branch while qmodel_node computes). In process:
-the same episodes through run_batch (the in-process evaluator, batch 1, one thread), a
-step timed as its Q-model predict plus its NavQPolicy.step, each right after the same
-episode went through the nodes (they idle meanwhile), so both sample the same machine. The first episode of each run is a
-warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``, ``overhead_ms``),
-the median of the per-step differences (``paired_overhead_ms``: each ROS step minus the same
-step in process) and whether both runs walked the same trajectories; then the history-only agent
-(``baseline.pt`` beside the checkpoint) through sim_node + agent_node: ``baseline_ros_ms``
-and ``ros_ratio``, what the future branch costs a decision in the ROS system."""
+ROS: sim_node times each step from publishing the observation to receiving its decision
+(``EpisodeResult.round_trip_ms``, its own clock, where the loop closes): one step through
+observation -> qmodel_node -> q_features -> agent_node -> decision, serialization and DDS
+included (agent_node runs its history branch while qmodel_node computes). The driver node in
+this process, a fourth reader of the decisions, sees them a little later (``observer_ms``,
+from sim_node's stamp). In process: the same episodes through run_batch (the in-process
+evaluator, batch 1, one thread), a step timed as its Q-model predict plus its
+NavQPolicy.step (step 0 also encoding the instruction), each episode right after it went
+through the nodes (they idle meanwhile), so both sample the same machine. The first episode
+of each run is a warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``,
+``overhead_ms``), the median of the per-step differences (``paired_overhead_ms``: each ROS
+step minus the same step in process) and whether both runs walked the same trajectories;
+then the history-only agent (``baseline.pt`` beside the checkpoint) through sim_node +
+agent_node: ``baseline_ros_ms`` and ``ros_ratio``, what the future branch costs a decision
+in the ROS system."""
 
 from __future__ import annotations
 
@@ -209,17 +212,18 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
         base = ckpt.with_name("baseline.pt") if checkpoint is not None else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
         base_traces = ros_run(base, source_args, total, False, params, Path(tmp)) if with_q and base.is_file() else []
-    ros = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
+    ros = [ms for t in traces[1:] for ms in t.result.round_trip_ms]
+    observer = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
     inproc = [ms for ep in times[1:] for ms in ep]
     inproc_idle = [ms for ep in idle_times[1:] for ms in ep]
     agent_ms = [s.decision.inference_ms for t in traces[1:] for s in t.steps if s.decision is not None]
     q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
     same = [tuple(t.result.trajectory) for t in traces] == walks
     # Paired: each step's ROS latency minus the same step in process, seconds apart (robust to the drift).
-    paired = [s.latency_ms - ms for t, w, ep in zip(traces[1:], walks[1:], times[1:]) if tuple(t.result.trajectory) == w
-              for s, ms in zip(t.steps, ep) if s.latency_ms is not None]
+    paired = [r - ms for t, w, ep in zip(traces[1:], walks[1:], times[1:]) if tuple(t.result.trajectory) == w
+              for r, ms in zip(t.result.round_trip_ms, ep)]
     ros_ms, in_ms = _median(ros), _median(inproc)
-    base_ros = _median([s.latency_ms for t in base_traces[1:] for s in t.steps if s.latency_ms is not None]) if base_traces else None
+    base_ros = _median([ms for t in base_traces[1:] for ms in t.result.round_trip_ms]) if base_traces else None
     return {
         "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
         "episodes": episodes,
@@ -229,6 +233,7 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "overhead_ms": round(ros_ms - in_ms, 3),
         "paired_overhead_ms": _median(paired),  # median over steps of (ROS - in process) for the same step
         "ros_p90_ms": _p90(ros),
+        "observer_ms": _median(observer),  # the same steps as the driver (a fourth process) received the decisions
         "inprocess_p90_ms": _p90(inproc),
         "inprocess_after_idle_ms": _median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
         "agent_inference_ms": _median(agent_ms),

@@ -178,7 +178,8 @@ def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str
         "outcomes": {o: sum(t.result.outcome == o for t, _ in robot_traces) for o in sorted({t.result.outcome for t, _ in robot_traces})},
         "goal_poses": goals,
         "runs": [{"instr_id": e.instr_id, "outcome": t.result.outcome, "object": t.result.pred_object_id,
-                  "trajectory": list(t.result.trajectory)} for t, e in robot_traces],
+                  "trajectory": list(t.result.trajectory), "decisions": t.result.step,
+                  "round_trip_ms": [round(ms, 2) for ms in t.result.round_trip_ms]} for t, e in robot_traces],
     }
     if sim_traces:
         sim = summarize([score_trace(t, e, source.graph(e.scan)) for t, e in sim_traces])

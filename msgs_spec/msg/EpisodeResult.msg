@@ -18,3 +18,5 @@ float64 rgspl                # RGS weighted by path length, in [0, 1]
 float64 tl                   # trajectory length, metres
 float64 ne                   # navigation error: shortest metres from the final viewpoint to the path end
 float64 shortest             # L*: shortest metres from the start to the path end
+float32[] round_trip_ms      # per decision applied: this node published the observation -> received its decision
+                             # (ms, this node's monotonic clock; the loop through agent_node and qmodel_node)

@@ -62,7 +62,7 @@ from navq_core.robot.labels import Detection, floor_cue_of, labels_observation
 from navq_core.robot.panorama import Panorama
 from navq_core.robot.walk import MapWalk
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import check_decision, detections_from_msg, pose_stamped, step_to_msg, yaw_of
+from navq_ros.conversions import check_decision, detections_from_msg, floats, pose_stamped, step_to_msg, yaw_of
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
@@ -157,6 +157,7 @@ class _Run:
     fallback_waypoint: str = ""  # where the agent said to end if the budget runs out, and what to ground there
     fallback_obj_id: str = ""
     started: float = 0.0
+    round_trips: list[float] = field(default_factory=list)  # ms, observation out -> decision in, per decision applied
 
 
 @dataclass(frozen=True)
@@ -446,6 +447,7 @@ class MapBridgeNode(Node):
             self._end(run, "rejected", reason)
             return
         walk.steps += 1
+        run.round_trips.append(1e3 * (time.monotonic() - run.since))  # since the observation went out (DECIDING)
         if msg.stop:
             run.pred_obj_id = msg.object_id
             self._end(run, "stopped")
@@ -583,7 +585,8 @@ class MapBridgeNode(Node):
             step=walk.steps, instr_id=run.instr_id, scan=self.graph.name, trajectory=list(traj),
             pred_object_id=run.pred_obj_id if outcome in ("stopped", "budget") else "", outcome=outcome,
             reason=reason or "not scored: a robot map has no ground truth (score the trajectory with navq_core.eval)",
-            stopped=outcome == "stopped", tl=tl, ne=math.nan, shortest=math.nan, spl=math.nan, rgspl=math.nan)
+            stopped=outcome == "stopped", tl=tl, ne=math.nan, shortest=math.nan, spl=math.nan, rgspl=math.nan,
+            round_trip_ms=floats(run.round_trips))
         self._run = None
         self._outcomes[outcome] = self._outcomes.get(outcome, 0) + 1
         self._publish_path(run)

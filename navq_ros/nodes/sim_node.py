@@ -16,7 +16,7 @@ import math
 import secrets
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rclpy.node import Node
 
@@ -38,7 +38,7 @@ from navq_core.sim.env import Action, NavEnv, Observation as SimObservation
 from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 from navq_core.types import Episode
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import check_decision, step_to_msg
+from navq_ros.conversions import check_decision, floats, step_to_msg
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
@@ -90,6 +90,7 @@ class _Run:
     env: NavEnv
     started: float  # monotonic
     sent_at: float  # monotonic time the current observation went out
+    round_trips: list[float] = field(default_factory=list)  # ms, observation out -> decision in, per decision applied
 
 
 class SimNode(Node):
@@ -220,7 +221,8 @@ class SimNode(Node):
         if msg.step != run.env.steps:
             self._reject(f"episode {run.episode_id}: decision for step {msg.step}, the current step is {run.env.steps}")
             return
-        self._steps.add(1e3 * (time.monotonic() - run.sent_at))
+        round_trip = 1e3 * (time.monotonic() - run.sent_at)
+        self._steps.add(round_trip)
         try:
             check_decision(msg)
         except NavqInputError as err:
@@ -233,6 +235,7 @@ class SimNode(Node):
             self._reject(f"episode {run.episode_id} step {msg.step}: {reason}")
             self._end(run, "rejected", reason)
             return
+        run.round_trips.append(round_trip)
         action = Action(None, msg.object_id or None) if msg.stop else Action(msg.waypoint_id)
         obs = run.env.step(action)
         if obs is not None:
@@ -262,7 +265,7 @@ class SimNode(Node):
             header=Header(stamp=self.get_clock().now().to_msg(), frame_id=value(self, "frame_id")), episode_id=run.episode_id,
             step=env.steps, instr_id=episode.instr_id, scan=episode.scan, trajectory=list(env.trajectory),
             pred_object_id=env.pred_obj_id or "", outcome=outcome, reason=reason, stopped=outcome == "stopped",
-            tl=math.nan, ne=math.nan, shortest=math.nan)
+            tl=math.nan, ne=math.nan, shortest=math.nan, round_trip_ms=floats(run.round_trips))
         try:
             result = score_episode(episode, run.scene.graph, env.trajectory, env.pred_obj_id)
         except NavqInputError as err:  # e.g. a test split without ground truth

@@ -104,6 +104,7 @@ def test_nodes_match_the_inprocess_evaluator(system, reference) -> None:
         assert r.tl == pytest.approx(scored.tl) and r.shortest == pytest.approx(scored.shortest)
         decisions = [s.decision for s in trace.steps]
         assert all(d is not None for d in decisions) and len(decisions) == r.step
+        assert len(r.round_trip_ms) == r.step and 0 < min(r.round_trip_ms)  # sim_node timed each decision it applied
         assert not any(d.history_only for d in decisions), "a decision went without Q-features"
         for d in decisions:  # every slot has a score of every branch, the weights are a softmax
             assert len(d.fused_scores) == len(d.global_scores) == len(d.local_scores) == len(d.future_scores) == len(d.slot_ids)

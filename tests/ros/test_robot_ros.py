@@ -56,6 +56,8 @@ def test_labels_mode_walks_like_sim_node_with_the_shipped_agent(env, tmp_path: P
     assert summary["robot"]["sr"] == summary["sim"]["sr"] and summary["robot"]["spl"] == pytest.approx(summary["sim"]["spl"])
     assert [r["object"] for r in runs] == [r["object"] for r in summary["sim_runs"]]
     assert all(r["outcome"] in ("stopped", "budget") for r in runs)
+    # map_bridge_node times every decision it applied: observation out -> decision in.
+    assert all(len(r["round_trip_ms"]) == r["decisions"] > 0 and min(r["round_trip_ms"]) > 0 for r in runs)
     assert any(r["outcome"] == "stopped" and r["object"] for r in runs)  # a stop grounds an object
     # One goal_pose per waypoint driven (far moves go waypoint by waypoint), every one reached.
     assert summary["goal_poses"] >= sum(len(r["trajectory"]) - 1 for r in runs) > 0

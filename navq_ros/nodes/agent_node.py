@@ -9,12 +9,12 @@ Q-features: each observation is encoded and its history branch (GE + LE) run at 
 while qmodel_node computes the Q-features in its own process; the future branch and the
 fusion run when the matching ``q_features`` arrive (if they came while the history branch
 ran, they are taken straight from the subscription, without another executor turn). It
-waits up to ``q_deadline_ms`` for them. If they do not come (the Q-model node is gone, or late) it decides
-history-only (GE + LE through the fallback gate), sets ``history_only`` and warns
-(throttled). After a miss it stops waiting (degraded), so a dead Q-model costs one
-deadline per episode, not one per step; the first Q-features to arrive again (or the
-next episode) end that, and the next steps decide with foresight again.
-Malformed or stale messages are rejected with a logged reason; the node keeps going.
+waits up to ``q_deadline_ms`` for them. If they do not come (the Q-model node is gone, or
+late) it decides history-only (GE + LE through the fallback gate), sets ``history_only``
+and warns (throttled). After a miss it stops waiting (degraded), so a dead Q-model costs
+one deadline per episode, not one per step; the first Q-features to arrive again (or the
+next episode) end that, and the next steps decide with foresight again. Malformed or stale
+messages are rejected with a logged reason; the node keeps going.
 
 With ``publish_goal_pose`` it also sends each chosen waypoint as a
 ``geometry_msgs/PoseStamped`` on ``goal_pose`` (Nav2's goal input on a robot).
@@ -34,11 +34,9 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
@@ -50,7 +48,7 @@ from navq_core.agent.inputs import StepInput
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
-from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, take_waiting, try_shutdown, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, spin_lifecycle_node, take_waiting, warm_up_step
 from navq_ros.params import Param, declare_all, value
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
@@ -94,7 +92,7 @@ class _Pending:
     compute_s: float = 0.0  # model time so far
 
 
-class AgentNode(LifecycleNode):
+class AgentNode(ModelLifecycleNode):
     """Decides each step of the current episode."""
 
     def __init__(self, **kwargs) -> None:
@@ -178,23 +176,11 @@ class AgentNode(LifecycleNode):
             self._q_sub,
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=group),
         ]
+        # Created cancelled; each waiting step sets its period to q_deadline_ms and resets it.
         self._deadline_timer = self.create_timer(1.0, self._on_deadline, callback_group=group, autostart=False)
         self._active = True
         self.get_logger().info("active")
         return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_listening()
-        return super().on_deactivate(state)
-
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_listening()
-        self._release()
-        return super().on_shutdown(state)
 
     def _stop_listening(self) -> None:
         self._active = False
@@ -471,32 +457,9 @@ def _keep(buffer: OrderedDict, key, item) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    if handle_help(args, "agent_node", __doc__.split("\n\n")[1], PARAMS):
-        return EXIT_OK
-    rclpy.init(args=args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = AgentNode()
-        if value(node, "autostart"):
-            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                raise NavqInputError("configure failed (see the error above)", "agent_node")
-            node.trigger_activate()
-        # One thread: every episode callback is sequential anyway, and a single-threaded
-        # executor hands messages over faster than the thread pool (the decision latency).
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (NavqInputError, ParameterException) as err:
-        rclpy.logging.get_logger("agent_node").fatal(f"cannot start: {err}")
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()  # rclpy.try_shutdown(), see common.py
-    return code
+    # One thread: every episode callback is sequential anyway, and a single-threaded
+    # executor hands messages over faster than the thread pool (the decision latency).
+    return spin_lifecycle_node(args, "agent_node", __doc__, PARAMS, AgentNode, lambda node: SingleThreadedExecutor())
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""What the nodes share: ``--help``, exit statuses, shutdown, a warm-up input, taking a waiting message."""
+"""What the nodes share: ``--help``, exit statuses, the mains and the Jazzy shutdown idiom, the
+lifecycle transitions of the model nodes, a warm-up input, taking a waiting message."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
@@ -19,7 +21,7 @@ from navq_core.agent.inputs import StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
 from navq_core.sim.env import Candidate
-from navq_ros.params import Param, help_text
+from navq_ros.params import Param, help_text, value
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -80,6 +82,65 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
                 on_shutdown(node)
             node.destroy_node()
         try_shutdown()  # rclpy.try_shutdown(), see below
+    return code
+
+
+class ModelLifecycleNode(LifecycleNode):
+    """A lifecycle node that loads a model in ``on_configure`` and listens while active.
+
+    Subclasses implement ``on_configure``, ``on_activate`` (create the subscriptions),
+    ``_stop_listening`` (destroy them) and ``_release`` (drop the model and the lifecycle
+    publishers); deactivate, cleanup and shutdown call those two.
+    """
+
+    def _stop_listening(self) -> None:
+        raise NotImplementedError
+
+    def _release(self) -> None:
+        raise NotImplementedError
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_listening()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_listening()
+        self._release()
+        return super().on_shutdown(state)
+
+
+def spin_lifecycle_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[Param],
+                        make: Callable[[], LifecycleNode], executor_for: Callable[[LifecycleNode], Executor]) -> int:
+    """The ``main`` of a lifecycle node: as :func:`spin_node`, and with its ``autostart``
+    parameter it configures and activates itself (a failed configure is fatal: EXIT_FAILED).
+    ``executor_for(node)`` gives the executor it spins in."""
+    if handle_help(args, name, doc.split("\n\n")[1], table):
+        return EXIT_OK
+    rclpy.init(args=args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = make()
+        if value(node, "autostart"):
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise NavqInputError("configure failed (see the error above)", name)
+            node.trigger_activate()
+        executor = executor_for(node)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (NavqInputError, ParameterException) as err:
+        rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
+        code = EXIT_FAILED
+    finally:
+        if node is not None:
+            node.destroy_node()
+        try_shutdown()  # rclpy.try_shutdown(), see above
     return code
 
 

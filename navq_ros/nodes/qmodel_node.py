@@ -23,11 +23,9 @@ import sys
 import time
 from collections import OrderedDict, deque
 
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from diagnostic_msgs.msg import DiagnosticArray
 from navq_msgs.msg import EpisodeResult, Observation, QFeatures
@@ -35,7 +33,7 @@ from navq_msgs.msg import EpisodeResult, Observation, QFeatures
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
-from navq_ros.nodes.common import EXIT_FAILED, EXIT_OK, handle_help, try_shutdown, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, spin_lifecycle_node, warm_up_step
 from navq_ros.params import Param, declare_all, value
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
@@ -95,7 +93,7 @@ def make_executor(kind: str):
     return SingleThreadedExecutor()
 
 
-class QModelNode(LifecycleNode):
+class QModelNode(ModelLifecycleNode):
     """Q-features for every candidate of every observation."""
 
     def __init__(self, **kwargs) -> None:
@@ -150,19 +148,6 @@ class QModelNode(LifecycleNode):
         self._active = True
         self.get_logger().info("active")
         return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_listening()
-        return super().on_deactivate(state)
-
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_listening()
-        self._release()
-        return super().on_shutdown(state)
 
     def _stop_listening(self) -> None:
         self._active = False
@@ -245,30 +230,7 @@ class QModelNode(LifecycleNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    if handle_help(args, "qmodel_node", __doc__.split("\n\n")[1], PARAMS):
-        return EXIT_OK
-    rclpy.init(args=args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = QModelNode()
-        if value(node, "autostart"):
-            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                raise NavqInputError("configure failed (see the error above)", "qmodel_node")
-            node.trigger_activate()
-        executor = make_executor(value(node, "executor"))
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (NavqInputError, ParameterException) as err:
-        rclpy.logging.get_logger("qmodel_node").fatal(f"cannot start: {err}")
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()  # rclpy.try_shutdown(), see common.py
-    return code
+    return spin_lifecycle_node(args, "qmodel_node", __doc__, PARAMS, QModelNode, lambda node: make_executor(value(node, "executor")))
 
 
 if __name__ == "__main__":

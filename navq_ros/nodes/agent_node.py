@@ -48,7 +48,7 @@ from navq_core.agent.inputs import StepInput
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
-from navq_ros.nodes.common import ModelLifecycleNode, spin_lifecycle_node, take_waiting, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param, declare_all, value
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
@@ -459,7 +459,7 @@ def _keep(buffer: OrderedDict, key, item) -> None:
 def main(args: list[str] | None = None) -> int:
     # One thread: every episode callback is sequential anyway, and a single-threaded
     # executor hands messages over faster than the thread pool (the decision latency).
-    return spin_lifecycle_node(args, "agent_node", __doc__, PARAMS, AgentNode, lambda node: SingleThreadedExecutor())
+    return spin_node(args, "agent_node", __doc__, PARAMS, AgentNode, start=autostart, executor_for=lambda node: SingleThreadedExecutor())
 
 
 if __name__ == "__main__":

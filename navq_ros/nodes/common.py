@@ -55,13 +55,16 @@ def try_shutdown() -> None:
 
 
 def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[Param], make: Callable[[], Node],
-              on_shutdown: Callable[[Node], None] | None = None) -> int:
-    """The ``main`` of a plain node: ``--help``, init, spin until Ctrl-C, the Jazzy shutdown idiom.
+              on_shutdown: Callable[[Node], None] | None = None, start: Callable[[Node], None] | None = None,
+              executor_for: Callable[[Node], Executor] | None = None) -> int:
+    """A node's ``main``: ``--help``, init, spin until Ctrl-C, the Jazzy shutdown idiom.
 
     A node that cannot start (bad parameters, files or encoders: NavqInputError,
-    ParameterException, OSError) logs why as fatal and gives EXIT_FAILED. ``on_shutdown``
-    runs before the node is destroyed while the context is still up (e.g. to end a running
-    episode as aborted).
+    ParameterException, OSError) logs why as fatal and gives EXIT_FAILED. ``start`` runs on
+    the new node before spinning (lifecycle nodes: :func:`autostart`); ``executor_for(node)``
+    gives the executor to spin in (default: rclpy's global single-threaded one).
+    ``on_shutdown`` runs before the node is destroyed while the context is still up (e.g. to
+    end a running episode as aborted).
     """
     if handle_help(args, name, doc.split("\n\n")[1], table):
         return EXIT_OK
@@ -70,7 +73,14 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     code = EXIT_OK
     try:
         node = make()
-        rclpy.spin(node)
+        if start is not None:
+            start(node)
+        if executor_for is None:
+            rclpy.spin(node)
+        else:
+            executor = executor_for(node)
+            executor.add_node(node)
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (NavqInputError, ParameterException, OSError) as err:
@@ -113,35 +123,16 @@ class ModelLifecycleNode(LifecycleNode):
         return super().on_shutdown(state)
 
 
-def spin_lifecycle_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[Param],
-                        make: Callable[[], LifecycleNode], executor_for: Callable[[LifecycleNode], Executor]) -> int:
-    """The ``main`` of a lifecycle node: as :func:`spin_node`, and with its ``autostart``
-    parameter it configures and activates itself (a failed configure is fatal: EXIT_FAILED).
-    ``executor_for(node)`` gives the executor it spins in."""
-    if handle_help(args, name, doc.split("\n\n")[1], table):
-        return EXIT_OK
-    rclpy.init(args=args)
-    node = None
-    code = EXIT_OK
-    try:
-        node = make()
-        if value(node, "autostart"):
-            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                raise NavqInputError("configure failed (see the error above)", name)
-            node.trigger_activate()
-        executor = executor_for(node)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (NavqInputError, ParameterException) as err:
-        rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()  # rclpy.try_shutdown(), see above
-    return code
+def autostart(node: LifecycleNode) -> None:
+    """Configure and activate a lifecycle node if its ``autostart`` parameter says so.
+
+    Raises:
+        NavqInputError: configure failed (the node logged why).
+    """
+    if value(node, "autostart"):
+        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise NavqInputError("configure failed (see the error above)", node.get_name())
+        node.trigger_activate()
 
 
 def take_waiting(sub: Subscription):

@@ -33,7 +33,7 @@ from navq_msgs.msg import EpisodeResult, Observation, QFeatures
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
-from navq_ros.nodes.common import ModelLifecycleNode, spin_lifecycle_node, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, warm_up_step
 from navq_ros.params import Param, declare_all, value
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
@@ -230,7 +230,8 @@ class QModelNode(ModelLifecycleNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin_lifecycle_node(args, "qmodel_node", __doc__, PARAMS, QModelNode, lambda node: make_executor(value(node, "executor")))
+    return spin_node(args, "qmodel_node", __doc__, PARAMS, QModelNode, start=autostart,
+                     executor_for=lambda node: make_executor(value(node, "executor")))
 
 
 if __name__ == "__main__":

@@ -4,8 +4,9 @@ By default it brings up sim_node, qmodel_node and agent_node as separate ROS 2
 processes with the trained agent (``checkpoints/synthetic/navq.pt``, or ``--checkpoint``),
 runs N REVERIE-style episodes on procedurally generated houses that no training uses
 through the ``start_episode`` service, prints the metrics table (scored exactly like the
-REVERIE scorer), and writes the metrics JSON (``--metrics``) and a Rerun recording of
-every decision (``--rrd``; view it with ``rerun FILE``).
+REVERIE scorer), and writes a Rerun recording of every decision (``runs/demo.rrd``, or
+``--rrd FILE``, ``--no-rrd`` for none; view it with ``rerun FILE``) and the metrics JSON
+(``--metrics``).
 
 ``--baselines`` runs, without ROS and without a checkpoint, the zero-shot
 text-similarity frontier agent and a random walk side by side instead.
@@ -36,6 +37,7 @@ from navq_core.synth import iter_split
 log = logging.getLogger(__name__)
 
 DEFAULT_EPISODES = 20  # about two minutes through the ROS nodes on 2 cores, start-up included
+DEFAULT_RRD = Path("runs/demo.rrd")  # the recording a plain ``navq demo`` (``make demo``) writes
 EPISODES_PER_HOUSE = 2  # spread the demo's episodes over several houses
 
 
@@ -45,7 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="val_unseen", help="synthetic split: val_unseen (default), test_unseen, val_seen, train")
     p.add_argument("--checkpoint", type=Path, default=None, help="agent checkpoint (default checkpoints/synthetic/navq.pt)")
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default config/navq.yaml)")
-    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording of every step here")
+    p.add_argument("--rrd", type=Path, default=DEFAULT_RRD, help=f"write the Rerun recording of every step here (default {DEFAULT_RRD})")
+    p.add_argument("--no-rrd", action="store_true", help="write no recording")
     p.add_argument("--metrics", type=Path, default=None, help="also write the metrics JSON here")
     p.add_argument("--show-node-output", action="store_true", help="print every line the nodes log (default: warnings and errors)")
     p.add_argument("--baselines", action="store_true", help="no ROS: the zero-shot text-frontier agent and a random walk instead")
@@ -60,7 +63,8 @@ def run(args: argparse.Namespace) -> dict:
         raise NavqInputError(f"must be >= 1, got {args.episodes}", "--episodes")
     if not args.baselines:
         demo = importlib.import_module("navq_ros.demo")  # navq_core never imports ROS itself
-        return demo.run_demo(args.episodes, args.checkpoint, args.rrd, args.metrics, args.params, args.split,
+        rrd = None if args.no_rrd else args.rrd
+        return demo.run_demo(args.episodes, args.checkpoint, rrd, args.metrics, args.params, args.split,
                              EPISODES_PER_HOUSE, verbose=args.show_node_output)
     return run_baselines(args)
 

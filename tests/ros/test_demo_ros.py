@@ -27,12 +27,13 @@ def env(ros_env) -> dict[str, str]:
 
 @pytest.mark.slow
 def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, tmp_path: Path) -> None:
-    rrd, metrics = tmp_path / "demo.rrd", tmp_path / "demo.json"
-    proc = _navq(["demo", "--episodes", "2", "--checkpoint", str(checkpoints.navq), "--rrd", str(rrd), "--metrics", str(metrics)], env)
+    rrd, metrics = tmp_path / "runs" / "demo.rrd", tmp_path / "demo.json"  # the recording goes to runs/demo.rrd by default
+    proc = _navq(["demo", "--episodes", "2", "--checkpoint", str(checkpoints.navq), "--metrics", str(metrics)], env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     print(proc.stdout[-4000:])  # shown when an assertion below fails
     assert summary == json.loads(metrics.read_text())
+    assert summary["rrd"] == "runs/demo.rrd" and rrd.is_file()
     assert summary["episodes"] == 2 and summary["navq"]["n"] == 2 and summary["navq"]["invalid"] == 0
     # The demo keeps config/navq.yaml's q_deadline_ms (500 ms): on a busy machine a late step (and the
     # degraded one after it) may go history-only; more would mean the Q-model is not connected.

@@ -24,6 +24,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -99,16 +100,23 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     return traces
 
 
+@dataclass(frozen=True)
+class InProcessEpisode:
+    step_ms: list[float]  # per step: Q-model predict + NavQPolicy.step (+ the instruction's encoding at step 0)
+    q_ms: list[float]  # the Q-model's share of each step (empty for a history-only agent)
+    trajectory: tuple[str, ...]
+
+
 class InProcess:
     """The same episodes through run_batch (the in-process evaluator, batch 1, one thread).
 
     A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms);
     step 0 also counts encoding the instruction (tokens and text encoder), as agent_node does
-    it when the instruction arrives just before the first observation. ``idle_s`` sleeps
-    before each step (untimed), as a node sleeps between its messages.
+    it when the instruction arrives just before the first observation. ``episode(k, idle_s)``
+    sleeps ``idle_s`` before each step (untimed), as a node sleeps between its messages.
     """
 
-    def __init__(self, ckpt: Path, source: EpisodeSource, idle_s: float = 0.0) -> None:
+    def __init__(self, ckpt: Path, source: EpisodeSource) -> None:
         import torch
 
         from navq_core.agent.bundle import load_agent
@@ -126,8 +134,8 @@ class InProcess:
                 return out
 
             def step(self, *args, **kwargs):
-                if idle_s and args[-1] is None:  # (a NavQ step slept in its Q-model's predict)
-                    time.sleep(idle_s)
+                if runner._idle_s and args[-1] is None:  # (a NavQ step slept in its Q-model's predict)
+                    time.sleep(runner._idle_s)
                 t0 = time.perf_counter()
                 out = super().step(*args, **kwargs)
                 runner._policy_ms.append(1e3 * (time.perf_counter() - t0))
@@ -135,8 +143,8 @@ class InProcess:
 
         class TimedQSource(ModelQSource):
             def predict(self, key, step):
-                if idle_s:
-                    time.sleep(idle_s)
+                if runner._idle_s:
+                    time.sleep(runner._idle_s)
                 t0 = time.perf_counter()
                 out = super().predict(key, step)
                 runner._q_ms.append(1e3 * (time.perf_counter() - t0))
@@ -152,10 +160,10 @@ class InProcess:
         self._policy_ms: list[float] = []
         self._q_ms: list[float] = []
         self._text_ms = 0.0
-        self.last_q_ms: list[float] = []
+        self._idle_s = 0.0
 
-    def episode(self, k: int) -> tuple[list[float], tuple[str, ...]]:
-        """Step times (ms) and trajectory of episode k."""
+    def episode(self, k: int, idle_s: float = 0.0) -> InProcessEpisode:
+        """Episode k, timed."""
         import torch
 
         from navq_core.agent.batch_runner import EpisodeSpec, RolloutMode, run_batch
@@ -167,13 +175,12 @@ class InProcess:
         self._text_ms = 1e3 * (time.perf_counter() - t0)
         spec = EpisodeSpec(self.source.scene(episode.scan), self.source.features(episode.scan, self.encoder), episode,
                            instruction.tokens, instruction.goal)
-        self._policy_ms, self._q_ms = [], []
-        self.last_q_ms = self._q_ms  # the Q-model's share of each step of the last episode
+        self._policy_ms, self._q_ms, self._idle_s = [], [], idle_s
         with torch.no_grad():
             run = run_batch(self.policy, [spec], self.q_source, self.encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
         steps = [p + (self._q_ms[j] if self._q_ms else 0.0) for j, p in enumerate(self._policy_ms)]
         steps[0] += self._text_ms  # the instruction, encoded before step 0 (see the class docstring)
-        return steps, tuple(run.trajectory)
+        return InProcessEpisode(steps, self._q_ms, tuple(run.trajectory))
 
 
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
@@ -198,15 +205,15 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         # Interleaved: each ROS episode is followed by the same episode in process (the nodes idle
         # meanwhile), so both sample the same machine. This machine's speed drifts between two
         # levels ~30% apart over tens of seconds; two runs one after the other compare those levels.
-        plain, idle = InProcess(ckpt, source), InProcess(ckpt, source, IDLE_S)
+        runner = InProcess(ckpt, source)
         times, walks, idle_times, q_times = [], [], [], []
 
         def in_process(k: int) -> None:
-            t, w = plain.episode(k)
-            times.append(t)
-            q_times.append(list(plain.last_q_ms))
-            walks.append(w)
-            idle_times.append(idle.episode(k)[0])
+            run = runner.episode(k)
+            times.append(run.step_ms)
+            q_times.append(run.q_ms)
+            walks.append(run.trajectory)
+            idle_times.append(runner.episode(k, IDLE_S).step_ms)
 
         traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp), in_process)
         # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
@@ -247,4 +254,4 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     }
 
 
-__all__ = ["InProcess", "bench_ros", "random_checkpoint", "ros_run"]
+__all__ = ["InProcess", "InProcessEpisode", "bench_ros", "random_checkpoint", "ros_run"]

@@ -15,6 +15,7 @@ import json
 import math
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from rclpy.qos import QoSProfile
@@ -73,6 +74,14 @@ class RobotDriver(EpisodeDriver):
         raise TimeoutError(f"the robot did not report the pose {position.round(2).tolist()} within {PLACE_TIMEOUT_S:g} s")
 
 
+class _Done(NamedTuple):
+    """A finished episode: its trace, the episode and the REVERIE scorer's result (scored once)."""
+
+    trace: EpisodeTrace
+    episode: Episode
+    scored: ScoredEpisode
+
+
 def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str = "labels", split: str = "val_unseen",
                    episodes_per_house: int = 2, speed_mps: float = 5.0, compare_sim: bool = False, metrics: Path | None = None,
                    params: Path | None = None, bridge: dict | None = None, robot: dict | None = None,
@@ -98,8 +107,8 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
     seeds = split_seeds(split)[:houses]
     agents = ["qmodel_node", "agent_node"] if with_q else ["agent_node"]
     listeners = len(agents) + 1  # + this driver
-    robot_traces: list[tuple[EpisodeTrace, Episode]] = []
-    sim_traces: list[tuple[EpisodeTrace, Episode]] = []
+    robot_traces: list[_Done] = []
+    sim_traces: list[_Done] = []
     with tempfile.TemporaryDirectory(prefix="navq-robot-demo-") as tmp:
         tmp = Path(tmp)
         rclpy.init()
@@ -131,8 +140,8 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                             if trace.result.trajectory[:1] != [episode.start]:
                                 raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
                                                      f"not at {episode.start}")
-                            robot_traces.append((trace, episode))
-                            _report("robot", len(robot_traces), episodes, trace, score_trace(trace, episode, house.graph))
+                            robot_traces.append(_Done(trace, episode, score_trace(trace, episode, house.graph)))
+                            _report("robot", len(robot_traces), episodes, robot_traces[-1])
                 if compare_sim:
                     sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
                            "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
@@ -143,14 +152,14 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                         driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
                         for k, episode in enumerate(runs):
                             trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
-                            sim_traces.append((trace, episode))
-                            _report("sim", k + 1, episodes, trace, score_trace(trace, episode, source.graph(episode.scan)))
+                            sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
+                            _report("sim", k + 1, episodes, sim_traces[-1])
         finally:
             if driver is not None:
                 driver.destroy_node()
             rclpy.try_shutdown()
         goals = driver.goals if driver is not None else 0
-    return _summary(robot_traces, sim_traces, source, ckpt, mode, split, metrics, goals)
+    return _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, goals)
 
 
 def _checker(*bringups: Bringup):
@@ -160,35 +169,36 @@ def _checker(*bringups: Bringup):
     return check
 
 
-def _report(where: str, k: int, n: int, trace: EpisodeTrace, result: ScoredEpisode) -> None:
-    r = trace.result
+def _report(where: str, k: int, n: int, done: _Done) -> None:
+    r, result = done.trace.result, done.scored
     print(f"{where} episode {k}/{n} {r.instr_id}: {r.outcome}, success {int(result.success)}, SPL {result.spl:.2f}, "
           f"{len(r.trajectory)} waypoints", flush=True)
 
 
-def _summary(robot_traces, sim_traces, source, ckpt: Path, mode: str, split: str, metrics: Path | None, goals: int) -> dict:
-    robot = summarize([score_trace(t, e, source.graph(e.scan)) for t, e in robot_traces])
-    houses = len({e.scan for _, e in robot_traces})
+def _summary(robot_traces: list[_Done], sim_traces: list[_Done], ckpt: Path, mode: str, split: str, metrics: Path | None,
+             goals: int) -> dict:
+    robot = summarize([d.scored for d in robot_traces])
+    houses = len({d.episode.scan for d in robot_traces})
     print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} episodes in {houses} {split} synthetic houses, through the robot path "
           f"({mode} mode)\n"
           f"{format_metrics(robot)}")
     summary: dict = {
         "command": "robot-demo", "mode": mode, "split": split, "episodes": len(robot_traces), "checkpoint": str(ckpt),
         "robot": robot.as_dict(),
-        "outcomes": {o: sum(t.result.outcome == o for t, _ in robot_traces) for o in sorted({t.result.outcome for t, _ in robot_traces})},
+        "outcomes": {o: sum(d.trace.result.outcome == o for d in robot_traces) for o in sorted({d.trace.result.outcome for d in robot_traces})},
         "goal_poses": goals,
-        "runs": [{"instr_id": e.instr_id, "outcome": t.result.outcome, "object": t.result.pred_object_id,
-                  "trajectory": list(t.result.trajectory), "decisions": t.result.step,
-                  "round_trip_ms": [round(ms, 2) for ms in t.result.round_trip_ms]} for t, e in robot_traces],
+        "runs": [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,
+                  "trajectory": list(d.trace.result.trajectory), "decisions": d.trace.result.step,
+                  "round_trip_ms": [round(ms, 2) for ms in d.trace.result.round_trip_ms]} for d in robot_traces],
     }
     if sim_traces:
-        sim = summarize([score_trace(t, e, source.graph(e.scan)) for t, e in sim_traces])
-        same = sum(list(a.result.trajectory) == list(b.result.trajectory) for (a, _), (b, _) in zip(robot_traces, sim_traces))
+        sim = summarize([d.scored for d in sim_traces])
+        same = sum(list(a.trace.result.trajectory) == list(b.trace.result.trajectory) for a, b in zip(robot_traces, sim_traces))
         print(f"\nthe same episodes through sim_node\n{format_metrics(sim)}\nsame trajectory in {same} of {len(sim_traces)} episodes")
         summary["sim"] = sim.as_dict()
         summary["same_trajectories"] = same
-        summary["sim_runs"] = [{"instr_id": e.instr_id, "outcome": t.result.outcome, "object": t.result.pred_object_id,
-                                "trajectory": list(t.result.trajectory)} for t, e in sim_traces]
+        summary["sim_runs"] = [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,
+                                "trajectory": list(d.trace.result.trajectory)} for d in sim_traces]
     if metrics is not None:
         metrics.parent.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps(summary, indent=1))

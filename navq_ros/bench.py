@@ -31,7 +31,7 @@ import numpy as np
 
 from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.errors import NavqInputError
-from navq_ros.scenes import EpisodeSource, synthetic_source
+from navq_core.sim.scenes import EpisodeSource, synthetic_source
 
 log = logging.getLogger(__name__)
 

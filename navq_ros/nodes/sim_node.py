@@ -35,6 +35,7 @@ from navq_core.eval.metrics import score_episode
 from navq_core.features import SceneFeatures
 from navq_core.scene import Scene
 from navq_core.sim.env import Action, NavEnv, Observation as SimObservation
+from navq_core.sim.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, make_source
 from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 from navq_core.types import Episode
 from navq_ros import diagnostics, qos, topics
@@ -42,7 +43,6 @@ from navq_ros.conversions import check_decision, floats, step_to_msg
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import spin_node
 from navq_ros.params import Param, declare_all, value
-from navq_ros.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, make_source
 
 ENCODER_KINDS = ("minilm", "hash", "clip")
 TIMEOUT_CHECK_S = 0.1  # how often the decision timeout is checked

@@ -26,7 +26,7 @@ def step():
     from navq_core.encoders import make_text_encoder
     from navq_core.features import encode_scene
     from navq_core.sim.env import Action, NavEnv
-    from navq_ros.scenes import synthetic_source
+    from navq_core.sim.scenes import synthetic_source
 
     source = synthetic_source("val_unseen", 0, 1, 1)
     ep = source.episodes[0]

@@ -189,7 +189,7 @@ def test_diagnostics_report_every_node(system) -> None:
 def test_goal_pose_for_nav2(system) -> None:
     from geometry_msgs.msg import PoseStamped
 
-    from navq_ros.scenes import synthetic_source
+    from navq_core.sim.scenes import synthetic_source
 
     driver = system.driver
     poses: list[PoseStamped] = []

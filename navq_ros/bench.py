@@ -75,7 +75,8 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     import rclpy
 
     from navq_ros.driver import EpisodeDriver
-    from navq_ros.launcher import Bringup, launch_specs
+    from navq_core.process import Bringup
+    from navq_ros.launcher import launch_specs
 
     nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
     overrides = {"sim_node": {**source_args, "min_listeners": len(nodes) - 1},  # agent (+ Q-model); the driver skips them

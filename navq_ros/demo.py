@@ -21,9 +21,10 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.types import Episode
 from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
 from navq_core.eval.metrics import format_metrics, score_episode, summarize
+from navq_core.process import Bringup
 from navq_core.sim.scenes import EpisodeSource, synthetic_source
 from navq_ros.driver import EpisodeDriver, EpisodeTrace
-from navq_ros.launcher import Bringup, launch_specs
+from navq_ros.launcher import launch_specs
 
 log = logging.getLogger(__name__)
 

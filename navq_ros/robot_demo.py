@@ -26,13 +26,14 @@ from std_msgs.msg import Header
 from navq_core.errors import NavqInputError
 from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
 from navq_core.eval.metrics import format_metrics, summarize
+from navq_core.process import Bringup
 from navq_core.sim.scenes import synthetic_source
 from navq_core.types import Episode
 from navq_ros import qos, topics
 from navq_ros.conversions import pose
 from navq_ros.demo import STARTUP_TIMEOUT_S, _sink, needs_q_model, resolve_checkpoint, score_trace
 from navq_ros.driver import EpisodeDriver, EpisodeTrace
-from navq_ros.launcher import Bringup, launch_specs
+from navq_ros.launcher import launch_specs
 
 MODES = ("labels", "clip")
 PLACE_TIMEOUT_S = 30.0  # the fake robot confirms a teleport on amcl_pose well within this

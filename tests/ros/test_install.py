@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
 from conftest import LineLog  # noqa: E402
-from navq_ros.launcher import Bringup, NodeSpec  # noqa: E402
+from navq_core.process import Bringup, NodeSpec  # noqa: E402
 
 NODES = ("sim_node", "qmodel_node", "agent_node", "map_bridge_node", "fake_robot_node")
 

@@ -24,7 +24,8 @@ from conftest import SPLIT, STARTUP_S, LineLog  # noqa: E402
 from navq_ros import qos, topics  # noqa: E402
 from navq_ros.conversions import q_to_msg, step_to_msg  # noqa: E402
 from navq_ros.driver import EpisodeDriver  # noqa: E402
-from navq_ros.launcher import Bringup, default_params_file, node_specs, overlay_params  # noqa: E402
+from navq_core.process import Bringup  # noqa: E402
+from navq_ros.launcher import default_params_file, node_specs, overlay_params  # noqa: E402
 
 QMODEL_OUT = "q_features_from_qmodel"  # where qmodel_node publishes in this test
 WAIT_S = 15.0

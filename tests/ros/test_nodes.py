@@ -28,7 +28,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from conftest import SPLIT, STARTUP_S, LineLog, sim_overrides  # noqa: E402
 from navq_ros import qos, topics  # noqa: E402
 from navq_ros.driver import EpisodeDriver  # noqa: E402
-from navq_ros.launcher import Bringup, launch_specs  # noqa: E402
+from navq_core.process import Bringup  # noqa: E402
+from navq_ros.launcher import launch_specs  # noqa: E402
 
 EPISODE_S = 60.0
 

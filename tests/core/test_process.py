@@ -1,0 +1,84 @@
+"""The process bring-up: prefixed output, SIGINT -> SIGTERM -> SIGKILL, a dying child is reported.
+
+Plain child processes (``python -c``), no ROS: the same Bringup runs navq's nodes (tests/ros).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+import pytest
+
+from navq_core.process import Bringup, NodeSpec
+
+
+class LineLog:
+    """Collects child output for assertions (and prints it, so pytest shows it on failure)."""
+
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str]] = []
+
+    def __call__(self, name: str, line: str) -> None:
+        self.lines.append((name, line))
+        print(f"[{name}] {line}")
+
+    def of(self, name: str) -> list[str]:
+        return [ln for n, ln in self.lines if n == name]
+
+
+POLITE = """
+import signal, sys, time
+signal.signal(signal.SIGINT, lambda *_: (print("bye", flush=True), sys.exit(0)))
+print("hello", flush=True)
+while True:
+    time.sleep(0.05)
+"""
+STUBBORN = """
+import signal, time
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+{term}
+print("up", flush=True)
+while True:
+    time.sleep(0.05)
+"""
+
+
+def _spec(name: str, code: str) -> NodeSpec:
+    return NodeSpec(name, (sys.executable, "-c", code))
+
+
+def test_output_is_prefixed_and_sigint_stops_cleanly() -> None:
+    log = LineLog()
+    with Bringup([_spec("a", POLITE), _spec("b", POLITE)], sink=log) as b:
+        b.wait_for_line("a", "hello", 10)
+        b.wait_for_line("b", "hello", 10)
+        assert b.failed() is None
+        codes = b.stop()
+    assert codes == {"a": 0, "b": 0}
+    assert log.of("a") == ["hello", "bye"] and log.of("b") == ["hello", "bye"]
+
+
+def test_stop_escalates_to_sigterm_then_sigkill() -> None:
+    specs = [_spec("ignores_int", STUBBORN.format(term="")),
+             _spec("ignores_both", STUBBORN.format(term="signal.signal(signal.SIGTERM, signal.SIG_IGN)"))]
+    b = Bringup(specs, sink=None, stop_timeout=0.5).start()
+    for s in specs:
+        b.wait_for_line(s.name, "up", 10)
+    t0 = time.monotonic()
+    codes = b.stop()
+    assert codes == {"ignores_int": -signal.SIGTERM, "ignores_both": -signal.SIGKILL}
+    assert time.monotonic() - t0 < 10
+
+
+def test_a_node_that_dies_is_reported() -> None:
+    b = Bringup([_spec("ok", POLITE), _spec("dies", "print('oops', flush=True); raise SystemExit(3)")], sink=None).start()
+    try:
+        assert b.wait() == ("dies", 3)
+        b.wait_for_line("dies", "oops", 5)  # its output may trail its exit
+        assert b.output("dies") == ["oops"]
+    finally:
+        assert b.stop()["ok"] == 0
+    with pytest.raises(RuntimeError, match="exited"):
+        b.wait_for_line("dies", "never", 1)

@@ -26,3 +26,4 @@ SOON_MAX_STEPS = 20  # ... and on SOON
 
 # Default decay of the ground-truth Q-feature (paper: gamma = 0.5 works best).
 DEFAULT_GAMMA = 0.5
+DEFAULT_SAMPLES = 64  # random-policy Q-features: rollouts per edge, a Monte-Carlo standard error of ~1/8 of R's spread

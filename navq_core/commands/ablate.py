@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tqdm import tqdm
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ablate", help="train and evaluate the paper's ablation rows, write the tables", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -28,6 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
     from navq_core.eval import ablation
 
     cfg = ablation.load(args.config, args.overrides)

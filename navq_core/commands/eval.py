@@ -15,19 +15,16 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-from tqdm import tqdm
-
-from navq_core.agent.batch_runner import RolloutMode, run_batch
-from navq_core.agent.bundle import AgentBundle, load_agent
-from navq_core.agent.policy import NavQPolicy
-from navq_core.agent.qsource import QSource, make_q_source
 from navq_core.constants import REVERIE_MAX_STEPS
-from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.errors import NavqInputError
-from navq_core.eval.metrics import Prediction, TrajectoryStep, format_metrics, score_results, write_predictions
-from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
+
+if TYPE_CHECKING:  # torch and the agent load in run(), so that `navq --help` stays fast
+    from navq_core.agent.bundle import AgentBundle
+    from navq_core.agent.qsource import QSource
+    from navq_core.eval.metrics import Prediction
+    from navq_core.train.agent_data import EpisodePool
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def q_source_for(bundle: AgentBundle, pool: EpisodePool, which: str) -> QSource | None:
     """The Q-feature source the checkpoint names (or the --q-source override)."""
+    from navq_core.agent.qsource import make_q_source
+
     if not bundle.model.config.uses_future_batch:
         return None
     kind = bundle.q_source if which == "checkpoint" else which
@@ -71,6 +70,8 @@ def q_source_for(bundle: AgentBundle, pool: EpisodePool, which: str) -> QSource 
 
 
 def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) -> Prediction:
+    from navq_core.eval.metrics import Prediction, TrajectoryStep
+
     steps = []
     for k, vp in enumerate(trajectory):
         heading = episode.heading if k == 0 else graph.heading_elevation(trajectory[k - 1], vp)[0]
@@ -80,6 +81,13 @@ def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) ->
 
 
 def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    from navq_core.agent.bundle import load_agent
+    from navq_core.encoders import default_cache_dir, make_text_encoder
+    from navq_core.eval.metrics import format_metrics, score_results, write_predictions
+    from navq_core.train.agent_data import reverie_pool, synthetic_pool
+
     if args.data_dir is not None and not args.split:
         raise NavqInputError("--data-dir needs --split", "navq eval")
     if args.batch_size < 1 or args.max_steps < 1:
@@ -127,6 +135,12 @@ def run(args: argparse.Namespace) -> dict:
 
 def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argparse.Namespace) -> list[tuple]:
     """(episode, trajectory, object) of every episode, greedy, ``--batch-size`` at a time."""
+    import torch
+    from tqdm import tqdm
+
+    from navq_core.agent.batch_runner import RolloutMode, run_batch
+    from navq_core.agent.policy import NavQPolicy
+
     policy = NavQPolicy(bundle.model, args.device)
     q_source = q_source_for(bundle, pool, args.q_source)
     out = []
@@ -140,6 +154,8 @@ def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argpa
 
 def _run_reference(name: str, pool: EpisodePool, encoder, max_steps: int) -> list[tuple]:
     """The zero-shot reference agents, one episode at a time."""
+    from tqdm import tqdm
+
     from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
     from navq_core.sim import NavEnv
 

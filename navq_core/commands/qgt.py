@@ -7,14 +7,13 @@ import logging
 import time
 from pathlib import Path
 
-from tqdm import tqdm
+from typing import TYPE_CHECKING
 
-from navq_core.constants import DEFAULT_GAMMA
+from navq_core.constants import DEFAULT_GAMMA, DEFAULT_SAMPLES
 from navq_core.errors import NavqInputError
-from navq_core.graph import NavGraph, load_connectivity_dir, load_graph
-from navq_core.qgt import q_features, q_features_random
-from navq_core.qgt.io import load_node_features, save_edge_q
-from navq_core.qgt.random_policy import DEFAULT_SAMPLES
+
+if TYPE_CHECKING:
+    from navq_core.graph import NavGraph
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +37,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    from navq_core.graph import load_connectivity_dir, load_graph
+    from navq_core.qgt import q_features, q_features_random
+    from navq_core.qgt.io import load_node_features, save_edge_q
+
     if not 0.0 <= args.gamma <= 1.0:
         raise NavqInputError(f"must lie in [0, 1], got {args.gamma}", "--gamma")
     graphs: dict[str, NavGraph]

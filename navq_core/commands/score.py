@@ -12,9 +12,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from navq_core.data.reverie import ReverieDataset
 from navq_core.errors import NavqInputError
-from navq_core.eval.metrics import format_metrics, read_predictions, score_predictions, write_episode_results
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from navq_core.data.reverie import ReverieDataset
+    from navq_core.eval.metrics import format_metrics, read_predictions, score_predictions, write_episode_results
+
     dataset = ReverieDataset(args.data_dir)
     predictions = read_predictions(args.preds)
     episodes = dataset.episodes(args.split)

@@ -11,8 +11,6 @@ from __future__ import annotations
 import argparse
 
 from navq_core.errors import NavqInputError
-from navq_core.synth import describe_house, draw_house, generate_house, make_episodes
-from navq_core.synth.house import HouseConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -31,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from navq_core.synth import describe_house, draw_house, generate_house, make_episodes
+    from navq_core.synth.house import HouseConfig
+
     if args.seed < 0:
         raise NavqInputError(f"--seed must be >= 0, got {args.seed}")
     if args.episodes < 0:

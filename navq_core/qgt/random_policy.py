@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from navq_core.constants import DEFAULT_SAMPLES
 from navq_core.graph.navgraph import NavGraph
 from navq_core.qgt.shortest_path import EdgeQ
-
-DEFAULT_SAMPLES = 64  # rollouts per edge: a Monte-Carlo standard error of ~1/8 of R's spread
 
 
 def random_rollout_coefficients(graph: NavGraph, gamma: float, samples: int = DEFAULT_SAMPLES, seed: int = 0) -> np.ndarray:

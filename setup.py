@@ -60,6 +60,11 @@ setup(
         (f"share/{PACKAGE}/launch", sorted(str(p) for p in Path("launch").glob("*.launch.py"))),
         (f"lib/{PACKAGE}", ros_executables()),
     ],
-    entry_points={"console_scripts": ["navq = navq_core.cli:main", *(f"{n} = {m}:main" for n, m in sorted(NODES.items()))]},
+    entry_points={
+        "console_scripts": ["navq = navq_core.cli:main", *(f"{n} = {m}:main" for n, m in sorted(NODES.items()))],
+        # navq_core's CLI finds the ROS commands here (it never imports navq_ros itself)
+        ENTRY_POINTS["COMMAND_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["COMMANDS"].items()],
+        ENTRY_POINTS["BENCH_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["BENCHES"].items()],
+    },
     zip_safe=False,
 )

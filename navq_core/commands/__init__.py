@@ -1,6 +1,11 @@
 """CLI subcommands. Each module exposes ``register(subparsers)``; the parser it adds sets
-``func(args) -> dict | None``, the JSON summary the CLI prints last."""
+``func(args) -> dict | None``, the JSON summary the CLI prints last.
 
-from navq_core.commands import ablate, bench, demo, eval, launch, qgt, robot_demo, score, synth, train
+Importing these modules stays cheap (``navq --help`` imports them all): each command
+imports what it runs (torch, networkx, ...) inside its ``run``. ``bench`` is registered
+apart, with the benchmarks plugins add (see :mod:`navq_core.cli`).
+"""
 
-COMMANDS = [demo.register, robot_demo.register, launch.register, train.register, eval.register, ablate.register, score.register, qgt.register, synth.register, bench.register]
+from navq_core.commands import ablate, eval, qgt, score, synth, train
+
+COMMANDS = [train.register, eval.register, ablate.register, score.register, qgt.register, synth.register]

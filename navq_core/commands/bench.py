@@ -1,46 +1,73 @@
-"""``navq bench``: the project's speed benchmarks, printed as JSON."""
+"""``navq bench``: the project's speed benchmarks, printed as JSON.
+
+qgt, latency and train are the core's. A package adds more through the ``navq.benches``
+entry points (navq's ROS 2 package adds ``ros``): a module with the :class:`Bench` functions,
+whose options join this parser.
+"""
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import functools
+import logging
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Protocol
 
-from navq_core import bench
 from navq_core.errors import NavqInputError
 
-BENCHES = ("qgt", "latency", "ros", "train")
+log = logging.getLogger(__name__)
+
+BENCHES = ("qgt", "latency", "train")  # the core's; plugin benchmarks run between latency and train
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+class Bench(Protocol):
+    """A benchmark from a plugin (``navq bench NAME``)."""
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None: ...
+
+    def run(self, args: argparse.Namespace) -> dict: ...
+
+
+def register(sub: argparse._SubParsersAction, plugins: Mapping[str, Bench], missing: Mapping[str, str]) -> None:
+    """Add ``navq bench``: the core's benchmarks, ``plugins``, and ``missing`` ({name: why not here}) as errors."""
+    names = (*BENCHES, *plugins)
     p = sub.add_parser("bench", help="run benchmarks, print JSON", description="Run navq's benchmarks; the last line is JSON.")
-    p.add_argument("which", nargs="*", metavar="BENCH", help=f"benchmarks to run, of: {', '.join(BENCHES)} (default: all)")
+    p.add_argument("which", nargs="*", metavar="BENCH", help=f"benchmarks to run, of: {', '.join(names)} (default: all)")
     p.add_argument("--connectivity-dir", type=Path, default=None, help="qgt: MP3D connectivity folder (default: ../shared/data/reverie/connectivity if present, else synthetic houses)")
     p.add_argument("--no-shared", action="store_true", help="qgt: ignore ../shared and use synthetic houses")
     p.add_argument("--synthetic", type=int, default=50, help="qgt: number of synthetic houses when no connectivity folder is found")
     p.add_argument("--repeat", type=int, default=3, help="qgt: best of this many runs of the fast path")
     p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
-    p.add_argument("--checkpoint", type=Path, default=None, help="ros: agent checkpoint (default checkpoints/synthetic/navq.pt if present, else a random-init one)")
-    p.add_argument("--ros-episodes", type=int, default=6, help="ros: episodes timed (after one warm-up episode)")
+    for plugin in plugins.values():
+        plugin.add_arguments(p)
     p.add_argument("--train-iters", type=int, default=10, help="train: iterations timed per stage (default 10)")
     p.add_argument("--device", default="cpu", help="train: torch device (default cpu)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=functools.partial(run, plugins=dict(plugins), missing=dict(missing)))
 
 
-def run(args: argparse.Namespace) -> dict:
+def run(args: argparse.Namespace, *, plugins: Mapping[str, Bench], missing: Mapping[str, str]) -> dict:
+    from navq_core import bench
+
     out: dict = {"command": "bench"}
-    which = args.which or list(BENCHES)
-    unknown = sorted(set(which) - set(BENCHES))
+    names = (*BENCHES, *plugins)
+    which = args.which or list(names)
+    unavailable = [name for name in which if name in missing]
+    if unavailable:
+        raise NavqInputError(f"benchmark {unavailable[0]!r} {missing[unavailable[0]]}")
+    unknown = sorted(set(which) - set(names))
     if unknown:
-        raise NavqInputError(f"unknown benchmark(s) {unknown}; available: {', '.join(BENCHES)}", "navq bench")
+        raise NavqInputError(f"unknown benchmark(s) {unknown}; available: {', '.join(names)}", "navq bench")
+    if not args.which and missing:
+        log.info("skipping benchmark(s) %s: %s", ", ".join(missing), " / ".join(sorted(set(missing.values()))))
     if "qgt" in which:
         source, graphs = bench.qgt_graphs(args.connectivity_dir or (None if args.no_shared else bench.default_connectivity_dir()), args.synthetic)
         out["qgt"] = {"source": source, **bench.bench_qgt(graphs, repeat=args.repeat, reference=not args.no_reference)}
     if "latency" in which:
         out["latency"] = bench.bench_latency()
-    if "ros" in which:
-        ros_bench = importlib.import_module("navq_ros.bench")  # navq_core never imports ROS itself
-        out["ros"] = ros_bench.bench_ros(args.checkpoint, args.ros_episodes)
+    for name, plugin in plugins.items():
+        if name in which:
+            out[name] = plugin.run(args)
     if "train" in which:
         out["train"] = bench.bench_train(args.train_iters, args.device)
     return out

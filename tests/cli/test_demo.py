@@ -10,12 +10,17 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 
 
-def navq(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=600)
+def navq(*args: str, cli: str = "navq_core.cli") -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", cli, *args], cwd=REPO, capture_output=True, text=True, timeout=600)
+
+
+def navq_demo(*args: str) -> subprocess.CompletedProcess:
+    """``navq demo`` comes with navq_ros: its CLI adds it without the installed entry points."""
+    return navq("demo", *args, cli="navq_ros.cli")
 
 
 def test_demo_runs_and_writes_metrics(tmp_path: Path) -> None:
-    proc = navq("demo", "--baselines", "--episodes", "4", "--encoder", "hash", "--metrics", str(tmp_path / "m.json"))
+    proc = navq_demo("--baselines", "--episodes", "4", "--encoder", "hash", "--metrics", str(tmp_path / "m.json"))
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     saved = json.loads((tmp_path / "m.json").read_text())
@@ -27,8 +32,8 @@ def test_demo_runs_and_writes_metrics(tmp_path: Path) -> None:
 
 
 def test_demo_rejects_zero_episodes() -> None:
-    proc = navq("demo", "--baselines", "--episodes", "0", "--encoder", "hash")
-    assert proc.returncode == 2 and "--episodes" in proc.stderr
+    proc = navq_demo("--baselines", "--episodes", "0", "--encoder", "hash")
+    assert proc.returncode == 2 and "--episodes" in proc.stderr and "must be >= 1" in proc.stderr
 
 
 def test_synth_describe_and_png(tmp_path: Path) -> None:

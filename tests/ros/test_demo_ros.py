@@ -17,7 +17,7 @@ from conftest import REPO  # noqa: E402
 
 
 def _navq(args: list[str], env: dict[str, str], cwd: Path = REPO) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=400)
+    return subprocess.run([sys.executable, "-m", "navq_ros.cli", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=400)
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ SHIPPED = REPO / "checkpoints" / "synthetic" / "navq.pt"
 
 
 def _navq(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=REPO, env=env, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "navq_ros.cli", *args], cwd=REPO, env=env, capture_output=True, text=True,
                           timeout=900)
 
 

@@ -21,18 +21,12 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import logging
 from pathlib import Path
 
-from tqdm import tqdm
-
-from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
-from navq_core.encoders import default_cache_dir, make_text_encoder
-from navq_core.eval.metrics import format_metrics, score_results
-from navq_core.sim import NavEnv
-from navq_core.synth import iter_split
+from navq_core.errors import NavqInputError
+from navq_ros.commands import require_ros
 
 log = logging.getLogger(__name__)
 
@@ -58,11 +52,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     if args.episodes < 1:
-        from navq_core.errors import NavqInputError
-
         raise NavqInputError(f"must be >= 1, got {args.episodes}", "--episodes")
     if not args.baselines:
-        demo = importlib.import_module("navq_ros.demo")  # navq_core never imports ROS itself
+        require_ros()
+        from navq_ros import demo  # rclpy from here on
+
         rrd = None if args.no_rrd else args.rrd
         return demo.run_demo(args.episodes, args.checkpoint, rrd, args.metrics, args.params, args.split,
                              EPISODES_PER_HOUSE, verbose=args.show_node_output)
@@ -71,6 +65,14 @@ def run(args: argparse.Namespace) -> dict:
 
 def run_baselines(args: argparse.Namespace) -> dict:
     """The zero-shot baselines in process (no ROS, no checkpoint)."""
+    from tqdm import tqdm
+
+    from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
+    from navq_core.encoders import default_cache_dir, make_text_encoder
+    from navq_core.eval.metrics import format_metrics, score_results
+    from navq_core.sim import NavEnv
+    from navq_core.synth import iter_split
+
     encoder = make_text_encoder(args.encoder, cache_dir=default_cache_dir())
     agents = {"text_frontier": TextFrontierAgent(encoder), "random_walk": RandomWalkAgent(seed=0)}
     houses = []

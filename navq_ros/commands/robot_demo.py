@@ -20,8 +20,9 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import importlib
 from pathlib import Path
+
+from navq_ros.commands import require_ros
 
 DEFAULT_EPISODES = 4  # about a minute here (53 s measured), start-up included
 DEFAULT_SPEED_MPS = 5.0  # faster than a real robot, so the walkthrough stays short
@@ -45,7 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
-    demo = importlib.import_module("navq_ros.robot_demo")  # navq_core never imports ROS itself
+    require_ros()
+    from navq_ros import robot_demo as demo  # rclpy from here on
+
     bridge = {}
     if args.mode == "clip":
         bridge = {"clip.weights": args.clip_weights, "clip.allow_random": bool(args.clip_random), "panorama_rows": ["level"]}

@@ -12,19 +12,18 @@ Examples::
     navq launch --nodes sim_node agent_node --checkpoint checkpoints/synthetic/baseline.pt
     navq launch --nodes map_bridge_node qmodel_node agent_node --params my_robot.yaml   # on a robot (README)
 
-navq_core never imports ROS: the launcher (navq_ros.launcher) is loaded only when this
-command runs.
+Importing this module is cheap: the launcher (:mod:`navq_ros.launcher`) is loaded only
+when the command runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import tempfile
 from pathlib import Path
 
-NODES = ("sim_node", "qmodel_node", "agent_node")  # the default bring-up
-ROBOT_NODES = ("map_bridge_node", "fake_robot_node")  # on a robot: map_bridge_node instead of sim_node
+from navq_ros.commands import require_ros
+from navq_ros.entry_points import BRINGUP, NODES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,12 +31,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML (default: config/navq.yaml)")
     p.add_argument("--checkpoint", default=None, help="agent checkpoint for agent_node and qmodel_node (also sets sim_node's encoder)")
-    p.add_argument("--nodes", nargs="+", choices=(*NODES, *ROBOT_NODES), default=list(NODES),
+    p.add_argument("--nodes", nargs="+", choices=tuple(NODES), default=list(BRINGUP),
                    help="which nodes to start (default: sim_node qmodel_node agent_node; on a robot: map_bridge_node qmodel_node agent_node)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> dict:
-    launcher = importlib.import_module("navq_ros.launcher")  # ROS only from here on
+    require_ros()
+    from navq_ros import launcher
+
     with tempfile.TemporaryDirectory(prefix="navq-launch-") as tmp:
         return launcher.run(args.params, args.checkpoint, args.nodes, Path(tmp))

@@ -1,0 +1,23 @@
+"""The navq commands that run ROS 2: ``demo``, ``robot-demo``, ``launch`` and ``navq bench ros``.
+
+navq_core's CLI finds them through the ``navq.commands`` / ``navq.benches`` entry points
+(:mod:`navq_ros.entry_points`); ``python -m navq_ros.cli`` adds them without the installed
+metadata. Importing these modules imports no rclpy, so ``navq --help`` stays fast: each
+``run`` imports the ROS side when it runs.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+from navq_core.errors import NavqInputError
+
+ROS_MODULES = ("rclpy", "navq_msgs")  # what every ROS command needs in this Python
+
+
+def require_ros() -> None:
+    """A one-line error (exit 2) instead of a traceback where rclpy or navq_msgs cannot be imported."""
+    missing = [m for m in ROS_MODULES if importlib.util.find_spec(m) is None]
+    if missing:
+        raise NavqInputError(f"needs {' and '.join(missing)}, which this Python cannot import: run `make setup` "
+                             "(ROS 2 Jazzy's Python packages and navq_msgs, built into the venv)")

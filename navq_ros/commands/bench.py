@@ -1,0 +1,25 @@
+"""``navq bench ros``: the ROS-overhead benchmark (:mod:`navq_ros.bench`) as a ``navq.benches`` plugin.
+
+Its options join ``navq bench``'s parser; rclpy loads only when it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from navq_ros.commands import require_ros
+
+DEFAULT_EPISODES = 6  # = navq_ros.bench.DEFAULT_EPISODES, which imports numpy (tests/ros/test_ros_commands.py keeps them equal)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, default=None, help="ros: agent checkpoint (default checkpoints/synthetic/navq.pt if present, else a random-init one)")
+    parser.add_argument("--ros-episodes", type=int, default=DEFAULT_EPISODES, help="ros: episodes timed (after one warm-up episode)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    require_ros()
+    from navq_ros.bench import bench_ros  # rclpy from here on
+
+    return bench_ros(args.checkpoint, args.ros_episodes)

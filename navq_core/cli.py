@@ -22,7 +22,6 @@ import logging
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from typing import TYPE_CHECKING
 
 from navq_core.errors import NavqInputError
@@ -58,6 +57,8 @@ class Plugins:
 
 def discover_plugins() -> Plugins:
     """The plugins that installed packages register in COMMAND_GROUP and BENCH_GROUP."""
+    from importlib.metadata import entry_points  # 20 ms, only when a parser is built
+
     found: dict[str, dict[str, object]] = {COMMAND_GROUP: {}, BENCH_GROUP: {}}
     broken: dict[str, str] = {}
     for group, into in found.items():

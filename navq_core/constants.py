@@ -26,3 +26,18 @@ SOON_MAX_STEPS = 20  # ... and on SOON
 
 # Default decay of the ground-truth Q-feature (paper: gamma = 0.5 works best).
 DEFAULT_GAMMA = 0.5
+# Where an agent's Q-features come from: its Q-model, the ground truth (an upper bound),
+# the observed node features (FE without the Q-model), or nowhere (history-only).
+Q_SOURCE_KINDS = ("model", "gt", "observed", "none")
+
+# The agent model's index conventions and feature sizes (models, agent runtime, losses).
+STOP_SLOT = 0  # index of [stop] on every global-graph axis and on LE's local axis
+IGNORE_INDEX = -100  # target ignored by the losses (F.cross_entropy's default ignore_index)
+# Angle features of a view, candidate or object: sin/cos heading, sin/cos elevation
+# (relative to the agent's current heading) and a box size (0 for views and candidates).
+ANGLE_DIM = 5
+# A move's orientation for the Q-model: sin/cos heading, sin/cos elevation (geometry.angle_features).
+MOVE_ANGLE_DIM = 4
+# Position feature of a graph node seen from the current node: sin/cos relative heading,
+# sin/cos relative elevation, straight-line distance / 30, graph distance / 30, hops / 10.
+POS_DIM = 7

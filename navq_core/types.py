@@ -66,3 +66,43 @@ class Episode:
     target_obj_id: str | None = None
     success_radius: float | None = None  # metres; None = success iff final node in goal_viewpoints
     room: str | None = None  # the named room, when the source knows it (synthetic houses)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A navigable neighbour of the current viewpoint."""
+
+    node_id: str
+    position: tuple[float, float, float]
+    heading: float
+    elevation: float
+    view_index: int
+    distance: float
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the agent gets at one step."""
+
+    instr_id: str
+    step: int
+    node_id: str
+    position: tuple[float, float, float]
+    heading: float  # the agent's heading: along the last edge walked (the episode's at the start)
+    view: NodeObservation
+    candidates: tuple[Candidate, ...]
+
+
+@dataclass(frozen=True)
+class Action:
+    """Move to ``target`` (a node of the agent's map), or stop (``target is None``).
+
+    ``obj_id`` is the grounded object when stopping.
+    """
+
+    target: str | None = None
+    obj_id: str | None = None
+
+    @property
+    def is_stop(self) -> bool:
+        return self.target is None

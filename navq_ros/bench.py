@@ -48,7 +48,7 @@ def random_checkpoint(path: Path, future: bool = True) -> Path:
     """A random-init agent of the default (CPU) size (with its Q-model), hash-encoder features."""
     import torch
 
-    from navq_core.agent.bundle import save_agent
+    from navq_core.checkpoints import save_agent
     from navq_core.encoders.hashing import HashTextEncoder
     from navq_core.models.navq import NavQConfig, NavQModel
     from navq_core.models.qmodel import QModel, QModelConfig
@@ -119,7 +119,7 @@ class InProcess:
     def __init__(self, ckpt: Path, source: EpisodeSource) -> None:
         import torch
 
-        from navq_core.agent.bundle import load_agent
+        from navq_core.checkpoints import load_agent
         from navq_core.agent.policy import NavQPolicy
         from navq_core.agent.qsource import ModelQSource
         from navq_core.encoders import default_cache_dir, make_text_encoder

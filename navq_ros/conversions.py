@@ -28,7 +28,7 @@ from navq_core.agent.inputs import ObjectInput, StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
 from navq_core.robot.labels import Detection
-from navq_core.sim.env import Candidate
+from navq_core.types import Candidate
 
 NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
 

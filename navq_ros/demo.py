@@ -48,8 +48,8 @@ def resolve_checkpoint(checkpoint: Path | None) -> Path:
 
 def needs_q_model(checkpoint: Path) -> bool:
     """Whether the agent takes Q-features from an embedded Q-model (then qmodel_node runs)."""
-    from navq_core.agent.bundle import AGENT_KIND
-    from navq_core.train.checkpoint import load_checkpoint
+    from navq_core.checkpoints import AGENT_KIND
+    from navq_core.checkpoints import load_checkpoint
 
     ckpt = load_checkpoint(checkpoint, AGENT_KIND)
     future = bool(ckpt.config.get("future") or ckpt.config.get("q_into_ge"))

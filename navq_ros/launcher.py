@@ -280,8 +280,8 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
 
 def checkpoint_encoder(path: str | Path) -> str:
     """The text encoder spec an agent checkpoint was trained with."""
-    from navq_core.agent.bundle import AGENT_KIND
-    from navq_core.train.checkpoint import load_checkpoint
+    from navq_core.checkpoints import AGENT_KIND
+    from navq_core.checkpoints import load_checkpoint
 
     ckpt = load_checkpoint(path, AGENT_KIND)
     encoder = (ckpt.extra or {}).get("encoder")

@@ -6,14 +6,28 @@ validation callback *before* declaring, so a bad value in the params file is ref
 start-up with the same reason a later ``set_parameters`` call gets; ranges are also put in
 the :class:`~rcl_interfaces.msg.ParameterDescriptor` so tools can show them.
 :func:`help_text` renders a table for ``<node> --help``.
+
+A node reads its parameters through one typed dataclass: :class:`TypedParams` declares the
+table, builds the dataclass once (a parameter ``a.b`` is the field ``a_b``) and rebuilds it
+after every accepted ``set_parameters``, so callbacks read ``self.params.current.a_b``
+instead of looking names up as strings::
+
+    @dataclass(frozen=True)
+    class SimParams:
+        encoder: str
+        decision_timeout_s: float
+
+    self.params = TypedParams(self, PARAMS, SimParams)
+    timeout = self.params.current.decision_timeout_s
 """
 
 from __future__ import annotations
 
 import math
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -28,6 +42,7 @@ from rclpy.parameter import Parameter
 
 Value = bool | int | float | str | tuple[str, ...]
 Check = Callable[[Any], str]  # returns "" when the value is fine, else the reason
+T = TypeVar("T")
 
 _TYPES: dict[type, int] = {
     bool: ParameterType.PARAMETER_BOOL,
@@ -125,6 +140,40 @@ def values(node: Node, table: Sequence[Param]) -> dict[str, Any]:
     return {p.name: value(node, p.name) for p in table}
 
 
+def field_name(param_name: str) -> str:
+    """The dataclass field of a parameter: ``synthetic.split`` -> ``synthetic_split``."""
+    return param_name.replace(".", "_")
+
+
+class TypedParams(Generic[T]):
+    """A node's parameters as one frozen dataclass of type ``cls``, kept current.
+
+    Declares ``table`` (:func:`declare_all`), checks that ``cls`` has exactly one field per
+    parameter (a programming error otherwise: ``TypeError`` at construction), builds
+    :attr:`current` once and rebuilds it from the post-set callback, i.e. only after a
+    ``set_parameters`` call was accepted by the validation callback.
+    """
+
+    def __init__(self, node: Node, table: Sequence[Param], cls: type[T]) -> None:
+        fields = {f.name for f in dataclasses.fields(cls)}
+        names = {field_name(p.name) for p in table}
+        if fields != names:
+            raise TypeError(f"{cls.__name__} does not match the parameter table: fields without a parameter "
+                            f"{sorted(fields - names)}, parameters without a field {sorted(names - fields)}")
+        self._node, self._table, self._cls = node, tuple(table), cls
+        declare_all(node, table)
+        self.current: T = self._build()
+        node.add_post_set_parameters_callback(self._on_set)
+
+    def _build(self) -> T:
+        raw = values(self._node, self._table)
+        return self._cls(**{field_name(p.name): tuple(raw[p.name]) if p.py_type is tuple else raw[p.name] for p in self._table})
+
+    def _on_set(self, parameters: Sequence[Parameter]) -> None:
+        if any(field_name(p.name) in {f.name for f in dataclasses.fields(self._cls)} for p in parameters):
+            self.current = self._build()
+
+
 def help_text(node_name: str, summary: str, table: Sequence[Param]) -> str:
     """``<node> --help``: what the node does and its parameters."""
     lines = [f"usage: {node_name} [--help] [--ros-args --params-file FILE -p NAME:=VALUE ...]", "", summary, "", "parameters:"]
@@ -144,4 +193,4 @@ def help_text(node_name: str, summary: str, table: Sequence[Param]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Param", "declare_all", "help_text", "validate", "value", "values"]
+__all__ = ["Param", "TypedParams", "declare_all", "field_name", "help_text", "validate", "value", "values"]

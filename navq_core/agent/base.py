@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from navq_core.sim.env import Action, NavEnv, Observation
-from navq_core.types import Episode
+from navq_core.sim.env import NavEnv
+from navq_core.types import Action, Episode, Observation
 
 
 class Agent(Protocol):

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from navq_core.encoders.base import TextEncoder
-from navq_core.sim.env import Action, Observation
-from navq_core.types import Episode
+from navq_core.types import Action, Episode, Observation
 
 # Zero-shot stop rule: stop once an object name at the current node is at least this
 # similar (cosine, MiniLM) to the instruction. Chosen on synthetic train houses.

@@ -14,18 +14,17 @@ import numpy as np
 import torch
 
 from navq_core.agent.base import EpisodeRun
-from navq_core.agent.expert import STOP_SLOT, PseudoExpert
+from navq_core.agent.expert import PseudoExpert
 from navq_core.agent.inputs import StepInput, featurize
 from navq_core.agent.policy import EpisodeState, NavQPolicy, StepResult, decide, fallback_action
 from navq_core.agent.qsource import QSource
-from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.constants import IGNORE_INDEX, REVERIE_MAX_STEPS, STOP_SLOT
 from navq_core.encoders.base import TextEncoder
 from navq_core.features import SceneFeatures
 from navq_core.scene import Scene
-from navq_core.sim.env import Action, NavEnv
-from navq_core.types import Episode
+from navq_core.sim.env import NavEnv
+from navq_core.types import Action, Episode
 
-IGNORE = -100  # target index ignored by the losses (torch's cross_entropy default)
 
 
 class RolloutMode(enum.Enum):
@@ -52,8 +51,8 @@ class StepRecord:
     result: StepResult
     active: list[int]
     expert_slot: np.ndarray  # (B,) global slot the expert picks
-    local_target: np.ndarray  # (B,) index in [stop] + candidates, IGNORE when the expert's node is no neighbour
-    object_target: np.ndarray  # (B,) index of the target object when the expert stops here, else IGNORE
+    local_target: np.ndarray  # (B,) index in [stop] + candidates, IGNORE_INDEX when the expert's node is no neighbour
+    object_target: np.ndarray  # (B,) index of the target object when the expert stops here, else IGNORE_INDEX
     progress_history: np.ndarray  # (B, G) s1 ratios
     progress_future: np.ndarray  # (B, G) s2 ratios
 
@@ -65,16 +64,16 @@ def _local_target(slot: int, result: StepResult, b: int, step: StepInput) -> int
     for j, cand in enumerate(step.candidates):
         if cand.node_id == node:
             return 1 + j
-    return IGNORE
+    return IGNORE_INDEX
 
 
 def _object_target(slot: int, episode: Episode, step: StepInput) -> int:
     if slot != STOP_SLOT or episode.target_obj_id is None:
-        return IGNORE
+        return IGNORE_INDEX
     for j, obj in enumerate(step.objects):
         if obj.obj_id == str(episode.target_obj_id):
             return j
-    return IGNORE
+    return IGNORE_INDEX
 
 
 def run_batch(

@@ -10,10 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from navq_core.agent.topo_map import TopoMap
+from navq_core.constants import STOP_SLOT
 from navq_core.graph.navgraph import NavGraph
 from navq_core.types import Episode
-
-STOP_SLOT = 0
 
 
 class PseudoExpert:

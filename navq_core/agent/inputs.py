@@ -9,7 +9,7 @@ import numpy as np
 
 from navq_core.encoders.base import TextEncoder
 from navq_core.features import SceneFeatures
-from navq_core.sim.env import Candidate, Observation
+from navq_core.types import Candidate, Observation
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,10 @@ import torch
 
 from navq_core.agent.inputs import StepInput
 from navq_core.agent.topo_map import TopoMap
-from navq_core.constants import NUM_VIEWS
+from navq_core.constants import ANGLE_DIM, NUM_VIEWS
 from navq_core.graph.geometry import view_angles
-from navq_core.models.batch import ANGLE_DIM, FutureBatch, GraphBatch, PanoramaBatch, PanoramaTokens, StepOutput, TextBatch
-from navq_core.sim.env import Action
+from navq_core.models.batch import FutureBatch, GraphBatch, PanoramaBatch, PanoramaTokens, StepOutput, TextBatch
+from navq_core.types import Action
 
 _VIEW_ANGLES = np.array([view_angles(k) for k in range(NUM_VIEWS)])  # (36, 2) heading, elevation
 MATCH_EPS = 1e-8  # guards the cosine of an all-zero feature (an empty Q-feature slot)

@@ -11,30 +11,28 @@ between consecutive ones as the action token.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping
 from typing import Protocol
 
 import numpy as np
 
 from navq_core.agent.inputs import StepInput
+from navq_core.constants import DEFAULT_GAMMA, MOVE_ANGLE_DIM, Q_SOURCE_KINDS
 from navq_core.features import SceneFeatures
+from navq_core.graph.geometry import angle_features, heading_elevation
 from navq_core.graph.navgraph import NavGraph
 from navq_core.types import Episode
 
 
 def move_angles(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """(4,) sin/cos heading and sin/cos elevation of the move src -> dst (absolute)."""
-    d = np.asarray(dst, dtype=np.float64) - np.asarray(src, dtype=np.float64)
-    h = math.atan2(d[0], d[1])
-    e = math.atan2(d[2], math.hypot(d[0], d[1]))
-    return np.array([math.sin(h), math.cos(h), math.sin(e), math.cos(e)], dtype=np.float32)
+    return angle_features(*heading_elevation(src, dst))
 
 
 def candidate_angles(step: StepInput) -> np.ndarray:
     """(C, 4) absolute move angles to each candidate."""
     if not step.candidates:
-        return np.zeros((0, 4), dtype=np.float32)
+        return np.zeros((0, MOVE_ANGLE_DIM), dtype=np.float32)
     return np.stack([move_angles(step.position, c.position) for c in step.candidates])
 
 
@@ -106,9 +104,6 @@ class ModelQSource:
         return q.cpu().numpy()
 
 
-Q_SOURCE_KINDS = ("model", "gt", "observed", "none")
-
-
 def make_q_source(
     kind: str,
     *,
@@ -116,7 +111,7 @@ def make_q_source(
     graphs: Mapping[str, NavGraph] | None = None,
     features: Mapping[str, SceneFeatures] | None = None,
     episodes: Iterable[Episode] = (),
-    gamma: float = 0.5,
+    gamma: float = DEFAULT_GAMMA,
 ) -> QSource | None:
     """The source a config or checkpoint names: ``model`` (needs ``qmodel``), ``gt`` (needs the
     scenes' graphs, features and episodes), ``observed``, or ``none`` (None)."""

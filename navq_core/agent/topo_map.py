@@ -17,7 +17,8 @@ import torch
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from navq_core.models.batch import POS_DIM
+from navq_core.constants import POS_DIM
+from navq_core.graph.geometry import heading_elevation
 
 DIST_SCALE_M = 30.0  # DUET's position feature: distances / 30 m
 HOP_SCALE = 10.0  # ... and hops / 10
@@ -150,9 +151,7 @@ class TopoMap:
         cur = self._slot[current]
         here = self.nodes[cur - 1].position
         for k, n in enumerate(self.nodes, start=1):
-            d = n.position - here
-            horiz = math.hypot(d[0], d[1])
-            rel_h = math.atan2(d[0], d[1]) - heading
-            elev = math.atan2(d[2], horiz)
-            out[k] = (math.sin(rel_h), math.cos(rel_h), math.sin(elev), math.cos(elev), float(np.linalg.norm(d)) / DIST_SCALE_M, metric[cur, k] / DIST_SCALE_M, hops[cur, k] / HOP_SCALE)
+            abs_h, elev = heading_elevation(here, n.position)
+            rel_h = abs_h - heading
+            out[k] = (math.sin(rel_h), math.cos(rel_h), math.sin(elev), math.cos(elev), float(np.linalg.norm(n.position - here)) / DIST_SCALE_M, metric[cur, k] / DIST_SCALE_M, hops[cur, k] / HOP_SCALE)
         return out

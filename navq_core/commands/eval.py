@@ -20,7 +20,7 @@ import torch
 from tqdm import tqdm
 
 from navq_core.agent.batch_runner import RolloutMode, run_batch
-from navq_core.agent.bundle import AgentBundle, load_agent
+from navq_core.checkpoints import AgentBundle, load_agent
 from navq_core.agent.policy import NavQPolicy
 from navq_core.agent.qsource import QSource, make_q_source
 from navq_core.constants import REVERIE_MAX_STEPS

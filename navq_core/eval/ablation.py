@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from navq_core import config
+from navq_core.constants import DEFAULT_GAMMA
 from navq_core.errors import NavqInputError
 
 log = logging.getLogger(__name__)
@@ -45,7 +46,7 @@ class AblationConfig:
     agent_config: str = "config/agent_synthetic.yaml"
     agent_overrides: tuple[str, ...] = ()  # shared by every row (the budget)
     qmodel: str = "checkpoints/synthetic/qmodel.pt"  # the base Q-model (trained with base_gamma)
-    base_gamma: float = 0.5
+    base_gamma: float = DEFAULT_GAMMA
     qmodel_config: str = "config/qmodel_small.yaml"  # recipe of the gamma table's Q-models
     qmodel_overrides: tuple[str, ...] = ()  # (should reproduce the base Q-model's recipe)
     gammas: tuple[float, ...] = ()  # the paper: 0, 0.3, 0.5, 0.7

@@ -12,12 +12,6 @@ from typing import NamedTuple
 
 import torch
 
-# Angle features of a view, candidate or object: sin/cos heading, sin/cos elevation
-# (relative to the agent's current heading) and a box size (0 for views and candidates).
-ANGLE_DIM = 5
-# Position feature of a graph node seen from the current node: sin/cos relative heading,
-# sin/cos relative elevation, straight-line distance / 30, graph distance / 30, hops / 10.
-POS_DIM = 7
 PROGRESS_BINS = 5  # the progress tasks classify a ratio clipped to [0, 1] into 5 bins
 
 

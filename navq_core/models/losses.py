@@ -10,11 +10,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from navq_core.constants import IGNORE_INDEX
 from navq_core.models.batch import PROGRESS_BINS
 
-# Target of a finished episode, of a sample without that task, of a padded slot
-# (F.cross_entropy's default ignore_index).
-IGNORE_INDEX = -100
 
 
 def _cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -36,10 +36,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from navq_core.constants import NUM_VIEWS
+from navq_core.constants import ANGLE_DIM, NUM_VIEWS, POS_DIM, STOP_SLOT
 from navq_core.models.batch import (
-    ANGLE_DIM,
-    POS_DIM,
     PROGRESS_BINS,
     FutureBatch,
     GraphBatch,
@@ -53,7 +51,6 @@ FFN_EXPANSION = 4  # transformer FFN width = 4 x hidden (BERT / DUET: 3072 for 7
 INIT_STD = 0.02  # nanoGPT / BERT initialiser
 NEG_INF = float("-inf")
 OBJ_MATCH_SCALE_INIT = 10.0  # obj_match_logit: a 0.1 higher cosine is +1 logit at the start (MiniLM cosines span ~0-0.7)
-STOP_SLOT = 0  # index of [stop] on every global-graph axis and on LE's local axis
 # Token types of the panorama encoder.
 TOKEN_VIEW, TOKEN_CANDIDATE, TOKEN_OBJECT = 0, 1, 2
 NUM_TOKEN_TYPES = 3
@@ -90,8 +87,10 @@ class NavQConfig:
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit",)
 
     def __post_init__(self) -> None:
-        assert self.hidden % self.n_head == 0, f"hidden {self.hidden} not divisible by n_head {self.n_head}"
-        assert not (self.future and self.q_into_ge), "q_into_ge replaces FE: use it with future=False"
+        if self.hidden % self.n_head:
+            raise ValueError(f"NavQConfig: hidden {self.hidden} not divisible by n_head {self.n_head}")
+        if self.future and self.q_into_ge:
+            raise ValueError("NavQConfig: q_into_ge replaces FE: use it with future=False")
 
     @classmethod
     def paper(cls, **overrides: object) -> NavQConfig:

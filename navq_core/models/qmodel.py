@@ -44,12 +44,11 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from navq_core.constants import HEADING_STEP, NUM_ELEVATIONS, NUM_HEADINGS, NUM_VIEWS
+from navq_core.constants import HEADING_STEP, MOVE_ANGLE_DIM, NUM_ELEVATIONS, NUM_HEADINGS, NUM_VIEWS
 from navq_core.graph.geometry import angle_features
 
 logger = logging.getLogger(__name__)
 
-ANGLE_FEATS = 4  # a move's orientation: sin/cos heading, sin/cos elevation (geometry.angle_features)
 NUM_SLOTS = NUM_HEADINGS + 1  # per node block: 12 view slots + 1 action slot
 ACTION_SLOT = NUM_HEADINGS  # the slot index shared by actions and candidates
 INIT_STD = 0.02  # GPT-2 / nanoGPT initialisation
@@ -170,7 +169,7 @@ class TokenEmbedding(nn.Module):
         self.max_nodes = config.max_nodes
         self.view_proj = nn.Sequential(nn.Linear(config.in_dim, config.d_model, bias=config.bias),
                                        nn.LayerNorm(config.d_model, bias=config.bias))
-        self.move_proj = nn.Sequential(nn.Linear(ANGLE_FEATS, config.d_model, bias=config.bias),
+        self.move_proj = nn.Sequential(nn.Linear(MOVE_ANGLE_DIM, config.d_model, bias=config.bias),
                                        nn.LayerNorm(config.d_model, bias=config.bias))
         self.order = nn.Embedding(config.max_nodes, config.d_model)
         self.slot = nn.Embedding(NUM_SLOTS, config.d_model)
@@ -317,13 +316,13 @@ def collate(views: Sequence[torch.Tensor], moves: Sequence[torch.Tensor], cands:
     n_cand = [int(c.shape[0]) for c in cands]
     Tn, C, D = max(lengths), max(n_cand), int(views[0].shape[2])
     out_views = torch.zeros(B, Tn, NUM_HEADINGS, D)
-    out_moves = torch.zeros(B, Tn, ANGLE_FEATS)
-    out_cands = torch.zeros(B, C, ANGLE_FEATS)
+    out_moves = torch.zeros(B, Tn, MOVE_ANGLE_DIM)
+    out_cands = torch.zeros(B, C, MOVE_ANGLE_DIM)
     out_mae = None if mae_mask is None else torch.zeros(B, Tn, NUM_HEADINGS, dtype=torch.bool)
     for b in range(B):
         T = lengths[b]
-        assert T >= 1 and tuple(moves[b].shape) == (T - 1, ANGLE_FEATS), \
-            f"sample {b}: {T} nodes need ({T - 1}, {ANGLE_FEATS}) moves, got {tuple(moves[b].shape)}"
+        assert T >= 1 and tuple(moves[b].shape) == (T - 1, MOVE_ANGLE_DIM), \
+            f"sample {b}: {T} nodes need ({T - 1}, {MOVE_ANGLE_DIM}) moves, got {tuple(moves[b].shape)}"
         out_views[b, :T] = torch.as_tensor(views[b])
         out_moves[b, :T - 1] = torch.as_tensor(moves[b])
         out_cands[b, :n_cand[b]] = torch.as_tensor(cands[b])
@@ -340,8 +339,8 @@ def predict_batch(model: QModel, trajectories: Sequence[QTrajectory]) -> torch.T
     device = next(model.parameters()).device
     as_float = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
     batch = collate([pool_headings(as_float(t.views)) for t in trajectories],
-                    [as_float(t.moves).reshape(-1, ANGLE_FEATS) for t in trajectories],
-                    [as_float(t.cand_angles).reshape(-1, ANGLE_FEATS) for t in trajectories], device)
+                    [as_float(t.moves).reshape(-1, MOVE_ANGLE_DIM) for t in trajectories],
+                    [as_float(t.cand_angles).reshape(-1, MOVE_ANGLE_DIM) for t in trajectories], device)
     q = model(batch).q  # (B, C, q_dim)
     return q.masked_fill(~batch.cand_mask[..., None], 0.0)
 
@@ -389,7 +388,7 @@ class QModelSession:
         """``add_node`` then ``predict`` in one pass through the layers (half the ops):
         the node's tokens and the candidates' run together, the candidates masked out of
         the node's attention and of the cache. Returns (C, q_dim)."""
-        cands = self._tensor(cand_angles).view(1, -1, ANGLE_FEATS)  # (1, C, 4)
+        cands = self._tensor(cand_angles).view(1, -1, MOVE_ANGLE_DIM)  # (1, C, 4)
         C = cands.shape[1]
         if C == 0:
             self.add_node(views, move)
@@ -418,7 +417,7 @@ class QModelSession:
         pooled = pool_headings(self._tensor(views))[None, None]  # (1, 1, 12, in_dim)
         x = self.model.embed.views(pooled, torch.full((1, 1), T, device=self.device))[:, 0]  # (1, 12, d)
         if move is not None:
-            a = self.model.embed.moves(self._tensor(move).view(1, 1, ANGLE_FEATS), torch.full((1, 1), T - 1, device=self.device))
+            a = self.model.embed.moves(self._tensor(move).view(1, 1, MOVE_ANGLE_DIM), torch.full((1, 1), T - 1, device=self.device))
             x = torch.cat([a, x], dim=1)  # (1, 13, d): the move token first
         n = x.shape[1]
         new = torch.ones(n, n, dtype=torch.bool, device=self.device)
@@ -432,7 +431,7 @@ class QModelSession:
         assert not self.model.training, "QModelSession needs model.eval()"
         if self._num_nodes == 0:
             raise ValueError("predict: add a node first")
-        cands = self._tensor(cand_angles).view(1, -1, ANGLE_FEATS)  # (1, C, 4)
+        cands = self._tensor(cand_angles).view(1, -1, MOVE_ANGLE_DIM)  # (1, C, 4)
         C = cands.shape[1]
         x = self.model.embed.moves(cands, torch.full((1, C), self._num_nodes - 1, device=self.device))  # (1, C, d)
         x, _ = self._run(x, self._mask(torch.eye(C, dtype=torch.bool, device=self.device)))  # cache unchanged

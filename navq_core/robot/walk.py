@@ -13,7 +13,8 @@ from __future__ import annotations
 import networkx as nx
 
 from navq_core.graph.navgraph import NavGraph
-from navq_core.sim.env import Candidate, candidates_of
+from navq_core.sim.env import candidates_of
+from navq_core.types import Candidate
 
 
 class MapWalk:

@@ -1,5 +1,9 @@
-"""The graph simulator core: an episode on a scene, observations, moves (no ROS)."""
+"""The graph simulator core: an episode on a scene, observations, moves (no ROS).
 
-from navq_core.sim.env import Action, Candidate, NavEnv, Observation
+The types it speaks (:class:`~navq_core.types.Observation`, :class:`~navq_core.types.Candidate`,
+:class:`~navq_core.types.Action`) live in :mod:`navq_core.types`.
+"""
 
-__all__ = ["Action", "Candidate", "NavEnv", "Observation"]
+from navq_core.sim.env import NavEnv, candidates_of
+
+__all__ = ["NavEnv", "candidates_of"]

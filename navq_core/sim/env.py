@@ -9,8 +9,6 @@ them); every viewpoint walked through is part of the trajectory.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from collections.abc import Container
 
 import networkx as nx
@@ -18,19 +16,7 @@ import networkx as nx
 from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
-from navq_core.types import Episode, NodeObservation
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A navigable neighbour of the current viewpoint."""
-
-    node_id: str
-    position: tuple[float, float, float]
-    heading: float
-    elevation: float
-    view_index: int
-    distance: float
+from navq_core.types import Action, Candidate, Episode, Observation
 
 
 def candidates_of(graph: NavGraph, node: str, exclude: Container[str] = ()) -> tuple[Candidate, ...]:
@@ -43,34 +29,6 @@ def candidates_of(graph: NavGraph, node: str, exclude: Container[str] = ()) -> t
         out.append(Candidate(nb, tuple(float(v) for v in graph.position(nb)), heading, elevation, graph.view_index(node, nb),
                              graph.edge_length(node, nb)))
     return tuple(out)
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the agent gets at one step."""
-
-    instr_id: str
-    step: int
-    node_id: str
-    position: tuple[float, float, float]
-    heading: float  # the agent's heading: along the last edge walked (the episode's at the start)
-    view: NodeObservation
-    candidates: tuple[Candidate, ...]
-
-
-@dataclass(frozen=True)
-class Action:
-    """Move to ``target`` (a node of the agent's map), or stop (``target is None``).
-
-    ``obj_id`` is the grounded object when stopping.
-    """
-
-    target: str | None = None
-    obj_id: str | None = None
-
-    @property
-    def is_stop(self) -> bool:
-        return self.target is None
 
 
 class NavEnv:

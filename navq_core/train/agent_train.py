@@ -28,11 +28,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from navq_core.agent.batch_runner import IGNORE, RolloutMode, StepRecord, run_batch
+from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.policy import NavQPolicy
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
-from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
+from navq_core.constants import DEFAULT_GAMMA, IGNORE_INDEX, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
 from navq_core.eval.metrics import Metrics, score_results
@@ -112,7 +112,7 @@ def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.
     """The configured Q-feature source (q_source=model loads cfg.qmodel)."""
     qmodel = None
     if cfg.q_source == "model":
-        from navq_core.train.checkpoint import load_qmodel
+        from navq_core.checkpoints import load_qmodel
 
         if not cfg.qmodel:
             raise ValueError("q_source=model needs qmodel=<path to a Q-model checkpoint>")
@@ -161,8 +161,7 @@ def evaluate(policy: NavQPolicy, pool: EpisodePool, q_source: QSource | None, en
 # ----------------------------------------------------------------------------- loop
 def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL)."""
-    from navq_core.agent.bundle import AGENT_KIND, agent_checkpoint
-    from navq_core.train.checkpoint import load_checkpoint, save_checkpoint
+    from navq_core.checkpoints import AGENT_KIND, agent_checkpoint, load_checkpoint, save_checkpoint
 
     torch.set_num_threads(cfg.threads)
     dist = distributed.init_distributed(torch.device(cfg.device).type)

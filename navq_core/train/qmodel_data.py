@@ -28,11 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from navq_core.constants import NUM_HEADINGS
+from navq_core.constants import MOVE_ANGLE_DIM, NUM_HEADINGS
 from navq_core.features import SceneFeatures
 from navq_core.graph.geometry import angle_features
 from navq_core.graph.navgraph import NavGraph
-from navq_core.models.qmodel import ANGLE_FEATS, QBatch, collate, pool_headings
+from navq_core.models.qmodel import QBatch, collate, pool_headings
 from navq_core.qgt.shortest_path import q_features
 
 logger = logging.getLogger(__name__)
@@ -82,7 +82,7 @@ def scene_arrays(graph: NavGraph, features: SceneFeatures, gamma: float) -> Scen
     edges = graph.edges
     descriptors = features.descriptors.astype(np.float32)
     edge_q = q_features(graph, descriptors, gamma).q
-    angles = np.zeros((len(edges.src), ANGLE_FEATS), dtype=np.float32)
+    angles = np.zeros((len(edges.src), MOVE_ANGLE_DIM), dtype=np.float32)
     for k, (s, d) in enumerate(zip(edges.src, edges.dst)):
         angles[k] = angle_features(*graph.heading_elevation(graph.ids[s], graph.ids[d]))
     pooled = pool_headings(torch.from_numpy(np.ascontiguousarray(features.views, dtype=np.float32))).numpy()

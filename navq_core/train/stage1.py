@@ -48,7 +48,7 @@ from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
 from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
-from navq_core.train.checkpoint import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, save_checkpoint
+from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, save_checkpoint
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
 from navq_core.train.qmodel_data import QModelDataset, WalkSample, build_scene_data
 

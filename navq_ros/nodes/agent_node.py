@@ -27,7 +27,6 @@ A lifecycle node: the checkpoint is loaded in ``on_configure`` and released in
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections import OrderedDict, deque
@@ -46,6 +45,7 @@ from std_msgs.msg import Header
 from navq_core.agent.spaces import same_space
 from navq_core.agent.inputs import StepInput
 from navq_core.errors import NavqInputError
+from navq_core.graph.geometry import heading_elevation
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
@@ -127,7 +127,7 @@ class AgentNode(ModelLifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         import torch
 
-        from navq_core.agent.bundle import load_agent
+        from navq_core.checkpoints import load_agent
         from navq_core.agent.policy import NavQPolicy
         from navq_core.encoders import default_cache_dir, make_text_encoder
 
@@ -404,7 +404,7 @@ class AgentNode(ModelLifecycleNode):
         if value(self, "publish_goal_pose") and not action.is_stop:
             target = ep.state.map.nodes[ep.state.map.slot(action.target) - 1].position
             dx, dy = (target - step.position)[:2]
-            heading = math.atan2(dx, dy) if (dx or dy) else step.heading  # face along the move (MP3D convention)
+            heading = heading_elevation(step.position, target)[0] if (dx or dy) else step.heading  # face along the move
             self._goal_pub.publish(pose_stamped(target, heading, value(self, "goal_frame_id"), msg.header.stamp))
 
     def _decision_msg(self, pending: _Pending, result, action, fallback) -> Decision:

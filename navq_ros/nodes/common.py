@@ -20,7 +20,7 @@ from rclpy.utilities import remove_ros_args
 from navq_core.agent.inputs import StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
-from navq_core.sim.env import Candidate
+from navq_core.types import Candidate
 from navq_ros.params import Param, help_text, value
 
 EXIT_OK = 0

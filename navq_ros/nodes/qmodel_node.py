@@ -53,31 +53,6 @@ PARAMS = (
 )
 
 
-def load_q_model(path: str, device: str):
-    """The Q-model of a 'qmodel' checkpoint or embedded in a 'navq' agent checkpoint."""
-    import torch
-
-    from navq_core.agent.bundle import AGENT_KIND, load_agent
-    from navq_core.train.checkpoint import QMODEL_KIND, load_checkpoint, load_qmodel
-
-    try:
-        kind = torch.load(path, map_location="cpu", weights_only=True).get("kind")
-    except FileNotFoundError:
-        raise NavqInputError("checkpoint file not found", path) from None
-    except Exception:  # not a torch file at all: let load_checkpoint word the error
-        kind = None
-    if kind == AGENT_KIND:
-        bundle = load_agent(path, device)
-        if bundle.qmodel is None:
-            raise NavqInputError("this agent checkpoint embeds no Q-model (a history-only agent, or q_source is not "
-                                 "'model'): run it without qmodel_node", path)
-        return bundle.qmodel
-    if kind == QMODEL_KIND:
-        return load_qmodel(path, torch.device(device))
-    load_checkpoint(path, QMODEL_KIND)  # raises the precise NavqInputError
-    raise NavqInputError(f"a {kind!r} checkpoint holds no Q-model", path)
-
-
 def make_executor(kind: str):
     """The node's executor.
 
@@ -118,6 +93,7 @@ class QModelNode(ModelLifecycleNode):
         import torch
 
         from navq_core.agent.qsource import ModelQSource
+        from navq_core.checkpoints import load_q_model
 
         torch.set_num_threads(value(self, "threads"))
         path = value(self, "checkpoint")

@@ -34,9 +34,9 @@ from navq_core.errors import NavqInputError
 from navq_core.eval.metrics import score_episode
 from navq_core.features import SceneFeatures
 from navq_core.scene import Scene
-from navq_core.sim.env import Action, NavEnv, Observation as SimObservation
+from navq_core.sim.env import NavEnv
 from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
-from navq_core.types import Episode
+from navq_core.types import Action, Episode, Observation as SimObservation
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import check_decision, floats, step_to_msg
 from navq_ros.markers import graph_markers, trajectory_path

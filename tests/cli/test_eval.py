@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from navq_core.agent.bundle import save_agent
+from navq_core.checkpoints import save_agent
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
 
@@ -93,8 +93,8 @@ def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
 @pytest.mark.parametrize("folder", ["synthetic", "reverie_text"])
 def test_shipped_checkpoints_load_and_match_their_manifest(folder: str) -> None:
     """Each shipped folder holds qmodel.pt, navq.pt (embedding that Q-model) and baseline.pt."""
-    from navq_core.agent.bundle import load_agent
-    from navq_core.train.checkpoint import load_qmodel
+    from navq_core.checkpoints import load_agent
+    from navq_core.checkpoints import load_qmodel
 
     root = REPO / "checkpoints" / folder
     assert (root / "MANIFEST.md").is_file()

@@ -8,7 +8,8 @@ import pytest
 from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
 from navq_core.encoders import HashTextEncoder
 from navq_core.eval.metrics import score_results, trajectory_error
-from navq_core.sim import Action, NavEnv
+from navq_core.sim import NavEnv
+from navq_core.types import Action
 from navq_core.synth import generate_house, make_episodes
 
 

@@ -8,10 +8,8 @@ from dataclasses import dataclass
 import pytest
 import torch
 
-from navq_core.constants import NUM_VIEWS
+from navq_core.constants import ANGLE_DIM, IGNORE_INDEX, NUM_VIEWS, POS_DIM
 from navq_core.models.batch import (
-    ANGLE_DIM,
-    POS_DIM,
     PROGRESS_BINS,
     FutureBatch,
     GraphBatch,
@@ -19,7 +17,7 @@ from navq_core.models.batch import (
     StepOutput,
     TextBatch,
 )
-from navq_core.models.losses import IGNORE_INDEX, og_loss, progress_bins, progress_loss, sap_loss
+from navq_core.models.losses import og_loss, progress_bins, progress_loss, sap_loss
 from navq_core.models.navq import OBJ_MATCH_SCALE_INIT, NavQConfig, NavQModel, fuse_logits
 
 INF = float("inf")
@@ -290,7 +288,7 @@ def test_q_into_ge_uses_q_features() -> None:
     batch[3].node_feats[0, 3] += 1.0  # an unvisited node's Q-feature
     changed = run(model, batch)
     assert not torch.allclose(out.global_logits[0, 3], changed.global_logits[0, 3])
-    with pytest.raises(AssertionError, match="q_into_ge"):
+    with pytest.raises(ValueError, match="q_into_ge"):
         NavQConfig(future=True, q_into_ge=True)
 
 
@@ -412,7 +410,7 @@ def test_obj_match_logit_adds_the_scaled_match() -> None:
 def test_checkpoints_from_before_a_field_was_added_still_load(tmp_path) -> None:
     """A config key listed in NavQConfig.ADDED_LATER may be missing (its default is the old
     behaviour); any other missing key is still a clear error."""
-    from navq_core.agent.bundle import load_agent, save_agent
+    from navq_core.checkpoints import load_agent, save_agent
     from navq_core.errors import NavqInputError
 
     path = save_agent(tmp_path / "a.pt", make_model(), encoder="hash", observation_space="text:hash-384", q_source="none")

@@ -11,7 +11,7 @@ import torch
 from navq_core.constants import NUM_HEADINGS, NUM_VIEWS
 from navq_core.errors import NavqInputError
 from navq_core.models.qmodel import (
-    ANGLE_FEATS,
+    MOVE_ANGLE_DIM,
     NUM_SLOTS,
     QModel,
     QModelConfig,
@@ -23,7 +23,7 @@ from navq_core.models.qmodel import (
     predict_batch,
     token_layout,
 )
-from navq_core.train.checkpoint import QMODEL_KIND, Checkpoint, load_checkpoint, load_qmodel, save_checkpoint
+from navq_core.checkpoints import QMODEL_KIND, Checkpoint, load_checkpoint, load_qmodel, save_checkpoint
 
 IN_DIM, Q_DIM = 16, 8
 CFG = QModelConfig(in_dim=IN_DIM, q_dim=Q_DIM, d_model=32, n_layer=2, n_head=4, dropout=0.1, max_nodes=16)
@@ -38,8 +38,8 @@ def _model(cfg: QModelConfig = CFG, seed: int = 0) -> QModel:
 
 def _traj(rng: np.random.Generator, T: int, C: int) -> QTrajectory:
     return QTrajectory(rng.normal(size=(T, NUM_VIEWS, IN_DIM)).astype(np.float32),
-                       rng.normal(size=(T - 1, ANGLE_FEATS)).astype(np.float32),
-                       rng.normal(size=(C, ANGLE_FEATS)).astype(np.float32))
+                       rng.normal(size=(T - 1, MOVE_ANGLE_DIM)).astype(np.float32),
+                       rng.normal(size=(C, MOVE_ANGLE_DIM)).astype(np.float32))
 
 
 def _batch(trajs: list[QTrajectory]):
@@ -101,7 +101,7 @@ def test_every_part_of_the_trajectory_reaches_the_candidates():
     last = t.views.copy()
     last[-1, 5] = rng.normal(size=IN_DIM)
     moves = t.moves.copy()
-    moves[0] = rng.normal(size=ANGLE_FEATS)
+    moves[0] = rng.normal(size=MOVE_ANGLE_DIM)
     for changed in (dataclasses.replace(t, views=first), dataclasses.replace(t, views=last),
                     dataclasses.replace(t, moves=moves)):
         # a masked-out input would leave q unchanged to float rounding (~1e-8); at init the
@@ -132,7 +132,7 @@ def test_incremental_equals_full_forward(seed: int):
     session = QModelSession(model)
     for step in range(T):
         session.add_node(t.views[step], None if step == 0 else t.moves[step - 1])
-        cands = rng.normal(size=(int(rng.integers(1, 6)), ANGLE_FEATS)).astype(np.float32)
+        cands = rng.normal(size=(int(rng.integers(1, 6)), MOVE_ANGLE_DIM)).astype(np.float32)
         prefix = QTrajectory(t.views[:step + 1], t.moves[:step], cands)
         torch.testing.assert_close(session.predict(cands), predict_batch(model, [prefix])[0], atol=ATOL, rtol=0)
     assert session.num_nodes == T
@@ -152,7 +152,7 @@ def test_one_pass_step_equals_add_node_then_predict(seed: int):
     two, one = QModelSession(model), QModelSession(model)
     for step in range(T):
         move = None if step == 0 else t.moves[step - 1]
-        cands = rng.normal(size=(int(rng.integers(0, 6)) if step else 3, ANGLE_FEATS)).astype(np.float32)
+        cands = rng.normal(size=(int(rng.integers(0, 6)) if step else 3, MOVE_ANGLE_DIM)).astype(np.float32)
         two.add_node(t.views[step], move)
         expected = two.predict(cands) if len(cands) else torch.zeros(0, Q_DIM)
         got = one.step(t.views[step], move, cands)

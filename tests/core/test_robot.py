@@ -18,7 +18,8 @@ from navq_core.robot.house_map import render_view, save_house_map, view_detectio
 from navq_core.robot.labels import Detection, floor_cue_of, labels_observation
 from navq_core.robot.panorama import Panorama
 from navq_core.robot.walk import MapWalk
-from navq_core.sim import Action, NavEnv
+from navq_core.sim import NavEnv
+from navq_core.types import Action
 from navq_core.synth import generate_house, make_episodes, split_seeds
 from navq_core.view_text import CEILING_CUE, DEFAULT_FLOOR_CUE, WALL_CUE
 

@@ -20,7 +20,7 @@ from navq_core.graph.geometry import angle_features
 from navq_core.graph.navgraph import NavGraph
 from navq_core.qgt.shortest_path import q_features
 from navq_core.synth import generate_house
-from navq_core.train.checkpoint import load_checkpoint, load_qmodel
+from navq_core.checkpoints import load_checkpoint, load_qmodel
 from navq_core.train.qmodel_data import QModelDataset, build_scene_data
 from navq_core.train.stage1 import (
     METRICS_FILE,

@@ -65,7 +65,7 @@ def evaluate_inprocess(path: Path) -> list:
     import torch
 
     from navq_core.agent.batch_runner import RolloutMode, run_batch
-    from navq_core.agent.bundle import load_agent
+    from navq_core.checkpoints import load_agent
     from navq_core.agent.policy import NavQPolicy
     from navq_core.agent.qsource import ModelQSource
     from navq_core.encoders import make_text_encoder
@@ -92,7 +92,7 @@ def checkpoints(tmp_path_factory: pytest.TempPathFactory) -> Checkpoints:
     """Random-init checkpoints; navq.pt is the first seed whose episodes both stop and run out of budget."""
     import torch
 
-    from navq_core.agent.bundle import save_agent
+    from navq_core.checkpoints import save_agent
     from navq_core.models.navq import NavQConfig, NavQModel
     from navq_core.models.qmodel import QModel, QModelConfig
 

@@ -25,7 +25,8 @@ def step():
     from navq_core.agent.inputs import featurize
     from navq_core.encoders import make_text_encoder
     from navq_core.features import encode_scene
-    from navq_core.sim.env import Action, NavEnv
+    from navq_core.sim.env import NavEnv
+    from navq_core.types import Action
     from navq_ros.scenes import synthetic_source
 
     source = synthetic_source("val_unseen", 0, 1, 1)
@@ -127,23 +128,23 @@ def test_checkpoint_kinds_for_the_nodes(checkpoints, tmp_path) -> None:
     import dataclasses
 
     from navq_core.models.qmodel import QModel, QModelConfig
-    from navq_core.train.checkpoint import QMODEL_KIND, Checkpoint, save_checkpoint
+    from navq_core.checkpoints import QMODEL_KIND, Checkpoint, load_q_model, save_checkpoint
     from navq_ros.demo import needs_q_model
     from navq_ros.launcher import checkpoint_encoder
 
     assert needs_q_model(checkpoints.navq) and not needs_q_model(checkpoints.baseline)
     assert checkpoint_encoder(checkpoints.navq) == "hash"
-    assert qmodel_node.load_q_model(str(checkpoints.navq), "cpu").config.q_dim == 384  # the embedded Q-model
+    assert load_q_model(str(checkpoints.navq), "cpu").config.q_dim == 384  # the embedded Q-model
     q = QModel(QModelConfig(d_model=32, n_head=2, n_layer=1))
     path = save_checkpoint(tmp_path / "qmodel.pt", Checkpoint(QMODEL_KIND, dataclasses.asdict(q.config), q.state_dict()))
-    assert qmodel_node.load_q_model(str(path), "cpu").config.d_model == 32  # a Q-model checkpoint
+    assert load_q_model(str(path), "cpu").config.d_model == 32  # a Q-model checkpoint
     with pytest.raises(NavqInputError, match="embeds no Q-model"):
-        qmodel_node.load_q_model(str(checkpoints.baseline), "cpu")
+        load_q_model(str(checkpoints.baseline), "cpu")
     with pytest.raises(NavqInputError, match="not found"):
-        qmodel_node.load_q_model(str(tmp_path / "missing.pt"), "cpu")
+        load_q_model(str(tmp_path / "missing.pt"), "cpu")
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     with pytest.raises(NavqInputError, match="not a readable navq checkpoint"):
-        qmodel_node.load_q_model(str(tmp_path / "junk.pt"), "cpu")
+        load_q_model(str(tmp_path / "junk.pt"), "cpu")
 
 
 def test_blocked_edges_survive_the_round_trip(step) -> None:

@@ -67,7 +67,7 @@ def test_labels_mode_walks_like_sim_node_with_the_shipped_agent(env, tmp_path: P
 def test_clip_mode_runs_end_to_end_with_random_weights(env, tmp_path: Path) -> None:
     import torch
 
-    from navq_core.agent.bundle import save_agent
+    from navq_core.checkpoints import save_agent
     from navq_core.agent.spaces import IMAGE_SPACE, observation_space
     from navq_core.encoders import ClipEncoder
     from navq_core.models.navq import NavQConfig, NavQModel

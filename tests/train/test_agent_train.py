@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from navq_core.agent import RandomWalkAgent, run_episode
-from navq_core.agent.bundle import load_agent
+from navq_core.checkpoints import load_agent
 from navq_core.agent.policy import NavQPolicy
 from navq_core.agent.qsource import GroundTruthQSource
 from navq_core.config import load_config

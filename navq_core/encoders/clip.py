@@ -31,6 +31,8 @@ from navq_core.encoders.base import (
 )
 from navq_core.errors import NavqInputError
 
+# torch and open_clip are imported inside the functions that run them: importing the
+# encoders package (every CLI command, the hash encoder) must not pay torch's ~4 s import.
 if TYPE_CHECKING:
     import torch
 

@@ -17,7 +17,7 @@ from navq_core.encoders.hashing import HASH_DEFAULT_DIM, HashTextEncoder
 from navq_core.encoders.minilm import MiniLMEncoder
 from navq_core.errors import NavqInputError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # only for the annotation: a hash encoder needs no torch
     import torch
 
 logger = logging.getLogger(__name__)

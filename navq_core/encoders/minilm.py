@@ -16,6 +16,8 @@ import numpy as np
 
 from navq_core.encoders.base import PROGRESS_MIN_TEXTS, TextEncoder, as_text_list, empty_embeddings
 
+# torch and sentence-transformers load with the model (see MiniLMEncoder): importing the
+# encoders package (every CLI command, the hash encoder) must not pay their import.
 if TYPE_CHECKING:
     import torch
 

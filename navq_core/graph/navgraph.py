@@ -175,10 +175,3 @@ class NavGraph:
         while path[-1] != i:
             path.append(int(pred[i, path[-1]]))
         return [self.ids[k] for k in reversed(path)]
-
-    def to_networkx(self) -> nx.DiGraph:
-        """A copy of the underlying networkx graph (node attribute ``pos``)."""
-        g = self.nx.copy()
-        for n in self.ids:
-            g.nodes[n]["pos"] = tuple(self.position(n))
-        return g

@@ -97,9 +97,3 @@ def save_edge_q(results: list[EdgeQ], graphs: dict[str, NavGraph], path: str | P
     q = np.concatenate(qs) if qs else np.zeros((0, 0), np.float32)
     np.savez(path, scan=np.concatenate(scans).astype(str), src=np.concatenate(srcs).astype(str), dst=np.concatenate(dsts).astype(str), q=q)
     return int(q.shape[0])
-
-
-def load_edge_q(path: str | Path) -> dict[tuple[str, str, str], np.ndarray]:
-    """{(scan, src, dst): q} from a ``navq qgt`` output file."""
-    with np.load(path, allow_pickle=False) as data:
-        return {(str(s), str(a), str(b)): q for s, a, b, q in zip(data["scan"], data["src"], data["dst"], data["q"])}

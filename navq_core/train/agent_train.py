@@ -32,7 +32,7 @@ from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.policy import NavQPolicy
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
-from navq_core.constants import DEFAULT_GAMMA, IGNORE_INDEX, REVERIE_MAX_STEPS
+from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
 from navq_core.eval.metrics import Metrics, score_results

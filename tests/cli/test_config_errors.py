@@ -1,0 +1,28 @@
+"""A bad config value is one line on stderr and exit 2 (no traceback), for every config layer."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(("config", "override", "message"), [
+    ("agent_synthetic.yaml", "model.n_head=5", "NavQConfig: hidden 128 not divisible by n_head 5"),
+    ("agent_synthetic.yaml", "model.q_into_ge=True", "q_into_ge replaces FE"),
+    ("qmodel_small.yaml", "model.n_head=7", "must be a multiple of n_head"),
+])
+def test_a_bad_model_override_is_one_line_and_exit_2(tmp_path: Path, config: str, override: str, message: str) -> None:
+    stage = "agent" if config.startswith("agent") else "qmodel"
+    proc = subprocess.run([sys.executable, "-m", "navq_core.cli", "train", stage, "--config", str(REPO / "config" / config),
+                           "--set", override, f"out_dir={tmp_path / 'run'}"], capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "run").exists()  # nothing was trained or written

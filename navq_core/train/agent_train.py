@@ -8,10 +8,11 @@ The Q-model is frozen throughout; it only provides Q-features.
 
 Single process::
 
-    navq train agent --config config/agent_small.yaml out_dir=runs/navq
+    navq train agent --config config/agent_synthetic.yaml --set qmodel=checkpoints/synthetic/qmodel.pt out_dir=runs/navq
+
 DDP on CPU (gloo) or GPU (nccl)::
 
-    torchrun --nproc_per_node=2 -m navq_core.cli train agent --config config/agent_small.yaml
+    torchrun --nproc_per_node=2 -m navq_core.cli train agent --config config/agent_synthetic.yaml --set out_dir=runs/navq
 """
 
 from __future__ import annotations

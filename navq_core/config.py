@@ -101,10 +101,12 @@ def load_config(cls: type[T], path: str | Path | None, overrides: Sequence[str] 
             raw = yaml.safe_load(path.read_text())
         except (OSError, yaml.YAMLError) as e:
             raise NavqInputError(f"cannot read config: {e}", path) from e
-        if raw is not None and not isinstance(raw, dict):
-            raise NavqInputError("a config file must be a mapping of keys", path)
+        if not isinstance(raw, dict) or not raw:
+            # An empty file would silently train with the defaults: say so instead.
+            what = "is empty" if raw is None or raw == {} else f"holds a {type(raw).__name__}"
+            raise NavqInputError(f"a config file must be a non-empty mapping of keys; this one {what}", path)
         try:
-            cfg = from_dict(cls, raw or {})
+            cfg = from_dict(cls, raw)
         except (ValueError, TypeError) as e:
             raise NavqInputError(str(e), path) from e
     try:

@@ -9,6 +9,8 @@ from pathlib import Path
 # (set before torch is imported; subprocesses inherit it).
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import importlib.util
+
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,3 +34,16 @@ def _isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest
     monkeypatch.setenv("ROS_LOG_DIR", str(home / "ros-log"))
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setenv("TRANSFORMERS_OFFLINE", "1")
+
+
+ROS_MODULES_CI_NEEDS = ("rclpy", "navq_msgs")  # without them every ROS test would skip
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Under CI a broken ROS build fails the run instead of leaving it green with the ROS tests skipped."""
+    if os.environ.get("CI", "").lower() not in ("1", "true", "yes"):
+        return
+    missing = [m for m in ROS_MODULES_CI_NEEDS if importlib.util.find_spec(m) is None]
+    if missing:
+        pytest.exit(f"CI: {', '.join(missing)} cannot be imported, so the ROS tests would all skip; "
+                    "fix the build (make setup builds navq_msgs into .venv)", returncode=1)

@@ -26,3 +26,17 @@ def test_a_bad_model_override_is_one_line_and_exit_2(tmp_path: Path, config: str
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert not (tmp_path / "run").exists()  # nothing was trained or written
+
+
+@pytest.mark.parametrize(("text", "what"), [("", "is empty"), ("# only a comment\n", "is empty"), ("{}\n", "is empty"),
+                                           ("- a\n- b\n", "holds a list"), ("just words\n", "holds a str")])
+def test_an_empty_or_non_mapping_config_file_is_refused(tmp_path: Path, text: str, what: str) -> None:
+    from navq_core.config import load_config
+    from navq_core.errors import NavqInputError
+    from navq_core.train.agent_train import AgentTrainConfig
+
+    path = tmp_path / "cfg.yaml"
+    path.write_text(text)
+    with pytest.raises(NavqInputError, match=f"non-empty mapping of keys; this one {what}") as err:
+        load_config(AgentTrainConfig, path)
+    assert str(path) in str(err.value)

@@ -1,12 +1,15 @@
 """Graph loaders: MP3D connectivity JSON, a connectivity folder, Nav2 route-graph GeoJSON.
 
 Every loader raises :class:`~navq_core.errors.NavqInputError` naming the file and the
-field at fault; nothing is silently skipped.
+field at fault; nothing is silently skipped. What a loader repairs instead of refusing (a
+Nav2 graph's self-loops and parallel edges, which Nav2's own shipped graphs contain) it
+logs as a warning naming the features.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any
@@ -16,7 +19,10 @@ import numpy as np
 from navq_core.errors import NavqInputError
 from navq_core.graph.navgraph import NavGraph
 
+log = logging.getLogger(__name__)
+
 CONNECTIVITY_SUFFIX = "_connectivity.json"
+LISTED_FEATURES = 8  # feature ids named in a repair warning
 POSE_LEN = 16  # row-major 4x4 pose; the position is pose[3], pose[7], pose[11]
 
 
@@ -167,12 +173,11 @@ def load_geojson(path: str | Path, name: str | None = None) -> NavGraph:
     if len(frames) > 1:
         raise NavqInputError(f"nodes use several frames {sorted(frames)}; one map frame expected", path)
     known = set(node_ids)
-    edges = []
-    for where, a, b, cost in raw_edges:
+    for where, a, b, _ in raw_edges:
         for key, nid in (("startid", a), ("endid", b)):
             if str(nid) not in known:
                 raise NavqInputError(f"{where}: {key} {nid!r} is not a node of this map", path)
-        edges.append((str(a), str(b), cost))
+    edges = _merge_edges(raw_edges, node_ids, positions, path)
     try:
         return NavGraph(
             node_ids,
@@ -185,6 +190,36 @@ def load_geojson(path: str | Path, name: str | None = None) -> NavGraph:
         )
     except ValueError as err:
         raise NavqInputError(str(err), path) from None
+
+
+def _merge_edges(raw_edges: list[tuple[str, Any, Any, Any]], node_ids: list[str], positions: list[list[float]],
+                 path: Path) -> list[tuple[str, str, float | None]]:
+    """One edge per (start, end): self-loops dropped, parallel edges merged into the cheapest.
+
+    A planner on the route graph would never take the dearer of two parallel edges, nor a
+    self-loop, so the graph keeps the cheapest edge of each pair; both repairs are logged.
+    """
+    where_of = {nid: i for i, nid in enumerate(node_ids)}
+    loops: list[str] = []
+    best: dict[tuple[str, str], tuple[float, float | None, str]] = {}
+    merged: list[str] = []
+    for where, a, b, cost in raw_edges:
+        a, b = str(a), str(b)
+        if a == b:
+            loops.append(where)
+            continue
+        length = cost if cost is not None else math.dist(positions[where_of[a]], positions[where_of[b]])
+        if (a, b) in best:
+            kept = best[(a, b)]
+            merged.append(f"{where} ~ {kept[2]}")
+            if length >= kept[0]:
+                continue
+        best[(a, b)] = (length, cost, where)
+    for what, items in (("dropped %d self-loop edge(s)", loops), ("merged %d parallel edge(s) into the cheapest of each pair", merged)):
+        if items:
+            listed = "; ".join(items[:LISTED_FEATURES]) + (" ..." if len(items) > LISTED_FEATURES else "")
+            log.warning("%s: " + what + ": %s", path, len(items), listed)
+    return [(a, b, cost) for (a, b), (_, cost, _) in best.items()]
 
 
 TMAP2_SUFFIXES = (".tmap2", ".yaml", ".yml")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -162,6 +163,34 @@ def test_geojson_nodes_and_directed_edges(tmp_path: Path) -> None:
     assert g.edge_length("1", "0") == pytest.approx(7.0)  # the cost when given
     assert g.has_edge("1", "2") and not g.has_edge("2", "1")
     assert g.metadata["0"] == {"class": "room"}
+
+
+def test_geojson_self_loops_and_parallel_edges_load_and_are_reported(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Nav2's own shipped graphs (turtlebot3_graph, aws_graph) hold parallel edges; self-loops occur too."""
+    data = _route_graph()
+    edge = data["features"][-1]
+    extra = [
+        {**edge, "properties": {"id": 20, "startid": 2, "endid": 2}},  # a self-loop
+        {**edge, "properties": {"id": 21, "startid": 1, "endid": 0, "cost": 6.0}},  # cheaper than edge 11 (7.0)
+        {**edge, "properties": {"id": 22, "startid": 1, "endid": 0, "cost": 9.0}},  # dearer: dropped
+        {**edge, "properties": {"id": 23, "startid": 0, "endid": 1}},  # the same as edge 10
+    ]
+    data["features"] += extra
+    path = _write(tmp_path, "nav2.geojson", data)
+    with caplog.at_level(logging.WARNING, logger="navq_core.graph.loaders"):
+        g = load_graph(path)
+    assert g.nx.number_of_edges() == 3 and not g.has_edge("2", "2")
+    assert g.edge_length("1", "0") == pytest.approx(6.0)  # the cheapest of the parallel edges
+    assert g.edge_length("0", "1") == pytest.approx(5.0)
+    text = caplog.text
+    assert str(path) in text
+    assert "dropped 1 self-loop edge(s): features[6] (id 20)" in text
+    assert "merged 3 parallel edge(s)" in text and "features[7] (id 21) ~ features[4] (id 11)" in text
+    clean = _write(tmp_path, "clean.geojson", _route_graph())
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="navq_core.graph.loaders"):
+        load_graph(clean)
+    assert caplog.text == ""  # nothing to repair, nothing said
 
 
 def test_geojson_round_trip(tmp_path: Path) -> None:

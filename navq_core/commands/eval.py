@@ -21,8 +21,8 @@ from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.errors import NavqInputError
 
 if TYPE_CHECKING:  # torch and the agent load in run(), so that `navq --help` stays fast
-    from navq_core.agent.bundle import AgentBundle
     from navq_core.agent.qsource import QSource
+    from navq_core.checkpoints import AgentBundle
     from navq_core.eval.metrics import Prediction
     from navq_core.train.agent_data import EpisodePool
 
@@ -83,7 +83,7 @@ def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) ->
 def run(args: argparse.Namespace) -> dict:
     import torch
 
-    from navq_core.agent.bundle import load_agent
+    from navq_core.checkpoints import load_agent
     from navq_core.encoders import default_cache_dir, make_text_encoder
     from navq_core.eval.metrics import format_metrics, score_results, write_predictions
     from navq_core.train.agent_data import reverie_pool, synthetic_pool

@@ -129,14 +129,14 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
 
     The same small-config models (random weights: latency does not depend on them), the same
     episodes, interleaved so that machine noise hits both alike; medians over all decisions.
-    A NavQ decision is the Q-model's predict plus NavQPolicy.step (one thread, in turn: see
-    NavQPolicy on why a worker thread does not help); in the ROS system the Q-model runs in
-    its own process while the agent's history branch runs (``navq bench ros``).
+    A NavQ decision is NavQAgent.observe, the Q-model's predict and NavQAgent.act (one
+    thread, in turn: see NavQAgent on why a worker thread does not help); in the ROS system
+    the Q-model runs in its own process while the agent's history branch runs (``navq bench ros``).
     """
-    import torch
+    import torch  # deferred, as every heavy import of this module: ``navq --help`` does not pay for it
 
     from navq_core.agent.batch_runner import run_batch
-    from navq_core.agent.policy import NavQPolicy
+    from navq_core.agent.navq_agent import NavQAgent
     from navq_core.agent.qsource import ModelQSource
     from navq_core.encoders import HashTextEncoder
     from navq_core.models.navq import NavQConfig, NavQModel
@@ -148,50 +148,70 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
     torch.manual_seed(seed)
     encoder = HashTextEncoder()
     pool = synthetic_pool(split_seeds("val_unseen")[:episodes], 1, 2, encoder, NavQConfig().max_text_len)
-    navq = NavQPolicy(NavQModel(NavQConfig()).eval())
-    base = NavQPolicy(NavQModel(NavQConfig(future=False)).eval())
-    qsource = _TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
+    navq = NavQAgent(NavQModel(NavQConfig()).eval())
+    base = NavQAgent(NavQModel(NavQConfig(future=False)).eval())
+    qsource = TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
     runs = (("navq", navq, qsource), ("baseline", base, None))
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     q_times: list[float] = []
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
-                for name, policy, q in runs:
-                    timed = _TimedPolicy(policy, qsource)
+                for name, agent, q in runs:
+                    timed = TimedAgent(agent)
+                    qsource.seconds = []
                     run_batch(timed, [spec], q, encoder)
-                    times[name] += timed.seconds
-                    q_times += timed.q_seconds
+                    q_s = qsource.seconds if q is not None else [0.0] * len(timed.step_s)
+                    times[name] += [a + b for a, b in zip(timed.step_s, q_s, strict=True)]
+                    q_times += qsource.seconds
     ms = {name: 1000 * float(np.median(t)) for name, t in times.items()}
     return {"navq_ms": round(ms["navq"], 3), "baseline_ms": round(ms["baseline"], 3), "ratio": round(ms["navq"] / ms["baseline"], 3),
             "qmodel_ms": round(1000 * float(np.median(q_times)), 3), "decisions": sum(len(t) for t in times.values())}
 
 
-class _TimedPolicy:
-    """Times each decision of a batch-1 rollout: NavQPolicy.step plus the Q-model's predict
-    that preceded it (when there are Q-features)."""
+class TimedAgent:
+    """A NavQAgent with its verbs timed, for run_batch (which calls the same verbs).
 
-    def __init__(self, policy, qsource: _TimedQSource) -> None:
-        self.policy, self.qsource, self.seconds, self.q_seconds = policy, qsource, [], []
+    ``step_s``: per decision, ``observe`` plus ``act`` (what runs between them, the
+    Q-model's predict, is not counted); ``reset_s``: the last ``reset`` (encoding the
+    instructions); ``idle_s``: an untimed sleep before each ``observe``, as a node sleeps
+    between its messages.
+    """
+
+    def __init__(self, agent, idle_s: float = 0.0) -> None:
+        self.agent, self.idle_s = agent, idle_s
+        self.step_s: list[float] = []
+        self.reset_s = 0.0
+        self._observe_s = 0.0
 
     def __getattr__(self, name: str):
-        return getattr(self.policy, name)
+        return getattr(self.agent, name)
 
-    def step(self, *args, **kwargs):
+    def reset(self, instructions) -> None:
         t = time.perf_counter()
-        out = self.policy.step(*args, **kwargs)
-        q = self.qsource.pop() if args[-1] is not None else None
-        if q is not None:
-            self.q_seconds.append(q)
-        self.seconds.append(time.perf_counter() - t + (q or 0.0))
+        self.agent.reset(instructions)
+        self.reset_s = time.perf_counter() - t
+
+    def observe(self, steps, rows=None) -> None:
+        if self.idle_s:
+            time.sleep(self.idle_s)
+        t = time.perf_counter()
+        self.agent.observe(steps, rows)
+        self._observe_s = time.perf_counter() - t
+
+    def act(self, q_feats=None, sample: bool = False, generator=None):
+        t = time.perf_counter()
+        out = self.agent.act(q_feats, sample, generator)
+        self.step_s.append(self._observe_s + time.perf_counter() - t)
         return out
 
 
-class _TimedQSource:
-    """Times the Q-model's prediction of each step (part of NavQ's decision latency)."""
+class TimedQSource:
+    """A Q-feature source with each prediction timed (``seconds``; part of NavQ's decision latency)."""
 
     def __init__(self, source) -> None:
-        self.source, self._pending = source, []
+        self.source = source
+        self.seconds: list[float] = []
 
     def reset(self, key: str) -> None:
         self.source.reset(key)
@@ -199,8 +219,5 @@ class _TimedQSource:
     def predict(self, key: str, step):
         t = time.perf_counter()
         out = self.source.predict(key, step)
-        self._pending.append(time.perf_counter() - t)
+        self.seconds.append(time.perf_counter() - t)
         return out
-
-    def pop(self) -> float:
-        return self._pending.pop(0)

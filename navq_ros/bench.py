@@ -7,7 +7,7 @@ included (agent_node runs its history branch while qmodel_node computes). The dr
 this process, a fourth reader of the decisions, sees them a little later (``observer_ms``,
 from sim_node's stamp). In process: the same episodes through run_batch (the in-process
 evaluator, batch 1, one thread), a step timed as its Q-model predict plus its
-NavQPolicy.step (step 0 also encoding the instruction), each episode right after it went
+NavQAgent.observe and act (step 0 also encoding the instruction), each episode right after it went
 through the nodes (they idle meanwhile), so both sample the same machine. The first episode
 of each run is a warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``,
 ``overhead_ms``), the median of the per-step differences (``paired_overhead_ms``: each ROS
@@ -28,9 +28,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from navq_core.agent.batch_runner import EpisodeSpec, RolloutMode, run_batch
+from navq_core.agent.inputs import encode_instruction
+from navq_core.agent.navq_agent import NavQAgent
+from navq_core.agent.qsource import ModelQSource
+from navq_core.bench import TimedAgent, TimedQSource
+from navq_core.checkpoints import load_agent, save_agent
 from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.encoders import default_cache_dir, make_text_encoder
+from navq_core.encoders.hashing import HashTextEncoder
 from navq_core.errors import NavqInputError
+from navq_core.models.navq import NavQConfig, NavQModel
+from navq_core.models.qmodel import QModel, QModelConfig
 from navq_ros.scenes import EpisodeSource, synthetic_source
 
 log = logging.getLogger(__name__)
@@ -46,13 +57,6 @@ IDLE_S = 0.01
 
 def random_checkpoint(path: Path, future: bool = True) -> Path:
     """A random-init agent of the default (CPU) size (with its Q-model), hash-encoder features."""
-    import torch
-
-    from navq_core.checkpoints import save_agent
-    from navq_core.encoders.hashing import HashTextEncoder
-    from navq_core.models.navq import NavQConfig, NavQModel
-    from navq_core.models.qmodel import QModel, QModelConfig
-
     torch.manual_seed(0)
     encoder = HashTextEncoder()
     if not future:
@@ -102,7 +106,7 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
 
 @dataclass(frozen=True)
 class InProcessEpisode:
-    step_ms: list[float]  # per step: Q-model predict + NavQPolicy.step (+ the instruction's encoding at step 0)
+    step_ms: list[float]  # per step: Q-model predict + NavQAgent observe + act (+ the instruction's encoding at step 0)
     q_ms: list[float]  # the Q-model's share of each step (empty for a history-only agent)
     trajectory: tuple[str, ...]
 
@@ -110,77 +114,39 @@ class InProcessEpisode:
 class InProcess:
     """The same episodes through run_batch (the in-process evaluator, batch 1, one thread).
 
-    A step's time is its Q-model predict plus its NavQPolicy.step (decide's argmax is ~0.1 ms);
-    step 0 also counts encoding the instruction (tokens and text encoder), as agent_node does
-    it when the instruction arrives just before the first observation. ``episode(k, idle_s)``
-    sleeps ``idle_s`` before each step (untimed), as a node sleeps between its messages.
+    A step's time is its Q-model predict plus its NavQAgent observe and act (the argmax
+    included); step 0 also counts encoding the instruction (tokens and text encoder), as
+    agent_node does it when the instruction arrives just before the first observation.
+    ``episode(k, idle_s)`` sleeps ``idle_s`` before each step (untimed), as a node sleeps
+    between its messages.
     """
 
     def __init__(self, ckpt: Path, source: EpisodeSource) -> None:
-        import torch
-
-        from navq_core.checkpoints import load_agent
-        from navq_core.agent.policy import NavQPolicy
-        from navq_core.agent.qsource import ModelQSource
-        from navq_core.encoders import default_cache_dir, make_text_encoder
-
-        runner = self
-
-        class TimedPolicy(NavQPolicy):
-            def encode_text(self, tokens):
-                t0 = time.perf_counter()
-                out = super().encode_text(tokens)
-                runner._text_ms += 1e3 * (time.perf_counter() - t0)
-                return out
-
-            def step(self, *args, **kwargs):
-                if runner._idle_s and args[-1] is None:  # (a NavQ step slept in its Q-model's predict)
-                    time.sleep(runner._idle_s)
-                t0 = time.perf_counter()
-                out = super().step(*args, **kwargs)
-                runner._policy_ms.append(1e3 * (time.perf_counter() - t0))
-                return out
-
-        class TimedQSource(ModelQSource):
-            def predict(self, key, step):
-                if runner._idle_s:
-                    time.sleep(runner._idle_s)
-                t0 = time.perf_counter()
-                out = super().predict(key, step)
-                runner._q_ms.append(1e3 * (time.perf_counter() - t0))
-                return out
-
         torch.set_num_threads(1)
         bundle = load_agent(ckpt)
         self.source = source
         self.encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
-        self.policy = TimedPolicy(bundle.model)
-        self.q_source = TimedQSource(bundle.qmodel) if self.policy.uses_future else None
+        self.agent = NavQAgent(bundle.model)
+        self.q_source = TimedQSource(ModelQSource(bundle.qmodel)) if self.agent.uses_future else None
         self.max_len = bundle.model.config.max_text_len
-        self._policy_ms: list[float] = []
-        self._q_ms: list[float] = []
-        self._text_ms = 0.0
-        self._idle_s = 0.0
 
     def episode(self, k: int, idle_s: float = 0.0) -> InProcessEpisode:
         """Episode k, timed."""
-        import torch
-
-        from navq_core.agent.batch_runner import EpisodeSpec, RolloutMode, run_batch
-        from navq_core.agent.inputs import encode_instruction
-
         episode = self.source.episodes[k]
         t0 = time.perf_counter()
         instruction = encode_instruction(self.encoder, episode.instruction, self.max_len)
-        self._text_ms = 1e3 * (time.perf_counter() - t0)
+        text_ms = 1e3 * (time.perf_counter() - t0)
         spec = EpisodeSpec(self.source.scene(episode.scan), self.source.features(episode.scan, self.encoder), episode,
                            instruction.tokens, instruction.goal)
-        self._policy_ms, self._q_ms, self._idle_s = [], [], idle_s
+        agent = TimedAgent(self.agent, idle_s)
+        if self.q_source is not None:
+            self.q_source.seconds = []
         with torch.no_grad():
-            run = run_batch(self.policy, [spec], self.q_source, self.encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
-        steps = [p + (self._q_ms[j] if self._q_ms else 0.0) for j, p in enumerate(self._policy_ms)]
-        steps[0] += self._text_ms  # the instruction, encoded before step 0 (see the class docstring)
-        return InProcessEpisode(steps, self._q_ms, tuple(run.trajectory))
+            run = run_batch(agent, [spec], self.q_source, self.encoder, RolloutMode.GREEDY, REVERIE_MAX_STEPS)[0][0]
+        q_ms = [1e3 * s for s in self.q_source.seconds] if self.q_source is not None else []
+        steps = [1e3 * s + (q_ms[j] if q_ms else 0.0) for j, s in enumerate(agent.step_s)]
+        steps[0] += text_ms + 1e3 * agent.reset_s  # the instruction, encoded before step 0 (see the class docstring)
+        return InProcessEpisode(steps, q_ms, tuple(run.trajectory))
 
 
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,

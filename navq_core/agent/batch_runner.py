@@ -1,4 +1,4 @@
-"""Run B episodes side by side through :class:`NavQPolicy` (evaluation and training).
+"""Run B episodes side by side through :class:`NavQAgent` (evaluation and training).
 
 Greedy (argmax, evaluation), sampled (DAgger's exploration) or teacher-forced (the pseudo
 expert's moves) rollouts; with ``record=True`` every step also keeps the model output and
@@ -15,16 +15,16 @@ import torch
 
 from navq_core.agent.base import EpisodeRun
 from navq_core.agent.expert import PseudoExpert
-from navq_core.agent.inputs import StepInput, featurize
-from navq_core.agent.policy import EpisodeState, NavQPolicy, StepResult, decide, fallback_action
+from navq_core.agent.inputs import InstructionInput, StepInput, featurize
+from navq_core.agent.navq_agent import NavQAgent, StepResult
 from navq_core.agent.qsource import QSource
+from navq_core.agent.topo_map import TopoMap
 from navq_core.constants import IGNORE_INDEX, REVERIE_MAX_STEPS, STOP_SLOT
 from navq_core.encoders.base import TextEncoder
 from navq_core.features import SceneFeatures
 from navq_core.scene import Scene
 from navq_core.sim.env import NavEnv
 from navq_core.types import Action, Episode
-
 
 
 class RolloutMode(enum.Enum):
@@ -42,6 +42,10 @@ class EpisodeSpec:
     episode: Episode
     tokens: np.ndarray  # (T, Dt) instruction token embeddings
     goal: np.ndarray | None = None  # (Dt,) instruction sentence embedding (instruction-match features)
+
+    @property
+    def instruction(self) -> InstructionInput:
+        return InstructionInput(self.tokens, self.goal)
 
 
 @dataclass(frozen=True)
@@ -77,7 +81,7 @@ def _object_target(slot: int, episode: Episode, step: StepInput) -> int:
 
 
 def run_batch(
-    policy: NavQPolicy,
+    agent: NavQAgent,
     specs: list[EpisodeSpec],
     q_source: QSource | None,
     object_encoder: TextEncoder | None,
@@ -92,30 +96,30 @@ def run_batch(
     ``history_only`` runs a future-branch model without Q-features (its fallback path).
     """
     envs = [NavEnv(s.scene, s.episode, max_steps) for s in specs]
-    states = [EpisodeState(s.episode.instr_id, s.goal) for s in specs]
+    keys = [s.episode.instr_id for s in specs]
     experts = [PseudoExpert(s.scene.graph, s.episode) for s in specs] if record or mode is RolloutMode.TEACHER else None
-    text_embeds, text_mask = policy.encode_text([s.tokens for s in specs])
-    use_q = policy.uses_future and not history_only
+    use_q = agent.uses_future and not history_only
     if use_q and q_source is None:
-        raise ValueError("the policy's future branch needs a Q-feature source")
-    for st in states:
+        raise ValueError("the agent's future branch needs a Q-feature source")
+    agent.reset([s.instruction for s in specs])
+    for key in keys:
         if q_source is not None:
-            q_source.reset(st.key)
+            q_source.reset(key)
     obs = [env.reset() for env in envs]
     stopped = [False] * len(specs)
     records: list[StepRecord] = []
     active = list(range(len(specs)))
     while active:
         steps = [featurize(obs[i], specs[i].features, object_encoder) for i in active]
-        idx = torch.as_tensor(active, device=policy.device)
-        batch_states = [states[i] for i in active]
-        q = [q_source.predict(st.key, s) for st, s in zip(batch_states, steps)] if use_q else None
-        result = policy.step(text_embeds[idx], text_mask[idx], batch_states, steps, q)
-        actions = decide(result, batch_states, steps, sample=mode is RolloutMode.SAMPLE, generator=generator)
+        agent.observe(steps, active)
+        q = [q_source.predict(keys[i], s) for i, s in zip(active, steps)] if use_q else None
+        result = agent.act(q, sample=mode is RolloutMode.SAMPLE, generator=generator)
+        actions = result.actions
         if experts is not None:
-            slots = np.array([experts[i].target_slot(states[i].map, s.node_id) for i, s in zip(active, steps)])
+            maps = [agent.states[i].map for i in active]
+            slots = np.array([experts[i].target_slot(m, s.node_id) for i, m, s in zip(active, maps, steps)])
             if record:
-                records.append(_record(result, active, slots, steps, specs, states, experts))
+                records.append(_record(result, active, slots, steps, specs, maps, experts))
             if mode is RolloutMode.TEACHER:
                 actions = [Action(None, actions[b].obj_id) if slot == STOP_SLOT else Action(result.slots[b][slot]) for b, slot in enumerate(slots)]
         still = []
@@ -124,7 +128,7 @@ def run_batch(
             obs[i] = envs[i].step(actions[b])
             if obs[i] is None:
                 if not stopped[i]:
-                    last = fallback_action(states[i])
+                    last = agent.fallback(i)
                     envs[i].finish(last.target, last.obj_id)
             else:
                 still.append(i)
@@ -133,12 +137,12 @@ def run_batch(
     return runs, records
 
 
-def _record(result: StepResult, active: list[int], slots: np.ndarray, steps: list[StepInput], specs: list[EpisodeSpec], states: list[EpisodeState], experts: list[PseudoExpert]) -> StepRecord:
+def _record(result: StepResult, active: list[int], slots: np.ndarray, steps: list[StepInput], specs: list[EpisodeSpec], maps: list[TopoMap], experts: list[PseudoExpert]) -> StepRecord:
     g = result.output.fused.shape[1]
     p1 = np.zeros((len(active), g), dtype=np.float32)
     p2 = np.zeros((len(active), g), dtype=np.float32)
     for b, i in enumerate(active):
-        s1, s2 = experts[i].progress_targets(states[i].map, steps[b].node_id)
+        s1, s2 = experts[i].progress_targets(maps[b], steps[b].node_id)
         p1[b, : len(s1)], p2[b, : len(s2)] = s1, s2
     return StepRecord(
         result,

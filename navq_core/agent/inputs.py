@@ -56,7 +56,7 @@ class InstructionInput:
     """An instruction as the agent consumes it."""
 
     tokens: np.ndarray  # (T, Dt) per-token embeddings (truncated to the model's max_text_len)
-    goal: np.ndarray  # (Dt,) unit sentence embedding: the anchor of the instruction-match features
+    goal: np.ndarray | None  # (Dt,) unit sentence embedding: the anchor of the instruction-match features (None: none)
 
 
 def encode_instruction(encoder: TextEncoder, text: str, max_len: int) -> InstructionInput:

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from navq_core.agent.batch_runner import RolloutMode, run_batch
 from navq_core.checkpoints import AgentBundle, load_agent
-from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import QSource, make_q_source
 from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
@@ -127,13 +127,13 @@ def run(args: argparse.Namespace) -> dict:
 
 def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argparse.Namespace) -> list[tuple]:
     """(episode, trajectory, object) of every episode, greedy, ``--batch-size`` at a time."""
-    policy = NavQPolicy(bundle.model, args.device)
+    agent = NavQAgent(bundle.model, args.device)
     q_source = q_source_for(bundle, pool, args.q_source)
     out = []
     with torch.no_grad():
         for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
             specs = pool.specs(pool.episodes[k : k + args.batch_size])
-            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
+            runs, _ = run_batch(agent, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
             out += [(spec.episode, r.trajectory, r.pred_obj_id) for spec, r in zip(specs, runs)]
     return out
 

@@ -1,8 +1,9 @@
 """The tensors the agent model takes at one decision step (B episodes, padded).
 
-The runtime (navq_core.agent.navq_agent) builds these from its topological maps; the
-model (navq_core.models.navq) never sees node ids. Index 0 of every global-graph axis is
-the [stop] slot; local candidate axes are prefixed by a [stop] slot inside the model.
+The runtime (:class:`navq_core.agent.navq_agent.NavQAgent`) builds these from its
+topological maps; the model (navq_core.models.navq) never sees node ids. One step is a
+:class:`StepBatch`, the input of ``NavQModel.forward``. Index 0 of every global-graph axis
+is the [stop] slot; local candidate axes are prefixed by a [stop] slot inside the model.
 """
 
 from __future__ import annotations
@@ -66,6 +67,22 @@ class FutureBatch:
 
     node_feats: torch.Tensor  # (B, G, Dq): unvisited = mean Q-feature predicted for it; visited = R(N); stop = 0
     match: torch.Tensor | None = None  # (B, G): cosine of node_feats with the instruction embedding (None = 0)
+
+
+@dataclass
+class StepBatch:
+    """One decision step of B episodes: ``NavQModel.forward``'s input.
+
+    ``future`` None is the one way to say "no Q-features" (a history-only model, or a NavQ
+    model whose Q-features are missing): the step is decided by GE + LE alone.
+    """
+
+    text_embeds: torch.Tensor  # (B, T, H) from NavQModel.encode_text (once per episode)
+    text_mask: torch.Tensor  # (B, T) bool, True = real token
+    tokens: PanoramaTokens  # from NavQModel.encode_panorama(pano)
+    pano: PanoramaBatch
+    graph: GraphBatch
+    future: FutureBatch | None = None
 
 
 class StepOutput(NamedTuple):

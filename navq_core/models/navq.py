@@ -12,16 +12,23 @@ One decision step (paper 3.1, 3.3; supplementary "Preliminaries on DUET"):
     fusion: DUET's sigmoid gate (history-only baseline) or NavQ's 3-way softmax, with DUET's
     mapping of local logits onto map slots (fuse_logits)
 
-The runtime (navq_core.agent) keeps the maps and builds the batches of
+The runtime (navq_core.agent.navq_agent) keeps the maps and builds the batches of
 navq_core.models.batch; this file never sees node ids. Per step it calls:
 
     tokens = model.encode_panorama(pano)
     visited node feature   = model.node_embedding(tokens)       (B, H)
     unvisited node feature = running mean of tokens.candidates[b, c] over the candidates c
                              (of every visited node so far) that pointed at it
-    out = model.step(text_embeds, text.mask, tokens, pano, graph, future)
+    out = model(StepBatch(text_embeds, text.mask, tokens, pano, graph, future))
 
-or the same in parts: history_branch (GE + LE), future_branch (FE), predict (fusion, heads).
+``forward`` is its three documented parts in turn, which a caller may run apart (the
+agent runs the history branch while the Q-features are still being computed):
+
+    ge_out, le_out = model.history_branch(batch)   GE + LE (no Q-features unless q_into_ge)
+    fe_out = model.future_branch(batch)            FE, None when batch.future is None
+    out = model.predict(batch, ge_out, le_out, fe_out)   fusion and heads
+
+``batch.future`` None says "no Q-features" (history-only); there is no other flag.
 
 Pre-LN transformer layers (nanoGPT) with a final LayerNorm per encoder, not DUET's post-LN
 BERT layers: nothing is loaded from BERT here and pre-LN trains stably from scratch.
@@ -43,6 +50,7 @@ from navq_core.models.batch import (
     GraphBatch,
     PanoramaBatch,
     PanoramaTokens,
+    StepBatch,
     StepOutput,
     TextBatch,
 )
@@ -99,7 +107,7 @@ class NavQConfig:
 
     @property
     def uses_future_batch(self) -> bool:
-        """Whether step() needs a FutureBatch (FE, or Q-features fed into GE)."""
+        """Whether the model reads a FutureBatch (FE, or Q-features fed into GE)."""
         return self.future or self.q_into_ge
 
 
@@ -491,13 +499,16 @@ class NavQModel(nn.Module):
         return self.text_encoder(text.tokens, text.mask)
 
     def encode_panorama(self, pano: PanoramaBatch) -> PanoramaTokens:
-        """The current viewpoint's tokens; feed them to node_embedding, the map and step()."""
+        """The current viewpoint's tokens; feed them to node_embedding, the map and forward().
+
+        Raises:
+            ValueError: a candidate's view index is outside [0, 36) (it comes from the observation).
+        """
         assert pano.view_feats.shape[1] == NUM_VIEWS, f"expected {NUM_VIEWS} views, got {pano.view_feats.shape[1]}"
         assert pano.cand_views.shape == pano.cand_mask.shape, "cand_views and cand_mask disagree"
         assert pano.obj_feats.shape[:2] == pano.obj_mask.shape, "obj_feats and obj_mask disagree"
-        assert bool(((pano.cand_views >= 0) & (pano.cand_views < NUM_VIEWS)).all()), (
-            f"cand_views must lie in [0, {NUM_VIEWS}), also on padding"
-        )
+        if not bool(((pano.cand_views >= 0) & (pano.cand_views < NUM_VIEWS)).all()):
+            raise ValueError(f"cand_views must lie in [0, {NUM_VIEWS}), also on padding")
         return self.pano_encoder(pano)
 
     def node_embedding(self, tokens: PanoramaTokens) -> torch.Tensor:
@@ -507,61 +518,42 @@ class NavQModel(nn.Module):
         """
         return tokens.views.mean(dim=1)
 
-    def step(
-        self,
-        text_embeds: torch.Tensor,
-        text_mask: torch.Tensor,
-        tokens: PanoramaTokens,
-        pano: PanoramaBatch,
-        graph: GraphBatch,
-        future: FutureBatch | None = None,
-        history_only: bool = False,
-    ) -> StepOutput:
-        """One decision: text (B, T, H) from encode_text, tokens from encode_panorama.
+    def forward(self, batch: StepBatch) -> StepOutput:
+        """One decision step: history_branch, future_branch, predict (see the module docstring).
 
-        ``history_only`` skips the future branch (no Q-features available): GE and LE are
-        fused by the history gate and ``future_logits`` is None. The same as
-        history_branch + future_branch + predict, which callers may run apart (and in
-        parallel: the branches share no state).
+        ``batch.future`` None decides history-only: GE and LE fused by the history gate,
+        ``future_logits`` None.
         """
-        self.check_inputs(tokens, pano, graph, future, history_only)
-        use_future = future if not history_only else None
-        ge_out, le_out = self.history_branch(text_embeds, text_mask, tokens, pano, graph, use_future)
-        fe_out = self.future_branch(text_embeds, text_mask, graph, use_future)
-        return self.predict(ge_out, le_out, fe_out, pano, graph)
+        self.check_inputs(batch)
+        ge_out, le_out = self.history_branch(batch)
+        fe_out = self.future_branch(batch)
+        return self.predict(batch, ge_out, le_out, fe_out)
 
-    def history_branch(
-        self,
-        text_embeds: torch.Tensor,
-        text_mask: torch.Tensor,
-        tokens: PanoramaTokens,
-        pano: PanoramaBatch,
-        graph: GraphBatch,
-        future: FutureBatch | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """GE (B, G, H) and LE (B, 1+C+36+O, H) outputs. ``future`` is read only by the
+    def history_branch(self, batch: StepBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """GE (B, G, H) and LE (B, 1+C+36+O, H) outputs. ``batch.future`` is read only by the
         "QM into GE" ablation (``q_into_ge``); otherwise this needs no Q-features."""
-        text_bias = padding_bias(text_mask, text_embeds.dtype)  # (B, 1, 1, T)
+        graph = batch.graph
+        text_bias = padding_bias(batch.text_mask, batch.text_embeds.dtype)  # (B, 1, 1, T)
         ge_inputs = graph.node_embeds  # (B, G, H)
-        if self.q_to_ge is not None and future is not None:  # (slot 0 is then replaced by GE's stop embedding)
+        if self.q_to_ge is not None and batch.future is not None:  # (slot 0 is then replaced by GE's stop embedding)
             unvisited = graph.node_mask & ~graph.visited  # (B, G)
-            ge_inputs = ge_inputs + self.q_to_ge(future.node_feats) * unvisited[..., None]
-        ge_out = self.ge(ge_inputs, graph, text_embeds, text_bias)
-        le_out = self.le(tokens, pano, text_embeds, text_bias)
+            ge_inputs = ge_inputs + self.q_to_ge(batch.future.node_feats) * unvisited[..., None]
+        ge_out = self.ge(ge_inputs, graph, batch.text_embeds, text_bias)
+        le_out = self.le(batch.tokens, batch.pano, batch.text_embeds, text_bias)
         return ge_out, le_out
 
-    def future_branch(
-        self, text_embeds: torch.Tensor, text_mask: torch.Tensor, graph: GraphBatch, future: FutureBatch | None
-    ) -> torch.Tensor | None:
+    def future_branch(self, batch: StepBatch) -> torch.Tensor | None:
         """FE outputs (B, G, H) over the map's Q-features; None without FE or without Q-features."""
-        if self.fe is None or future is None:
+        if self.fe is None or batch.future is None:
             return None
-        return self.fe(future.node_feats, graph, text_embeds, padding_bias(text_mask, text_embeds.dtype), future.match)
+        text_bias = padding_bias(batch.text_mask, batch.text_embeds.dtype)
+        return self.fe(batch.future.node_feats, batch.graph, batch.text_embeds, text_bias, batch.future.match)
 
     def predict(
-        self, ge_out: torch.Tensor, le_out: torch.Tensor, fe_out: torch.Tensor | None, pano: PanoramaBatch, graph: GraphBatch
+        self, batch: StepBatch, ge_out: torch.Tensor, le_out: torch.Tensor, fe_out: torch.Tensor | None
     ) -> StepOutput:
         """Fusion and heads over the branch outputs (``fe_out`` None: the history gate)."""
+        pano, graph = batch.pano, batch.graph
         unvisited = graph.node_mask & ~graph.visited  # (B, G), stop slot included (not visited)
         C = pano.cand_mask.shape[1]
         heads = self.heads
@@ -591,27 +583,36 @@ class NavQModel(nn.Module):
             progress_future=None if heads.progress_future is None or fe_out is None else heads.progress_future(fe_out),
         )
 
-    def check_inputs(
-        self, tokens: PanoramaTokens, pano: PanoramaBatch, graph: GraphBatch, future: FutureBatch | None, history_only: bool
-    ) -> None:
-        """Shape and mask contract of one step (AssertionError / ValueError on a broken batch)."""
+    def check_inputs(self, batch: StepBatch) -> None:
+        """Shape and mask contract of one step.
+
+        Raises:
+            ValueError: the batch breaks it (the runtime builds it from observations, so a
+                malformed observation ends here, e.g. a step past ``max_steps``).
+        """
+        tokens, pano, graph, future = batch.tokens, batch.pano, batch.graph, batch.future
         B, G = graph.node_mask.shape
         C = pano.cand_mask.shape[1]
-        assert graph.node_embeds.shape == (B, G, self.config.hidden), f"node_embeds {tuple(graph.node_embeds.shape)}"
-        assert graph.dist.shape == (B, G, G), f"dist {tuple(graph.dist.shape)} != {(B, G, G)}"
-        assert graph.pos_feats.shape == (B, G, POS_DIM), f"pos_feats {tuple(graph.pos_feats.shape)}"
-        assert graph.cand_slots.shape == (B, C), f"cand_slots {tuple(graph.cand_slots.shape)} != {(B, C)}"
-        assert tokens.candidates.shape[:2] == (B, C), "panorama tokens and cand_mask disagree"
-        assert bool(graph.node_mask[:, STOP_SLOT].all()), "slot 0 ([stop]) must be real"
-        assert not bool(graph.visited[:, STOP_SLOT].any()), "slot 0 ([stop]) must not be visited"
-        assert bool((graph.cand_slots[pano.cand_mask] > STOP_SLOT).all()), "a real candidate maps onto [stop]"
-        assert int(graph.step_ids.max()) < self.config.max_steps, f"step id >= max_steps {self.config.max_steps}"
-        if self.config.uses_future_batch and future is not None:
-            assert future.node_feats.shape == (B, G, self.config.q_dim), (
-                f"future node_feats {tuple(future.node_feats.shape)} != {(B, G, self.config.q_dim)}"
-            )
-        elif self.config.uses_future_batch and not history_only:
-            raise ValueError("this config needs a FutureBatch (future or q_into_ge is set); pass history_only=True without one")
+        _require(graph.node_embeds.shape == (B, G, self.config.hidden), f"node_embeds {tuple(graph.node_embeds.shape)}")
+        _require(graph.dist.shape == (B, G, G), f"dist {tuple(graph.dist.shape)} != {(B, G, G)}")
+        _require(graph.pos_feats.shape == (B, G, POS_DIM), f"pos_feats {tuple(graph.pos_feats.shape)}")
+        _require(graph.cand_slots.shape == (B, C), f"cand_slots {tuple(graph.cand_slots.shape)} != {(B, C)}")
+        _require(tokens.candidates.shape[:2] == (B, C), "panorama tokens and cand_mask disagree")
+        _require(bool(graph.node_mask[:, STOP_SLOT].all()), "slot 0 ([stop]) must be real")
+        _require(not bool(graph.visited[:, STOP_SLOT].any()), "slot 0 ([stop]) must not be visited")
+        _require(bool((graph.cand_slots[pano.cand_mask] > STOP_SLOT).all()), "a real candidate maps onto [stop]")
+        _require(int(graph.step_ids.max()) < self.config.max_steps, f"step id >= max_steps {self.config.max_steps}")
+        if future is None:
+            return
+        if not self.config.uses_future_batch:
+            raise ValueError("this model has no future branch: pass future=None (no FutureBatch)")
+        if future.node_feats.shape != (B, G, self.config.q_dim):
+            raise ValueError(f"FutureBatch node_feats {tuple(future.node_feats.shape)} != {(B, G, self.config.q_dim)}")
+
+
+def _require(ok: bool, what: str) -> None:
+    if not ok:
+        raise ValueError(f"broken step batch: {what}")
 
 
 def _gate(raw: torch.Tensor, weight: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:

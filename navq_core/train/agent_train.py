@@ -29,7 +29,7 @@ import torch
 from tqdm import tqdm
 
 from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
-from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
 from navq_core.constants import DEFAULT_GAMMA, IGNORE_INDEX, REVERIE_MAX_STEPS
@@ -98,7 +98,7 @@ def rollout_loss(records: list[StepRecord], cfg: AgentTrainConfig, device: torch
             loss = loss + sap_loss(out.future_logits, slot)
         loss = loss + cfg.og_weight * og_loss(out.obj_logits, torch.as_tensor(rec.object_target, device=device))
         if cfg.progress_weight > 0:
-            unvisited = rec.result.graph.node_mask & ~rec.result.graph.visited
+            unvisited = rec.result.batch.graph.node_mask & ~rec.result.batch.graph.visited
             unvisited[:, 0] = False
             loss = loss + cfg.progress_weight * progress_loss(out.progress_history, torch.as_tensor(rec.progress_history, device=device), unvisited)
             if out.progress_future is not None:
@@ -144,17 +144,17 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder) -> tuple[EpisodePool
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
 
 
-def evaluate(policy: NavQPolicy, pool: EpisodePool, q_source: QSource | None, encoder: TextEncoder, batch_size: int, max_steps: int) -> Metrics:
+def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, encoder: TextEncoder, batch_size: int, max_steps: int) -> Metrics:
     """Greedy rollouts over a pool, scored like the REVERIE scorer."""
-    was_training = policy.model.training
-    policy.model.eval()
+    was_training = agent.model.training
+    agent.model.eval()
     triples = []
     with torch.no_grad():
         for k in range(0, len(pool.episodes), batch_size):
             specs = pool.specs(pool.episodes[k : k + batch_size])
-            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, max_steps)
+            runs, _ = run_batch(agent, specs, q_source, encoder, RolloutMode.GREEDY, max_steps)
             triples += [(s.episode, r.trajectory, r.pred_obj_id) for s, r in zip(specs, runs)]
-    policy.model.train(was_training)
+    agent.model.train(was_training)
     return score_results(triples, pool.graphs()).metrics
 
 
@@ -184,7 +184,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         start_iter, best = last.iter, last.best_val if last.best_val is not None else -1.0
         log.info("resumed from %s at iteration %d", out / "last.pt", start_iter)
     distributed.broadcast_parameters(model, dist)
-    policy = NavQPolicy(model, device)
+    agent = NavQAgent(model, device)
     total = cfg.pretrain_iters + cfg.dagger_iters
     qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
 
@@ -204,11 +204,11 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         pick = rng.choice(len(train_pool.episodes), cfg.batch_size, replace=len(train_pool.episodes) < cfg.batch_size)
         specs = train_pool.specs([train_pool.episodes[i] for i in pick])
         stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
-        hist = policy.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
-        _, teacher = run_batch(policy, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
+        hist = agent.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
+        _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
         loss = rollout_loss(teacher, cfg, device)
         if stage == "dagger":
-            _, sampled = run_batch(policy, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
+            _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
             loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
         optim.zero_grad(set_to_none=True)
         loss.backward()
@@ -219,7 +219,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         window_s += time.perf_counter() - t_iter
         window_episodes += len(specs) * dist.world_size
         if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 == total):
-            m = evaluate(policy, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
+            m = evaluate(agent, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
             row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
                    # training episodes per second since the previous record (all ranks; a DAgger
                    # episode is rolled out twice), and this process's peak resident memory

@@ -14,6 +14,7 @@ from navq_core.models.batch import (
     FutureBatch,
     GraphBatch,
     PanoramaBatch,
+    StepBatch,
     StepOutput,
     TextBatch,
 )
@@ -139,8 +140,8 @@ def collate(samples: list[Sample], seed: int = 0) -> tuple[TextBatch, PanoramaBa
 def run(model: NavQModel, batch: tuple[TextBatch, PanoramaBatch, GraphBatch, FutureBatch]) -> StepOutput:
     text, pano, graph, future = batch
     tokens = model.encode_panorama(pano)
-    return model.step(model.encode_text(text), text.mask, tokens, pano, graph,
-                      future if model.config.uses_future_batch else None)
+    return model(StepBatch(model.encode_text(text), text.mask, tokens, pano, graph,
+                           future if model.config.uses_future_batch else None))
 
 
 # (n_nodes, n_cands, n_objs, n_text) of mixed sizes, including no objects at all
@@ -272,11 +273,16 @@ def test_baseline_has_no_future_branch() -> None:
     torch.testing.assert_close(out.fusion_weights.sum(1), torch.ones(len(SIZES)))
 
 
-def test_future_batch_required() -> None:
+def test_future_batch_checked() -> None:
+    """future=None is the history-only step (below); a FutureBatch that does not fit the map is refused."""
     model = make_model()
-    text, pano, graph, _ = collate([make_sample(model.config, *SIZES[0], seed=0)])
+    text, pano, graph, future = collate([make_sample(model.config, *SIZES[0], seed=0)])
     with pytest.raises(ValueError, match="FutureBatch"):
-        model.step(model.encode_text(text), text.mask, model.encode_panorama(pano), pano, graph, None)
+        model(StepBatch(model.encode_text(text), text.mask, model.encode_panorama(pano), pano, graph,
+                        FutureBatch(future.node_feats[:, :-1], future.match[:, :-1])))
+    base = make_model(future=False)
+    with pytest.raises(ValueError, match="no future branch"):
+        base(StepBatch(base.encode_text(text), text.mask, base.encode_panorama(pano), pano, graph, future))
 
 
 def test_q_into_ge_uses_q_features() -> None:
@@ -316,7 +322,7 @@ def test_gradients_reach_every_parameter(overrides: dict[str, bool]) -> None:
     loss = _losses(out, graph, pano)
     if model.config.future:  # the fallback gate is trained by history-only batches
         text, pano_b, graph_b, _ = batch
-        hist = model.step(model.encode_text(text), text.mask, model.encode_panorama(pano_b), pano_b, graph_b, None, history_only=True)
+        hist = model(StepBatch(model.encode_text(text), text.mask, model.encode_panorama(pano_b), pano_b, graph_b, None))
         loss = loss + _losses(hist, graph, pano)
     loss.backward()
     missing = [name for name, p in model.named_parameters() if p.grad is None]
@@ -372,12 +378,17 @@ def test_progress_bins_and_loss() -> None:
 def test_history_only_step_skips_the_future_branch() -> None:
     model = make_model().eval()
     text, pano, graph, future = collate([make_sample(model.config, *s, seed=i) for i, s in enumerate(SIZES)])
-    out = model.step(model.encode_text(text), text.mask, model.encode_panorama(pano), pano, graph, None, history_only=True)
+    text_embeds, tokens = model.encode_text(text), model.encode_panorama(pano)
+    out = model(StepBatch(text_embeds, text.mask, tokens, pano, graph, None))
     assert out.future_logits is None and out.progress_future is None
     assert torch.allclose(out.fusion_weights[:, 2], torch.zeros(len(SIZES)))
     assert torch.allclose(out.fusion_weights.sum(1), torch.ones(len(SIZES)))
+    # forward is its documented parts: the history branch, no FE, the history gate
+    batch = StepBatch(text_embeds, text.mask, tokens, pano, graph, None)
+    assert model.future_branch(batch) is None
+    torch.testing.assert_close(model.predict(batch, *model.history_branch(batch), None).fused, out.fused, rtol=0, atol=0)
     with pytest.raises(ValueError, match="FutureBatch"):
-        model.step(model.encode_text(text), text.mask, model.encode_panorama(pano), pano, graph, None)
+        model(StepBatch(text_embeds, text.mask, tokens, pano, graph, FutureBatch(future.node_feats[:, :1], future.match[:, :1])))
 
 
 def test_instruction_match_changes_the_decision_inputs() -> None:

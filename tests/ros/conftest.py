@@ -66,7 +66,7 @@ def evaluate_inprocess(path: Path) -> list:
 
     from navq_core.agent.batch_runner import RolloutMode, run_batch
     from navq_core.checkpoints import load_agent
-    from navq_core.agent.policy import NavQPolicy
+    from navq_core.agent.navq_agent import NavQAgent
     from navq_core.agent.qsource import ModelQSource
     from navq_core.encoders import make_text_encoder
     from navq_core.eval.metrics import score_episode
@@ -78,11 +78,11 @@ def evaluate_inprocess(path: Path) -> list:
     bundle = load_agent(path)
     encoder = make_text_encoder(bundle.encoder)
     pool = synthetic_pool(split_seeds(SPLIT)[:HOUSES], EPISODES_PER_HOUSE, SPLIT_EPISODE_SEEDS[SPLIT], encoder, bundle.model.config.max_text_len)
-    policy, q_source = NavQPolicy(bundle.model), ModelQSource(bundle.qmodel)
+    agent, q_source = NavQAgent(bundle.model), ModelQSource(bundle.qmodel)
     out = []
     with torch.no_grad():
         for spec in pool.specs():
-            run = run_batch(policy, [spec], q_source, encoder, RolloutMode.GREEDY, 15)[0][0]
+            run = run_batch(agent, [spec], q_source, encoder, RolloutMode.GREEDY, 15)[0][0]
             out.append((run, score_episode(spec.episode, spec.scene.graph, run.trajectory, run.pred_obj_id)))
     return out
 

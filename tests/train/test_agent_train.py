@@ -10,7 +10,7 @@ import torch
 
 from navq_core.agent import RandomWalkAgent, run_episode
 from navq_core.checkpoints import load_agent
-from navq_core.agent.policy import NavQPolicy
+from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import GroundTruthQSource
 from navq_core.config import load_config
 from navq_core.encoders import HashTextEncoder
@@ -41,7 +41,7 @@ def test_tiny_training_beats_a_random_walk(tmp_path: Path) -> None:
     walks = [run_episode(RandomWalkAgent(seed=0), NavEnv(dev_pool.scenes[e.scan], e)) for e in dev_pool.episodes]
     random_sr = score_results([(e, w.trajectory, w.pred_obj_id) for e, w in zip(dev_pool.episodes, walks)], dev_pool.graphs()).metrics.sr
     q_source = GroundTruthQSource.from_scenes(dev_pool.graphs(), dev_pool.features, dev_pool.episodes, cfg.gamma)
-    trained = evaluate(NavQPolicy(bundle.model), dev_pool, q_source, enc, 8, cfg.max_steps)
+    trained = evaluate(NavQAgent(bundle.model), dev_pool, q_source, enc, 8, cfg.max_steps)
     assert trained.sr >= random_sr + 20, (trained, random_sr)
     assert max(r["dev"]["spl"] for r in rows) == pytest.approx(torch.load(best, weights_only=True)["best_val"])
 

@@ -1,4 +1,4 @@
-"""agent_node: the NavQ agent (NavQPolicy, batch size 1) behind topics.
+"""agent_node: the NavQ agent (NavQAgent, batch size 1) behind topics.
 
 It encodes each episode's latched ``instruction`` with the checkpoint's text encoder,
 keeps the episode's topological map, and answers every ``observation`` with a
@@ -14,7 +14,9 @@ late) it decides history-only (GE + LE through the fallback gate), sets ``histor
 and warns (throttled). After a miss it stops waiting (degraded), so a dead Q-model costs
 one deadline per episode, not one per step; the first Q-features to arrive again (or the
 next episode) end that, and the next steps decide with foresight again. Malformed or stale
-messages are rejected with a logged reason; the node keeps going.
+messages are rejected with a logged reason; the node keeps going. The waiting, the
+deadline and degraded mode are :class:`navq_core.agent.qjoin.QJoin`'s; this node converts
+messages, runs the agent and publishes.
 
 With ``publish_goal_pose`` it also sends each chosen waypoint as a
 ``geometry_msgs/PoseStamped`` on ``goal_pose`` (Nav2's goal input on a robot).
@@ -42,17 +44,18 @@ from geometry_msgs.msg import PoseStamped
 from navq_msgs.msg import Decision, EpisodeResult, Instruction, Observation, QFeatures
 from std_msgs.msg import Header
 
+from navq_core.agent.inputs import StepInput, encode_instruction
+from navq_core.agent.qjoin import Arrival, QJoin, StepKey
 from navq_core.agent.spaces import same_space
-from navq_core.agent.inputs import StepInput
 from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
-from navq_ros.params import Param, declare_all, value
+from navq_ros.params import Param
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
-EARLY_KEPT = 16  # messages held for an episode / step that has not arrived yet
+EARLY_KEPT = 16  # observations held for an episode whose instruction has not arrived yet
 WARN_THROTTLE_S = 5.0
 
 PARAMS = (
@@ -68,48 +71,57 @@ PARAMS = (
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
 )
 
+# Errors the agent raises on an observation or Q-features it cannot take (ValueError: the core's
+# input checks; RuntimeError: torch); the node logs them and skips the step.
+STEP_ERRORS = (ValueError, RuntimeError)
+
+
+@dataclass(frozen=True)
+class AgentParams:
+    checkpoint: str
+    device: str
+    threads: int
+    q_deadline_ms: float
+    publish_goal_pose: bool
+    goal_frame_id: str
+    autostart: bool
+    diagnostics_period_s: float
+
 
 @dataclass
-class _Episode:
-    episode_id: str
-    text_embeds: object  # (1, T, H) torch tensor
-    text_mask: object  # (1, T) torch bool tensor
-    state: object  # navq_core.agent.policy.EpisodeState
-    next_step: int = 0
+class _Step:
+    """An observation in flight: observed into the map, its history branch done, not yet decided."""
 
-
-@dataclass
-class _Pending:
-    """An observation, observed into the map, its history branch done, waiting for its Q-features."""
-
-    episode: _Episode
     step: StepInput
     header: Header
     received: float  # perf_counter when the observation arrived
-    observed: object = None  # navq_core.agent.policy.Observed
-    history: object = None  # GE, LE outputs (None: GE needs the Q-features, q_into_ge)
     observed_at: float = 0.0  # perf_counter when the history branch was done
     compute_s: float = 0.0  # model time so far
+
+
+def _torch():
+    """torch, imported on first use: ``agent_node --help`` answers without loading it."""
+    import torch
+
+    return torch
 
 
 class AgentNode(ModelLifecycleNode):
     """Decides each step of the current episode."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__("agent_node", **kwargs)
-        declare_all(self, PARAMS)
-        self._policy = None
+        super().__init__("agent_node", PARAMS, AgentParams, **kwargs)
+        self._agent = None  # NavQAgent (batch size 1) once configured
         self._encoder = None
         self._space = ""  # the checkpoint's observation space, e.g. "text:minilm-l6-v2"
         self._max_text_len = 0
+        self._q_dim = 0
+        self._view_dim = 0
         self._active = False
-        self._episode: _Episode | None = None
-        self._pending: _Pending | None = None
+        self._join: QJoin[_Step, QFeatures] = QJoin(self.params.current.q_deadline_ms / 1e3)
         self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
         self._refused: OrderedDict[str, str] = OrderedDict()  # episode -> why this agent will not run it
         self._early_obs: OrderedDict[str, Observation] = OrderedDict()  # before their instruction
-        self._early_q: OrderedDict[tuple[str, int], QFeatures] = OrderedDict()  # before their observation
-        self._degraded = False
         self._stats = {k: diagnostics.Stats() for k in ("decision", "inference", "q_wait")}
         self._history_only = 0
         self._rejected = 0
@@ -121,50 +133,47 @@ class AgentNode(ModelLifecycleNode):
         self._q_sub = None
         self._deadline_timer = None  # one timer, armed per waiting step (creating one per step wakes the executor)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
-        self._diag_timer = self.create_timer(value(self, "diagnostics_period_s"), self._publish_diagnostics)
+        self._diag_timer = self.create_timer(self.params.current.diagnostics_period_s, self._publish_diagnostics)
+
+    @property
+    def _episode_id(self) -> str | None:
+        return self._join.episode_id
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        import torch
-
+        from navq_core.agent.navq_agent import NavQAgent  # (imports torch: see _torch)
         from navq_core.checkpoints import load_agent
-        from navq_core.agent.policy import NavQPolicy
         from navq_core.encoders import default_cache_dir, make_text_encoder
 
-        torch.set_num_threads(value(self, "threads"))
-        path = value(self, "checkpoint")
+        p = self.params.current
+        _torch().set_num_threads(p.threads)
         try:
-            bundle = load_agent(path, value(self, "device"))
+            bundle = load_agent(p.checkpoint, p.device)
             self._encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
         except (NavqInputError, OSError, RuntimeError) as err:
             self.get_logger().error(f"cannot load the agent: {err}")
             return TransitionCallbackReturn.FAILURE
-        self._policy = NavQPolicy(bundle.model, value(self, "device"))
+        self._agent = NavQAgent(bundle.model, p.device)
         self._space = bundle.observation_space
-        self._max_text_len = bundle.model.config.max_text_len
+        cfg = bundle.model.config
+        self._max_text_len, self._q_dim, self._view_dim = cfg.max_text_len, cfg.q_dim, cfg.view_dim
         self._warm_up()
         self._decision_pub = self.create_lifecycle_publisher(Decision, topics.DECISION, qos.STEP)
         self._goal_pub = self.create_lifecycle_publisher(PoseStamped, topics.GOAL_POSE, qos.VIEW)
-        kind = "NavQ (future branch)" if self._policy.uses_future else "history-only"
-        self.get_logger().info(f"loaded {kind} agent from {path}; text encoder {self._encoder.name}")
+        kind = "NavQ (future branch)" if self._agent.uses_future else "history-only"
+        self.get_logger().info(f"loaded {kind} agent from {p.checkpoint}; text encoder {self._encoder.name}")
         return super().on_configure(state)
 
     def _warm_up(self) -> None:
         """One dummy step of each path, so the first real step does not pay torch's first-call costs."""
-        import torch
-
-        from navq_core.agent.policy import EpisodeState
-
         t0 = time.perf_counter()
-        cfg = self._policy.model.config
-        tokens = np.asarray(self._encoder.encode_tokens(["warm up"])[0][: self._max_text_len], dtype=np.float32)
-        step = warm_up_step(cfg.view_dim)
-        with torch.no_grad():
-            embeds, mask = self._policy.encode_text([tokens])
-            q = [np.zeros((len(step.candidates), cfg.q_dim), np.float32)] if self._policy.uses_future else None
-            self._policy.step(embeds, mask, [EpisodeState("warm-up")], [step], q)
-            if q is not None:  # and the history-only fallback
-                self._policy.step(embeds, mask, [EpisodeState("warm-up")], [step], None)
+        step = warm_up_step(self._view_dim)
+        agent = self._agent
+        with _torch().no_grad():
+            for q in ([np.zeros((len(step.candidates), self._q_dim), np.float32)], None) if agent.uses_future else (None,):
+                agent.reset([encode_instruction(self._encoder, "warm up", self._max_text_len)])
+                agent.observe([step])
+                agent.act(q)  # with Q-features, then the history-only fallback
         self.get_logger().debug(f"warmed up in {1e3 * (time.perf_counter() - t0):.0f} ms")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -184,7 +193,7 @@ class AgentNode(ModelLifecycleNode):
 
     def _stop_listening(self) -> None:
         self._active = False
-        self._clear_pending()
+        self._cancel_wait()
         for sub in self._subs:
             self.destroy_subscription(sub)
         self._subs, self._q_sub = [], None
@@ -197,8 +206,8 @@ class AgentNode(ModelLifecycleNode):
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
         self._decision_pub = self._goal_pub = None
-        self._policy = self._encoder = None
-        self._episode = None
+        self._agent = self._encoder = None
+        self._join.end()
 
     # ------------------------------------------------------------------ messages
     def _reject(self, what: str, reason: str) -> None:
@@ -206,7 +215,7 @@ class AgentNode(ModelLifecycleNode):
         self.get_logger().warning(f"rejected {what}: {reason}")
 
     def _on_instruction(self, msg: Instruction) -> None:
-        if msg.episode_id in self._ended or (self._episode is not None and msg.episode_id == self._episode.episode_id):
+        if msg.episode_id in self._ended or msg.episode_id == self._episode_id:
             return  # the latched copy of an episode we already have (or had)
         if msg.episode_id in self._refused:
             return
@@ -216,83 +225,77 @@ class AgentNode(ModelLifecycleNode):
             _keep(self._refused, msg.episode_id, why)
             self._reject("instruction", f"episode {msg.episode_id}: {why}; not answering its observations")
             return
-        import torch
-
-        from navq_core.agent.inputs import encode_instruction
-        from navq_core.agent.policy import EpisodeState
-
         instruction = encode_instruction(self._encoder, msg.text, self._max_text_len)
-        tokens = instruction.tokens
-        if tokens.ndim != 2 or len(tokens) == 0:
-            self._reject("instruction", f"episode {msg.episode_id}: the instruction {msg.text!r} has no tokens")
+        try:
+            with _torch().no_grad():
+                self._agent.reset([instruction])
+        except ValueError as err:
+            self._reject("instruction", f"episode {msg.episode_id}: the instruction {msg.text!r}: {err}")
             return
-
-        with torch.no_grad():
-            embeds, mask = self._policy.encode_text([tokens])
-        if self._episode is not None:
-            self._ended.append(self._episode.episode_id)
-        self._clear_pending()
-        self._degraded = False  # give the Q-model a fresh chance each episode (one deadline at most)
-        self._episode = _Episode(msg.episode_id, embeds, mask, EpisodeState(msg.episode_id, instruction.goal))
+        if self._episode_id is not None:
+            self._ended.append(self._episode_id)
+        self._cancel_wait()
+        self._join.start(msg.episode_id)  # the Q-model gets a fresh chance each episode (one deadline at most)
         self.get_logger().info(f"episode {msg.episode_id}: {msg.text!r}")
         early = self._early_obs.pop(msg.episode_id, None)
         if early is not None:
             self._on_observation(early)
 
     def _on_result(self, msg: EpisodeResult) -> None:
-        if self._episode is not None and msg.episode_id == self._episode.episode_id:
+        if msg.episode_id == self._episode_id:
             self._ended.append(msg.episode_id)
-            self._clear_pending()
-            self._episode = None
+            self._cancel_wait()
+            self._join.end()
 
     def _on_observation(self, msg: Observation) -> None:
         if not self._active:
             return
-        ep = self._episode
         if msg.episode_id in self._refused:
             self._reject("observation", f"episode {msg.episode_id} was refused: {self._refused[msg.episode_id]}")
             return
         if msg.episode_id in self._ended:
             self._reject("observation", f"stale episode id {msg.episode_id!r}: the episode has ended")
             return
-        if ep is None or msg.episode_id != ep.episode_id:  # its instruction is still on the way
+        if msg.episode_id != self._episode_id:  # its instruction is still on the way
             self.get_logger().debug(f"holding observation {msg.step} of episode {msg.episode_id} until its instruction arrives")
             _keep(self._early_obs, msg.episode_id, msg)
             return
         try:
-            step = step_from_msg(msg, self._policy.model.config.view_dim)
+            step = step_from_msg(msg, self._view_dim)
         except NavqInputError as err:
             self._reject("observation", str(err))
             return
-        if msg.step < ep.next_step:
-            self._reject("observation", f"episode {msg.episode_id}: stale step {msg.step} (already decided up to {ep.next_step - 1})")
+        join = self._join
+        if msg.step < join.next_step:
+            self._reject("observation", f"episode {msg.episode_id}: stale step {msg.step} (already decided up to {join.next_step - 1})")
             return
-        if self._pending is not None:
-            self.get_logger().warning(f"episode {ep.episode_id}: step {msg.step} supersedes step {self._pending.step.step}")
-            self._clear_pending()
-        pending = _Pending(ep, step, msg.header, time.perf_counter())
-        if not self._observe(pending):
+        if join.pending is not None:
+            self.get_logger().warning(f"episode {msg.episode_id}: step {msg.step} supersedes step {join.pending.step}")
+            self._cancel_wait()
+        item = _Step(step, msg.header, time.perf_counter())
+        if not self._observe(item):
             return
-        if not self._policy.uses_future:
-            self._decide(pending, None)
+        if not self._agent.uses_future:
+            self._decide(item, None)
             return
-        early = self._early_q.pop((msg.episode_id, msg.step), None)
+        key = StepKey(msg.episode_id, msg.step)
+        early = join.take_early(key)
         q = self._match(early, step) if early is not None else None
         if q is not None:
-            self._decide(pending, q)
+            self._decide(item, q)
             return
-        deadline_ms = value(self, "q_deadline_ms")
-        if deadline_ms <= 0.0 or self._degraded:
-            self._decide(pending, None, "Q-features missed before (degraded)" if self._degraded else "q_deadline_ms is 0")
+        join.deadline_s = self.params.current.q_deadline_ms / 1e3
+        why = join.wait(key, item, time.perf_counter())
+        if why:
+            self._decide(item, None, why)
             return
-        self._pending = pending
         # The Q-features usually arrived while the history branch ran: take them now rather than
         # through another turn of the executor (a wait-set rebuild, ~1 ms of the decision here).
-        while self._pending is pending and (waiting := take_waiting(self._q_sub)) is not None:
+        while join.pending_item is item and (waiting := take_waiting(self._q_sub)) is not None:
             self._on_q_features(waiting)
-        if self._pending is pending:
+        if join.pending_item is item:
             timer = self._deadline_timer
-            timer.timer_period_ns = int(deadline_ms * 1e6)
+            timer.timer_period_ns = int(join.deadline_s * 1e9)
             timer.reset()
 
     def _on_q_features(self, msg: QFeatures) -> None:
@@ -301,123 +304,106 @@ class AgentNode(ModelLifecycleNode):
         if msg.episode_id in self._ended:
             self._reject("q_features", f"stale episode id {msg.episode_id!r}: the episode has ended")
             return
-        p = self._pending
-        if p is not None and msg.episode_id == p.episode.episode_id and msg.step == p.step.step:
-            q = self._match(msg, p.step)
+        key = StepKey(msg.episode_id, msg.step)
+        arrival = self._join.arrival(key)
+        if arrival is Arrival.JOINED:
+            q = self._match(msg, self._join.pending_item.step)
             if q is None:
                 return  # rejected: keep waiting until the deadline
-            self._clear_pending()
-            self._recovered()
-            self._decide(p, q)
-            return
-        try:  # not for the waiting step: check what can be checked without its observation
-            matrix(msg.data, len(msg.candidate_ids), msg.dim, "Q-features", f"q_features (episode {msg.episode_id!r}, step {msg.step})")
-        except NavqInputError as err:
-            self._reject("q_features", str(err))
-            return
-        self._recovered()
-        ep = self._episode
-        if ep is not None and msg.episode_id == ep.episode_id and msg.step < ep.next_step:
+        else:  # not for the waiting step: check what can be checked without its observation
+            try:
+                matrix(msg.data, len(msg.candidate_ids), msg.dim, "Q-features", f"q_features (episode {msg.episode_id!r}, step {msg.step})")
+            except NavqInputError as err:
+                self._reject("q_features", str(err))
+                return
+        if self._join.recover():
+            self.get_logger().info("Q-features are back: deciding with foresight again")
+        if arrival is Arrival.JOINED:
+            self._deadline_timer.cancel()
+            self._decide(self._join.joined(), q)
+        elif arrival is Arrival.LATE:
             now = self.get_clock().now().nanoseconds
             sent = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             self.get_logger().info(
                 f"episode {msg.episode_id}: Q-features for step {msg.step} came after its decision "
                 f"(Q-model {msg.inference_ms:.1f} ms, in transit {(now - sent) / 1e6:.1f} ms); raise q_deadline_ms if this repeats")
-            return
-        _keep(self._early_q, (msg.episode_id, msg.step), msg)
+        else:
+            self._join.keep(key, msg)
 
     def _match(self, msg: QFeatures, step: StepInput) -> np.ndarray | None:
         try:
-            return q_from_msg(msg, [c.node_id for c in step.candidates], self._policy.model.config.q_dim)
+            return q_from_msg(msg, [c.node_id for c in step.candidates], self._q_dim)
         except NavqInputError as err:
             self._reject("q_features", str(err))
             return None
 
     def _on_deadline(self) -> None:
-        pending = self._pending
-        self._clear_pending()
-        if pending is None:
-            return
-        self._degraded = True
-        self._decide(pending, None, f"no Q-features within q_deadline_ms = {value(self, 'q_deadline_ms'):g}")
+        self._deadline_timer.cancel()
+        item = self._join.expire()
+        if item is not None:
+            self._decide(item, None, f"no Q-features within q_deadline_ms = {self.params.current.q_deadline_ms:g}")
 
-    def _recovered(self) -> None:
-        if self._degraded:
-            self._degraded = False
-            self.get_logger().info("Q-features are back: deciding with foresight again")
-
-    def _clear_pending(self) -> None:
-        self._pending = None
+    def _cancel_wait(self) -> None:
+        self._join.cancel()
         if self._deadline_timer is not None:
             self._deadline_timer.cancel()
 
     # ------------------------------------------------------------------ deciding
-    def _observe(self, pending: _Pending) -> bool:
+    def _observe(self, item: _Step) -> bool:
         """Add the observation to the map and run the history branch (while the Q-model works)."""
-        import torch
-
-        ep, step = pending.episode, pending.step
-        policy = self._policy
         try:
-            with torch.no_grad():
-                pending.observed = policy.observe(ep.text_embeds, ep.text_mask, [ep.state], [step])
-                if not policy.history_needs_q:
-                    pending.history = policy.history(pending.observed, None)
-        except (ValueError, RuntimeError, IndexError, KeyError, AssertionError) as err:
-            self.get_logger().error(f"episode {ep.episode_id} step {step.step}: cannot observe: {err}")
+            with _torch().no_grad():
+                self._agent.observe([item.step])
+        except STEP_ERRORS as err:
+            self.get_logger().error(f"episode {self._episode_id} step {item.step.step}: cannot observe: {err}")
             return False
-        pending.observed_at = time.perf_counter()
-        pending.compute_s = pending.observed_at - pending.received
+        item.observed_at = time.perf_counter()
+        item.compute_s = item.observed_at - item.received
         return True
 
-    def _decide(self, pending: _Pending, q: np.ndarray | None, why_history_only: str = "") -> None:
-        import torch
-
-        from navq_core.agent.policy import decide, fallback_action
-
-        ep, step = pending.episode, pending.step
-        policy = self._policy
+    def _decide(self, item: _Step, q: np.ndarray | None, why_history_only: str = "") -> None:
+        step = item.step
         t0 = time.perf_counter()
         try:
-            with torch.no_grad():
-                future = policy.future(pending.observed, [ep.state], [step], None if q is None else [q])
-                history = pending.history if pending.history is not None else policy.history(pending.observed, future)
-                result = policy.predict(pending.observed, history, future)
-                action = decide(result, [ep.state], [step])[0]
-                fallback = fallback_action(ep.state)
-        except (ValueError, RuntimeError, IndexError, KeyError, AssertionError) as err:
-            self.get_logger().error(f"episode {ep.episode_id} step {step.step}: cannot decide: {err}")
+            with _torch().no_grad():
+                result = self._agent.act(None if q is None else [q])
+                fallback = self._agent.fallback(0)
+        except STEP_ERRORS as err:
+            self.get_logger().error(f"episode {self._episode_id} step {step.step}: cannot decide: {err}")
             return
         t1 = time.perf_counter()
-        ep.next_step = step.step + 1
+        self._join.decided(StepKey(self._episode_id, step.step))
         if result.history_only:
             self._history_only += 1
             self.get_logger().warning(f"deciding history-only: {why_history_only}", throttle_duration_sec=WARN_THROTTLE_S)
-        msg = self._decision_msg(pending, result, action, fallback)
-        msg.q_wait_ms = 1e3 * (t0 - pending.observed_at)
-        msg.inference_ms = 1e3 * (pending.compute_s + t1 - t0)
-        msg.latency_ms = 1e3 * (time.perf_counter() - pending.received)
+        action = result.actions[0]
+        msg = self._decision_msg(item, result, fallback)
+        msg.q_wait_ms = 1e3 * (t0 - item.observed_at)
+        msg.inference_ms = 1e3 * (item.compute_s + t1 - t0)
+        msg.latency_ms = 1e3 * (time.perf_counter() - item.received)
         msg.header.stamp = self.get_clock().now().to_msg()
         self._decision_pub.publish(msg)
         for name, ms in (("decision", msg.latency_ms), ("inference", msg.inference_ms), ("q_wait", msg.q_wait_ms)):
             self._stats[name].add(ms)
-        if value(self, "publish_goal_pose") and not action.is_stop:
-            target = ep.state.map.nodes[ep.state.map.slot(action.target) - 1].position
+        p = self.params.current
+        if p.publish_goal_pose and not action.is_stop:
+            topo = self._agent.states[0].map
+            target = topo.nodes[topo.slot(action.target) - 1].position
             dx, dy = (target - step.position)[:2]
             heading = heading_elevation(step.position, target)[0] if (dx or dy) else step.heading  # face along the move
-            self._goal_pub.publish(pose_stamped(target, heading, value(self, "goal_frame_id"), msg.header.stamp))
+            self._goal_pub.publish(pose_stamped(target, heading, p.goal_frame_id, msg.header.stamp))
 
-    def _decision_msg(self, pending: _Pending, result, action, fallback) -> Decision:
-        out = result.output
+    def _decision_msg(self, item: _Step, result, fallback) -> Decision:
+        out, action = result.output, result.actions[0]
         slots = result.slots[0]
         n = len(slots)
-        cand_slots = result.graph.cand_slots[0, : len(pending.step.candidates)].tolist()
+        cand_slots = result.batch.graph.cand_slots[0, : len(item.step.candidates)].tolist()
         future = None if out.future_logits is None or result.history_only else out.future_logits[0].numpy()
         return Decision(
-            header=Header(frame_id=pending.header.frame_id),
-            episode_id=pending.episode.episode_id,
-            step=pending.step.step,
-            observation_stamp=pending.header.stamp,
+            header=Header(frame_id=item.header.frame_id),
+            episode_id=self._episode_id,
+            step=item.step.step,
+            observation_stamp=item.header.stamp,
             stop=action.is_stop,
             waypoint_id=action.target or "",
             object_id=(action.obj_id or "") if action.is_stop else "",
@@ -434,15 +420,16 @@ class AgentNode(ModelLifecycleNode):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
-        configured = self._policy is not None
+        configured = self._agent is not None
+        degraded = self._join.degraded
         if not (configured and self._active):
             level, message = diagnostics.WARN, "configured, inactive" if configured else "unconfigured"
-        elif self._degraded:
+        elif degraded:
             level, message = diagnostics.WARN, "degraded: deciding history-only (no Q-features)"
         else:
             level, message = diagnostics.OK, "active"
-        values = {"episode": self._episode.episode_id if self._episode else "", "history_only_decisions": str(self._history_only),
-                  "rejected_messages": str(self._rejected), "degraded": str(self._degraded).lower()}
+        values = {"episode": self._episode_id or "", "history_only_decisions": str(self._history_only),
+                  "rejected_messages": str(self._rejected), "degraded": str(degraded).lower()}
         for name, stats in self._stats.items():
             values.update(stats.values(name))
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: agent", "navq", level, message, values)

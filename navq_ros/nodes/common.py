@@ -21,7 +21,7 @@ from navq_core.agent.inputs import StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
 from navq_core.types import Candidate
-from navq_ros.params import Param, help_text, value
+from navq_ros.params import Param, TypedParams, help_text
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -98,10 +98,16 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
 class ModelLifecycleNode(LifecycleNode):
     """A lifecycle node that loads a model in ``on_configure`` and listens while active.
 
-    Subclasses implement ``on_configure``, ``on_activate`` (create the subscriptions),
+    Its parameters are ``self.params.current``, a frozen ``params_cls`` built from ``table``
+    (:class:`~navq_ros.params.TypedParams`; it must have an ``autostart`` field). Subclasses
+    implement ``on_configure``, ``on_activate`` (create the subscriptions),
     ``_stop_listening`` (destroy them) and ``_release`` (drop the model and the lifecycle
     publishers); deactivate, cleanup and shutdown call those two.
     """
+
+    def __init__(self, name: str, table: Sequence[Param], params_cls: type, **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self.params = TypedParams(self, table, params_cls)
 
     def _stop_listening(self) -> None:
         raise NotImplementedError
@@ -123,13 +129,13 @@ class ModelLifecycleNode(LifecycleNode):
         return super().on_shutdown(state)
 
 
-def autostart(node: LifecycleNode) -> None:
+def autostart(node: ModelLifecycleNode) -> None:
     """Configure and activate a lifecycle node if its ``autostart`` parameter says so.
 
     Raises:
         NavqInputError: configure failed (the node logged why).
     """
-    if value(node, "autostart"):
+    if node.params.current.autostart:
         if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
             raise NavqInputError("configure failed (see the error above)", node.get_name())
         node.trigger_activate()

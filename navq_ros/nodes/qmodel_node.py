@@ -22,6 +22,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import OrderedDict, deque
+from dataclasses import dataclass
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
@@ -34,7 +35,7 @@ from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, warm_up_step
-from navq_ros.params import Param, declare_all, value
+from navq_ros.params import Param
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
 EXECUTORS = ("single", "multi")
@@ -51,6 +52,18 @@ PARAMS = (
     Param("autostart", True, "configure and activate at start-up (false: wait for lifecycle transitions)", read_only=True),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
 )
+
+
+
+@dataclass(frozen=True)
+class QModelParams:
+    checkpoint: str
+    device: str
+    threads: int
+    max_sessions: int
+    executor: str
+    autostart: bool
+    diagnostics_period_s: float
 
 
 def make_executor(kind: str):
@@ -72,8 +85,7 @@ class QModelNode(ModelLifecycleNode):
     """Q-features for every candidate of every observation."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__("qmodel_node", **kwargs)
-        declare_all(self, PARAMS)
+        super().__init__("qmodel_node", PARAMS, QModelParams, **kwargs)
         self._source = None  # ModelQSource once configured
         self._in_dim = 0
         self._active = False
@@ -86,19 +98,20 @@ class QModelNode(ModelLifecycleNode):
         self._q_pub = None
         self._subs: list = []
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
-        self._diag_timer = self.create_timer(value(self, "diagnostics_period_s"), self._publish_diagnostics)
+        self._diag_timer = self.create_timer(self.params.current.diagnostics_period_s, self._publish_diagnostics)
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        import torch
+        import torch  # deferred with the model code: ``qmodel_node --help`` answers without loading torch
 
         from navq_core.agent.qsource import ModelQSource
         from navq_core.checkpoints import load_q_model
 
-        torch.set_num_threads(value(self, "threads"))
-        path = value(self, "checkpoint")
+        p = self.params.current
+        torch.set_num_threads(p.threads)
+        path = p.checkpoint
         try:
-            model = load_q_model(path, value(self, "device"))
+            model = load_q_model(path, p.device)
         except (NavqInputError, OSError, RuntimeError) as err:
             self.get_logger().error(f"cannot load the Q-model: {err}")
             return TransitionCallbackReturn.FAILURE
@@ -149,7 +162,7 @@ class QModelNode(ModelLifecycleNode):
             self.get_logger().info(f"joining episode {episode_id} at step {step}: Q-features from the trajectory seen from here on")
         self._source.reset(episode_id)
         self._last_step[episode_id] = -1
-        while len(self._last_step) > value(self, "max_sessions"):
+        while len(self._last_step) > self.params.current.max_sessions:
             self._drop(next(iter(self._last_step)))
 
     def _drop(self, episode_id: str) -> None:
@@ -207,7 +220,7 @@ class QModelNode(ModelLifecycleNode):
 
 def main(args: list[str] | None = None) -> int:
     return spin_node(args, "qmodel_node", __doc__, PARAMS, QModelNode, start=autostart,
-                     executor_for=lambda node: make_executor(value(node, "executor")))
+                     executor_for=lambda node: make_executor(node.params.current.executor))
 
 
 if __name__ == "__main__":

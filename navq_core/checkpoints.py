@@ -132,7 +132,7 @@ def load_qmodel(path: str | Path, device: torch.device | None = None) -> QModel:
 
 @dataclass
 class AgentBundle:
-    """A loaded agent, ready for NavQPolicy (models in eval mode)."""
+    """A loaded agent, ready for NavQAgent (models in eval mode)."""
 
     model: NavQModel
     qmodel: torch.nn.Module | None  # the frozen Q-model when q_source == "model"

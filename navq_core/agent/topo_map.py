@@ -54,9 +54,6 @@ class TopoMap:
     def slot(self, node_id: str) -> int:
         return self._slot[node_id]
 
-    def node_at(self, slot: int) -> str:
-        return self.nodes[slot - 1].node_id
-
     def is_visited(self, node_id: str) -> bool:
         return node_id in self._slot and self.nodes[self._slot[node_id] - 1].visited
 

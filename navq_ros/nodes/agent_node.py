@@ -72,8 +72,9 @@ PARAMS = (
 )
 
 # Errors the agent raises on an observation or Q-features it cannot take (ValueError: the core's
-# input checks; RuntimeError: torch); the node logs them and skips the step.
-STEP_ERRORS = (ValueError, RuntimeError)
+# input checks; RuntimeError: torch; IndexError / KeyError: kept so that an unforeseen map
+# inconsistency costs one step, not the node); the node logs them and skips the step.
+STEP_ERRORS = (ValueError, RuntimeError, IndexError, KeyError)
 
 
 @dataclass(frozen=True)

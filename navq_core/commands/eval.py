@@ -139,15 +139,15 @@ def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argpa
     from tqdm import tqdm
 
     from navq_core.agent.batch_runner import RolloutMode, run_batch
-    from navq_core.agent.policy import NavQPolicy
+    from navq_core.agent.navq_agent import NavQAgent
 
-    policy = NavQPolicy(bundle.model, args.device)
+    agent = NavQAgent(bundle.model, args.device)
     q_source = q_source_for(bundle, pool, args.q_source)
     out = []
     with torch.no_grad():
         for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
             specs = pool.specs(pool.episodes[k : k + args.batch_size])
-            runs, _ = run_batch(policy, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
+            runs, _ = run_batch(agent, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
             out += [(spec.episode, r.trajectory, r.pred_obj_id) for spec, r in zip(specs, runs)]
     return out
 

@@ -46,7 +46,6 @@ import torch.nn.functional as F
 from navq_core.constants import ANGLE_DIM, NUM_VIEWS, POS_DIM, STOP_SLOT
 from navq_core.models.batch import (
     PROGRESS_BINS,
-    FutureBatch,
     GraphBatch,
     PanoramaBatch,
     PanoramaTokens,

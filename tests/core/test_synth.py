@@ -316,10 +316,7 @@ def test_synth_command(tmp_path, capsys):
 
 
 def test_synth_through_navq_main(capsys):
-    try:
-        from navq_core.cli import main
-        from navq_core.commands import COMMANDS  # noqa: F401 (needs every command module)
-    except ImportError as err:
-        pytest.skip(f"other commands not there yet: {err}")
+    from navq_core.cli import main
+
     assert main(["synth", "--seed", "2"]) == 0
     assert '"scan": "synth_0002"' in capsys.readouterr().out.strip().splitlines()[-1]

@@ -1,7 +1,7 @@
 """The robot side of navq, pure Python: what map_bridge_node and fake_robot_node call.
 
-- :mod:`~navq_core.robot.walk`: one episode's walk through a robot's map (NavEnv's rules:
-  the known map, moves along its shortest paths, the step budget) plus blocked edges.
+- :mod:`~navq_core.robot.bridge`: map_bridge_node's episode as a pure event -> command
+  machine (sense, decide, drive legs, return, finish) over :class:`navq_core.walk.KnownMapWalk`.
 - :mod:`~navq_core.robot.arrival`: has the robot reached its waypoint, or timed out?
 - :mod:`~navq_core.robot.panorama`: camera views binned into the 12 x 3 panorama.
 - :mod:`~navq_core.robot.labels`: a detector's labelled views -> the text observation.

@@ -60,7 +60,7 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.robot.arrival import ArrivalMonitor, Leg, LegStatus
 from navq_core.robot.labels import Detection, floor_cue_of, labels_observation
 from navq_core.robot.panorama import Panorama
-from navq_core.robot.walk import MapWalk
+from navq_core.walk import KnownMapWalk
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import check_decision, detections_from_msg, floats, pose_stamped, step_to_msg, yaw_of
 from navq_ros.markers import graph_markers, trajectory_path
@@ -144,7 +144,7 @@ class _Run:
 
     episode_id: str
     instr_id: str
-    walk: MapWalk
+    walk: KnownMapWalk
     start_heading: float
     phase: Phase = Phase.SENSING
     since: float = 0.0  # monotonic time the phase began
@@ -310,7 +310,7 @@ class MapBridgeNode(Node):
             return response
         self._runs += 1
         instr_id = request.instr_id or "robot"
-        run = _Run(f"{instr_id}#{self._runs}.{self._session}", instr_id, MapWalk(self.graph, start, value(self, "max_steps")),
+        run = _Run(f"{instr_id}#{self._runs}.{self._session}", instr_id, KnownMapWalk(self.graph, start, value(self, "max_steps")),
                    heading_from_yaw(self._pose[1]), started=time.monotonic())
         self._run = run
         stamp = self.get_clock().now().to_msg()
@@ -548,7 +548,7 @@ class MapBridgeNode(Node):
                 return
             try:
                 path = run.walk.plan(target)
-            except (KeyError, nx.NetworkXNoPath) as err:  # not on the agent's map, or cut off by a blocked edge
+            except (ValueError, nx.NetworkXNoPath) as err:  # not on the agent's map, or cut off by a blocked edge
                 self.get_logger().warning(f"episode {run.episode_id}: fallback {target!r} unreachable ({err}); staying")
                 self._end(run, "budget")
                 return

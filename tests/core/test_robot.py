@@ -17,9 +17,6 @@ from navq_core.robot.arrival import ArrivalMonitor, Leg, LegStatus
 from navq_core.robot.house_map import render_view, save_house_map, view_detections
 from navq_core.robot.labels import Detection, floor_cue_of, labels_observation
 from navq_core.robot.panorama import Panorama
-from navq_core.robot.walk import MapWalk
-from navq_core.sim import NavEnv
-from navq_core.types import Action
 from navq_core.synth import generate_house, make_episodes, split_seeds
 from navq_core.view_text import CEILING_CUE, DEFAULT_FLOOR_CUE, WALL_CUE
 
@@ -90,40 +87,6 @@ def test_heading_yaw_round_trip() -> None:
     for heading in np.linspace(0.0, 2 * math.pi, 13)[:-1]:
         assert heading_from_yaw(yaw_from_heading(heading)) == pytest.approx(heading, abs=1e-12)
     assert heading_from_yaw(0.0) == pytest.approx(math.pi / 2)  # facing +x (ROS yaw 0) is MP3D heading 90 deg
-
-
-def test_map_walk_follows_the_simulators_rules(houses) -> None:
-    """Same targets -> same trajectory and candidates as NavEnv (property over random walks)."""
-    house = houses[1]
-    rng = np.random.default_rng(0)
-    for ep in make_episodes(house, 3):
-        env, walk = NavEnv(house.scene, ep, max_steps=50), MapWalk(house.graph, ep.start, 50)
-        obs = env.reset()
-        for _ in range(8):
-            assert walk.candidates() == obs.candidates
-            target = sorted(env.known_nodes())[int(rng.integers(len(env.known_nodes())))]
-            if target == env.current:
-                continue
-            assert walk.known_nodes() == env.known_nodes()
-            for node in walk.plan(target):
-                walk.arrive(node)
-            obs = env.step(Action(target))
-            assert walk.trajectory == env.trajectory
-
-
-def test_blocked_edge_leaves_candidates_map_and_plans(houses) -> None:
-    house = houses[0]
-    start = next(n for n in house.graph.ids if len(house.graph.neighbors(n)) >= 2)
-    walk = MapWalk(house.graph, start, 15)
-    a, b = house.graph.neighbors(start)[:2]
-    walk.block(start, a)
-    assert a not in [c.node_id for c in walk.candidates()] and b in [c.node_id for c in walk.candidates()]
-    if a in walk.known_nodes():  # still reachable another way: the plan avoids the edge
-        path = [start, *walk.plan(a)]
-        assert all(not walk.is_blocked(x, y) for x, y in zip(path, path[1:]))
-    for node in walk.plan(b):
-        walk.arrive(node)
-    assert all(not walk.is_blocked(x, y) for x, y in zip(walk.trajectory, walk.trajectory[1:]))
 
 
 def test_topo_map_block_drops_edge_and_cut_off_frontier() -> None:

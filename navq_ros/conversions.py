@@ -21,14 +21,15 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from navq_msgs.msg import Candidate as CandidateMsg
-from navq_msgs.msg import Decision, Edge, ObservedObject, Observation, QFeatures, ViewDetections
+from navq_msgs.msg import Decision, Edge, EpisodeResult, ObservedObject, Observation, QFeatures, ViewDetections
 from std_msgs.msg import Header
 
 from navq_core.agent.inputs import ObjectInput, StepInput
 from navq_core.constants import NUM_VIEWS
+from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
 from navq_core.robot.labels import Detection
-from navq_core.types import Candidate
+from navq_core.types import Action, Candidate
 
 NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
 
@@ -272,10 +273,32 @@ def check_decision(msg: Decision, source: str = "decision") -> None:
             raise NavqInputError(f"wrong dimension: {name} has {len(getattr(msg, name))} values for {n} slots", where)
 
 
+
+def decision_from_msg(msg: Decision) -> AgentDecision:
+    """What an episode server checks of a Decision (its structural problem, if any, in ``malformed``)."""
+    try:
+        check_decision(msg)
+        malformed = ""
+    except NavqInputError as err:
+        malformed = str(err)
+    action = Action(None, msg.object_id or None) if msg.stop else Action(msg.waypoint_id)
+    return AgentDecision(msg.episode_id, msg.step, action, Action(msg.fallback_waypoint_id or None, msg.fallback_object_id or None),
+                         malformed)
+
+
+def result_to_msg(end: EpisodeEnd, header: Header) -> EpisodeResult:
+    """The EpisodeResult of an ended episode (navq_core.episode.EpisodeLedger.end)."""
+    return EpisodeResult(
+        header=header, episode_id=end.episode_id, step=end.step, instr_id=end.instr_id, scan=end.scan,
+        trajectory=list(end.trajectory), pred_object_id=end.pred_obj_id, outcome=end.outcome.value, reason=end.reason,
+        stopped=end.stopped, success=end.success, oracle_success=end.oracle_success, rgs=end.rgs, spl=end.spl,
+        rgspl=end.rgspl, tl=end.tl, ne=end.ne, shortest=end.shortest, round_trip_ms=floats(end.round_trip_ms))
+
 __all__ = [
     "NO_SCORE",
     "candidate_scores",
     "check_decision",
+    "decision_from_msg",
     "detections_from_msg",
     "floats",
     "local_to_slots",
@@ -285,6 +308,7 @@ __all__ = [
     "position_of",
     "q_from_msg",
     "q_to_msg",
+    "result_to_msg",
     "slot_scores",
     "step_from_msg",
     "step_to_msg",

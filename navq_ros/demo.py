@@ -16,6 +16,7 @@ import re
 import tempfile
 from pathlib import Path
 
+from navq_core.episode import NORMAL_OUTCOMES
 from navq_core.errors import NavqInputError
 from navq_core.graph.navgraph import NavGraph
 from navq_core.types import Episode
@@ -33,7 +34,6 @@ TRAIN_HINT = ("train one first (README, 'Training and evaluation'): `navq train 
               "best.pt to checkpoints/synthetic/navq.pt; or pass --checkpoint PATH")
 STARTUP_TIMEOUT_S = 180.0  # three processes importing torch and loading encoders on 2 busy cores
 EPISODE_TIMEOUT_S = 120.0
-NORMAL_ENDINGS = ("stopped", "budget")
 _NOTEWORTHY = re.compile(r"\[(WARN|ERROR|FATAL)\]|Traceback|Error")
 
 
@@ -60,7 +60,7 @@ def score_trace(trace: EpisodeTrace, episode: Episode, graph: NavGraph) -> Score
     """The REVERIE scorer's result of a traced run of ``episode`` (a rejected / timed-out one fails)."""
     r = trace.result
     result = score_episode(episode, graph, list(r.trajectory), r.pred_object_id or None)
-    if r.outcome not in NORMAL_ENDINGS:
+    if r.outcome not in NORMAL_OUTCOMES:
         result = dataclasses.replace(result, success=False, spl=0.0, rgs=False, rgspl=0.0)
     return result
 

@@ -12,11 +12,9 @@ as a failure (outcome ``rejected``); so does silence longer than ``decision_time
 
 from __future__ import annotations
 
-import math
-import secrets
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from rclpy.node import Node
 
@@ -30,18 +28,18 @@ from visualization_msgs.msg import MarkerArray
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
 from navq_core.agent.inputs import featurize
 from navq_core.constants import REVERIE_MAX_STEPS
+from navq_core.episode import EpisodeLedger, Outcome
 from navq_core.errors import NavqInputError
-from navq_core.eval.metrics import score_episode
 from navq_core.features import SceneFeatures
 from navq_core.scene import Scene
 from navq_core.sim.env import NavEnv
 from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
-from navq_core.types import Action, Episode, Observation as SimObservation
+from navq_core.types import Episode, Observation as SimObservation
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import check_decision, floats, step_to_msg
+from navq_ros.conversions import decision_from_msg, result_to_msg, step_to_msg
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import spin_node
-from navq_ros.params import Param, declare_all, value
+from navq_ros.params import Param, TypedParams
 from navq_ros.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, make_source
 
 ENCODER_KINDS = ("minilm", "hash", "clip")
@@ -78,19 +76,42 @@ PARAMS = (
 )
 
 
+@dataclass(frozen=True)
+class SimParams:
+    """PARAMS as one value (``a.b`` -> ``a_b``), rebuilt after every accepted set."""
+
+    scene_source: str
+    synthetic_split: str
+    synthetic_house_offset: int
+    synthetic_num_houses: int
+    synthetic_episodes_per_house: int
+    reverie_data_dir: str
+    reverie_split: str
+    reverie_scans: tuple[str, ...]
+    reverie_max_episodes: int
+    encoder: str
+    max_steps: int
+    decision_timeout_s: float
+    min_listeners: int
+    frame_id: str
+    diagnostics_period_s: float
+
+    def source(self) -> SourceConfig:
+        return SourceConfig(kind=self.scene_source, split=self.synthetic_split, house_offset=self.synthetic_house_offset,
+                            num_houses=self.synthetic_num_houses, episodes_per_house=self.synthetic_episodes_per_house,
+                            data_dir=self.reverie_data_dir, reverie_split=self.reverie_split, scans=self.reverie_scans,
+                            max_episodes=self.reverie_max_episodes)
+
+
 @dataclass
 class _Run:
-    """The running episode."""
+    """The running episode's scene side (its books, ids and step are the ledger's)."""
 
-    episode_id: str
     index: int
     episode: Episode
     scene: Scene
     features: SceneFeatures
     env: NavEnv
-    started: float  # monotonic
-    sent_at: float  # monotonic time the current observation went out
-    round_trips: list[float] = field(default_factory=list)  # ms, observation out -> decision in, per decision applied
 
 
 class SimNode(Node):
@@ -98,18 +119,15 @@ class SimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_node", **kwargs)
-        declare_all(self, PARAMS)
+        self.params = TypedParams(self, PARAMS, SimParams)
         from navq_core.encoders import default_cache_dir, make_text_encoder
 
-        self.source: EpisodeSource = make_source(self._source_config())
-        self.encoder = make_text_encoder(value(self, "encoder"), cache_dir=default_cache_dir())
-        self._run: _Run | None = None
-        self._runs = 0  # episodes started
-        self._session = secrets.token_hex(3)  # with _runs, makes episode ids unique across restarts too
+        p = self.params.current
+        self.source: EpisodeSource = make_source(p.source())
+        self.encoder = make_text_encoder(p.encoder, cache_dir=default_cache_dir())
+        self.ledger = EpisodeLedger()
+        self._run: _Run | None = None  # set exactly while the ledger has an episode running
         self._next_index = 0
-        self._marked_episode: str | None = None
-        self._outcomes: dict[str, int] = {}
-        self._rejected = 0
         self._steps = diagnostics.Stats()  # observation -> decision round trips
 
         self._instruction_pub = self.create_publisher(Instruction, topics.INSTRUCTION, qos.LATCHED)
@@ -121,31 +139,15 @@ class SimNode(Node):
         self._decision_sub = self.create_subscription(Decision, topics.DECISION, self._on_decision, qos.STEP)
         self._start_srv = self.create_service(StartEpisode, topics.START_EPISODE, self._on_start)
         self._timeout_timer = self.create_timer(TIMEOUT_CHECK_S, self._check_timeout)
-        self._diag_timer = self.create_timer(value(self, "diagnostics_period_s"), self._publish_diagnostics)
+        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f"ready: {len(self.source)} episodes from {self.source.name}, features {self.encoder.name}")
-
-    def _source_config(self) -> SourceConfig:
-        return SourceConfig(
-            kind=value(self, "scene_source"),
-            split=value(self, "synthetic.split"),
-            house_offset=value(self, "synthetic.house_offset"),
-            num_houses=value(self, "synthetic.num_houses"),
-            episodes_per_house=value(self, "synthetic.episodes_per_house"),
-            data_dir=value(self, "reverie.data_dir"),
-            reverie_split=value(self, "reverie.split"),
-            scans=tuple(value(self, "reverie.scans")),
-            max_episodes=value(self, "reverie.max_episodes"),
-        )
 
     # ------------------------------------------------------------------ start
     def _on_start(self, request: StartEpisode.Request, response: StartEpisode.Response) -> StartEpisode.Response:
         response.num_episodes = len(self.source)
-        if self._run is not None:
-            response.message = f"episode {self._run.episode_id} is running (step {self._run.env.steps})"
-            return response
-        listeners, needed = self._obs_pub.get_subscription_count(), value(self, "min_listeners")
-        if listeners < needed:
-            response.message = f"{listeners} of {needed} subscribers of '{self._obs_pub.topic_name}' are up (is agent_node?)"
+        refusal = self.ledger.refusal(self._obs_pub.get_subscription_count(), self.params.current.min_listeners, self._obs_pub.topic_name)
+        if refusal:
+            response.message = refusal
             return response
         try:
             index = self._pick(request)
@@ -157,11 +159,12 @@ class SimNode(Node):
             self._begin(index, episode)
         except (NavqInputError, ValueError, KeyError) as err:  # a broken scene must not take the node down
             self.get_logger().error(f"cannot start episode {episode.instr_id}: {err}")
+            self.ledger.discard()
             self._run = None
             response.message = f"cannot start episode {episode.instr_id}: {err}"
             return response
         response.accepted = True
-        response.episode_id = self._run.episode_id
+        response.episode_id = self.ledger.running.episode_id
         response.instr_id = episode.instr_id
         response.index = index
         response.message = f"started {episode.instr_id} in {episode.scan}"
@@ -177,130 +180,92 @@ class SimNode(Node):
         return int(request.index)
 
     def _begin(self, index: int, episode: Episode) -> None:
+        p = self.params.current
         scene = self.source.scene(episode.scan)
         features = self.source.features(episode.scan, self.encoder)
-        env = NavEnv(scene, episode, value(self, "max_steps"))
+        env = NavEnv(scene, episode, p.max_steps)
         obs = env.reset()
-        self._runs += 1
-        now = time.monotonic()
-        run = _Run(f"{episode.instr_id}#{self._runs}.{self._session}", index, episode, scene, features, env, now, now)
-        self._run = run
+        run = self.ledger.begin(episode.instr_id, env, time.monotonic(), ground_truth=episode)
+        self._run = _Run(index, episode, scene, features, env)
         self._next_index = index + 1
         stamp = self.get_clock().now().to_msg()
-        frame = value(self, "frame_id")
-        self._markers_pub.publish(graph_markers(scene.graph, episode.goal_viewpoints, episode.start, frame, stamp))
+        self._markers_pub.publish(graph_markers(scene.graph, episode.goal_viewpoints, episode.start, p.frame_id, stamp))
         self._instruction_pub.publish(Instruction(
-            header=Header(stamp=stamp, frame_id=frame), episode_id=run.episode_id, step=0, instr_id=episode.instr_id, scan=episode.scan,
-            text=episode.instruction, feature_space=observation_space(TEXT_SPACE, self.encoder.name), max_steps=env.max_steps))
+            header=Header(stamp=stamp, frame_id=p.frame_id), episode_id=run.episode_id, step=0, instr_id=episode.instr_id,
+            scan=episode.scan, text=episode.instruction, feature_space=observation_space(TEXT_SPACE, self.encoder.name),
+            max_steps=env.max_steps))
         self.get_logger().info(f"episode {run.episode_id} (index {index}): {episode.instruction!r}")
-        self._publish_observation(run, obs)
+        self._publish_observation(obs)
 
     # ------------------------------------------------------------------ steps
-    def _publish_observation(self, run: _Run, obs: SimObservation) -> None:
+    def _publish_observation(self, obs: SimObservation) -> None:
+        run = self._run
         step = featurize(obs, run.features, self.encoder)
-        msg = step_to_msg(step, run.episode_id, object_names=[o.name for o in obs.view.objects], frame_id=value(self, "frame_id"))
-        self._publish_path(run)  # first: the path is not on the observation -> decision critical path
+        msg = step_to_msg(step, self.ledger.running.episode_id, object_names=[o.name for o in obs.view.objects],
+                          frame_id=self.params.current.frame_id)
+        self._publish_path()  # first: the path is not on the observation -> decision critical path
         msg.header.stamp = self.get_clock().now().to_msg()  # the latency clock starts here
-        run.sent_at = time.monotonic()
+        self.ledger.sent(time.monotonic())
         self._obs_pub.publish(msg)
 
-    def _publish_path(self, run: _Run) -> None:
-        stamp = self.get_clock().now().to_msg()
-        self._path_pub.publish(trajectory_path(run.scene.graph, run.env.trajectory, run.episode.heading, value(self, "frame_id"), stamp))
-
-    def _reject(self, reason: str) -> None:
-        self._rejected += 1
-        self.get_logger().warning(f"rejected decision: {reason}")
+    def _publish_path(self) -> None:
+        run = self._run
+        self._path_pub.publish(trajectory_path(run.scene.graph, run.env.trajectory, run.episode.heading, self.params.current.frame_id,
+                                               self.get_clock().now().to_msg()))
 
     def _on_decision(self, msg: Decision) -> None:
-        run = self._run
-        if run is None or msg.episode_id != run.episode_id:
-            current = "none is running" if run is None else f"the running one is {run.episode_id}"
-            self._reject(f"stale episode id {msg.episode_id!r} ({current})")
+        decision = decision_from_msg(msg)
+        verdict = self.ledger.check(decision, time.monotonic())
+        if verdict.round_trip_ms is not None:
+            self._steps.add(verdict.round_trip_ms)
+        if not verdict.accepted:
+            self.get_logger().warning(f"rejected decision: {verdict.reason}")
+            if verdict.ends:
+                self._end(Outcome.REJECTED, verdict.end_reason)
             return
-        if msg.step != run.env.steps:
-            self._reject(f"episode {run.episode_id}: decision for step {msg.step}, the current step is {run.env.steps}")
-            return
-        round_trip = 1e3 * (time.monotonic() - run.sent_at)
-        self._steps.add(round_trip)
-        try:
-            check_decision(msg)
-        except NavqInputError as err:
-            self._reject(str(err))
-            self._end(run, "rejected", str(err))
-            return
-        known = run.env.known_nodes()
-        if not msg.stop and msg.waypoint_id not in known:
-            reason = f"unknown waypoint {msg.waypoint_id!r}: not on the agent's map of {run.episode.scan}"
-            self._reject(f"episode {run.episode_id} step {msg.step}: {reason}")
-            self._end(run, "rejected", reason)
-            return
-        run.round_trips.append(round_trip)
-        action = Action(None, msg.object_id or None) if msg.stop else Action(msg.waypoint_id)
-        obs = run.env.step(action)
+        env = self._run.env
+        obs = env.step(decision.action)
         if obs is not None:
-            self._publish_observation(run, obs)
+            self._publish_observation(obs)
             return
-        if not msg.stop:  # the budget ran out: go where the agent last said it would end
-            target = msg.fallback_waypoint_id or None
-            if target is not None and target not in known:
-                self.get_logger().warning(f"episode {run.episode_id}: fallback {target!r} is not on the agent's map; staying")
-                target = None
-            run.env.finish(target, msg.fallback_object_id or None)
-        self._end(run, "stopped" if msg.stop else "budget")
+        if not decision.action.is_stop:  # the budget ran out: go where the agent last said it would end
+            target, warning = env.fallback(decision.fallback.target)
+            if warning:
+                self.get_logger().warning(f"episode {self.ledger.running.episode_id}: {warning}")
+            env.finish(target, decision.fallback.obj_id)
+        self._end(Outcome.STOPPED if decision.action.is_stop else Outcome.BUDGET)
 
     def _check_timeout(self) -> None:
-        run = self._run
-        limit = value(self, "decision_timeout_s")
-        if run is None or limit <= 0.0 or time.monotonic() - run.sent_at < limit:
-            return
-        reason = f"no decision for step {run.env.steps} within {limit:g} s"
-        self.get_logger().error(f"episode {run.episode_id}: {reason}")
-        self._end(run, "timeout", reason)
+        reason = self.ledger.overdue(time.monotonic(), self.params.current.decision_timeout_s)
+        if reason:
+            self.get_logger().error(f"episode {self.ledger.running.episode_id}: {reason}")
+            self._end(Outcome.TIMEOUT, reason)
 
     # ------------------------------------------------------------------ end
-    def _end(self, run: _Run, outcome: str, reason: str = "") -> None:
-        env, episode = run.env, run.episode
-        msg = EpisodeResult(
-            header=Header(stamp=self.get_clock().now().to_msg(), frame_id=value(self, "frame_id")), episode_id=run.episode_id,
-            step=env.steps, instr_id=episode.instr_id, scan=episode.scan, trajectory=list(env.trajectory),
-            pred_object_id=env.pred_obj_id or "", outcome=outcome, reason=reason, stopped=outcome == "stopped",
-            tl=math.nan, ne=math.nan, shortest=math.nan, round_trip_ms=floats(run.round_trips))
-        try:
-            result = score_episode(episode, run.scene.graph, env.trajectory, env.pred_obj_id)
-        except NavqInputError as err:  # e.g. a test split without ground truth
-            msg.reason = msg.reason or f"not scored: {err}"
-        else:
-            msg.oracle_success = result.oracle_success
-            msg.tl = math.nan if result.tl is None else result.tl
-            msg.ne = math.nan if result.ne is None else result.ne
-            msg.shortest = result.shortest
-            if outcome in ("stopped", "budget"):  # a rejected / timed-out episode is a failure
-                msg.success, msg.rgs, msg.spl, msg.rgspl = result.success, result.rgs, result.spl, result.rgspl
+    def _end(self, outcome: Outcome, reason: str = "") -> None:
+        end = self.ledger.end(outcome, time.monotonic(), reason)
+        self._publish_path()
         self._run = None
-        self._outcomes[outcome] = self._outcomes.get(outcome, 0) + 1
-        self._publish_path(run)
-        self._result_pub.publish(msg)
+        self._result_pub.publish(result_to_msg(end, Header(stamp=self.get_clock().now().to_msg(), frame_id=self.params.current.frame_id)))
         self.get_logger().info(
-            f"episode {run.episode_id} {outcome}: success {int(msg.success)} spl {msg.spl:.2f} rgs {int(msg.rgs)} "
-            f"tl {msg.tl:.2f} m, {len(env.trajectory)} viewpoints in {time.monotonic() - run.started:.2f} s"
-            + (f" ({reason})" if reason else ""))
+            f"episode {end.episode_id} {outcome}: success {int(end.success)} spl {end.spl:.2f} rgs {int(end.rgs)} "
+            f"tl {end.tl:.2f} m, {len(end.trajectory)} viewpoints in {end.elapsed_s:.2f} s" + (f" ({reason})" if reason else ""))
 
     def abort(self, reason: str) -> None:
         """End a running episode as a failure (node shutdown)."""
-        if self._run is not None:
-            self._end(self._run, "aborted", reason)
+        if self.ledger.running is not None:
+            self._end(Outcome.ABORTED, reason)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
-        run = self._run
+        run = self.ledger.running
         values = {
             "episodes_total": str(len(self.source)),
-            "episodes_run": str(self._runs),
+            "episodes_run": str(self.ledger.runs),
             "running": run.episode_id if run else "",
-            "step": str(run.env.steps) if run else "",
-            "rejected_decisions": str(self._rejected),
-            **{f"outcome_{k}": str(v) for k, v in sorted(self._outcomes.items())},
+            "step": str(run.walk.steps) if run else "",
+            "rejected_decisions": str(self.ledger.rejected),
+            **self.ledger.outcome_values(),
             **self._steps.values("round_trip"),
         }
         message = f"running {run.episode_id}" if run else "idle"

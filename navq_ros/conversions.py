@@ -22,6 +22,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from navq_msgs.msg import Candidate as CandidateMsg
 from navq_msgs.msg import Decision, Edge, EpisodeResult, ObservedObject, Observation, QFeatures, ViewDetections
+from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from navq_core.agent.inputs import ObjectInput, StepInput
@@ -32,6 +33,7 @@ from navq_core.robot.labels import Detection
 from navq_core.types import Action, Candidate
 
 NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
+IMAGE_ENCODINGS = {"rgb8": False, "bgr8": True}  # supported sensor_msgs/Image encodings -> reverse channels
 
 
 # ----------------------------------------------------------------------------- arrays
@@ -274,6 +276,16 @@ def check_decision(msg: Decision, source: str = "decision") -> None:
 
 
 
+def image_from_msg(msg: Image, topic: str) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an rgb8 / bgr8 sensor_msgs/Image; NavqInputError otherwise."""
+    if msg.encoding not in IMAGE_ENCODINGS:
+        raise NavqInputError(f"image encoding {msg.encoding!r} is not supported (use {', '.join(IMAGE_ENCODINGS)})", topic)
+    if msg.height == 0 or msg.width == 0 or msg.step < 3 * msg.width or len(msg.data) < msg.step * msg.height:
+        raise NavqInputError(f"image of {msg.width}x{msg.height} (step {msg.step}) has {len(msg.data)} bytes", topic)
+    rows = np.frombuffer(bytes(msg.data), dtype=np.uint8)[: msg.step * msg.height].reshape(msg.height, msg.step)
+    image = rows[:, : 3 * msg.width].reshape(msg.height, msg.width, 3)
+    return np.ascontiguousarray(image[:, :, ::-1] if IMAGE_ENCODINGS[msg.encoding] else image)
+
 def decision_from_msg(msg: Decision) -> AgentDecision:
     """What an episode server checks of a Decision (its structural problem, if any, in ``malformed``)."""
     try:
@@ -301,6 +313,7 @@ __all__ = [
     "decision_from_msg",
     "detections_from_msg",
     "floats",
+    "image_from_msg",
     "local_to_slots",
     "matrix",
     "pose",

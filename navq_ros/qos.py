@@ -8,6 +8,12 @@
   decision timeout, so these are never best effort; depth 10 absorbs bursts.
 - :data:`SENSOR`: ``qos_profile_sensor_data`` (best effort, small depth) for camera-like
   inputs of a robot bridge, where the newest sample is all that matters.
+- :data:`SENSOR_BURST`: a robot bridge's detections and camera frames: best effort (it takes
+  reliable publishers too), depth 64 because a robot turning in place sends a burst of frames
+  and the panorama needs them all.
+- :data:`POSE`: a robot's pose (``amcl_pose``, odometry): reliable, volatile, depth 64; AMCL
+  latches ``amcl_pose`` but a volatile subscription still gets every new pose, and the depth
+  keeps the poses that stamp a burst of camera frames.
 - :data:`VIEW`: visualisation streams (trajectory path, goal pose, diagnostics): reliable,
   volatile, depth 10 (RViz's defaults subscribe to these).
 """
@@ -22,27 +28,16 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
-LATCHED = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
 
-STEP = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+def _keep_last(depth: int, reliability: ReliabilityPolicy, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability, durability=durability)
 
+
+LATCHED = _keep_last(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+STEP = _keep_last(10, ReliabilityPolicy.RELIABLE)
 SENSOR = qos_profile_sensor_data
+SENSOR_BURST = _keep_last(64, ReliabilityPolicy.BEST_EFFORT)
+POSE = _keep_last(64, ReliabilityPolicy.RELIABLE)
+VIEW = _keep_last(10, ReliabilityPolicy.RELIABLE)
 
-VIEW = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-__all__ = ["LATCHED", "SENSOR", "STEP", "VIEW"]
+__all__ = ["LATCHED", "POSE", "SENSOR", "SENSOR_BURST", "STEP", "VIEW"]

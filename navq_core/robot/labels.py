@@ -15,7 +15,11 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from navq_core.agent.inputs import ObjectInput
 from navq_core.constants import NUM_VIEWS
+from navq_core.graph.navgraph import NavGraph
 from navq_core.synth.catalog import ROOM_SPECS
 from navq_core.types import NodeObservation, SceneObject
 from navq_core.view_text import DEFAULT_FLOOR_CUE, object_phrase, view_text
@@ -76,3 +80,23 @@ def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], f
         objects.append(SceneObject(obj_id, best.label, tuple(k for k, _ in views_of), best.heading, best.elevation,
                                    best.attributes, max(d.size for _, d in views_of)))
     return NodeObservation(node_id, tuple(texts), tuple(objects), description=description)
+
+
+def waypoint_inputs(encoder, graph: NavGraph, node: str, labels: Mapping[int, Sequence[Detection]],
+                    images: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, tuple[ObjectInput, ...], list[str]]:
+    """A waypoint's (36, D) view features, its objects and their names, as map_bridge_node's worker encodes them.
+
+    The view texts (labels mode) or the filled panorama's ``images`` (clip mode) go through
+    ``encoder``; the objects are the labelled detections either way.
+    """
+    meta = graph.metadata.get(node, {})
+    obs = labels_observation(node, labels, floor_cue_of(meta), str(meta.get("description", "")))
+    if images is None:
+        views = encoder.encode(list(obs.view_texts))
+    else:  # filled cells share their source frame's array: encode each frame once
+        distinct = {id(im): im for im in images}
+        order = {key: j for j, key in enumerate(distinct)}
+        views = encoder.encode_images(list(distinct.values()))[[order[id(im)] for im in images]]
+    names = encoder.encode([o.name for o in obs.objects]) if obs.objects else np.zeros((0, views.shape[1]), np.float32)
+    objects = tuple(ObjectInput(o.obj_id, names[j], o.heading, o.elevation, o.size) for j, o in enumerate(obs.objects))
+    return np.asarray(views, dtype=np.float32), objects, [o.name for o in obs.objects]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from rclpy.time import Time
@@ -39,7 +40,8 @@ from navq_core.graph.geometry import heading_from_yaw, view_angles, yaw_from_hea
 from navq_ros import qos, topics
 from navq_ros.conversions import pose, yaw_of
 from navq_ros.nodes.common import spin_node
-from navq_ros.params import Param, declare_all, value
+from navq_ros.params import Param, TypedParams
+
 
 def _edges(specs: tuple[str, ...]) -> str:
     bad = [e for e in specs if len(e.split(">")) != 2 or not all(e.split(">"))]
@@ -67,23 +69,41 @@ PARAMS = (
 )
 
 
+@dataclass(frozen=True)
+class FakeRobotParams:
+    """PARAMS as one value, rebuilt after every accepted set."""
+
+    map: str
+    house_seed: int
+    start_node: str
+    speed_mps: float
+    rate_hz: float
+    sensor_period_s: float
+    labels: bool
+    camera: bool
+    image_size: int
+    frame_id: str
+    refuse_edges: tuple[str, ...]
+
+
 class FakeRobotNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("fake_robot_node", **kwargs)
-        declare_all(self, PARAMS)
+        self.params = TypedParams(self, PARAMS, FakeRobotParams)
         from navq_core.graph.loaders import load_graph
         from navq_core.synth import generate_house
 
-        if not value(self, "map") or value(self, "house_seed") < 0:
+        p = self.params.current
+        if not p.map or p.house_seed < 0:
             raise NavqInputError("give the map and the house_seed of its synthetic house", "fake_robot_node")
-        self.graph = load_graph(value(self, "map"))
-        self.house = generate_house(value(self, "house_seed"))
+        self.graph = load_graph(p.map)
+        self.house = generate_house(p.house_seed)
         if set(self.house.graph.ids) != set(self.graph.ids):
-            raise NavqInputError(f"the map is not house {self.house.name}'s", value(self, "map"))
-        start = value(self, "start_node") or self.graph.ids[0]
+            raise NavqInputError(f"the map is not house {self.house.name}'s", p.map)
+        start = p.start_node or self.graph.ids[0]
         if start not in self.graph:
             raise NavqInputError(f"start_node {start!r} is not a waypoint of the map", "fake_robot_node")
-        self.frame = value(self, "frame_id")
+        self.frame = p.frame_id
         self.position = self.graph.position(start).copy()
         self.yaw = 0.0
         self.node: str | None = start  # the waypoint it stands on (None while driving)
@@ -91,7 +111,7 @@ class FakeRobotNode(Node):
         self.final_yaw = 0.0
         self._images: dict[tuple[str, int], np.ndarray] = {}
         self._labels: dict[str, list[list[LabelledDetection]]] = {}  # waypoint -> each view's detections
-        self.refused = {frozenset(e.split(">", 1)) for e in value(self, "refuse_edges")}
+        self.refused = {frozenset(e.split(">", 1)) for e in p.refuse_edges}
         self._last_sensed = 0.0
         self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.ROBOT_POSE, qos.LATCHED)
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.VIEW)
@@ -99,9 +119,9 @@ class FakeRobotNode(Node):
         self._image_pub = self.create_publisher(Image, topics.CAMERA, qos.STEP)
         self.create_subscription(PoseStamped, topics.GOAL_POSE, self._on_goal, qos.VIEW)
         self.create_subscription(PoseWithCovarianceStamped, topics.INITIAL_POSE, self._on_initial_pose, qos.VIEW)
-        self._dt = 1.0 / value(self, "rate_hz")
+        self._dt = 1.0 / p.rate_hz
         self.create_timer(self._dt, self._tick)
-        self.get_logger().info(f"in {self.house.name} at {start}; speed {value(self, 'speed_mps'):g} m/s")
+        self.get_logger().info(f"in {self.house.name} at {start}; speed {p.speed_mps:g} m/s")
 
     # ------------------------------------------------------------------ commands
     def _snap(self, xyz: np.ndarray) -> str | None:
@@ -137,7 +157,8 @@ class FakeRobotNode(Node):
 
     # ------------------------------------------------------------------ motion and sensing
     def _tick(self) -> None:
-        speed = value(self, "speed_mps")
+        p = self.params.current
+        speed = p.speed_mps
         if self.route and speed > 0.0:
             budget = speed * self._dt
             while self.route and budget > 0.0:
@@ -156,11 +177,11 @@ class FakeRobotNode(Node):
                 self.node = self._snap(self.position)
         self._publish_pose()
         now = time.monotonic()
-        if self.node is not None and not self.route and now - self._last_sensed >= value(self, "sensor_period_s"):
+        if self.node is not None and not self.route and now - self._last_sensed >= p.sensor_period_s:
             self._last_sensed = now
-            if value(self, "labels"):
+            if p.labels:
                 self._publish_labels(self.node)
-            if value(self, "camera"):
+            if p.camera:
                 self._publish_turn(self.node)
 
     def _publish_pose(self, yaw: float | None = None, stamp=None) -> None:
@@ -189,7 +210,7 @@ class FakeRobotNode(Node):
         """Turn in place through the 12 headings: a pose, then the level camera's image, per step."""
         from navq_core.robot.house_map import render_view
 
-        size = value(self, "image_size")
+        size = self.params.current.image_size
         base = self.get_clock().now().nanoseconds
         start_heading = heading_from_yaw(self.yaw)
         for i in range(NUM_HEADINGS):

@@ -21,16 +21,19 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from navq_msgs.msg import Candidate as CandidateMsg
-from navq_msgs.msg import Decision, Edge, ObservedObject, Observation, QFeatures, ViewDetections
+from navq_msgs.msg import Decision, Edge, EpisodeResult, ObservedObject, Observation, QFeatures, ViewDetections
+from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from navq_core.agent.inputs import ObjectInput, StepInput
 from navq_core.constants import NUM_VIEWS
+from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
 from navq_core.robot.labels import Detection
-from navq_core.types import Candidate
+from navq_core.types import Action, Candidate
 
 NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
+IMAGE_ENCODINGS = {"rgb8": False, "bgr8": True}  # supported sensor_msgs/Image encodings -> reverse channels
 
 
 # ----------------------------------------------------------------------------- arrays
@@ -272,12 +275,45 @@ def check_decision(msg: Decision, source: str = "decision") -> None:
             raise NavqInputError(f"wrong dimension: {name} has {len(getattr(msg, name))} values for {n} slots", where)
 
 
+
+def image_from_msg(msg: Image, topic: str) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an rgb8 / bgr8 sensor_msgs/Image; NavqInputError otherwise."""
+    if msg.encoding not in IMAGE_ENCODINGS:
+        raise NavqInputError(f"image encoding {msg.encoding!r} is not supported (use {', '.join(IMAGE_ENCODINGS)})", topic)
+    if msg.height == 0 or msg.width == 0 or msg.step < 3 * msg.width or len(msg.data) < msg.step * msg.height:
+        raise NavqInputError(f"image of {msg.width}x{msg.height} (step {msg.step}) has {len(msg.data)} bytes", topic)
+    rows = np.frombuffer(bytes(msg.data), dtype=np.uint8)[: msg.step * msg.height].reshape(msg.height, msg.step)
+    image = rows[:, : 3 * msg.width].reshape(msg.height, msg.width, 3)
+    return np.ascontiguousarray(image[:, :, ::-1] if IMAGE_ENCODINGS[msg.encoding] else image)
+
+def decision_from_msg(msg: Decision) -> AgentDecision:
+    """What an episode server checks of a Decision (its structural problem, if any, in ``malformed``)."""
+    try:
+        check_decision(msg)
+        malformed = ""
+    except NavqInputError as err:
+        malformed = str(err)
+    action = Action(None, msg.object_id or None) if msg.stop else Action(msg.waypoint_id)
+    return AgentDecision(msg.episode_id, msg.step, action, Action(msg.fallback_waypoint_id or None, msg.fallback_object_id or None),
+                         malformed)
+
+
+def result_to_msg(end: EpisodeEnd, header: Header) -> EpisodeResult:
+    """The EpisodeResult of an ended episode (navq_core.episode.EpisodeLedger.end)."""
+    return EpisodeResult(
+        header=header, episode_id=end.episode_id, step=end.step, instr_id=end.instr_id, scan=end.scan,
+        trajectory=list(end.trajectory), pred_object_id=end.pred_obj_id, outcome=end.outcome.value, reason=end.reason,
+        stopped=end.stopped, success=end.success, oracle_success=end.oracle_success, rgs=end.rgs, spl=end.spl,
+        rgspl=end.rgspl, tl=end.tl, ne=end.ne, shortest=end.shortest, round_trip_ms=floats(end.round_trip_ms))
+
 __all__ = [
     "NO_SCORE",
     "candidate_scores",
     "check_decision",
+    "decision_from_msg",
     "detections_from_msg",
     "floats",
+    "image_from_msg",
     "local_to_slots",
     "matrix",
     "pose",
@@ -285,6 +321,7 @@ __all__ = [
     "position_of",
     "q_from_msg",
     "q_to_msg",
+    "result_to_msg",
     "slot_scores",
     "step_from_msg",
     "step_to_msg",

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode

@@ -1,11 +1,13 @@
-"""Where the future branch's Q-features come from (one interface, four sources).
+"""Where the future branch's Q-features come from (one interface, three sources).
 
 - :class:`ModelQSource`: the trained Q-model, incrementally over the episode's decision
   nodes (the NavQ agent; in ROS this runs in qmodel_node).
 - :class:`GroundTruthQSource`: exact Q-features of the full graph (the upper-bound row).
 - :class:`ObservedQSource`: the candidate's own view feature, i.e. no foresight (the
   "FE without QM" ablation).
-The Q-model sees the sequence of decision nodes (each newly visited), with the move
+
+The fourth kind a config or checkpoint may name, ``none``, is no source at all: the
+agent gets ``future=None`` (history-only). The Q-model sees the sequence of decision nodes (each newly visited), with the move
 between consecutive ones as the action token.
 """
 

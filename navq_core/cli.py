@@ -62,9 +62,11 @@ def discover_plugins() -> Plugins:
     found: dict[str, dict[str, object]] = {COMMAND_GROUP: {}, BENCH_GROUP: {}}
     broken: dict[str, str] = {}
     for group, into in found.items():
+        seen: set[str] = set()
         for ep in entry_points(group=group):
-            if ep.name in into:  # the same package seen twice on sys.path: the first one wins, as for imports
+            if ep.name in seen:  # the same name registered twice on sys.path: the first one wins, as for imports
                 continue
+            seen.add(ep.name)
             try:
                 into[ep.name] = ep.load()
             except (ImportError, AttributeError) as err:  # stale metadata of an older install, a missing dependency

@@ -49,7 +49,7 @@ NORMAL_OUTCOMES = frozenset({Outcome.STOPPED, Outcome.BUDGET})  # equal to their
 
 @dataclass(frozen=True)
 class AgentDecision:
-    """A decision as an episode server received it (``navq_ros.conversions.decision_from_msg``)."""
+    """A decision as an episode server received it (converted from the ROS message by the node)."""
 
     episode_id: str
     step: int

@@ -10,7 +10,7 @@ Examples::
 
 Every command prints a one-line JSON summary as its last line. Bad input (a malformed
 file, unknown ids, NaN features) is reported as one line on stderr with exit code 2.
-demo, robot-demo, launch and bench ros come with navq's ROS 2 package (entry points
+demo, robot-demo, launch, soak and bench ros come with navq's ROS 2 package (entry points
 navq.commands and navq.benches).
 """
 
@@ -39,7 +39,7 @@ COMMAND_GROUP = "navq.commands"
 BENCH_GROUP = "navq.benches"
 # What navq's ROS 2 package provides through them: only the names, for the help listing
 # and the message when it is missing (the core never imports ROS).
-ROS_COMMANDS = ("demo", "robot-demo", "launch")
+ROS_COMMANDS = ("demo", "robot-demo", "launch", "soak")
 ROS_BENCHES = ("ros",)
 NOT_INSTALLED = "comes with navq's ROS 2 package, which is not installed in this Python: run `make setup`"
 

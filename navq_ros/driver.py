@@ -75,6 +75,7 @@ class EpisodeDriver(Node):
         self._client = self.create_client(StartEpisode, topics.START_EPISODE)
         self._traces: dict[str, EpisodeTrace] = {}
         self._orphans: dict[str, list] = {}  # messages that came before the service response
+        self._forgotten: set[str] = set()  # episodes whose late messages are dropped (forget)
         self._watch_observations = watch_observations
         if watch_observations:
             self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP)
@@ -161,6 +162,12 @@ class EpisodeDriver(Node):
     def trace(self, episode_id: str) -> EpisodeTrace:
         return self._traces[episode_id]
 
+    def forget(self, episode_id: str) -> None:
+        """Drop an episode's trace and whatever of it comes later (a long run keeps no history)."""
+        self._traces.pop(episode_id, None)
+        self._orphans.pop(episode_id, None)
+        self._forgotten.add(episode_id)
+
     # ------------------------------------------------------------------ callbacks
     def _dispatch(self, msg) -> None:
         {Observation: self._on_observation, Decision: self._on_decision, QFeatures: self._on_q,
@@ -168,7 +175,7 @@ class EpisodeDriver(Node):
 
     def _known(self, msg) -> EpisodeTrace | None:
         trace = self._traces.get(msg.episode_id)
-        if trace is None:
+        if trace is None and msg.episode_id not in self._forgotten:
             self._orphans.setdefault(msg.episode_id, []).append(msg)
         return trace
 

@@ -43,7 +43,7 @@ def test_the_parser_has_the_ros_commands_and_options() -> None:
     assert parser.parse_args(["launch"]).nodes == list(entry_points.BRINGUP)
 
 
-@pytest.mark.parametrize("argv", [["demo", "--episodes", "1"], ["robot-demo"], ["launch"], ["bench", "ros"]])
+@pytest.mark.parametrize("argv", [["demo", "--episodes", "1"], ["robot-demo"], ["launch"], ["soak"], ["bench", "ros"]])
 def test_without_rclpy_a_ros_command_says_so(argv: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     monkeypatch.setattr(navq_ros.commands, "ROS_MODULES", ("navq_no_such_module",))
     assert main(argv) == 2

@@ -162,17 +162,10 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     if rrd is not None:
         from navq_core.viz import EpisodeRecorder
 
-        # LE scores only neighbours (-inf elsewhere): the recorder draws those as 0 and says so in the
-        # recording's decision text; its per-step log warning about it is noise here.
-        viz_log = logging.getLogger("navq_core.viz.recording")
-        level = viz_log.level
-        viz_log.setLevel(logging.ERROR)
-        try:
-            with EpisodeRecorder(rrd) as recorder:
-                for k, trace in enumerate(traces):
-                    record(recorder, k, trace, source)
-        finally:
-            viz_log.setLevel(level)
+        # LE scores only neighbours (-inf elsewhere): the recorder draws those masked scores as 0, at INFO.
+        with EpisodeRecorder(rrd) as recorder:
+            for k, trace in enumerate(traces):
+                record(recorder, k, trace, source)
         summary["rrd"] = str(rrd)
         print(f"recording: {rrd} (view it with `rerun {rrd}`)")
     if metrics is not None:

@@ -16,11 +16,18 @@ View it with ``rerun demo.rrd`` (the recording carries its blueprint).
 
 Timelines: ``episode`` (the episode index), ``step`` (a tick that grows over the whole
 recording: one per begin/step/end call, so playing ``step`` walks through the episodes
-one after the other; the per-episode step number is in the decision text), and
-``ros_time`` (ROS stamps, only on the steps that carry one).
+one after the other; the per-episode step number is in the decision text), one timeline
+per episode, ``episode_007`` (0 at its begin, then one tick per step: select it and the
+views show that episode alone), and ``ros_time`` (ROS stamps, only on the steps that
+carry one).
 
-Scores: a missing (``None``) or non-finite per-candidate score (DUET masks logits with
-``-inf``) is drawn as a 0 bar and counted in the decision text (level WARN); everything
+Labels: only the start, the current node, the candidates (``#i id fused``, ``i`` the bar
+index) and the goals are labelled in the 3D view (``show_node_labels`` labels every node).
+
+Scores: a ``-inf`` score is a masked candidate (DUET masks logits with ``-inf``; LE scores
+only neighbours): drawn as a 0 bar and counted in the decision text, which stays INFO. A
+NaN or ``+inf`` score, or a missing (``None``) one where other candidates have that
+branch, is drawn as 0 too and makes the step's text WARN (and logs a warning); everything
 else (fusion weights, metrics, node ids, step order) is validated and rejected with a
 :class:`ValueError`, :class:`TypeError` or, for calls out of order, :class:`RuntimeError`.
 """
@@ -53,6 +60,7 @@ logger = logging.getLogger(__name__)
 TIMELINE_EPISODE = "episode"
 TIMELINE_STEP = "step"
 TIMELINE_ROS = "ros_time"
+TIMELINE_OF_EPISODE = "episode_{:03d}"  # one per episode: 0 at begin_episode, then one per log_step
 RosTimeKind = Literal["timestamp", "duration"]
 
 
@@ -69,7 +77,7 @@ class Paths:
     TRAJECTORY = "world/agent/trajectory"  # LineStrips3D: the walk so far
     CURRENT = "world/agent/current"  # Points3D
     CANDIDATES = "world/agent/candidates"  # Points3D labelled "#i id fused" (bar index i)
-    CHOSEN = "world/agent/chosen"  # Points3D (cleared on stop)
+    CHOSEN = "world/agent/chosen"  # Points3D, unlabelled: it is a candidate (cleared on stop)
     DECISION = "world/agent/decision"  # Arrows3D current -> chosen (cleared on stop)
 
     SCORES = "scores"
@@ -78,7 +86,6 @@ class Paths:
     BAR_GE = "scores/bars/ge"
     BAR_LE = "scores/bars/le"
     BAR_FE = "scores/bars/fe"
-    BAR_Q_SIMILARITY = "scores/bars/q_similarity"
     FUSION_WEIGHTS = "scores/fusion_weights"  # Scalars .../ge, .../le, .../fe
     HISTORY_ONLY = "scores/history_only"  # Scalars 0/1
     EPISODE_METRICS = "scores/episode"  # Scalars .../success, .../spl, .../rgs, .../trajectory_length
@@ -110,7 +117,6 @@ BRANCH_COLORS: dict[str, Rgb] = {
     "ge": (66, 135, 245),
     "le": (46, 204, 113),
     "fe": (255, 165, 0),
-    "q_similarity": (155, 89, 182),
 }
 # Radii in scene units (metres: MP3D viewpoints are ~2 m apart).
 RADIUS_NODE = 0.08
@@ -197,24 +203,22 @@ class EpisodeInfo:
 
 @dataclass(frozen=True)
 class CandidateScore:
-    """The scores of one candidate node; ``fe`` / ``q_similarity`` are None without a future branch."""
+    """The scores of one candidate node; ``fe`` is None without a future branch."""
 
     node_id: str
     fused: float
     ge: float
     le: float
     fe: float | None = None
-    q_similarity: float | None = None  # cosine of the candidate's Q-feature and the instruction
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "node_id", _as_ids([self.node_id], "candidate node_id")[0])
         for name in ("fused", "ge", "le"):
             object.__setattr__(self, name, _as_float(getattr(self, name), f"candidate {self.node_id} {name}"))
-        for name in ("fe", "q_similarity"):
-            object.__setattr__(self, name, _as_optional_float(getattr(self, name), f"candidate {self.node_id} {name}"))
+        object.__setattr__(self, "fe", _as_optional_float(self.fe, f"candidate {self.node_id} fe"))
 
     def score(self, branch: str) -> float | None:
-        """The score of a branch: ``fused``, ``ge``, ``le``, ``fe`` or ``q_similarity``."""
+        """The score of a branch: ``fused``, ``ge``, ``le`` or ``fe``."""
         return getattr(self, branch)
 
 
@@ -331,7 +335,6 @@ def default_blueprint() -> rrb.Blueprint:
             ("ge", "GE (global)"),
             ("le", "LE (local)"),
             ("fe", "FE (future)"),
-            ("q_similarity", "Q-feature ~ instruction"),
         )
     ]
     return rrb.Blueprint(
@@ -364,11 +367,22 @@ def default_blueprint() -> rrb.Blueprint:
 
 
 # ----------------------------------------------------------------------------- recorder
-def _bar_values(candidates: Sequence[CandidateScore], branch: str) -> tuple[np.ndarray, int]:
-    """(C,) bar heights of a branch, missing / non-finite as 0, and how many were so."""
+class BarCounts(NamedTuple):
+    """The scores of a step drawn as 0 bars: masked (``-inf``, normal) and invalid (NaN, ``+inf``, missing)."""
+
+    masked: int = 0
+    invalid: int = 0
+
+    def __add__(self, other: tuple) -> BarCounts:  # type: ignore[override]
+        return BarCounts(self.masked + other[0], self.invalid + other[1])
+
+
+def _bar_values(candidates: Sequence[CandidateScore], branch: str) -> tuple[np.ndarray, BarCounts]:
+    """(C,) bar heights of a branch (0 where not finite) and how many were masked / invalid."""
     raw = np.array([np.nan if (s := c.score(branch)) is None else s for c in candidates], dtype=np.float64)
-    bad = ~np.isfinite(raw)
-    return np.where(bad, 0.0, raw), int(bad.sum())
+    masked = np.isneginf(raw)
+    invalid = ~np.isfinite(raw) & ~masked
+    return np.where(masked | invalid, 0.0, raw), BarCounts(int(masked.sum()), int(invalid.sum()))
 
 
 def _undirected_edges(graph: NavGraph) -> np.ndarray:
@@ -390,7 +404,7 @@ class EpisodeRecorder:
     Args:
         path: the ``.rrd`` file to write (its folder is created).
         app_id: the Rerun application id (the viewer keys blueprints on it).
-        show_node_labels: draw every node id in the 3D view (hover shows them anyway).
+        show_node_labels: label every node in the 3D view (default: only start, current, candidates, goals).
         ros_time: how ``StepInfo.ros_time_ns`` is shown: ``"timestamp"`` (ns since the
             epoch, ROS wall time) or ``"duration"`` (simulated time starting near 0).
     """
@@ -411,6 +425,7 @@ class EpisodeRecorder:
         self._ros_time_kind = ros_time
         self._lock = threading.Lock()
         self._tick = 0
+        self._episode_tick = 0  # the open episode's own timeline
         self._episode: EpisodeInfo | None = None
         self._last_step: int | None = None
         self._used_indices: set[int] = set()
@@ -438,8 +453,8 @@ class EpisodeRecorder:
             if info.episode_index in self._used_indices:
                 raise ValueError(f"begin_episode: episode_index {info.episode_index} was already recorded")
             self._used_indices.add(info.episode_index)
-            self._episode, self._last_step = info, None
-            self._set_time(info.episode_index, None)
+            self._episode, self._last_step, self._episode_tick = info, None, 0
+            self._set_time(info.episode_index, None, self._episode_tick)
             self._rec.log(Paths.AGENT, rr.Clear(recursive=True))
             self._rec.log(Paths.BARS, rr.Clear(recursive=True))
             self._log_graph(info)
@@ -458,11 +473,12 @@ class EpisodeRecorder:
                 raise ValueError(f"log_step: step {step.step} does not follow step {self._last_step}")
             self._check_step_nodes(info.graph, step)
             self._last_step = step.step
-            self._set_time(info.episode_index, step.ros_time_ns)
+            self._episode_tick += 1
+            self._set_time(info.episode_index, step.ros_time_ns, self._episode_tick)
             self._log_node_states(info, step)
             self._log_agent(info.graph, step)
-            missing = self._log_scores(step)
-            self._log_decision_text(info, step, missing)
+            counts = self._log_scores(step)
+            self._log_decision_text(info, step, counts)
 
     def end_episode(self, summary: EpisodeSummary) -> None:
         """Log the episode's outcome (text and metric scalars) and close the episode.
@@ -472,7 +488,8 @@ class EpisodeRecorder:
         """
         with self._lock:
             info = self._require_episode("end_episode")
-            self._set_time(info.episode_index, None)
+            self._episode_tick += 1
+            self._set_time(info.episode_index, None, self._episode_tick)
             values = {
                 "success": float(summary.success),
                 "spl": summary.spl,
@@ -532,12 +549,13 @@ class EpisodeRecorder:
             logger.warning("step %d: chosen node %s is not among the candidates", step.step, step.chosen)
 
     # ------------------------------------------------------------------ timelines
-    def _set_time(self, episode_index: int, ros_time_ns: int | None) -> None:
-        """Advance the tick and set every timeline afresh (no stale ros_time)."""
+    def _set_time(self, episode_index: int, ros_time_ns: int | None, episode_tick: int) -> None:
+        """Advance the tick and set every timeline afresh (no stale ros_time, no other episode's timeline)."""
         self._tick += 1
         self._rec.reset_time()
         self._rec.set_time(TIMELINE_EPISODE, sequence=episode_index)
         self._rec.set_time(TIMELINE_STEP, sequence=self._tick)
+        self._rec.set_time(TIMELINE_OF_EPISODE.format(episode_index), sequence=episode_tick)
         if ros_time_ns is None:
             return
         if self._ros_time_kind == "timestamp":
@@ -564,8 +582,8 @@ class EpisodeRecorder:
                 graph.positions,
                 colors=colors,
                 radii=np.full(len(graph), RADIUS_NODE, dtype=np.float32),
-                labels=list(graph.ids),
-                show_labels=self._show_labels,
+                labels=list(graph.ids) if self._show_labels else None,  # the labelled few are below and in world/agent
+                show_labels=True if self._show_labels else None,
             ),
         )
         strips = graph.positions[_undirected_edges(graph)]  # (E, 2, 3)
@@ -579,9 +597,11 @@ class EpisodeRecorder:
                 colors=[(*COLOR_GOAL, GOAL_MARKER_ALPHA)],
                 radii=RADIUS_GOAL_MARKER,
                 labels=[goal_label] * len(goals),
+                show_labels=True,
             ),
         )
-        start = rr.Points3D([graph.position(info.start)], colors=[COLOR_START], radii=RADIUS_START, labels=["start"])
+        start = rr.Points3D([graph.position(info.start)], colors=[COLOR_START], radii=RADIUS_START, labels=["start"],
+                            show_labels=True)
         self._rec.log(Paths.START, start)
 
     def _log_node_states(self, info: EpisodeInfo, step: StepInfo) -> None:
@@ -601,12 +621,12 @@ class EpisodeRecorder:
         here = graph.position(step.node_id)
         walk = graph.positions[[graph.idx(n) for n in step.trajectory]]  # (T, 3)
         self._rec.log(Paths.TRAJECTORY, rr.LineStrips3D([walk], colors=[COLOR_TRAJECTORY], radii=RADIUS_TRAJECTORY))
-        current = rr.Points3D([here], colors=[COLOR_CURRENT], radii=RADIUS_CURRENT, labels=[step.node_id])
+        current = rr.Points3D([here], colors=[COLOR_CURRENT], radii=RADIUS_CURRENT, labels=[step.node_id], show_labels=True)
         self._rec.log(Paths.CURRENT, current)
         if step.candidates:
             cand = graph.positions[[graph.idx(c.node_id) for c in step.candidates]]  # (C, 3)
             labels = [f"#{i} {c.node_id} {c.fused:.2f}" for i, c in enumerate(step.candidates)]
-            points = rr.Points3D(cand, colors=[COLOR_FRONTIER], radii=RADIUS_CANDIDATE, labels=labels)
+            points = rr.Points3D(cand, colors=[COLOR_FRONTIER], radii=RADIUS_CANDIDATE, labels=labels, show_labels=True)
             self._rec.log(Paths.CANDIDATES, points)
         else:
             self._rec.log(Paths.CANDIDATES, rr.Clear(recursive=False))
@@ -615,26 +635,19 @@ class EpisodeRecorder:
             self._rec.log(Paths.DECISION, rr.Clear(recursive=False))
             return
         target = graph.position(step.chosen)
-        self._rec.log(Paths.CHOSEN, rr.Points3D([target], colors=[COLOR_CHOSEN], radii=RADIUS_CHOSEN, labels=[step.chosen]))
+        self._rec.log(Paths.CHOSEN, rr.Points3D([target], colors=[COLOR_CHOSEN], radii=RADIUS_CHOSEN))
         arrow = rr.Arrows3D(origins=[here], vectors=[target - here], colors=[COLOR_CHOSEN], radii=RADIUS_ARROW)
         self._rec.log(Paths.DECISION, arrow)
 
-    def _log_scores(self, step: StepInfo) -> int:
-        """Bar charts, fusion weights and the history-only flag; returns the 0-drawn bar count."""
-        missing = 0
-        for branch, path in (
-            ("fused", Paths.BAR_FUSED),
-            ("ge", Paths.BAR_GE),
-            ("le", Paths.BAR_LE),
-            ("fe", Paths.BAR_FE),
-            ("q_similarity", Paths.BAR_Q_SIMILARITY),
-        ):
-            optional = branch in ("fe", "q_similarity")
-            if not step.candidates or (optional and all(c.score(branch) is None for c in step.candidates)):
+    def _log_scores(self, step: StepInfo) -> BarCounts:
+        """Bar charts, fusion weights and the history-only flag; returns the 0-drawn bar counts."""
+        counts = BarCounts()
+        for branch, path in (("fused", Paths.BAR_FUSED), ("ge", Paths.BAR_GE), ("le", Paths.BAR_LE), ("fe", Paths.BAR_FE)):
+            if not step.candidates or (branch == "fe" and all(c.fe is None for c in step.candidates)):
                 self._rec.log(path, rr.Clear(recursive=False))  # no such branch at this step
                 continue
-            values, bad = _bar_values(step.candidates, branch)
-            missing += bad
+            values, drawn_0 = _bar_values(step.candidates, branch)
+            counts += drawn_0
             self._rec.log(path, rr.BarChart(values, color=BRANCH_COLORS[branch]))
         ids = " | ".join(f"#{i} {c.node_id}" for i, c in enumerate(step.candidates)) or "(no candidates)"
         self._rec.log(Paths.CANDIDATE_IDS, rr.TextLog(f"step {step.step}: {ids}", level=rr.TextLogLevel.DEBUG))
@@ -642,17 +655,18 @@ class EpisodeRecorder:
             for branch, weight in zip(FUSION_BRANCHES, step.fusion_weights):
                 self._rec.log(f"{Paths.FUSION_WEIGHTS}/{branch}", rr.Scalars(weight))
         self._rec.log(Paths.HISTORY_ONLY, rr.Scalars(float(step.history_only)))
-        if missing:
-            logger.warning("step %d: %d missing or non-finite candidate scores drawn as 0", step.step, missing)
-        return missing
+        if counts.invalid:
+            logger.warning("step %d: %d NaN, +inf or missing candidate scores drawn as 0", step.step, counts.invalid)
+        return counts
 
-    def _log_decision_text(self, info: EpisodeInfo, step: StepInfo, missing: int) -> None:
+    def _log_decision_text(self, info: EpisodeInfo, step: StepInfo, counts: BarCounts) -> None:
         text = f"ep {info.episode_index} step {step.step}: {self._decision_phrase(step)}"
         if step.history_only:
             text += " [history only]"
-        if missing:
-            text += f" ({missing} missing/non-finite scores drawn as 0)"
-        level = rr.TextLogLevel.WARN if missing else rr.TextLogLevel.INFO
+        drawn_0 = [f"{n} {what}" for n, what in ((counts.masked, "masked"), (counts.invalid, "NaN/+inf/missing")) if n]
+        if drawn_0:
+            text += f" ({', '.join(drawn_0)} scores drawn as 0)"
+        level = rr.TextLogLevel.WARN if counts.invalid else rr.TextLogLevel.INFO  # masking is normal
         self._rec.log(Paths.DECISIONS, rr.TextLog(text, level=level))
 
     # ------------------------------------------------------------------ text

@@ -1,5 +1,6 @@
-"""EpisodeRecorder: two recorded episodes read back from the .rrd, `rerun rrd verify`, and
-clear errors on bad input (calls out of order, unknown nodes, non-finite weights)."""
+"""EpisodeRecorder: two recorded episodes read back from the .rrd (labels, per-episode timelines,
+log levels), `rerun rrd verify`, and clear errors on bad input (calls out of order, unknown
+nodes, non-finite weights)."""
 
 from __future__ import annotations
 
@@ -41,8 +42,8 @@ def line_graph() -> NavGraph:
     return NavGraph(ids, pos, edges, name="toy")
 
 
-def cand(node: str, fused: float, fe: float | None = 0.5, q: float | None = 0.2) -> CandidateScore:
-    return CandidateScore(node, fused=fused, ge=fused / 2, le=fused / 3, fe=fe, q_similarity=q)
+def cand(node: str, fused: float, fe: float | None = 0.5) -> CandidateScore:
+    return CandidateScore(node, fused=fused, ge=fused / 2, le=fused / 3, fe=fe)
 
 
 def record_two_episodes(path: Path) -> None:
@@ -54,14 +55,14 @@ def record_two_episodes(path: Path) -> None:
         rec.log_step(StepInfo(0, "v0", ["v0"], {"v0"}, {"v1"}, [cand("v1", 2.31)], "v1", fusion_weights=w, ros_time_ns=t0))
         walk = ["v0", "v1"]
         rec.log_step(StepInfo(1, "v1", walk, set(walk), {"v2"}, [cand("v2", 1.5)], "v2", fusion_weights=w, ros_time_ns=t0 + 5))
-        cands = [cand("v3", 0.1), cand("v5", 0.2), CandidateScore("v4", fused=-math.inf, ge=math.nan, le=0.0)]
+        cands = [cand("v3", 0.1), cand("v5", 0.2), CandidateScore("v4", fused=-math.inf, ge=0.0, le=-math.inf, fe=0.5)]  # masked
         walk = ["v0", "v1", "v2"]
         rec.log_step(StepInfo(2, "v2", walk, set(walk), {"v3", "v5", "v4"}, cands, None, grounded_obj_id=17, fusion_weights=w))
         rec.end_episode(EpisodeSummary(success=True, spl=1.0, rgs=True, trajectory_length=4.0, stopped=True))
-        # Episode 1: the history-only agent (no FE, no Q-features) from v4, two decisions.
+        # Episode 1: the history-only agent (no FE) from v4, two decisions; a NaN GE score at the second.
         rec.begin_episode(EpisodeInfo(1, "8_3_0", "toy", INSTRUCTIONS[1], "v4", {"v5"}, graph, None))
-        rec.log_step(StepInfo(0, "v4", ["v4"], {"v4"}, {"v3"}, [cand("v3", 0.9, None, None)], "v3", history_only=True))
-        walk, cands = ["v4", "v3", "v2"], [cand("v1", 0.4, None, None), cand("v5", 0.6, None, None)]
+        rec.log_step(StepInfo(0, "v4", ["v4"], {"v4"}, {"v3"}, [cand("v3", 0.9, None)], "v3", history_only=True))
+        walk, cands = ["v4", "v3", "v2"], [cand("v1", 0.4, None), CandidateScore("v5", fused=0.6, ge=math.nan, le=0.2)]
         rec.log_step(StepInfo(3, "v2", walk, set(walk), {"v1", "v5"}, cands, "v5", history_only=True))  # a far move
         rec.end_episode(EpisodeSummary(success=False, spl=0.0, rgs=False, trajectory_length=4.0, stopped=False))
 
@@ -105,7 +106,7 @@ def texts(chunks: dict[str, list[Chunk]], path: str) -> list[str]:
 def test_expected_entities_and_timelines(chunks: dict[str, list[Chunk]]) -> None:
     expected = {
         Paths.NODES, Paths.EDGES, Paths.GOALS, Paths.START, Paths.TRAJECTORY, Paths.CURRENT, Paths.CANDIDATES,
-        Paths.CHOSEN, Paths.DECISION, Paths.BAR_FUSED, Paths.BAR_GE, Paths.BAR_LE, Paths.BAR_FE, Paths.BAR_Q_SIMILARITY,
+        Paths.CHOSEN, Paths.DECISION, Paths.BAR_FUSED, Paths.BAR_GE, Paths.BAR_LE, Paths.BAR_FE,
         f"{Paths.FUSION_WEIGHTS}/ge", f"{Paths.FUSION_WEIGHTS}/le", f"{Paths.FUSION_WEIGHTS}/fe", Paths.HISTORY_ONLY,
         f"{Paths.EPISODE_METRICS}/success", f"{Paths.EPISODE_METRICS}/spl", Paths.INSTRUCTION, Paths.DECISIONS,
         Paths.CANDIDATE_IDS, Paths.SUMMARY,
@@ -114,6 +115,32 @@ def test_expected_entities_and_timelines(chunks: dict[str, list[Chunk]]) -> None
     timelines = {t for cs in chunks.values() for c in cs for t in c.timeline_names}
     assert {"episode", "step", "ros_time"} <= timelines
     assert all("ros_time" not in c.timeline_names for c in chunks[Paths.SUMMARY])  # only steps carry ROS stamps
+    assert not [p for p in chunks if "q_similarity" in p]  # nothing provides it: no panel, no entity
+
+
+def test_one_timeline_per_episode(chunks: dict[str, list[Chunk]]) -> None:
+    """Each episode's rows carry its own timeline (0 at the start, one tick per step) and no other."""
+    by_episode: dict[str, list[int]] = defaultdict(list)
+    for c in chunks[Paths.TRAJECTORY] + chunks[Paths.SUMMARY]:
+        (own,) = [t for t in c.timeline_names if t.startswith("episode_")]
+        by_episode[own] += c.to_record_batch().column(own).to_pylist()
+    assert {k: sorted(v) for k, v in by_episode.items()} == {"episode_000": [1, 2, 3, 4], "episode_001": [1, 2, 3]}
+    (instruction,) = [c for c in chunks[Paths.INSTRUCTION] if "episode_001" in c.timeline_names]
+    assert instruction.to_record_batch().column("episode_001").to_pylist() == [0]
+    assert all("episode_000" not in c.timeline_names for c in chunks[Paths.INSTRUCTION] if "episode_001" in c.timeline_names)
+
+
+def test_labels_only_on_start_current_candidates_and_goals(chunks: dict[str, list[Chunk]]) -> None:
+    def labels(path: str) -> list:
+        return temporal_column(chunks[path], "Points3D:labels")
+
+    assert labels(Paths.NODES) == []  # every node, unlabelled (the viewer would draw all their ids)
+    assert labels(Paths.START) == [["start"]] * 2 and labels(Paths.GOALS) == [["goal (object 17)"], ["goal"]]
+    assert labels(Paths.CURRENT)[:3] == [["v0"], ["v1"], ["v2"]]
+    assert labels(Paths.CANDIDATES)[2] == ["#0 v3 0.10", "#1 v5 0.20", "#2 v4 -inf"]
+    assert labels(Paths.CHOSEN) == []  # the chosen node is a candidate, labelled there
+    for path in (Paths.START, Paths.GOALS, Paths.CURRENT, Paths.CANDIDATES):
+        assert set(map(tuple, temporal_column(chunks[path], "Points3D:show_labels"))) == {(True,)}, path
 
 
 def test_one_trajectory_per_step_growing(chunks: dict[str, list[Chunk]]) -> None:
@@ -129,11 +156,10 @@ def test_bars_hold_one_value_per_candidate(chunks: dict[str, list[Chunk]]) -> No
     fused = [np.asarray(v[0]["buffer"]) for v in temporal_column(chunks[Paths.BAR_FUSED], "BarChart:values")]
     assert [len(v) for v in fused] == [1, 1, 3, 1, 2]
     np.testing.assert_allclose(fused[2], [0.1, 0.2, 0.0])  # -inf is drawn as 0
-    ge = np.asarray(temporal_column(chunks[Paths.BAR_GE], "BarChart:values")[2][0]["buffer"])
-    np.testing.assert_allclose(ge, [0.05, 0.1, 0.0])  # NaN is drawn as 0
-    # The history-only episode has no FE / Q-similarity bars: they are cleared, not zero.
+    ge = np.asarray(temporal_column(chunks[Paths.BAR_GE], "BarChart:values")[4][0]["buffer"])
+    np.testing.assert_allclose(ge, [0.2, 0.0])  # NaN is drawn as 0
+    # The history-only episode has no FE bars: they are cleared, not zero.
     assert len(temporal_column(chunks[Paths.BAR_FE], "BarChart:values")) == 3
-    assert len(temporal_column(chunks[Paths.BAR_Q_SIMILARITY], "BarChart:values")) == 3
     assert texts(chunks, Paths.CANDIDATE_IDS)[2] == "step 2: #0 v3 | #1 v5 | #2 v4"
 
 
@@ -151,11 +177,11 @@ def test_text_logs(chunks: dict[str, list[Chunk]]) -> None:
     assert len(instructions) == 2 and all(i in t for i, t in zip(INSTRUCTIONS, instructions))
     decisions = texts(chunks, Paths.DECISIONS)
     assert decisions[0] == "ep 0 step 0: go to v1 (fused 2.31, FE weight 0.40)"
-    assert decisions[2].startswith("ep 0 step 2: stop at v2, object 17")
-    assert "4 missing/non-finite" in decisions[2]  # -inf fused, NaN GE, no FE, no Q-similarity
+    assert decisions[2] == "ep 0 step 2: stop at v2, object 17 (2 masked scores drawn as 0)"  # -inf fused and LE
     assert decisions[3] == "ep 1 step 0: go to v3 (fused 0.90) [history only]"
+    assert decisions[4] == "ep 1 step 3: go to v5 (fused 0.60) [history only] (1 NaN/+inf/missing scores drawn as 0)"
     levels = temporal_column(chunks[Paths.DECISIONS], "TextLog:level")
-    assert [lv[0] for lv in levels] == ["INFO", "INFO", "WARN", "INFO", "INFO"]
+    assert [lv[0] for lv in levels] == ["INFO", "INFO", "INFO", "INFO", "WARN"]  # masking is normal, NaN is not
     summaries = texts(chunks, Paths.SUMMARY)
     assert summaries[0].startswith("ep 0 [7_17_0]: success, SPL 1.00") and "step budget spent" in summaries[1]
 
@@ -172,7 +198,7 @@ def test_blueprint_and_rrd_verify(rrd: Path, tmp_path: Path) -> None:
     assert len(reader.recordings()) == 1
     (blueprint,) = reader.blueprints()
     views = {c.entity_path for c in reader.stream(store=blueprint).to_chunks() if c.entity_path.count("/") == 2}
-    assert len([v for v in views if v.startswith("/view/")]) == 10  # 3D, 5 bar charts, 2 time series, 2 text logs
+    assert len([v for v in views if v.startswith("/view/")]) == 9  # 3D, 4 bar charts, 2 time series, 2 text logs
     env = {**os.environ, "HOME": str(tmp_path)}  # the CLI writes its analytics config under HOME
     cmd = [sys.executable, "-m", "rerun", "rrd", "verify", str(rrd)]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
@@ -219,6 +245,18 @@ def test_calls_out_of_order_raise(recorder: EpisodeRecorder) -> None:
     recorder.close()  # idempotent
     with pytest.raises(RuntimeError, match="closed"):
         recorder.begin_episode(episode(2))
+
+
+def test_a_missing_score_beside_present_ones_warns(recorder: EpisodeRecorder, caplog: pytest.LogCaptureFixture) -> None:
+    recorder.begin_episode(episode())
+    with caplog.at_level("WARNING", logger="navq_core.viz.recording"):
+        recorder.log_step(first_step(candidates=[cand("v1", 1.0), cand("v2", 0.5, fe=None)], frontier={"v1", "v2"}))
+        recorder.log_step(first_step(step=1, candidates=[cand("v1", 1.0), CandidateScore("v2", -math.inf, -math.inf, 0.0, 0.1)]))
+    recorder.end_episode(EpisodeSummary(True, 1.0, True, 0.0, True))
+    recorder.close()
+    assert [r.getMessage() for r in caplog.records] == ["step 0: 1 NaN, +inf or missing candidate scores drawn as 0"]
+    levels = temporal_column(read_chunks(recorder.path)[Paths.DECISIONS], "TextLog:level")
+    assert [lv[0] for lv in levels] == ["WARN", "INFO"]  # FE missing for one candidate vs masked ones
 
 
 def test_unknown_nodes_are_rejected(recorder: EpisodeRecorder) -> None:

@@ -1,0 +1,48 @@
+"""The shipped synthetic agent still scores what checkpoints/synthetic/MANIFEST.md says, on 20 test_unseen episodes.
+
+In process (``navq eval``, no ROS), with the MANIFEST's command. A different torch or BLAS
+may flip an episode, so each rate may move by one episode in 20 (5 points).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = REPO / "checkpoints" / "synthetic" / "navq.pt"
+MANIFEST = REPO / "checkpoints" / "synthetic" / "MANIFEST.md"
+HOUSES, EPISODES_PER_HOUSE = 10, 2
+TOLERANCE = 100.0 / (HOUSES * EPISODES_PER_HOUSE)  # points: one episode of 20
+
+
+def manifest_row(title: str, agent: str) -> dict[str, float]:
+    """The metrics of ``agent`` in the MANIFEST table that follows the line starting with ``title``."""
+    lines = MANIFEST.read_text().splitlines()
+    start = next(k for k, ln in enumerate(lines) if ln.startswith(title))
+    header = next(ln for ln in lines[start:] if ln.startswith("| agent"))
+    row = next(ln for ln in lines[start:] if ln.startswith(f"| {agent} |"))
+    names = [c.strip().lower() for c in header.strip("|").split("|")][1:]
+    return {n: float(v) for n, v in zip(names, [c.strip() for c in row.strip("|").split("|")][1:])}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="the shipped synthetic checkpoint is not in this checkout")
+def test_the_shipped_agent_scores_its_manifest_on_20_test_unseen_episodes(tmp_path: Path) -> None:
+    expected = manifest_row("test_unseen, 10 houses x 2 episodes = 20 episodes", "NavQ")
+    assert set(expected) == {"sr", "osr", "spl", "rgs", "rgspl"}
+    cmd = re.search(r"`(navq eval --synthetic test_unseen --houses 10 [^`]*)`", MANIFEST.read_text()).group(1)
+    assert cmd.split()[1:] == ["eval", "--synthetic", "test_unseen", "--houses", str(HOUSES), "--episodes-per-house",
+                               str(EPISODES_PER_HOUSE), "--checkpoint", "checkpoints/synthetic/navq.pt", "--out", "PREDS.json"]
+    proc = subprocess.run([sys.executable, "-m", "navq_core.cli", *cmd.split()[1:-1], str(tmp_path / "preds.json")],
+                          cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["n"] == HOUSES * EPISODES_PER_HOUSE and got["invalid"] == 0 and got["missing"] == 0
+    for key, value in expected.items():
+        assert got[key] == pytest.approx(value, abs=TOLERANCE), (key, got[key], value)

@@ -188,21 +188,22 @@ def _summary(robot_traces: list[_Done], sim_traces: list[_Done], ckpt: Path, mod
         "robot": robot.as_dict(),
         "outcomes": {o: sum(d.trace.result.outcome == o for d in robot_traces) for o in sorted({d.trace.result.outcome for d in robot_traces})},
         "goal_poses": goals,
-        "runs": [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,
-                  "trajectory": list(d.trace.result.trajectory), "decisions": d.trace.result.step,
-                  "round_trip_ms": [round(ms, 2) for ms in d.trace.result.round_trip_ms]} for d in robot_traces],
     }
+    # Every trajectory and round trip: for --metrics, not for the last line.
+    details = {"runs": [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,
+                         "trajectory": list(d.trace.result.trajectory), "decisions": d.trace.result.step,
+                         "round_trip_ms": [round(ms, 2) for ms in d.trace.result.round_trip_ms]} for d in robot_traces]}
     if sim_traces:
         sim = summarize([d.scored for d in sim_traces])
         same = sum(list(a.trace.result.trajectory) == list(b.trace.result.trajectory) for a, b in zip(robot_traces, sim_traces))
         print(f"\nthe same episodes through sim_node\n{format_metrics(sim)}\nsame trajectory in {same} of {len(sim_traces)} episodes")
         summary["sim"] = sim.as_dict()
         summary["same_trajectories"] = same
-        summary["sim_runs"] = [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,
+        details["sim_runs"] = [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,
                                 "trajectory": list(d.trace.result.trajectory)} for d in sim_traces]
     if metrics is not None:
         metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps(summary, indent=1))
+        metrics.write_text(json.dumps({**summary, **details}, indent=1))
     return summary
 
 

@@ -8,7 +8,8 @@ reaches the waypoint. ``--mode labels`` (default) feeds per-view object labels t
 shipped text agent; ``--mode clip`` renders camera images and encodes them with open_clip
 (``--clip-weights PATH``; ``--clip-random`` for a smoke run with random weights, which
 only makes sense with an agent trained on CLIP features). ``--compare-sim`` runs the same
-episodes through sim_node afterwards and prints both tables.
+episodes through sim_node afterwards and prints both tables. The last line is a short JSON
+summary; ``--metrics`` keeps every episode's trajectory and round trips too.
 
 Examples::
 
@@ -40,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=DEFAULT_SPEED_MPS, help=f"fake robot speed, m/s (default {DEFAULT_SPEED_MPS:g})")
     p.add_argument("--compare-sim", action="store_true", help="also run the same episodes through sim_node and compare")
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default config/navq.yaml)")
-    p.add_argument("--metrics", type=Path, default=None, help="write the summary JSON here")
+    p.add_argument("--metrics", type=Path, default=None, help="write the summary JSON here, with every episode's trajectory and round trips")
     p.add_argument("--show-node-output", action="store_true", help="print every line the nodes log (default: warnings and errors)")
     p.set_defaults(func=run)
 

@@ -34,6 +34,11 @@ def _summary(proc: subprocess.CompletedProcess) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _runs(metrics: Path) -> list[dict]:
+    """Every episode of a run: in the --metrics file, not in the short last line."""
+    return json.loads(metrics.read_text())["runs"]
+
+
 def _params(path: Path, **nodes: dict) -> Path:
     path.write_text(yaml.safe_dump({name: {"ros__parameters": values} for name, values in nodes.items()}))
     return path
@@ -49,12 +54,13 @@ def env(ros_env) -> dict[str, str]:
 def test_labels_mode_walks_like_sim_node_with_the_shipped_agent(env, tmp_path: Path) -> None:
     metrics = tmp_path / "robot.json"
     summary = _summary(_navq(["robot-demo", "--episodes", "4", "--speed", "20", "--compare-sim", "--metrics", str(metrics)], env))
-    assert summary == json.loads(metrics.read_text())
-    runs = summary["runs"]
+    details = json.loads(metrics.read_text())
+    assert {k: v for k, v in details.items() if k not in ("runs", "sim_runs")} == summary  # the last line, short
+    runs = details["runs"]
     assert summary["episodes"] == 4 and summary["robot"]["n"] == 4 and summary["robot"]["invalid"] == 0
-    assert summary["same_trajectories"] == 4, (runs, summary["sim_runs"])
+    assert summary["same_trajectories"] == 4, (runs, details["sim_runs"])
     assert summary["robot"]["sr"] == summary["sim"]["sr"] and summary["robot"]["spl"] == pytest.approx(summary["sim"]["spl"])
-    assert [r["object"] for r in runs] == [r["object"] for r in summary["sim_runs"]]
+    assert [r["object"] for r in runs] == [r["object"] for r in details["sim_runs"]]
     assert all(r["outcome"] in ("stopped", "budget") for r in runs)
     # map_bridge_node times every decision it applied: observation out -> decision in.
     assert all(len(r["round_trip_ms"]) == r["decisions"] > 0 and min(r["round_trip_ms"]) > 0 for r in runs)
@@ -82,7 +88,7 @@ def test_clip_mode_runs_end_to_end_with_random_weights(env, tmp_path: Path) -> N
     params = _params(tmp_path / "p.yaml", map_bridge_node={"max_steps": 3, "decision_timeout_s": 120.0})
     summary = _summary(_navq(["robot-demo", "--mode", "clip", "--clip-random", "--checkpoint", str(ckpt), "--episodes", "1",
                               "--speed", "20", "--params", str(params), "--metrics", str(tmp_path / "m.json")], env))
-    (run,) = summary["runs"]
+    (run,) = _runs(tmp_path / "m.json")
     assert summary["mode"] == "clip" and run["outcome"] in ("stopped", "budget")
     assert summary["goal_poses"] >= len(run["trajectory"]) - 1
 
@@ -91,21 +97,23 @@ def test_clip_mode_runs_end_to_end_with_random_weights(env, tmp_path: Path) -> N
 def test_a_text_agent_refuses_a_clip_bridge(env, checkpoints, tmp_path: Path) -> None:
     params = _params(tmp_path / "p.yaml", map_bridge_node={"decision_timeout_s": 5.0})
     proc = _navq(["robot-demo", "--mode", "clip", "--clip-random", "--checkpoint", str(checkpoints.navq), "--episodes", "1",
-                  "--speed", "20", "--params", str(params)], env)
-    summary = _summary(proc)
-    assert summary["runs"][0]["outcome"] == "timeout"  # nobody answers: the bridge ends the episode, nothing hangs
+                  "--speed", "20", "--params", str(params), "--metrics", str(tmp_path / "m.json")], env)
+    _summary(proc)
+    assert _runs(tmp_path / "m.json")[0]["outcome"] == "timeout"  # nobody answers: the bridge ends the episode, nothing hangs
     assert "the observations are in space image:open_clip:ViT-B-32:random-s0, this checkpoint was trained in text:hash-384" in proc.stdout
 
 
 @pytest.mark.slow
 def test_a_robot_that_never_arrives_times_out_blocks_edges_and_ends(env, checkpoints, tmp_path: Path) -> None:
     params = _params(tmp_path / "p.yaml", map_bridge_node={"max_steps": 3, "arrival_timeout_s": 1.0, "encoder": "hash"})
-    proc = _navq(["robot-demo", "--checkpoint", str(checkpoints.navq), "--episodes", "4", "--speed", "0", "--params", str(params)], env)
-    summary = _summary(proc)
+    proc = _navq(["robot-demo", "--checkpoint", str(checkpoints.navq), "--episodes", "4", "--speed", "0", "--params", str(params),
+                  "--metrics", str(tmp_path / "m.json")], env)
+    _summary(proc)
+    runs = _runs(tmp_path / "m.json")
     moved = [ref.trajectory for ref, _ in checkpoints.reference if len(ref.trajectory) > 1]
     assert moved, "the test checkpoint moves in at least one episode"
-    assert all(r["trajectory"] == r["trajectory"][:1] for r in summary["runs"])  # it never left its start
-    assert all(r["outcome"] in ("stopped", "budget") for r in summary["runs"])
+    assert all(r["trajectory"] == r["trajectory"][:1] for r in runs)  # it never left its start
+    assert all(r["outcome"] in ("stopped", "budget") for r in runs)
     assert "blocked" in proc.stdout and "the agent replans" in proc.stdout
 
 
@@ -116,9 +124,9 @@ def test_a_refused_edge_is_blocked_and_the_agent_replans_around_it(env, checkpoi
     params = _params(tmp_path / "p.yaml", map_bridge_node={"arrival_timeout_s": 2.0, "encoder": "hash"},
                      fake_robot_node={"refuse_edges": [f"{door[0]}>{door[1]}"]})
     proc = _navq(["robot-demo", "--checkpoint", str(checkpoints.navq), "--episodes", str(k + 1), "--speed", "20",
-                  "--params", str(params)], env)
-    summary = _summary(proc)
-    run = summary["runs"][k]
+                  "--params", str(params), "--metrics", str(tmp_path / "m.json")], env)
+    _summary(proc)
+    run = _runs(tmp_path / "m.json")[k]
     assert run["outcome"] in ("stopped", "budget")
     assert all({a, b} != set(door) for a, b in zip(run["trajectory"], run["trajectory"][1:]))  # never through the door
     assert f"edge {door[0]} -> {door[1]} blocked" in proc.stdout and "the agent replans" in proc.stdout

@@ -3,13 +3,13 @@
 Brings up the three processes (``navq demo``'s bring-up, no recording), runs N episodes
 on synthetic houses of a split, cycling over them (``houses`` x ``episodes_per_house``
 episodes, started by index ``k mod`` that), and checks that every accepted
-``start_episode`` is answered by exactly one ``episode_result`` (``lost`` counts those that
-are not, and the starts refused for as long as an episode may take). After every episode it samples each node's resident memory (psutil, else
-``/proc/<pid>/status``); ``rss_growth_pct`` compares the mean of the last 10% of the
-episodes after the warm-up with the first 10%. The warm-up is one pass over the houses: a
-node's memory grows while it first meets a scene (sim_node loads its text encoder's model
-at the first text missing from the embedding cache, then holds ~1 GB more), and that is
-not a leak.
+``start_episode`` is answered by exactly one ``episode_result``: ``lost`` counts those
+that are not, and the starts refused for as long as an episode may take. After every
+episode it samples each node's resident memory (psutil, else ``/proc/<pid>/status``);
+``rss_growth_pct`` compares the mean of the last 10% of the episodes after the warm-up
+with the first 10%. The warm-up is one pass over the houses: a node's memory grows while
+it first meets a scene (sim_node loads its text encoder's model at the first text missing
+from the embedding cache, ~0.9 GB more here), and that is not a leak.
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
     results: Counter[str] = Counter()  # episode_result messages per episode id
     outcomes: Counter[str] = Counter()
     refused = 0  # start_episode calls refused for EPISODE_TIMEOUT_S
+    timeouts = 0  # accepted starts with no result within EPISODE_TIMEOUT_S (lost, unless one comes later)
     rss: dict[str, list[float]] = {name: [] for name in nodes}  # MB after each episode
     with tempfile.TemporaryDirectory(prefix="navq-soak-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
@@ -121,6 +122,7 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
                             outcomes[trace.result.outcome] += 1
                             driver.spin_until(lambda: results[response.episode_id] > 0, LATE_S)  # the counter's copy of it
                         else:
+                            timeouts += 1
                             log.error("episode %d (%s) did not end within %g s", k, response.episode_id, EPISODE_TIMEOUT_S)
                         driver.forget(response.episode_id)  # a thousand traces would grow this process, not the nodes
                     for name in nodes:
@@ -137,7 +139,7 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
     ours = set(started)
     summary: dict = {
         "command": "soak", "checkpoint": str(ckpt), "split": split, "houses": houses, "episodes": episodes, "warmup": warmup,
-        "lost": lost,
+        "lost": lost, "refused": refused, "timeouts": timeouts,
         "unexpected_results": sum(n for eid, n in results.items() if eid not in ours),  # ids this soak never started
         "outcomes": dict(sorted(outcomes.items())),
         "rss_growth_pct": {name: growth_pct(v, warmup) for name, v in rss.items()},

@@ -29,6 +29,7 @@ def test_a_short_soak_loses_nothing_and_reports_rss(ros_env, checkpoints, tmp_pa
     print(proc.stdout[-3000:], proc.stderr[-1500:])  # shown when an assertion fails
     assert {"episodes", "lost", "rss_growth_pct", "episodes_per_min"} <= set(summary)
     assert summary["episodes"] == EPISODES and summary["lost"] == 0 and summary["unexpected_results"] == 0
+    assert summary["refused"] == summary["timeouts"] == 0
     assert sum(summary["outcomes"].values()) == EPISODES  # 2 houses x 2 episodes, cycled over and over
     assert set(summary["rss_growth_pct"]) == NODES and all(isinstance(v, float) for v in summary["rss_growth_pct"].values())
     assert summary["episodes_per_min"] > 0

@@ -7,8 +7,9 @@ episodes, started by index ``k mod`` that), and checks that every accepted
 that are not, and the starts refused for as long as an episode may take. After every
 episode it samples each node's resident memory (psutil, else ``/proc/<pid>/status``);
 ``rss_growth_pct`` compares the mean of the last 10% of the episodes after the warm-up
-with the first 10%. The warm-up is one pass over the houses: a node's memory grows while
-it first meets a scene (sim_node loads its text encoder's model at the first text missing
+with the first 10%. The warm-up is two passes over the houses (at most half the episodes):
+a node's memory grows while it first meets the scenes and fills its caches (sim_node keeps
+the features of 8 scenes; it loads its text encoder's model only at the first text missing
 from the embedding cache, ~0.9 GB more here), and that is not a leak.
 """
 
@@ -37,6 +38,7 @@ log = logging.getLogger(__name__)
 
 MAX_HOUSES = 50  # sim_node generates its houses at start-up (~0.1 s each here); episodes cycle over them
 CYCLES = 5  # by default the episodes pass over the houses this often (fewer houses for a short soak)
+WARMUP_PASSES = 2  # default warm-up, at most half the episodes: sim_node's RSS levels off in the 2nd pass (8-scene feature cache)
 WINDOW = 0.1  # the share of the episodes (after the warm-up) averaged at each end for rss_growth_pct
 
 
@@ -79,8 +81,8 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
     if not 1 <= houses <= available:
         raise NavqInputError(f"split {split!r} has {available} houses, got {houses}", "--houses")
     cycle = houses * episodes_per_house
-    if warmup is None:  # one pass over the houses: every text encoded once, every lazily loaded model loaded
-        warmup = cycle if cycle < episodes else episodes // 10
+    if warmup is None:  # every text encoded once, every lazily loaded model loaded, the caches full
+        warmup = min(WARMUP_PASSES * cycle, episodes // 2)
     if not 0 <= warmup < episodes:
         raise NavqInputError(f"must be in [0, {episodes - 1}], got {warmup}", "--warmup")
     ckpt = resolve_checkpoint(checkpoint)

@@ -5,9 +5,9 @@ Brings up the three processes with the trained agent (``checkpoints/synthetic/na
 N can be 1,000), checks that every accepted ``start_episode`` gets exactly one
 ``episode_result`` and samples each node's resident memory after every episode. The last
 line is the JSON summary: ``episodes``, ``lost`` (starts without exactly one result),
-``rss_growth_pct`` per node (mean RSS of the last 10% of the episodes after the warm-up vs
-the first 10%), ``episodes_per_min``; ``--metrics`` also gets every RSS sample. A progress
-bar goes to stderr.
+``rss_growth_pct`` per node (mean RSS of the last 10% of the episodes after the warm-up,
+two passes over the houses, vs the first 10%), ``episodes_per_min``; ``--metrics`` also
+gets every RSS sample. A progress bar goes to stderr.
 
 Examples::
 
@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help=f"number of episodes (default {DEFAULT_EPISODES})")
     p.add_argument("--split", default="val_unseen", help="synthetic split of the houses (default val_unseen)")
     p.add_argument("--houses", type=int, default=None, help="houses to cycle over (default: N/10 with 2 episodes each, 1 to 50)")
-    p.add_argument("--warmup", type=int, default=None, help="episodes left out of rss_growth_pct (default: one pass over the houses)")
+    p.add_argument("--warmup", type=int, default=None, help="episodes left out of rss_growth_pct (default: two passes over the houses, at most N/2)")
     p.add_argument("--checkpoint", type=Path, default=None, help="agent checkpoint (default checkpoints/synthetic/navq.pt)")
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default config/navq.yaml)")
     p.add_argument("--metrics", type=Path, default=None, help="write the summary JSON with every RSS sample here")

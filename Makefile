@@ -10,6 +10,7 @@ STAMPS := $(VENV)/.stamps
 
 MSG_SOURCES := $(wildcard msgs_spec/msg/*.msg msgs_spec/srv/*.srv) msgs_spec/CMakeLists.txt msgs_spec/package.xml
 PKG_SOURCES := setup.py setup.cfg package.xml resource/navq_ros $(wildcard config/*.yaml) $(wildcard launch/*.py) \
+               $(wildcard checkpoints/*/*.pt checkpoints/*/MANIFEST.md) \
                $(shell find navq_core navq_ros -name '*.py' 2>/dev/null)
 
 # The ROS wheels' Python bootstrapper needs no sourcing; cmake needs the venv as the ament prefix.

@@ -1,6 +1,8 @@
 # ROS 2 parameters of the navq nodes (one file for all three):
 #   ros2 run navq_ros sim_node --ros-args --params-file config/navq.yaml
-#   navq launch --params config/navq.yaml --checkpoint checkpoints/synthetic/navq.pt
+#   navq launch --params config/navq.yaml --checkpoint my_runs/agent/best.pt
+# package://navq_ros/PATH is a file navq_ros installs (share/navq_ros/PATH), so these defaults work
+# from any directory; any other path is relative to the working directory of the node.
 # `<node> --help` lists each node's parameters with their ranges.
 sim_node:
   ros__parameters:
@@ -22,7 +24,7 @@ sim_node:
 
 qmodel_node:
   ros__parameters:
-    checkpoint: checkpoints/synthetic/navq.pt   # agent checkpoint (embedded Q-model) or qmodel.pt
+    checkpoint: package://navq_ros/checkpoints/synthetic/navq.pt   # agent checkpoint (embedded Q-model) or qmodel.pt
     device: cpu
     threads: 1
     max_sessions: 8                  # episodes whose Q-model state is kept
@@ -32,7 +34,7 @@ qmodel_node:
 
 agent_node:
   ros__parameters:
-    checkpoint: checkpoints/synthetic/navq.pt   # navq.pt (NavQ) or baseline.pt (history-only)
+    checkpoint: package://navq_ros/checkpoints/synthetic/navq.pt   # navq.pt (NavQ) or baseline.pt (history-only)
     device: cpu
     threads: 1
     q_deadline_ms: 500.0             # wait this long for Q-features, then decide history-only

@@ -24,7 +24,8 @@ def generate_launch_description() -> LaunchDescription:
     encoder = LaunchConfiguration("encoder")
     return LaunchDescription([
         DeclareLaunchArgument("params_file", default_value=default_params, description="ROS params YAML of the three nodes"),
-        DeclareLaunchArgument("checkpoint", default_value="checkpoints/synthetic/navq.pt", description="agent checkpoint"),
+        DeclareLaunchArgument("checkpoint", default_value="package://navq_ros/checkpoints/synthetic/navq.pt",
+                              description="agent checkpoint (package://PKG/PATH, or a path relative to the working directory)"),
         DeclareLaunchArgument("encoder", default_value="minilm", description="the checkpoint's text encoder spec"),
         DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
         Node(package="navq_ros", executable="sim_node", name="sim_node", output="screen",

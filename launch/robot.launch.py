@@ -24,7 +24,8 @@ def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
         DeclareLaunchArgument("map", description="the robot's map: Nav2 route-graph GeoJSON or LCAS tmap2 YAML"),
         DeclareLaunchArgument("params_file", default_value=default_params, description="ROS params YAML of the nodes"),
-        DeclareLaunchArgument("checkpoint", default_value="checkpoints/synthetic/navq.pt", description="agent checkpoint"),
+        DeclareLaunchArgument("checkpoint", default_value="package://navq_ros/checkpoints/synthetic/navq.pt",
+                              description="agent checkpoint (package://PKG/PATH, or a path relative to the working directory)"),
         DeclareLaunchArgument("encoder", default_value="minilm", description="labels mode: the checkpoint's text encoder"),
         DeclareLaunchArgument("mode", default_value="labels", description="labels (detector labels) or clip (camera images)"),
         DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),

@@ -43,6 +43,7 @@ from navq_core.errors import NavqInputError
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
 from navq_core.sim.scenes import EpisodeSource, synthetic_source
+from navq_ros import share
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +154,7 @@ class InProcess:
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
               split: str = "val_unseen", episodes_per_house: int = 2) -> dict:
     """The ROS-overhead benchmark (see the module docstring)."""
-    from navq_ros.demo import DEFAULT_CHECKPOINT, needs_q_model
+    from navq_ros.demo import needs_q_model, resolve_checkpoint
 
     if episodes < 1:
         raise NavqInputError(f"must be >= 1, got {episodes}", "--ros-episodes")
@@ -163,9 +164,12 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     source_args = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
                    "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house}
     with tempfile.TemporaryDirectory(prefix="navq-bench-ros-") as tmp:
-        if checkpoint is None and DEFAULT_CHECKPOINT.is_file():
-            checkpoint = DEFAULT_CHECKPOINT
-        ckpt = checkpoint if checkpoint is not None else random_checkpoint(Path(tmp) / "random_navq.pt")
+        if checkpoint is None:
+            try:
+                checkpoint = resolve_checkpoint(None)  # the shipped agent, where it is installed
+            except NavqInputError:
+                pass
+        ckpt = share.resolve(checkpoint) if checkpoint is not None else random_checkpoint(Path(tmp) / "random_navq.pt")
         if not ckpt.is_file():
             raise NavqInputError("checkpoint file not found", ckpt)
         with_q = needs_q_model(ckpt)

@@ -24,26 +24,29 @@ from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
 from navq_core.eval.metrics import format_metrics, score_episode, summarize
 from navq_core.process import Bringup
 from navq_core.sim.scenes import EpisodeSource, synthetic_source
+from navq_ros import share
 from navq_ros.driver import EpisodeDriver, EpisodeTrace
 from navq_ros.launcher import launch_specs
 
 log = logging.getLogger(__name__)
 
-DEFAULT_CHECKPOINT = Path("checkpoints/synthetic/navq.pt")
+DEFAULT_CHECKPOINT = "package://navq_ros/checkpoints/synthetic/navq.pt"  # the shipped agent (navq_ros.share)
 TRAIN_HINT = ("train one first (README, 'Training and evaluation'): `navq train qmodel --config config/qmodel_small.yaml`, "
               "then `navq train agent --config config/agent_synthetic.yaml --set qmodel=<its best.pt>`, and copy the agent's "
-              "best.pt to checkpoints/synthetic/navq.pt; or pass --checkpoint PATH")
+              "best.pt to checkpoints/synthetic/navq.pt (make installs it); or pass --checkpoint PATH")
 STARTUP_TIMEOUT_S = 180.0  # three processes importing torch and loading encoders on 2 busy cores
 EPISODE_TIMEOUT_S = 120.0
 _NOTEWORTHY = re.compile(r"\[(WARN|ERROR|FATAL)\]|Traceback|Error")
 
 
 def resolve_checkpoint(checkpoint: Path | None) -> Path:
-    """--checkpoint, else checkpoints/synthetic/navq.pt; a clear error when neither exists."""
-    path = checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT
+    """--checkpoint (relative to the cwd), else the shipped agent; a clear error when it is not there."""
+    try:
+        path = share.resolve(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
+    except NavqInputError as err:
+        raise NavqInputError(f"no trained agent ({err}); {TRAIN_HINT}") from None
     if not path.is_file():
-        where = f"no checkpoint at {path}" if checkpoint is not None else f"no trained agent at {DEFAULT_CHECKPOINT}"
-        raise NavqInputError(f"{where}; {TRAIN_HINT}")
+        raise NavqInputError(f"no checkpoint at {path}; {TRAIN_HINT}")
     return path
 
 

@@ -16,7 +16,6 @@ Example::
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 import threading
@@ -27,26 +26,17 @@ import yaml
 
 from navq_core.errors import NavqInputError
 from navq_core.process import Bringup, NodeSpec
+from navq_ros import share
 from navq_ros.entry_points import BRINGUP, NODES as NODE_MODULES, ROBOT_NODES
 
 NODES = BRINGUP  # navq launch's default bring-up
 ALL_NODES = tuple(NODE_MODULES)
+DEFAULT_PARAMS = "package://navq_ros/config/navq.yaml"  # share/navq_ros/config/navq.yaml (navq_ros.share)
 
 
 def default_params_file() -> Path:
-    """config/navq.yaml of a source checkout, else the installed share/navq_ros/config/navq.yaml."""
-    here = Path(__file__).resolve().parents[1] / "config" / "navq.yaml"
-    if here.is_file():
-        return here
-    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-    # The venv installed from PyPI wheels is its own ROS prefix; nothing sources a setup
-    # script there, so look in this interpreter's prefix when no workspace is sourced.
-    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    try:
-        return Path(get_package_share_directory("navq_ros")) / "config" / "navq.yaml"
-    except PackageNotFoundError:
-        raise NavqInputError("no params file: pass --params (config/navq.yaml of a navq checkout)") from None
+    """navq_ros's config/navq.yaml: the installed one (a source checkout's own: see navq_ros.share)."""
+    return share.resolve(DEFAULT_PARAMS)
 
 
 def overlay_params(path: Path, overrides: Mapping[str, Mapping[str, object]]) -> Path:
@@ -98,7 +88,7 @@ def checkpoint_encoder(path: str | Path) -> str:
     from navq_core.checkpoints import AGENT_KIND
     from navq_core.checkpoints import load_checkpoint
 
-    ckpt = load_checkpoint(path, AGENT_KIND)
+    ckpt = load_checkpoint(share.resolve(path), AGENT_KIND)
     encoder = (ckpt.extra or {}).get("encoder")
     if not encoder:
         raise NavqInputError("agent checkpoint names no text encoder", path)

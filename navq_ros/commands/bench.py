@@ -14,7 +14,7 @@ DEFAULT_EPISODES = 6  # = navq_ros.bench.DEFAULT_EPISODES, which imports numpy (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, default=None, help="ros: agent checkpoint (default checkpoints/synthetic/navq.pt if present, else a random-init one)")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="ros: agent checkpoint (default: the shipped package://navq_ros/checkpoints/synthetic/navq.pt if installed, else a random-init one)")
     parser.add_argument("--ros-episodes", type=int, default=DEFAULT_EPISODES, help="ros: episodes timed (after one warm-up episode)")
 
 

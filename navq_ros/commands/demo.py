@@ -1,7 +1,8 @@
 """``navq demo``: navq's main job on the embedded default (synthetic unseen houses).
 
 By default it brings up sim_node, qmodel_node and agent_node as separate ROS 2
-processes with the trained agent (``checkpoints/synthetic/navq.pt``, or ``--checkpoint``),
+processes with the shipped trained agent (``package://navq_ros/checkpoints/synthetic/navq.pt``,
+installed in share/navq_ros; or ``--checkpoint``),
 runs N REVERIE-style episodes on procedurally generated houses that no training uses
 through the ``start_episode`` service, prints the metrics table (scored exactly like the
 REVERIE scorer), and writes a Rerun recording of every decision (``runs/demo.rrd``, or
@@ -14,7 +15,7 @@ text-similarity frontier agent and a random walk side by side instead.
 Examples::
 
     navq demo --episodes 10 --rrd demo.rrd --metrics demo.json
-    navq demo --checkpoint checkpoints/synthetic/baseline.pt
+    navq demo --checkpoint package://navq_ros/checkpoints/synthetic/baseline.pt   # the shipped history-only agent
     navq demo --baselines --encoder hash
 """
 
@@ -39,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the agent through the ROS 2 nodes on synthetic unseen houses, print metrics", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help=f"number of episodes (default {DEFAULT_EPISODES})")
     p.add_argument("--split", default="val_unseen", help="synthetic split: val_unseen (default), test_unseen, val_seen, train")
-    p.add_argument("--checkpoint", type=Path, default=None, help="agent checkpoint (default checkpoints/synthetic/navq.pt)")
-    p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default config/navq.yaml)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="agent checkpoint (default: the shipped package://navq_ros/checkpoints/synthetic/navq.pt)")
+    p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default: navq_ros's config/navq.yaml)")
     p.add_argument("--rrd", type=Path, default=DEFAULT_RRD, help=f"write the Rerun recording of every step here (default {DEFAULT_RRD})")
     p.add_argument("--no-rrd", action="store_true", help="write no recording")
     p.add_argument("--metrics", type=Path, default=None, help="also write the metrics JSON here")

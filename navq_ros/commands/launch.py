@@ -8,8 +8,8 @@ as ``ros2 launch navq_ros navq.launch.py`` where ros2 launch is installed.
 Examples::
 
     navq launch
-    navq launch --checkpoint checkpoints/synthetic/navq.pt --params config/navq.yaml
-    navq launch --nodes sim_node agent_node --checkpoint checkpoints/synthetic/baseline.pt
+    navq launch --checkpoint runs/agent/best.pt --params my_navq.yaml   # paths relative to this directory
+    navq launch --nodes sim_node agent_node --checkpoint package://navq_ros/checkpoints/synthetic/baseline.pt
     navq launch --nodes map_bridge_node qmodel_node agent_node --params my_robot.yaml   # on a robot (README)
 
 Importing this module is cheap: the launcher (:mod:`navq_ros.launcher`) is loaded only
@@ -29,8 +29,8 @@ from navq_ros.entry_points import BRINGUP, NODES
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("launch", help="start the three ROS 2 nodes (Ctrl-C stops them)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--params", type=Path, default=None, help="ROS params YAML (default: config/navq.yaml)")
-    p.add_argument("--checkpoint", default=None, help="agent checkpoint for agent_node and qmodel_node (also sets sim_node's encoder)")
+    p.add_argument("--params", type=Path, default=None, help="ROS params YAML (default: navq_ros's config/navq.yaml, package://navq_ros/config/navq.yaml)")
+    p.add_argument("--checkpoint", default=None, help="agent checkpoint for agent_node and qmodel_node (also sets sim_node's encoder; default: the params file's, the shipped agent)")
     p.add_argument("--nodes", nargs="+", choices=tuple(NODES), default=list(BRINGUP),
                    help="which nodes to start (default: sim_node qmodel_node agent_node; on a robot: map_bridge_node qmodel_node agent_node)")
     p.set_defaults(func=run)

@@ -49,7 +49,7 @@ from navq_core.agent.qjoin import Arrival, QJoin, StepKey
 from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
-from navq_ros import diagnostics, qos, topics
+from navq_ros import diagnostics, qos, share, topics
 from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param
@@ -59,8 +59,8 @@ EARLY_KEPT = 16  # observations held for an episode whose instruction has not ar
 WARN_THROTTLE_S = 5.0
 
 PARAMS = (
-    Param("checkpoint", "checkpoints/synthetic/navq.pt", "the agent checkpoint (navq.pt, or the history-only baseline.pt)",
-          read_only=True),
+    Param("checkpoint", "package://navq_ros/checkpoints/synthetic/navq.pt", "the agent checkpoint (navq.pt, or the history-only "
+          "baseline.pt): package://PKG/PATH in PKG's share directory, any other path relative to the working directory", read_only=True),
     Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
     Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
     Param("q_deadline_ms", 500.0, "how long to wait for an observation's Q-features (after its history branch) before deciding history-only "
@@ -149,7 +149,8 @@ class AgentNode(ModelLifecycleNode):
         p = self.params.current
         _torch().set_num_threads(p.threads)
         try:
-            bundle = load_agent(p.checkpoint, p.device)
+            path = share.resolve(p.checkpoint)
+            bundle = load_agent(path, p.device)
             self._encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
         except (NavqInputError, OSError, RuntimeError) as err:
             self.get_logger().error(f"cannot load the agent: {err}")
@@ -162,7 +163,7 @@ class AgentNode(ModelLifecycleNode):
         self._decision_pub = self.create_lifecycle_publisher(Decision, topics.DECISION, qos.STEP)
         self._goal_pub = self.create_lifecycle_publisher(PoseStamped, topics.GOAL_POSE, qos.VIEW)
         kind = "NavQ (future branch)" if self._agent.uses_future else "history-only"
-        self.get_logger().info(f"loaded {kind} agent from {p.checkpoint}; text encoder {self._encoder.name}")
+        self.get_logger().info(f"loaded {kind} agent from {path}; text encoder {self._encoder.name}")
         return super().on_configure(state)
 
     def _warm_up(self) -> None:

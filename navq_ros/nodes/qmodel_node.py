@@ -32,7 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from navq_msgs.msg import EpisodeResult, Observation, QFeatures
 
 from navq_core.errors import NavqInputError
-from navq_ros import diagnostics, qos, topics
+from navq_ros import diagnostics, qos, share, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, warm_up_step
 from navq_ros.params import Param
@@ -41,8 +41,9 @@ ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
 EXECUTORS = ("single", "multi")
 
 PARAMS = (
-    Param("checkpoint", "checkpoints/synthetic/navq.pt", "an agent checkpoint with the embedded Q-model (navq.pt), "
-          "or a Q-model checkpoint (qmodel.pt)", read_only=True),
+    Param("checkpoint", "package://navq_ros/checkpoints/synthetic/navq.pt", "an agent checkpoint with the embedded Q-model (navq.pt), "
+          "or a Q-model checkpoint (qmodel.pt): package://PKG/PATH in PKG's share directory, any other path relative to the "
+          "working directory", read_only=True),
     Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
     Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
     Param("max_sessions", 8, "episodes whose Q-model state is kept (the oldest is dropped first)", low=1, high=100_000),
@@ -109,8 +110,8 @@ class QModelNode(ModelLifecycleNode):
 
         p = self.params.current
         torch.set_num_threads(p.threads)
-        path = p.checkpoint
         try:
+            path = share.resolve(p.checkpoint)
             model = load_q_model(path, p.device)
         except (NavqInputError, OSError, RuntimeError) as err:
             self.get_logger().error(f"cannot load the Q-model: {err}")

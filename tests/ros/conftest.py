@@ -23,6 +23,8 @@ EPISODES_PER_HOUSE = 2
 MAX_SEEDS = 16  # random inits tried for a checkpoint whose episodes end both ways
 LONG_EPISODE = 8  # viewpoints: the Q-model kill test needs an episode that goes on for a while
 STARTUP_S = 120.0  # three processes importing torch on 2 busy cores
+# A sourced workspace (or a test install) goes before the venv, which is the ROS prefix itself.
+OUTER_AMENT_PREFIX_PATH = os.environ.get("AMENT_PREFIX_PATH", "")
 
 
 def _domain_id() -> int:
@@ -38,7 +40,8 @@ def ros_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
         "ROS_LOG_DIR": str(base / "ros-log"),
         "NAVQ_CACHE_DIR": str(base / "navq-cache"),
-        "AMENT_PREFIX_PATH": sys.prefix,  # the venv is the ROS prefix (the bootstrapper does not set it)
+        # the venv is the ROS prefix (the bootstrapper does not set it), after what was sourced
+        "AMENT_PREFIX_PATH": os.pathsep.join(p for p in (OUTER_AMENT_PREFIX_PATH, sys.prefix) if p),
         "RCUTILS_COLORIZED_OUTPUT": "0",
         "OMP_NUM_THREADS": "1",
         "PYTHONPATH": os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p),

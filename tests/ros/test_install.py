@@ -2,8 +2,10 @@
 
 What ``ros2 run PKG EXE`` does: find PKG's prefix through the ament index and exec
 ``<prefix>/lib/PKG/EXE``. ros2cli is not installable here, so this checks those two steps
-and runs the installed executables (without this checkout on PYTHONPATH: the installed
-package is what runs).
+and runs the installed executables (without this checkout on PYTHONPATH, from a temporary
+directory: the installed package and its share directory are what run). The install under
+test is the one ``ros2 run`` would find: the venv's (``make``), or a workspace sourced
+before pytest starts (``AMENT_PREFIX_PATH`` and ``PYTHONPATH`` from its setup script).
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-from conftest import LineLog  # noqa: E402
+from conftest import OUTER_AMENT_PREFIX_PATH, REPO, LineLog  # noqa: E402
 from navq_core.process import Bringup, NodeSpec  # noqa: E402
 
 NODES = ("sim_node", "qmodel_node", "agent_node", "map_bridge_node", "fake_robot_node")
+SHIPPED = sorted(str(p.relative_to(REPO)) for d in ("synthetic", "reverie_text") for p in (REPO / "checkpoints" / d).iterdir()
+                 if p.suffix == ".pt" or p.name == "MANIFEST.md")
 
 
 @pytest.fixture(scope="module")
@@ -33,17 +37,22 @@ def prefix(ros_env) -> Path:
 @pytest.fixture(scope="module")
 def installed_env(ros_env) -> dict[str, str]:
     env = {**os.environ, **ros_env}
-    env.pop("PYTHONPATH")
+    # without this checkout (what a sourced workspace put there stays)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in env["PYTHONPATH"].split(os.pathsep) if p and Path(p).resolve() != REPO)
     return env
 
 
 def test_ament_layout(prefix: Path) -> None:
-    assert prefix == Path(sys.prefix)
+    if not OUTER_AMENT_PREFIX_PATH:
+        assert prefix == Path(sys.prefix)  # make's `pip install .` into the venv, which is the ROS prefix
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "navq_ros").is_file()
     share = prefix / "share" / "navq_ros"
     assert "<name>navq_ros</name>" in (share / "package.xml").read_text()
     assert "agent_node:" in (share / "config" / "navq.yaml").read_text()
     assert (share / "launch" / "navq.launch.py").is_file() and (share / "launch" / "robot.launch.py").is_file()
+    assert len(SHIPPED) == 8, SHIPPED  # {navq, baseline, qmodel}.pt and MANIFEST.md of synthetic/ and reverie_text/
+    for name in SHIPPED:  # the shipped models are package data
+        assert (share / name).is_file() and (share / name).stat().st_size == (REPO / name).stat().st_size, name
     for name in NODES:
         exe = prefix / "lib" / "navq_ros" / name
         assert exe.is_file() and os.access(exe, os.X_OK), exe
@@ -69,3 +78,23 @@ def test_installed_executables_start_and_stop(prefix: Path, installed_env: dict[
     finally:
         codes = b.stop()
     assert codes["sim_node"] == 0  # SIGINT: the Jazzy shutdown path, exit 0
+
+
+@pytest.mark.slow
+def test_installed_model_nodes_load_the_shipped_checkpoints_from_any_directory(prefix: Path, installed_env: dict[str, str],
+                                                                               tmp_path: Path) -> None:
+    """No arguments, cwd a temporary directory: the package://navq_ros/... defaults find the installed checkpoints."""
+    exe = prefix / "lib" / "navq_ros"
+    log = LineLog()
+    specs = [NodeSpec("agent_node", (str(exe / "agent_node"),)), NodeSpec("qmodel_node", (str(exe / "qmodel_node"),))]
+    b = Bringup(specs, sink=log, env=installed_env, cwd=tmp_path).start()
+    try:
+        agent = b.wait_for_line("agent_node", r"loaded NavQ \(future branch\) agent from ", 180)
+        qmodel = b.wait_for_line("qmodel_node", r"loaded Q-model from ", 120)
+        b.wait_for_line("agent_node", r"\]: active$", 60)
+        b.wait_for_line("qmodel_node", r"\]: active$", 60)
+    finally:
+        codes = b.stop()
+    shipped = prefix / "share" / "navq_ros" / "checkpoints" / "synthetic" / "navq.pt"
+    assert f"agent from {shipped};" in agent and f"Q-model from {shipped} (" in qmodel
+    assert codes == {"agent_node": 0, "qmodel_node": 0}  # SIGINT: the Jazzy shutdown path

@@ -46,10 +46,22 @@ def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, t
     assert {"/world/graph/nodes", "/world/agent/trajectory", "/scores/bars/fused", "/text/decisions", "/text/summary"} <= paths
 
 
-def test_demo_without_a_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:
-    proc = _navq(["demo", "--episodes", "1"], env, cwd=tmp_path)  # no checkpoints/ here
+def test_demo_with_a_missing_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:
+    proc = _navq(["demo", "--episodes", "1", "--checkpoint", "runs/agent/best.pt"], env, cwd=tmp_path)  # relative to the cwd
     assert proc.returncode == 2
-    assert "no trained agent at checkpoints/synthetic/navq.pt" in proc.stderr and "navq train agent" in proc.stderr
+    assert "no checkpoint at runs/agent/best.pt" in proc.stderr and "navq train agent" in proc.stderr
+
+
+def test_demo_defaults_to_the_shipped_agent(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """From any directory; where it is not installed, the error says so and how to train one."""
+    from navq_core.errors import NavqInputError
+    from navq_ros import demo
+
+    monkeypatch.chdir(tmp_path)
+    assert demo.resolve_checkpoint(None) == REPO / "checkpoints" / "synthetic" / "navq.pt"  # navq_ros runs from this checkout
+    monkeypatch.setattr(demo, "DEFAULT_CHECKPOINT", "package://navq_ros/checkpoints/synthetic/missing.pt")
+    with pytest.raises(NavqInputError, match=r"no trained agent \(.*not installed.*has no checkpoints/synthetic/missing.pt.*navq train agent"):
+        demo.resolve_checkpoint(None)
 
 
 @pytest.mark.slow

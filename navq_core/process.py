@@ -47,6 +47,22 @@ def print_sink(name: str, line: str) -> None:
     print(f"[{name}] {line}", flush=True)
 
 
+class LineLog:
+    """A sink that keeps every line for later assertions and echoes it like :func:`print_sink`
+    (so pytest shows a failed test's node output)."""
+
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str]] = []
+
+    def __call__(self, name: str, line: str) -> None:
+        self.lines.append((name, line))
+        print(f"[{name}] {line}")
+
+    def of(self, name: str) -> list[str]:
+        """Every line ``name`` printed so far."""
+        return [ln for n, ln in self.lines if n == name]
+
+
 @dataclass(frozen=True)
 class NodeSpec:
     """One child process: a name for its output prefix and the command line."""
@@ -212,4 +228,4 @@ class Bringup:
         self.stop()
 
 
-__all__ = ["Bringup", "NodeSpec", "Sink", "print_sink"]
+__all__ = ["Bringup", "LineLog", "NodeSpec", "Sink", "print_sink"]

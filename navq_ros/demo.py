@@ -52,12 +52,22 @@ def resolve_checkpoint(checkpoint: Path | None) -> Path:
 
 def needs_q_model(checkpoint: Path) -> bool:
     """Whether the agent takes Q-features from an embedded Q-model (then qmodel_node runs)."""
-    from navq_core.checkpoints import AGENT_KIND
-    from navq_core.checkpoints import load_checkpoint
+    from navq_core.checkpoints import AGENT_KIND, load_checkpoint
 
     ckpt = load_checkpoint(checkpoint, AGENT_KIND)
     future = bool(ckpt.config.get("future") or ckpt.config.get("q_into_ge"))
     return future and (ckpt.extra or {}).get("q_source") == "model"
+
+
+def agent_nodes(with_q: bool) -> list[str]:
+    """The bring-up of a synthetic run: sim_node, the agent, and qmodel_node when the agent needs it."""
+    return ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
+
+
+def synthetic_sim(split: str, houses: int, episodes_per_house: int, min_listeners: int) -> dict[str, object]:
+    """sim_node's overrides for the first ``houses`` houses of a synthetic split."""
+    return {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0, "synthetic.num_houses": houses,
+            "synthetic.episodes_per_house": episodes_per_house, "min_listeners": min_listeners}
 
 
 def score_trace(trace: EpisodeTrace, episode: Episode, graph: NavGraph) -> ScoredEpisode:
@@ -127,10 +137,8 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     with_q = needs_q_model(ckpt)
     houses = math.ceil(episodes / episodes_per_house)
     source = synthetic_source(split, 0, houses, episodes_per_house)  # the sim's episodes, for scoring and the recording
-    nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
-    sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
-           "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
-           "min_listeners": len(nodes)}  # the agent, the Q-model and this driver get every observation
+    nodes = agent_nodes(with_q)
+    sim = synthetic_sim(split, houses, episodes_per_house, len(nodes))  # the agent, the Q-model and this driver get every observation
     traces: list[EpisodeTrace] = []
     with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})

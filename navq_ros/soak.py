@@ -30,7 +30,7 @@ from navq_core.errors import NavqInputError
 from navq_core.process import Bringup
 from navq_core.synth import split_seeds
 from navq_ros import qos, topics
-from navq_ros.demo import EPISODE_TIMEOUT_S, STARTUP_TIMEOUT_S, _sink, needs_q_model, resolve_checkpoint
+from navq_ros.demo import EPISODE_TIMEOUT_S, STARTUP_TIMEOUT_S, _sink, agent_nodes, needs_q_model, resolve_checkpoint, synthetic_sim
 from navq_ros.driver import LATE_S, EpisodeDriver
 from navq_ros.launcher import launch_specs
 
@@ -87,10 +87,8 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
         raise NavqInputError(f"must be in [0, {episodes - 1}], got {warmup}", "--warmup")
     ckpt = resolve_checkpoint(checkpoint)
     with_q = needs_q_model(ckpt)
-    nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
-    sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0, "synthetic.num_houses": houses,
-           "synthetic.episodes_per_house": episodes_per_house,
-           "min_listeners": len(nodes) - 1}  # agent (+ Q-model); the driver skips the observations
+    nodes = agent_nodes(with_q)
+    sim = synthetic_sim(split, houses, episodes_per_house, len(nodes) - 1)  # agent (+ Q-model); the driver skips the observations
     started: list[str] = []  # episode ids of the accepted starts
     results: Counter[str] = Counter()  # episode_result messages per episode id
     outcomes: Counter[str] = Counter()

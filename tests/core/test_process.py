@@ -11,21 +11,7 @@ import time
 
 import pytest
 
-from navq_core.process import Bringup, NodeSpec
-
-
-class LineLog:
-    """Collects child output for assertions (and prints it, so pytest shows it on failure)."""
-
-    def __init__(self) -> None:
-        self.lines: list[tuple[str, str]] = []
-
-    def __call__(self, name: str, line: str) -> None:
-        self.lines.append((name, line))
-        print(f"[{name}] {line}")
-
-    def of(self, name: str) -> list[str]:
-        return [ln for n, ln in self.lines if n == name]
+from navq_core.process import Bringup, LineLog, NodeSpec
 
 
 POLITE = """

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from navq_core.process import LineLog  # noqa: F401  (the ROS tests import it from here)
+
 REPO = Path(__file__).resolve().parents[2]
 SPLIT = "val_unseen"
 HOUSES = 2
@@ -125,15 +127,3 @@ def overlay_dir() -> Iterator[Path]:
         yield Path(tmp)
 
 
-class LineLog:
-    """Collects node output for assertions (and prints it, so pytest shows it on failure)."""
-
-    def __init__(self) -> None:
-        self.lines: list[tuple[str, str]] = []
-
-    def __call__(self, name: str, line: str) -> None:
-        self.lines.append((name, line))
-        print(f"[{name}] {line}")
-
-    def of(self, name: str) -> list[str]:
-        return [ln for n, ln in self.lines if n == name]

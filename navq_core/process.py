@@ -7,7 +7,10 @@ of ROS: the node command lines come from the ROS package's launcher (``node_spec
 ``launch_specs``), and any other command line works the same.
 
 Children get their own session, so a terminal's Ctrl-C reaches only the parent, which
-then shuts the children down in order instead of all of them racing.
+then shuts the children down in order instead of all of them racing. Used as a context
+manager it also checks the shutdown: a child that did not exit 0 when stopped (it needed
+SIGTERM or SIGKILL, or failed on the way down) raises NavqInputError, unless the block
+is already leaving on an exception of its own.
 
 Example::
 
@@ -208,8 +211,17 @@ class Bringup:
     def __enter__(self) -> Bringup:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
-        self.stop()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc) -> None:
+        codes = self.stop()
+        if exc_type is None:  # nothing else went wrong: a child that did not exit 0 is the error
+            self.raise_unclean(codes)
+
+    def raise_unclean(self, codes: Mapping[str, int | None]) -> None:
+        """Raise NavqInputError naming each child of ``codes`` that did not exit 0, with its last lines."""
+        unclean = {name: rc for name, rc in codes.items() if rc != 0}
+        if unclean:
+            detail = "; ".join(f"{name} exited with status {rc}: {' | '.join(self.output(name)[-3:])}" for name, rc in unclean.items())
+            raise NavqInputError(f"not every node shut down cleanly: {detail}")
 
 
 __all__ = ["Bringup", "NodeSpec", "Sink", "print_sink"]

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from navq_core.errors import NavqInputError
 from navq_core.process import Bringup, NodeSpec
 
 
@@ -70,6 +71,16 @@ def test_stop_escalates_to_sigterm_then_sigkill() -> None:
     codes = b.stop()
     assert codes == {"ignores_int": -signal.SIGTERM, "ignores_both": -signal.SIGKILL}
     assert time.monotonic() - t0 < 10
+
+
+def test_leaving_the_block_checks_that_every_child_exited_0() -> None:
+    with pytest.raises(NavqInputError, match=r"ignores_int exited with status -15: up"):
+        with Bringup([_spec("polite", POLITE), _spec("ignores_int", STUBBORN.format(term=""))], sink=None, stop_timeout=0.5) as b:
+            b.wait_for_line("ignores_int", "up", 10)
+    with pytest.raises(KeyError):  # an exception of the block's own is not masked by the check
+        with Bringup([_spec("ignores_int", STUBBORN.format(term=""))], sink=None, stop_timeout=0.5) as b:
+            b.wait_for_line("ignores_int", "up", 10)
+            raise KeyError("mine")
 
 
 def test_a_node_that_dies_is_reported() -> None:

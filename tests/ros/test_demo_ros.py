@@ -29,7 +29,7 @@ def env(ros_env) -> dict[str, str]:
 def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, tmp_path: Path) -> None:
     rrd, metrics = tmp_path / "runs" / "demo.rrd", tmp_path / "demo.json"  # the recording goes to runs/demo.rrd by default
     proc = _navq(["demo", "--episodes", "2", "--checkpoint", str(checkpoints.navq), "--metrics", str(metrics)], env, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]  # every node exited 0 on SIGINT, too
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     print(proc.stdout[-4000:])  # shown when an assertion below fails
     assert summary == json.loads(metrics.read_text())

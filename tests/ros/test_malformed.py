@@ -67,7 +67,8 @@ def pair(ros_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        bringup.stop()
+        codes = bringup.stop()
+    assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,8 @@
 One bring-up for the module (tests run in file order; the Q-model kill comes last):
 the nodes walk the same trajectories with the same metrics as the in-process evaluator,
 sim_node rejects bad decisions and times out a silent agent, parameters are validated,
-and killing the Q-model degrades the agent to history-only until it comes back.
+and killing the Q-model degrades the agent to history-only until it comes back. When the
+bring-up stops, every node must exit 0 on SIGINT.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def system(ros_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
         driver.destroy_node()
         rclpy.try_shutdown()
         codes = bringup.stop()
-        print("exit codes", codes)
+    assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
 
 
 def _alive(bringup: Bringup) -> None:

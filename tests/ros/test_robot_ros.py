@@ -29,6 +29,7 @@ def _navq(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
 
 
 def _summary(proc: subprocess.CompletedProcess) -> dict:
+    # Exit 0 also says every node exited 0 on SIGINT: leaving a Bringup block fails the command otherwise.
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     print(proc.stdout[-6000:])  # shown when an assertion fails
     return json.loads(proc.stdout.strip().splitlines()[-1])

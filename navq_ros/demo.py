@@ -4,6 +4,9 @@ Brings up sim_node, qmodel_node and agent_node as separate processes (navq launc
 bring-up), runs N episodes from a driver node in this process through the
 ``start_episode`` service, prints the metrics table (the REVERIE scorer's), and writes
 the metrics JSON and a Rerun recording of every step (``rerun demo.rrd`` shows it).
+
+Each episode is recorded as soon as it ends, so Ctrl-C leaves a closed, readable
+recording of the finished episodes (the command then exits 130).
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ import logging
 import math
 import re
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from navq_core.episode import NORMAL_OUTCOMES
@@ -106,6 +111,30 @@ def record(recorder, k: int, trace: EpisodeTrace, source: EpisodeSource) -> None
                                         trajectory_length=0.0 if math.isnan(r.tl) else r.tl, stopped=r.stopped))
 
 
+@contextmanager
+def recording(rrd: Path | None) -> Iterator:
+    """An EpisodeRecorder on ``rrd`` (None: no recording), closed on the way out, Ctrl-C included."""
+    if rrd is None:
+        yield None
+        return
+    from navq_core.viz import EpisodeRecorder
+
+    # LE scores only neighbours (-inf elsewhere): the recorder draws those as 0 and says so in the
+    # recording's decision text; its per-step log warning about it is noise here.
+    viz_log = logging.getLogger("navq_core.viz.recording")
+    level = viz_log.level
+    viz_log.setLevel(logging.ERROR)
+    try:
+        with EpisodeRecorder(rrd) as recorder:
+            try:
+                yield recorder
+            except KeyboardInterrupt:
+                print(f"interrupted: the recording {rrd} has the episodes that ended", flush=True)
+                raise
+    finally:
+        viz_log.setLevel(level)
+
+
 def _sink(verbose: bool):
     def sink(name: str, line: str) -> None:
         if verbose or _NOTEWORTHY.search(line):
@@ -129,7 +158,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
            "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
            "min_listeners": len(nodes)}  # the agent, the Q-model and this driver get every observation
     traces: list[EpisodeTrace] = []
-    with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp, recording(rrd) as recorder:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
         rclpy.init()
         driver = None
@@ -147,6 +176,8 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                           f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
                           + (f", {hist} history-only steps" if hist else ""), flush=True)
                     traces.append(trace)
+                    if recorder is not None:
+                        record(recorder, k, trace, source)
         finally:
             if driver is not None:
                 driver.destroy_node()
@@ -160,19 +191,6 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                      "history_only_steps": sum(1 for t in traces for s in t.steps if s.decision is not None and s.decision.history_only),
                      "median_step_latency_ms": round(latencies[len(latencies) // 2], 3) if latencies else None}
     if rrd is not None:
-        from navq_core.viz import EpisodeRecorder
-
-        # LE scores only neighbours (-inf elsewhere): the recorder draws those as 0 and says so in the
-        # recording's decision text; its per-step log warning about it is noise here.
-        viz_log = logging.getLogger("navq_core.viz.recording")
-        level = viz_log.level
-        viz_log.setLevel(logging.ERROR)
-        try:
-            with EpisodeRecorder(rrd) as recorder:
-                for k, trace in enumerate(traces):
-                    record(recorder, k, trace, source)
-        finally:
-            viz_log.setLevel(level)
         summary["rrd"] = str(rrd)
         print(f"recording: {rrd} (view it with `rerun {rrd}`)")
     if metrics is not None:
@@ -181,4 +199,4 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     return summary
 
 
-__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "resolve_checkpoint", "run_demo", "score_trace", "scored"]
+__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "recording", "resolve_checkpoint", "run_demo", "score_trace", "scored"]

@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -44,6 +47,44 @@ def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, t
 
     paths = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
     assert {"/world/graph/nodes", "/world/agent/trajectory", "/scores/bars/fused", "/text/decisions", "/text/summary"} <= paths
+
+
+@pytest.mark.slow
+def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_path: Path) -> None:
+    rrd = tmp_path / "demo.rrd"
+    # As a terminal runs it: SIGINT at its default (a shell's `cmd &` ignores it), its own process group.
+    proc = subprocess.Popen([sys.executable, "-m", "navq_ros.cli", "demo", "--episodes", "20", "--checkpoint", str(checkpoints.navq),
+                             "--rrd", str(rrd)], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 300
+        while not any(ln.startswith("episode 2/20") for ln in lines):  # the first episode is recorded by now
+            assert proc.poll() is None and time.monotonic() < deadline, (lines[-20:], proc.poll())
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C, mid-run
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    reader.join(5)
+    err = proc.stderr.read()
+    assert rc == 130, (rc, err[-3000:], lines[-20:])
+    assert "navq demo: interrupted" in err and "Traceback" not in err, err[-3000:]
+    assert not any(ln.startswith("episode 20/20") for ln in lines)
+
+    home = tmp_path / "home"  # the rerun CLI writes its config under HOME
+    home.mkdir()
+    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], env={**env, "HOME": str(home)},
+                            capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+
+    from rerun.chunk import RrdReader
+
+    paths = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
+    assert {"/world/graph/nodes", "/text/decisions", "/text/summary"} <= paths  # the first episode, whole
 
 
 def test_demo_without_a_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:

@@ -15,7 +15,10 @@ this class applies an accepted decision.
 
 Arrival is read from the robot's latest position (None while the pose is silent: then a leg
 can only time out). A leg that times out blocks its edge and the robot goes back to the last
-waypoint it reached; the next observation tells the agent, which replans. The last move of
+waypoint it reached; the next observation tells the agent, which replans. When no pose came
+during the leg at all, the warning says so: a stuck robot (AMCL publishes only when it moves),
+or a dead robot driver or localisation; either way every leg then times out and the budget
+ends the episode. The last move of
 the budget is driven too, then the fallback, as in simulation.
 """
 
@@ -92,6 +95,7 @@ class BridgeEpisode:
         self.walk = walk
         self.arrival = arrival
         self.position = position
+        self.pose_at: float | None = None  # when the latest pose came (None: none during this episode)
         self.phase = Phase.SENSING
         self.since = 0.0  # when the phase began
         self.leg: Leg | None = None  # the goal the robot drives to now
@@ -124,7 +128,7 @@ class BridgeEpisode:
 
     def pose(self, position: np.ndarray, now: float) -> list[Command]:
         """The robot's pose moved."""
-        self.position = position
+        self.position, self.pose_at = position, now
         return self._check_leg(now)
 
     def tick(self, now: float, panorama_timeout_s: float) -> list[Command]:
@@ -182,7 +186,10 @@ class BridgeEpisode:
             return self._next_leg(now)
         if status is LegStatus.TIMED_OUT:
             a = self.arrival
-            return self._leg_failed(f"not within {a.tolerance_m:g} m of {self.leg.target} after {a.timeout_s:g} s", now)
+            why = f"not within {a.tolerance_m:g} m of {self.leg.target} after {a.timeout_s:g} s"
+            if self.pose_at is None or self.pose_at < self.leg.started:
+                why += "; no pose message since the leg began"
+            return self._leg_failed(why, now)
         return []
 
     def _leg_failed(self, why: str, now: float) -> list[Command]:

@@ -87,6 +87,7 @@ def test_a_timed_out_leg_blocks_its_edge_and_returns(graph) -> None:
     bridge.pose(FAR, 3.0)  # it went astray
     warn, back = bridge.tick(2.0 + TIMEOUT_S, 5.0)  # and never got there
     assert isinstance(warn, Warn) and f"edge {start} -> {nb} blocked" in warn.text and "the agent replans" in warn.text
+    assert "no pose message" not in warn.text  # the pose came, the robot was elsewhere
     assert isinstance(back, SendGoal) and back.leg.source == back.leg.target == start and bridge.phase is Phase.RETURNING
     assert bridge.walk.is_blocked(start, nb) and nb not in [c.node_id for c in bridge.walk.candidates()]
     assert _drive_to(bridge, graph, start, 8.0) == [ShowPath(), Sense(start)]
@@ -100,9 +101,11 @@ def test_a_silent_pose_times_out_the_return_too(graph) -> None:
     bridge.encoded(0, 0.0)
     nb = graph.neighbors(start)[0]
     bridge.decide(Action(nb), Action(), 1.0)
-    assert [type(c) for c in bridge.tick(1.0 + TIMEOUT_S, 5.0)] == [Warn, SendGoal]
+    warn, back = bridge.tick(1.0 + TIMEOUT_S, 5.0)
+    assert isinstance(warn, Warn) and isinstance(back, SendGoal)
+    assert f"after {TIMEOUT_S:g} s; no pose message since the leg began" in warn.text  # says why it may not be the edge
     warn, path, sense = bridge.tick(1.0 + 2 * TIMEOUT_S, 5.0)
-    assert f"could not return to {start}" in warn.text and (path, sense) == (ShowPath(), Sense(start))
+    assert f"could not return to {start}" in warn.text and "no pose message" in warn.text and (path, sense) == (ShowPath(), Sense(start))
     assert len(bridge.walk.blocked) == 1  # the failed return blocks nothing
 
 

@@ -67,6 +67,7 @@ class RobotDriver(EpisodeDriver):
         def there() -> bool:
             return self._pose is not None and float(np.linalg.norm(self._pose - position)) < 1e-3
 
+        self._pose = None  # only a pose that comes from now on counts (the last one may be a dead robot's)
         for _ in range(int(PLACE_TIMEOUT_S / 0.5)):
             self._place_pub.publish(msg)
             if self.spin_until(there, 0.5):

@@ -172,6 +172,10 @@ class Bringup:
             time.sleep(POLL_S)
         return None
 
+    def signal_node(self, name: str, sig: int) -> None:
+        """Send ``sig`` to a running node and nothing more (the fault tests freeze one with SIGSTOP / SIGCONT)."""
+        self.children[name].proc.send_signal(sig)
+
     # ------------------------------------------------------------------ stop
     def stop_node(self, name: str, sig: int = signal.SIGINT, timeout: float | None = None) -> int | None:
         """Stop one node on purpose (``sig`` first, escalating); returns its exit status."""

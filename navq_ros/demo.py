@@ -5,8 +5,8 @@ bring-up), runs N episodes from a driver node in this process through the
 ``start_episode`` service, prints the metrics table (the REVERIE scorer's), and writes
 the metrics JSON and a Rerun recording of every step (``rerun demo.rrd`` shows it).
 
-Each episode is recorded as soon as it ends, so Ctrl-C leaves a closed, readable
-recording of the finished episodes (the command then exits 130).
+Ctrl-C stops the run: the nodes shut down, the episodes that ended are reported, recorded
+and written to the metrics JSON as usual, and then the command exits 130.
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ import logging
 import math
 import re
 import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 from navq_core.episode import NORMAL_OUTCOMES
@@ -111,30 +109,6 @@ def record(recorder, k: int, trace: EpisodeTrace, source: EpisodeSource) -> None
                                         trajectory_length=0.0 if math.isnan(r.tl) else r.tl, stopped=r.stopped))
 
 
-@contextmanager
-def recording(rrd: Path | None) -> Iterator:
-    """An EpisodeRecorder on ``rrd`` (None: no recording), closed on the way out, Ctrl-C included."""
-    if rrd is None:
-        yield None
-        return
-    from navq_core.viz import EpisodeRecorder
-
-    # LE scores only neighbours (-inf elsewhere): the recorder draws those as 0 and says so in the
-    # recording's decision text; its per-step log warning about it is noise here.
-    viz_log = logging.getLogger("navq_core.viz.recording")
-    level = viz_log.level
-    viz_log.setLevel(logging.ERROR)
-    try:
-        with EpisodeRecorder(rrd) as recorder:
-            try:
-                yield recorder
-            except KeyboardInterrupt:
-                print(f"interrupted: the recording {rrd} has the episodes that ended", flush=True)
-                raise
-    finally:
-        viz_log.setLevel(level)
-
-
 def _sink(verbose: bool):
     def sink(name: str, line: str) -> None:
         if verbose or _NOTEWORTHY.search(line):
@@ -158,7 +132,8 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
            "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
            "min_listeners": len(nodes)}  # the agent, the Q-model and this driver get every observation
     traces: list[EpisodeTrace] = []
-    with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp, recording(rrd) as recorder:
+    interrupted = False
+    with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
         rclpy.init()
         driver = None
@@ -176,12 +151,14 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                           f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
                           + (f", {hist} history-only steps" if hist else ""), flush=True)
                     traces.append(trace)
-                    if recorder is not None:
-                        record(recorder, k, trace, source)
+        except KeyboardInterrupt:  # Ctrl-C: the nodes are stopped; what ended is still reported and recorded below
+            interrupted = True
         finally:
             if driver is not None:
                 driver.destroy_node()
             rclpy.try_shutdown()
+    if interrupted and not traces:
+        raise KeyboardInterrupt
     report = summarize([scored(t, source) for t in traces])
     print(f"\nNavQ agent ({ckpt}) on {len(traces)} {split} synthetic episodes, through ROS 2\n{format_metrics(report)}")
     latencies = sorted(s.latency_ms for t in traces for s in t.steps if s.latency_ms is not None)
@@ -191,12 +168,28 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                      "history_only_steps": sum(1 for t in traces for s in t.steps if s.decision is not None and s.decision.history_only),
                      "median_step_latency_ms": round(latencies[len(latencies) // 2], 3) if latencies else None}
     if rrd is not None:
+        from navq_core.viz import EpisodeRecorder
+
+        # LE scores only neighbours (-inf elsewhere): the recorder draws those as 0 and says so in the
+        # recording's decision text; its per-step log warning about it is noise here.
+        viz_log = logging.getLogger("navq_core.viz.recording")
+        level = viz_log.level
+        viz_log.setLevel(logging.ERROR)
+        try:
+            with EpisodeRecorder(rrd) as recorder:
+                for k, trace in enumerate(traces):
+                    record(recorder, k, trace, source)
+        finally:
+            viz_log.setLevel(level)
         summary["rrd"] = str(rrd)
         print(f"recording: {rrd} (view it with `rerun {rrd}`)")
     if metrics is not None:
         metrics.parent.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps(summary, indent=1))
+    if interrupted:
+        print(f"interrupted after {len(traces)} of {episodes} episodes", flush=True)
+        raise KeyboardInterrupt  # navq exits 130
     return summary
 
 
-__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "recording", "resolve_checkpoint", "run_demo", "score_trace", "scored"]
+__all__ = ["DEFAULT_CHECKPOINT", "needs_q_model", "record", "resolve_checkpoint", "run_demo", "score_trace", "scored"]

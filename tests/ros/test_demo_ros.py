@@ -51,17 +51,18 @@ def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, t
 
 @pytest.mark.slow
 def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_path: Path) -> None:
-    rrd = tmp_path / "demo.rrd"
+    rrd, metrics = tmp_path / "demo.rrd", tmp_path / "demo.json"
     # As a terminal runs it: SIGINT at its default (a shell's `cmd &` ignores it), its own process group.
-    proc = subprocess.Popen([sys.executable, "-m", "navq_ros.cli", "demo", "--episodes", "20", "--checkpoint", str(checkpoints.navq),
-                             "--rrd", str(rrd)], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=True)
+    argv = ["demo", "--episodes", "20", "--checkpoint", str(checkpoints.navq), "--rrd", str(rrd), "--metrics", str(metrics)]
+    proc = subprocess.Popen([sys.executable, "-m", "navq_ros.cli", *argv], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                            start_new_session=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
     reader.start()
     try:
         deadline = time.monotonic() + 300
-        while not any(ln.startswith("episode 2/20") for ln in lines):  # the first episode is recorded by now
+        while not any(ln.startswith("episode 1/20") for ln in lines):
             assert proc.poll() is None and time.monotonic() < deadline, (lines[-20:], proc.poll())
             time.sleep(0.1)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C, mid-run
@@ -74,6 +75,9 @@ def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_p
     assert rc == 130, (rc, err[-3000:], lines[-20:])
     assert "navq demo: interrupted" in err and "Traceback" not in err, err[-3000:]
     assert not any(ln.startswith("episode 20/20") for ln in lines)
+    done = sum(ln.startswith("episode ") for ln in lines)
+    assert any(ln.startswith(f"interrupted after {done} of 20 episodes") for ln in lines), lines[-20:]
+    assert json.loads(metrics.read_text())["episodes"] == done  # the episodes that ended, reported as usual
 
     home = tmp_path / "home"  # the rerun CLI writes its config under HOME
     home.mkdir()
@@ -84,7 +88,7 @@ def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_p
     from rerun.chunk import RrdReader
 
     paths = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
-    assert {"/world/graph/nodes", "/text/decisions", "/text/summary"} <= paths  # the first episode, whole
+    assert {"/world/graph/nodes", "/text/decisions", "/text/summary"} <= paths  # the episodes that ended, whole
 
 
 def test_demo_without_a_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:

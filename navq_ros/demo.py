@@ -4,6 +4,9 @@ Brings up sim_node, qmodel_node and agent_node as separate processes (navq launc
 bring-up), runs N episodes from a driver node in this process through the
 ``start_episode`` service, prints the metrics table (the REVERIE scorer's), and writes
 the metrics JSON and a Rerun recording of every step (``rerun demo.rrd`` shows it).
+
+Ctrl-C stops the run: the nodes shut down, the episodes that ended are reported, recorded
+and written to the metrics JSON as usual, and then the command exits 130.
 """
 
 from __future__ import annotations
@@ -140,6 +143,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     nodes = agent_nodes(with_q)
     sim = synthetic_sim(split, houses, episodes_per_house, len(nodes))  # the agent, the Q-model and this driver get every observation
     traces: list[EpisodeTrace] = []
+    interrupted = False
     with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
         rclpy.init()
@@ -158,10 +162,14 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                           f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
                           + (f", {hist} history-only steps" if hist else ""), flush=True)
                     traces.append(trace)
+        except KeyboardInterrupt:  # Ctrl-C: the nodes are stopped; what ended is still reported and recorded below
+            interrupted = True
         finally:
             if driver is not None:
                 driver.destroy_node()
             rclpy.try_shutdown()
+    if interrupted and not traces:
+        raise KeyboardInterrupt
     report = summarize([scored(t, source) for t in traces])
     print(f"\nNavQ agent ({ckpt}) on {len(traces)} {split} synthetic episodes, through ROS 2\n{format_metrics(report)}")
     latencies = sorted(s.latency_ms for t in traces for s in t.steps if s.latency_ms is not None)
@@ -182,6 +190,9 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     if metrics is not None:
         metrics.parent.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps(summary, indent=1))
+    if interrupted:
+        print(f"interrupted after {len(traces)} of {episodes} episodes", flush=True)
+        raise KeyboardInterrupt  # navq exits 130
     return summary
 
 

@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -29,7 +32,7 @@ def env(ros_env) -> dict[str, str]:
 def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, tmp_path: Path) -> None:
     rrd, metrics = tmp_path / "runs" / "demo.rrd", tmp_path / "demo.json"  # the recording goes to runs/demo.rrd by default
     proc = _navq(["demo", "--episodes", "2", "--checkpoint", str(checkpoints.navq), "--metrics", str(metrics)], env, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]  # every node exited 0 on SIGINT, too
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     print(proc.stdout[-4000:])  # shown when an assertion below fails
     assert summary == json.loads(metrics.read_text())
@@ -44,6 +47,48 @@ def test_demo_runs_episodes_and_writes_metrics_and_recording(env, checkpoints, t
 
     paths = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
     assert {"/world/graph/nodes", "/world/agent/trajectory", "/scores/bars/fused", "/text/decisions", "/text/summary"} <= paths
+
+
+@pytest.mark.slow
+def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_path: Path) -> None:
+    rrd, metrics = tmp_path / "demo.rrd", tmp_path / "demo.json"
+    # As a terminal runs it: SIGINT at its default (a shell's `cmd &` ignores it), its own process group.
+    argv = ["demo", "--episodes", "20", "--checkpoint", str(checkpoints.navq), "--rrd", str(rrd), "--metrics", str(metrics)]
+    proc = subprocess.Popen([sys.executable, "-m", "navq_ros.cli", *argv], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                            start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 300
+        while not any(ln.startswith("episode 1/20") for ln in lines):
+            assert proc.poll() is None and time.monotonic() < deadline, (lines[-20:], proc.poll())
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C, mid-run
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    reader.join(5)
+    err = proc.stderr.read()
+    assert rc == 130, (rc, err[-3000:], lines[-20:])
+    assert "navq demo: interrupted" in err and "Traceback" not in err, err[-3000:]
+    assert not any(ln.startswith("episode 20/20") for ln in lines)
+    done = sum(ln.startswith("episode ") for ln in lines)
+    assert any(ln.startswith(f"interrupted after {done} of 20 episodes") for ln in lines), lines[-20:]
+    assert json.loads(metrics.read_text())["episodes"] == done  # the episodes that ended, reported as usual
+
+    home = tmp_path / "home"  # the rerun CLI writes its config under HOME
+    home.mkdir()
+    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], env={**env, "HOME": str(home)},
+                            capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+
+    from rerun.chunk import RrdReader
+
+    paths = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
+    assert {"/world/graph/nodes", "/text/decisions", "/text/summary"} <= paths  # the episodes that ended, whole
 
 
 def test_demo_with_a_missing_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:

@@ -123,6 +123,7 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
         name, rc = dead
         tail = " | ".join(bringup.output(name)[-3:])
         raise NavqInputError(f"{name} exited with status {rc}; stopped the others (last output: {tail})")
+    bringup.raise_unclean(codes)  # a node that needed SIGTERM / SIGKILL (or failed on SIGINT) is an error too
     return {"command": "launch", "nodes": list(bringup.specs), "exit_codes": codes}
 
 

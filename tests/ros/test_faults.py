@@ -151,7 +151,8 @@ def test_a_killed_agent_times_out_its_episode_and_a_restarted_one_serves_the_nex
     r = trace.result
     assert r.outcome == "timeout" and f"within {DECISION_TIMEOUT_S:g} s" in r.reason, (r.outcome, r.reason)
     assert not r.success and r.spl == 0.0 and r.pred_object_id == ""
-    assert any(f"episode {r.episode_id} timeout" in ln for ln in system.log.of("sim_node"))
+    # The node's log arrives through a pipe, after the result came over DDS: wait for it.
+    assert driver.spin_until(lambda: any(f"episode {r.episode_id} timeout" in ln for ln in system.log.of("sim_node")), 10.0)
 
     _restart(system, "agent_node", r"\bactive\b", topics.OBSERVATION, False, dead)
     _walks_like_the_evaluator(system, reference, {r.episode_id})
@@ -215,9 +216,11 @@ def test_a_silent_robot_pose_times_the_leg_out_and_the_episode_ends(system, refe
         r = trace.result
         assert r.outcome in ("stopped", "budget") and r.trajectory[0] == episode.start, (r.outcome, r.reason)
         assert time.monotonic() - t0 >= ARRIVAL_TIMEOUT_S
-        bridge_log = robot.output("map_bridge_node")[mark:]
-        assert any("blocked (not within 0.3 m of" in ln and f"after {ARRIVAL_TIMEOUT_S:g} s" in ln for ln in bridge_log), bridge_log[-10:]
-        assert any("no pose message since the leg began" in ln for ln in bridge_log), bridge_log[-10:]  # and it says why
+        def bridge_said(*parts: str) -> bool:  # its log comes through a pipe: wait for the line
+            return driver.spin_until(lambda: any(all(p in ln for p in parts) for ln in robot.output("map_bridge_node")[mark:]), 10.0)
+
+        assert bridge_said("blocked (not within 0.3 m of", f"after {ARRIVAL_TIMEOUT_S:g} s"), robot.output("map_bridge_node")[-10:]
+        assert bridge_said("no pose message since the leg began"), robot.output("map_bridge_node")[-10:]  # and it says why
 
         # The robot is back: the next episode drives normally.
         again = len(robot.output("fake_robot_node"))

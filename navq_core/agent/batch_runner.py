@@ -22,6 +22,7 @@ from navq_core.agent.topo_map import TopoMap
 from navq_core.constants import IGNORE_INDEX, REVERIE_MAX_STEPS, STOP_SLOT
 from navq_core.encoders.base import TextEncoder
 from navq_core.features import SceneFeatures
+from navq_core.models.losses import StepTargets
 from navq_core.scene import Scene
 from navq_core.sim.env import NavEnv
 from navq_core.types import Action, Episode
@@ -59,6 +60,13 @@ class StepRecord:
     object_target: np.ndarray  # (B,) index of the target object when the expert stops here, else IGNORE_INDEX
     progress_history: np.ndarray  # (B, G) s1 ratios
     progress_future: np.ndarray  # (B, G) s2 ratios
+
+    def targets(self, device: torch.device) -> StepTargets:
+        """The labels as tensors, for :func:`navq_core.models.losses.step_loss`."""
+        def t(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(x, device=device)
+
+        return StepTargets(t(self.expert_slot), t(self.local_target), t(self.object_target), t(self.progress_history), t(self.progress_future))
 
 
 def _local_target(slot: int, result: StepResult, b: int, step: StepInput) -> int:

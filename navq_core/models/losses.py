@@ -7,12 +7,13 @@ are not IGNORE_INDEX and is 0 (still differentiable) when all of them are.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 
 from navq_core.constants import IGNORE_INDEX
-from navq_core.models.batch import PROGRESS_BINS
-
+from navq_core.models.batch import PROGRESS_BINS, StepBatch, StepOutput
 
 
 def _cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -54,3 +55,35 @@ def progress_loss(logits: torch.Tensor, ratio: torch.Tensor, mask: torch.Tensor)
     assert mask.shape == ratio.shape, f"mask {tuple(mask.shape)} vs ratio {tuple(ratio.shape)}"
     target = progress_bins(ratio).masked_fill(~mask, IGNORE_INDEX)  # (B, G)
     return _cross_entropy(logits.flatten(0, 1), target.flatten())
+
+
+@dataclass(frozen=True)
+class StepTargets:
+    """The pseudo expert's labels of one batched step (B rows, G global slots)."""
+
+    expert_slot: torch.Tensor  # (B,) long: global slot the expert picks (0 = stop)
+    local_target: torch.Tensor  # (B,) long: index in [stop] + candidates, IGNORE_INDEX when no neighbour
+    object_target: torch.Tensor  # (B,) long: target object when the expert stops here, else IGNORE_INDEX
+    progress_history: torch.Tensor  # (B, G) s1 ratios
+    progress_future: torch.Tensor  # (B, G) s2 ratios
+
+
+def step_loss(out: StepOutput, batch: StepBatch, targets: StepTargets, og_weight: float = 1.0,
+              progress_weight: float = 1.0) -> torch.Tensor:
+    """SAP (fused + global + local + future) + OG + progress losses of one step.
+
+    The same for a step of an online rollout and for a batch of offline sampled states.
+    """
+    slot = targets.expert_slot
+    loss = sap_loss(out.fused, slot) + sap_loss(out.global_logits, slot)
+    loss = loss + sap_loss(out.local_logits, targets.local_target)
+    if out.future_logits is not None:
+        loss = loss + sap_loss(out.future_logits, slot)
+    loss = loss + og_weight * og_loss(out.obj_logits, targets.object_target)
+    if progress_weight > 0:
+        unvisited = batch.graph.node_mask & ~batch.graph.visited
+        unvisited[:, 0] = False  # [stop] has no progress ratio
+        loss = loss + progress_weight * progress_loss(out.progress_history, targets.progress_history, unvisited)
+        if out.progress_future is not None:
+            loss = loss + progress_weight * progress_loss(out.progress_future, targets.progress_future, unvisited)
+    return loss

@@ -37,7 +37,7 @@ from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
 from navq_core.eval.metrics import Metrics, score_results
-from navq_core.models.losses import og_loss, progress_loss, sap_loss
+from navq_core.models.losses import step_loss
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
@@ -88,23 +88,10 @@ class AgentTrainConfig:
 
 # ----------------------------------------------------------------------------- losses
 def rollout_loss(records: list[StepRecord], cfg: AgentTrainConfig, device: torch.device) -> torch.Tensor:
-    """Sum over steps of SAP (fused + global + local + future) + OG + progress losses."""
+    """Mean over steps of SAP (fused + global + local + future) + OG + progress losses."""
     total = torch.zeros((), device=device)
     for rec in records:
-        out = rec.result.output
-        slot = torch.as_tensor(rec.expert_slot, device=device)
-        loss = sap_loss(out.fused, slot) + sap_loss(out.global_logits, slot)
-        loss = loss + sap_loss(out.local_logits, torch.as_tensor(rec.local_target, device=device))
-        if out.future_logits is not None:
-            loss = loss + sap_loss(out.future_logits, slot)
-        loss = loss + cfg.og_weight * og_loss(out.obj_logits, torch.as_tensor(rec.object_target, device=device))
-        if cfg.progress_weight > 0:
-            unvisited = rec.result.batch.graph.node_mask & ~rec.result.batch.graph.visited
-            unvisited[:, 0] = False
-            loss = loss + cfg.progress_weight * progress_loss(out.progress_history, torch.as_tensor(rec.progress_history, device=device), unvisited)
-            if out.progress_future is not None:
-                loss = loss + cfg.progress_weight * progress_loss(out.progress_future, torch.as_tensor(rec.progress_future, device=device), unvisited)
-        total = total + loss
+        total = total + step_loss(rec.result.output, rec.result.batch, rec.targets(device), cfg.og_weight, cfg.progress_weight)
     return total / max(len(records), 1)
 
 

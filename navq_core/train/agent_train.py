@@ -41,9 +41,11 @@ from navq_core.models.losses import step_loss
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
+from navq_core.train.offline import OfflineSampler, offline_loss
 
 log = logging.getLogger(__name__)
 KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+PRETRAIN_MODES = ("rollout", "offline")
 
 
 @dataclass
@@ -69,6 +71,9 @@ class AgentTrainConfig:
     qmodel: str = ""  # Q-model checkpoint for q_source=model
     gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features for q_source=gt
     pretrain_iters: int = 600  # stage 2: teacher-forced batches
+    pretrain_mode: str = "rollout"  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
+    offline_batch_size: int = 128  # pretrain_mode=offline: states per batch
+    offline_off_path: float = 0.5  # pretrain_mode=offline: share of walks that stray from the expert and recover
     dagger_iters: int = 600  # stage 3: DAgger batches
     batch_size: int = 16
     lr: float = 5e-4
@@ -151,6 +156,8 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL)."""
     from navq_core.checkpoints import AGENT_KIND, agent_checkpoint, load_checkpoint, save_checkpoint
 
+    if cfg.pretrain_mode not in PRETRAIN_MODES:
+        raise ValueError(f"pretrain_mode must be one of {PRETRAIN_MODES}, got {cfg.pretrain_mode!r}")
     torch.set_num_threads(cfg.threads)
     dist = distributed.init_distributed(torch.device(cfg.device).type)
     device = distributed.device_for(dist, cfg.device)
@@ -175,6 +182,10 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     agent = NavQAgent(model, device)
     total = cfg.pretrain_iters + cfg.dagger_iters
     qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
+    sampler = None
+    if cfg.pretrain_mode == "offline":
+        sampler = OfflineSampler(train_pool, q_source, rng, model, encoder, max_steps=cfg.max_steps,
+                                 off_path_prob=cfg.offline_off_path, device=device)
 
     def checkpoint(iteration: int, with_optimizer: bool, best_val: float):
         return agent_checkpoint(model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, encoder.name), q_source=cfg.q_source,
@@ -193,8 +204,14 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         specs = train_pool.specs([train_pool.episodes[i] for i in pick])
         stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
         hist = agent.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
-        _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
-        loss = rollout_loss(teacher, cfg, device)
+        episodes = len(specs)
+        if stage == "pretrain" and sampler is not None:
+            states = sampler.sample(cfg.offline_batch_size, history_only=hist)
+            loss = offline_loss(model, states, cfg.og_weight, cfg.progress_weight)
+            episodes = len(states.walks)
+        else:
+            _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
+            loss = rollout_loss(teacher, cfg, device)
         if stage == "dagger":
             _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
             loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
@@ -205,7 +222,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         optim.step()
         bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
         window_s += time.perf_counter() - t_iter
-        window_episodes += len(specs) * dist.world_size
+        window_episodes += episodes * dist.world_size
         if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 == total):
             m = evaluate(agent, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
             row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),

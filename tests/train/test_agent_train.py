@@ -60,3 +60,17 @@ def test_unknown_q_source_and_missing_qmodel_are_errors(tmp_path: Path) -> None:
         train_agent(load_config(AgentTrainConfig, None, [*TINY, "q_source=magic", "pretrain_iters=1", "dagger_iters=0", f"out_dir={tmp_path}"]))
     with pytest.raises(ValueError, match="qmodel"):
         train_agent(load_config(AgentTrainConfig, None, [*TINY, "q_source=model", "qmodel=", "pretrain_iters=1", "dagger_iters=0", f"out_dir={tmp_path}"]))
+
+
+def test_offline_pretraining_through_the_cli(tmp_path: Path) -> None:
+    """``navq train agent`` with pretrain_mode=offline: sampled-state batches, then DAgger; best.pt written."""
+    from navq_core.cli import main
+
+    overrides = [*TINY, "pretrain_mode=offline", "offline_batch_size=32", "pretrain_iters=4", "dagger_iters=1", "eval_every=5",
+                 "data.max_dev_episodes=4", f"out_dir={tmp_path}"]
+    assert main(["train", "agent", "--set", *overrides]) == 0
+    assert (tmp_path / "best.pt").exists()
+    row = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    assert row["iter"] == 5 and row["stage"] == "dagger"
+    with pytest.raises(ValueError, match="pretrain_mode"):
+        train_agent(load_config(AgentTrainConfig, None, [*TINY, "pretrain_mode=magic", f"out_dir={tmp_path}"]))

@@ -345,6 +345,59 @@ def predict_batch(model: QModel, trajectories: Sequence[QTrajectory]) -> torch.T
     return q.masked_fill(~batch.cand_mask[..., None], 0.0)
 
 
+@torch.no_grad()
+def predict_every_step(model: QModel, walks: Sequence[tuple[np.ndarray | torch.Tensor, np.ndarray | torch.Tensor,
+                                                           Sequence[np.ndarray | torch.Tensor]]]) -> list[list[torch.Tensor]]:
+    """Q-features at every step of whole trajectories, one full forward: what a session's
+    ``step`` gives at each node, without a forward per prefix (``predict_batch`` would
+    need one sequence per prefix: quadratic in the length).
+
+    ``walks[b]`` = (views (T, 36, in_dim), moves (T - 1, 4), cands: T arrays (C_k, 4), the
+    candidate moves at node k). Returns per walk, per step k, (C_k, q_dim).
+
+    The candidates of step k join the sequence at stage 2k + 1 (the stage they have in the
+    prefix ending at node k): they see nodes 0..k and moves 0..k-1, exactly the prefix.
+    Nothing attends to a candidate token but itself, so the steps' candidates do not mix.
+    """
+    device = next(model.parameters()).device
+    as_float = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    B = len(walks)
+    lengths = [len(w[2]) for w in walks]
+    n_cands = [[int(np.shape(c)[0]) for c in w[2]] for w in walks]
+    Tn, Cs = max(lengths), max(1, max(sum(n) for n in n_cands))
+    batch = collate([pool_headings(as_float(w[0])) for w in walks], [as_float(w[1]).reshape(-1, MOVE_ANGLE_DIM) for w in walks],
+                    [torch.zeros(1, MOVE_ANGLE_DIM)] * B, device)  # node blocks (its one candidate slot unused)
+    cand_angles = torch.zeros(B, Cs, MOVE_ANGLE_DIM)
+    cand_step = torch.zeros(B, Cs, dtype=torch.long)
+    cand_mask = torch.zeros(B, Cs, dtype=torch.bool)
+    for b, w in enumerate(walks):
+        at = 0
+        for k, c in enumerate(w[2]):
+            n = n_cands[b][k]
+            cand_angles[b, at : at + n] = as_float(c).reshape(n, MOVE_ANGLE_DIM)
+            cand_step[b, at : at + n], cand_mask[b, at : at + n] = k, True
+            at += n
+    cand_angles, cand_step, cand_mask = cand_angles.to(device), cand_step.to(device), cand_mask.to(device)
+    order = torch.arange(Tn, device=device).expand(B, Tn)
+    nodes = torch.cat([model.embed.views(batch.views, order), model.embed.moves(batch.moves, order)[:, :, None]], dim=2)  # (B, Tn, 13, d)
+    x = torch.cat([nodes.flatten(1, 2), model.embed.moves(cand_angles, cand_step)], dim=1)  # (B, Tn 13 + Cs, d)
+    stage, is_view, valid = token_layout(batch.node_mask, cand_mask)  # candidates' stages replaced below
+    stage = torch.cat([stage[:, : Tn * NUM_SLOTS], 2 * cand_step + 1], dim=1)  # (B, L)
+    is_cand = torch.arange(stage.shape[1], device=device) >= Tn * NUM_SLOTS  # (L,)
+    sq, sk = stage[:, :, None], stage[:, None, :]
+    same_node_views = (sq == sk) & is_view[:, :, None] & is_view[:, None, :]
+    eye = torch.eye(stage.shape[1], dtype=torch.bool, device=device)
+    mask = ((valid & ~is_cand)[:, None, :] & ((sk < sq) | same_node_views)) | eye  # (B, L, L)
+    for block in model.blocks:
+        x, _ = block(x, mask[:, None])
+    q = model.q_head(model.ln_f(x[:, Tn * NUM_SLOTS :]))  # (B, Cs, q_dim)
+    out = []
+    for b in range(B):
+        splits = torch.split(q[b, : sum(n_cands[b])], n_cands[b])
+        out.append(list(splits))
+    return out
+
+
 # ----------------------------------------------------------------------------- incremental
 class QModelSession:
     """Incremental inference for one episode: a per-layer K/V cache of the trajectory.

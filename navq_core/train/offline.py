@@ -337,18 +337,23 @@ class OfflineSampler:
     def _q_features(self, walks: list[Walk], rows: dict[tuple[int, int], int], steps: list[StepInput]) -> list[np.ndarray]:
         """(C_k, Dq) Q-features of every PE row's candidates, as the rollout's Q-source gives them."""
         if isinstance(self.q_source, ModelQSource):
-            # the Q-model's decision-node sequence of each prefix, all in one full forward
-            from navq_core.models.qmodel import QTrajectory, predict_batch
+            # the Q-model's decision-node sequence of each walk, every step's candidates in one full forward
+            from navq_core.models.qmodel import predict_every_step
 
-            trajs = []
+            last = {}
             for w, k in rows:
-                prefix = walks[w].states[: k + 1]
-                views = np.stack([p.step.views for p in prefix])
-                moves = np.stack([move_angles(a.step.position, b.step.position) for a, b in zip(prefix, prefix[1:])]) \
-                    if k else np.zeros((0, MOVE_ANGLE_DIM), np.float32)
-                trajs.append(QTrajectory(views, moves, candidate_angles(prefix[-1].step)))
-            q = predict_batch(self.q_source.model, trajs).cpu().numpy()  # (R, C, Dq)
-            return [q[r, : len(s.candidates)] for r, s in enumerate(steps)]
+                last[w] = k
+            walks_in = []
+            for w in last:
+                states = walks[w].states[: last[w] + 1]
+                views = np.stack([s.step.views for s in states])
+                moves = np.stack([move_angles(a.step.position, b.step.position) for a, b in zip(states, states[1:])]) \
+                    if len(states) > 1 else np.zeros((0, MOVE_ANGLE_DIM), np.float32)
+                walks_in.append((views, moves, [candidate_angles(s.step) for s in states]))
+            with torch.autocast(self.device.type, enabled=False):  # the frozen Q-model runs in fp32, as online
+                q = predict_every_step(self.q_source.model, walks_in)
+            by_walk = dict(zip(last, q))
+            return [by_walk[w][k].float().cpu().numpy() for w, k in rows]
         out, key = [], None
         for (w, k), s in zip(rows, steps):
             if k == 0:

@@ -251,3 +251,25 @@ def test_mismatched_checkpoints_give_clear_errors(tmp_path):
         load_qmodel(garbage)
     with pytest.raises(NavqInputError, match="not found"):
         load_qmodel(tmp_path / "absent.pt")
+
+
+def test_predict_every_step_equals_the_session():
+    """One forward over whole trajectories (each step's candidates at its own stage) == the
+    session's step at every node, for a batch of trajectories of different lengths."""
+    from navq_core.models.qmodel import predict_every_step
+
+    rng = np.random.default_rng(30)
+    model = _model()
+    walks, expected = [], []
+    for T in (1, 5, 3):
+        t = _traj(rng, T, 1)
+        cands = [rng.normal(size=(int(rng.integers(0, 5)) if k else 2, MOVE_ANGLE_DIM)).astype(np.float32) for k in range(T)]
+        session = QModelSession(model)
+        expected.append([session.step(t.views[k], None if k == 0 else t.moves[k - 1], cands[k]) for k in range(T)])
+        walks.append((t.views, t.moves, cands))
+    got = predict_every_step(model, walks)
+    assert [len(g) for g in got] == [1, 5, 3]
+    for g_walk, e_walk in zip(got, expected):
+        for g, e in zip(g_walk, e_walk):
+            assert g.shape == e.shape
+            torch.testing.assert_close(g, e, atol=ATOL, rtol=0)

@@ -33,7 +33,6 @@ the expert stops, and OG is supervised, at every viewpoint that sees the target.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -54,8 +53,6 @@ from navq_core.models.losses import StepTargets, step_loss
 from navq_core.sim.env import NavEnv
 from navq_core.train.agent_data import EpisodePool
 from navq_core.types import Action
-
-log = logging.getLogger(__name__)
 
 
 # ----------------------------------------------------------------------------- walks

@@ -37,13 +37,15 @@ from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
 from navq_core.eval.metrics import Metrics, score_results
-from navq_core.models.losses import og_loss, progress_loss, sap_loss
+from navq_core.models.losses import step_loss
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
+from navq_core.train.offline import OfflineSampler, offline_loss
 
 log = logging.getLogger(__name__)
 KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+PRETRAIN_MODES = ("rollout", "offline")
 
 
 @dataclass
@@ -69,6 +71,9 @@ class AgentTrainConfig:
     qmodel: str = ""  # Q-model checkpoint for q_source=model
     gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features for q_source=gt
     pretrain_iters: int = 600  # stage 2: teacher-forced batches
+    pretrain_mode: str = "rollout"  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
+    offline_batch_size: int = 128  # pretrain_mode=offline: states per batch
+    offline_off_path: float = 0.5  # pretrain_mode=offline: share of walks that stray from the expert and recover
     dagger_iters: int = 600  # stage 3: DAgger batches
     batch_size: int = 16
     lr: float = 5e-4
@@ -88,23 +93,10 @@ class AgentTrainConfig:
 
 # ----------------------------------------------------------------------------- losses
 def rollout_loss(records: list[StepRecord], cfg: AgentTrainConfig, device: torch.device) -> torch.Tensor:
-    """Sum over steps of SAP (fused + global + local + future) + OG + progress losses."""
+    """Mean over steps of SAP (fused + global + local + future) + OG + progress losses."""
     total = torch.zeros((), device=device)
     for rec in records:
-        out = rec.result.output
-        slot = torch.as_tensor(rec.expert_slot, device=device)
-        loss = sap_loss(out.fused, slot) + sap_loss(out.global_logits, slot)
-        loss = loss + sap_loss(out.local_logits, torch.as_tensor(rec.local_target, device=device))
-        if out.future_logits is not None:
-            loss = loss + sap_loss(out.future_logits, slot)
-        loss = loss + cfg.og_weight * og_loss(out.obj_logits, torch.as_tensor(rec.object_target, device=device))
-        if cfg.progress_weight > 0:
-            unvisited = rec.result.batch.graph.node_mask & ~rec.result.batch.graph.visited
-            unvisited[:, 0] = False
-            loss = loss + cfg.progress_weight * progress_loss(out.progress_history, torch.as_tensor(rec.progress_history, device=device), unvisited)
-            if out.progress_future is not None:
-                loss = loss + cfg.progress_weight * progress_loss(out.progress_future, torch.as_tensor(rec.progress_future, device=device), unvisited)
-        total = total + loss
+        total = total + step_loss(rec.result.output, rec.result.batch, rec.targets(device), cfg.og_weight, cfg.progress_weight)
     return total / max(len(records), 1)
 
 
@@ -164,6 +156,8 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL)."""
     from navq_core.checkpoints import AGENT_KIND, agent_checkpoint, load_checkpoint, save_checkpoint
 
+    if cfg.pretrain_mode not in PRETRAIN_MODES:
+        raise ValueError(f"pretrain_mode must be one of {PRETRAIN_MODES}, got {cfg.pretrain_mode!r}")
     torch.set_num_threads(cfg.threads)
     dist = distributed.init_distributed(torch.device(cfg.device).type)
     device = distributed.device_for(dist, cfg.device)
@@ -188,6 +182,10 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     agent = NavQAgent(model, device)
     total = cfg.pretrain_iters + cfg.dagger_iters
     qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
+    sampler = None
+    if cfg.pretrain_mode == "offline":
+        sampler = OfflineSampler(train_pool, q_source, rng, model, encoder, max_steps=cfg.max_steps,
+                                 off_path_prob=cfg.offline_off_path, device=device)
 
     def checkpoint(iteration: int, with_optimizer: bool, best_val: float):
         return agent_checkpoint(model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, encoder.name), q_source=cfg.q_source,
@@ -206,8 +204,14 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         specs = train_pool.specs([train_pool.episodes[i] for i in pick])
         stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
         hist = agent.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
-        _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
-        loss = rollout_loss(teacher, cfg, device)
+        episodes = len(specs)
+        if stage == "pretrain" and sampler is not None:
+            states = sampler.sample(cfg.offline_batch_size, history_only=hist)
+            loss = offline_loss(model, states, cfg.og_weight, cfg.progress_weight)
+            episodes = len(states.walks)
+        else:
+            _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
+            loss = rollout_loss(teacher, cfg, device)
         if stage == "dagger":
             _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
             loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
@@ -218,7 +222,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         optim.step()
         bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
         window_s += time.perf_counter() - t_iter
-        window_episodes += len(specs) * dist.world_size
+        window_episodes += episodes * dist.world_size
         if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 == total):
             m = evaluate(agent, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
             row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),

@@ -26,6 +26,10 @@ class SceneFeatures:
     scan: str
     ids: tuple[str, ...]
     views: np.ndarray  # (N, 36, D) float32
+    # Encoded object names (a feature store's pools): node i's objects, in observation order,
+    # are rows object_rows[i] of object_table; None: featurize encodes the names itself.
+    object_table: np.ndarray | None = None  # (U, D) float16, memory-mapped
+    object_rows: tuple[np.ndarray, ...] | None = None  # N int64 arrays
 
     @cached_property
     def index(self) -> dict[str, int]:
@@ -46,6 +50,12 @@ class SceneFeatures:
 
     def descriptor(self, node_id: str) -> np.ndarray:
         return self.descriptors[self.index[node_id]]
+
+    def objects(self, node_id: str) -> np.ndarray | None:
+        """(K, D) float32 encoded names of the node's objects, None when not precomputed."""
+        if self.object_rows is None:
+            return None
+        return np.asarray(self.object_table[self.object_rows[self.index[node_id]]], dtype=np.float32)
 
 
 def encode_scene(scene: Scene, encoder: TextEncoder | None) -> SceneFeatures:

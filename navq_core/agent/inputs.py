@@ -42,11 +42,16 @@ class StepInput:
 
 
 def featurize(obs: Observation, features: SceneFeatures, object_encoder: TextEncoder | None) -> StepInput:
-    """Turn a simulator observation into features (object names through the encoder)."""
+    """Turn a simulator observation into features (object names from ``features`` when it holds
+    them, else through the encoder)."""
     objs = obs.view.objects
-    if objs and object_encoder is None:
+    feats = features.objects(obs.node_id)  # a feature store's pool: encoded once, before training
+    if feats is not None:
+        assert len(feats) == len(objs), f"{len(feats)} stored object features for {len(objs)} objects at {obs.node_id}"
+    elif objs and object_encoder is None:
         raise ValueError("objects in the observation need an encoder for their names")
-    feats = object_encoder.encode([o.name for o in objs]) if objs else np.zeros((0, features.dim), np.float32)
+    else:
+        feats = object_encoder.encode([o.name for o in objs]) if objs else np.zeros((0, features.dim), np.float32)
     objects = tuple(ObjectInput(o.obj_id, feats[k], o.heading, o.elevation, o.size) for k, o in enumerate(objs))
     return StepInput(obs.instr_id, obs.step, obs.node_id, np.asarray(obs.position, dtype=np.float64), obs.heading, features.view(obs.node_id), obs.candidates, objects)
 

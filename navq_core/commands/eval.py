@@ -86,6 +86,7 @@ def run(args: argparse.Namespace) -> dict:
     from navq_core.checkpoints import load_agent
     from navq_core.encoders import default_cache_dir, make_text_encoder
     from navq_core.eval.metrics import format_metrics, score_results, write_predictions
+    from navq_core.store import FeatureStore
     from navq_core.train.agent_data import reverie_pool, synthetic_pool
 
     if args.data_dir is not None and not args.split:
@@ -97,13 +98,14 @@ def run(args: argparse.Namespace) -> dict:
     encoder = make_text_encoder(bundle.encoder if bundle else args.encoder, cache_dir=default_cache_dir())
     max_len = bundle.model.config.max_text_len if bundle else 0
     pool_encoder = encoder if bundle else None  # the reference agents read raw observations
+    store = FeatureStore(encoder) if bundle else None  # every string encoded once, read back memory-mapped
     if args.data_dir is not None:
         from navq_core.data.reverie import ReverieDataset
 
         ds = ReverieDataset(args.data_dir)
         if args.split not in ds.splits():
             raise NavqInputError(f"no split {args.split!r}; available: {ds.splits()}", args.data_dir)
-        pool = reverie_pool(args.data_dir, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None)
+        pool = reverie_pool(args.data_dir, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store)
         has_gt, split = ds.has_ground_truth(args.split), args.split
     else:
         from navq_core.synth import split_seeds
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace) -> dict:
         if args.synthetic not in SPLIT_EPISODE_SEEDS:
             raise NavqInputError(f"unknown synthetic split {args.synthetic!r}; choose from {sorted(SPLIT_EPISODE_SEEDS)}", "--synthetic")
         seeds = split_seeds(args.synthetic)[: args.houses]
-        pool = synthetic_pool(seeds, args.episodes_per_house, SPLIT_EPISODE_SEEDS[args.synthetic], pool_encoder, max_len)
+        pool = synthetic_pool(seeds, args.episodes_per_house, SPLIT_EPISODE_SEEDS[args.synthetic], pool_encoder, max_len, store)
         if args.max_episodes:
             pool.episodes = pool.episodes[: args.max_episodes]
         has_gt, split = True, f"synthetic:{args.synthetic}"

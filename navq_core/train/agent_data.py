@@ -1,13 +1,16 @@
 """Episodes for the agent, as :class:`EpisodeSpec` s: synthetic houses or REVERIE scans.
 
-Scene features and instruction token embeddings are computed once per process (sentence
+With a :class:`~navq_core.store.FeatureStore` (what training and ``navq eval`` use) every
+string of the pool -- view descriptions, object names, instructions -- is encoded once per
+dataset and read back memory-mapped: a warm build never calls the encoder. Without one,
+scene features and instruction token embeddings are computed once per process (sentence
 embeddings are also cached on disk by the encoder's SQLite cache).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,10 +18,12 @@ import numpy as np
 from tqdm import tqdm
 
 from navq_core.agent.batch_runner import EpisodeSpec
+from navq_core.constants import NUM_VIEWS
 from navq_core.encoders.base import TextEncoder
 from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
+from navq_core.store import FeatureStore, StoredTokens
 from navq_core.types import Episode
 
 log = logging.getLogger(__name__)
@@ -33,7 +38,7 @@ class EpisodePool:
     scenes: dict[str, Scene] = field(default_factory=dict)
     features: dict[str, SceneFeatures] = field(default_factory=dict)
     episodes: list[Episode] = field(default_factory=list)
-    tokens: dict[str, np.ndarray] = field(default_factory=dict)  # instr_id -> (T, Dt)
+    tokens: Mapping[str, np.ndarray] = field(default_factory=dict)  # instr_id -> (T, Dt) float32 (a StoredTokens reads them on access)
     goals: dict[str, np.ndarray] = field(default_factory=dict)  # instr_id -> (Dt,) sentence embedding
 
     def graphs(self) -> dict[str, NavGraph]:
@@ -67,35 +72,63 @@ def instruction_goals(encoder: TextEncoder, episodes: Sequence[Episode]) -> dict
     return {e.instr_id: table[e.instruction] for e in episodes}
 
 
-def build_pool(scenes: Sequence[Scene], episodes: Sequence[Episode], encoder: TextEncoder | None, max_text_len: int) -> EpisodePool:
+def build_pool(scenes: Sequence[Scene], episodes: Sequence[Episode], encoder: TextEncoder | None, max_text_len: int,
+               store: FeatureStore | None = None) -> EpisodePool:
     """Encode the scenes' views and the episodes' instructions (``encoder`` None: scenes and
-    episodes only, for agents that read the raw observations)."""
-    pool = EpisodePool()
-    for scene in tqdm(scenes, desc="scene features", unit="scene", disable=len(scenes) < 4 or encoder is None):
-        pool.scenes[scene.scan] = scene
-        if encoder is not None:
-            pool.features[scene.scan] = encode_scene(scene, encoder)
+    episodes only, for agents that read the raw observations); through ``store`` when given."""
+    pool = EpisodePool(scenes={s.scan: s for s in scenes})
     missing = sorted({e.scan for e in episodes} - set(pool.scenes))
     if missing:
         raise ValueError(f"episodes name scenes that were not given: {missing[:5]}")
     pool.episodes = list(episodes)
     if encoder is None:
         return pool
+    if store is not None:
+        return _stored_pool(pool, store, max_text_len)
+    for scene in tqdm(scenes, desc="scene features", unit="scene", disable=len(scenes) < 4):
+        pool.features[scene.scan] = encode_scene(scene, encoder)
     pool.tokens = instruction_tokens(encoder, pool.episodes, max_text_len)
     pool.goals = instruction_goals(encoder, pool.episodes)
     return pool
 
 
-def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: int, encoder: TextEncoder | None, max_text_len: int) -> EpisodePool:
+def _stored_pool(pool: EpisodePool, store: FeatureStore, max_text_len: int) -> EpisodePool:
+    """Fill ``pool`` from the store's tables (built first where missing): view features,
+    object names (for featurize), instruction tokens and sentence embeddings."""
+    observed = {}
+    for scan, scene in pool.scenes.items():
+        obs = [scene.observation(n) for n in scene.graph.ids]
+        if obs and all(o.view_features is not None for o in obs):
+            pool.features[scan] = encode_scene(scene, None)  # precomputed (DUET) features: nothing to encode
+        else:
+            observed[scan] = obs
+    instructions = [e.instruction for e in pool.episodes]
+    strings = {t for obs in observed.values() for o in obs for t in (*o.view_texts, *(x.name for x in o.objects))}
+    sentences, tokens = store.tables(sorted(strings.union(instructions)), instructions)
+    for scan, obs in observed.items():
+        ids = pool.scenes[scan].graph.ids
+        views = sentences.rows([t for o in obs for t in o.view_texts]).reshape(len(ids), NUM_VIEWS, sentences.dim)
+        objects = tuple(np.array([sentences.row[x.name] for x in o.objects], dtype=np.int64) for o in obs)
+        pool.features[scan] = SceneFeatures(scan, ids, views, sentences.vectors, objects)
+    if tokens is not None:
+        pool.tokens = StoredTokens(tokens, {e.instr_id: e.instruction for e in pool.episodes}, max_text_len)
+        table = dict(zip(sorted(set(instructions)), sentences.rows(sorted(set(instructions)))))
+        pool.goals = {e.instr_id: table[e.instruction] for e in pool.episodes}
+    return pool
+
+
+def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: int, encoder: TextEncoder | None, max_text_len: int,
+                   store: FeatureStore | None = None) -> EpisodePool:
     """Synthetic houses of the given seeds with their episodes."""
     from navq_core.synth import generate_house, make_episodes
 
     houses = [generate_house(s) for s in seeds]
     episodes = [e for h in houses for e in make_episodes(h, episodes_per_house, episode_seed)]
-    return build_pool([h.scene for h in houses], episodes, encoder, max_text_len)
+    return build_pool([h.scene for h in houses], episodes, encoder, max_text_len, store)
 
 
-def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0) -> EpisodePool:
+def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
+                 store: FeatureStore | None = None) -> EpisodePool:
     """REVERIE episodes of a split (optionally only some scans, a seeded subset)."""
     from navq_core.data.reverie import ReverieDataset
 
@@ -104,4 +137,4 @@ def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, 
     if max_episodes is not None and len(episodes) > max_episodes:
         pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)
         episodes = [episodes[i] for i in sorted(pick)]
-    return build_pool([ds.scene(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len)
+    return build_pool([ds.scene(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len, store)

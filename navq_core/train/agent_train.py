@@ -39,6 +39,7 @@ from navq_core.encoders.base import TextEncoder
 from navq_core.eval.metrics import Metrics, score_results
 from navq_core.models.losses import og_loss, progress_loss, sap_loss
 from navq_core.models.navq import NavQConfig, NavQModel
+from navq_core.store import FeatureStore
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 
@@ -123,15 +124,17 @@ def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.
                          episodes=[e for p in pools for e in p.episodes], gamma=cfg.gamma)
 
 
-def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder) -> tuple[EpisodePool, EpisodePool]:
+def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore | None = None) -> tuple[EpisodePool, EpisodePool]:
+    """Train and dev pools, encoded through ``store`` (default: the feature store under the cache dir)."""
     d = cfg.data
     max_len = cfg.model.max_text_len
+    store = store or FeatureStore(encoder)
     if d.source == "synthetic":
         from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 
-        train = synthetic_pool(range(*d.train_seeds), d.episodes_per_house, SPLIT_EPISODE_SEEDS["train"], encoder, max_len)
+        train = synthetic_pool(range(*d.train_seeds), d.episodes_per_house, SPLIT_EPISODE_SEEDS["train"], encoder, max_len, store)
         per_house = max(1, d.max_dev_episodes // max(1, d.dev_seeds[1] - d.dev_seeds[0]))
-        dev = synthetic_pool(range(*d.dev_seeds), per_house, d.dev_episode_seed, encoder, max_len)
+        dev = synthetic_pool(range(*d.dev_seeds), per_house, d.dev_episode_seed, encoder, max_len, store)
         return train, dev
     if d.source == "reverie":
         from navq_core.data.reverie import ReverieDataset
@@ -139,8 +142,8 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder) -> tuple[EpisodePool
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans)]
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed)
-        dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed)
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store)
+        dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store)
         return train, dev
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
 

@@ -1,0 +1,233 @@
+"""A feature store: what an encoder produces for a dataset, computed once and memory-mapped.
+
+The unit is a *text table*: the distinct strings of a dataset (sorted) and one encoder
+output per string, in fp16 ``.npy`` files opened with ``np.load(mmap_mode="r")``. A
+``sentences`` table holds one unit row per string (view descriptions, object names,
+instructions: REVERIE's 275k train views are 9.3k distinct strings); a ``tokens`` table holds
+the per-token rows of every string back to back, with ``offsets`` marking where each starts.
+
+Layout, under ``<cache dir>/store/`` (:func:`navq_core.encoders.default_cache_dir`)::
+
+    <kind>-<encoder name>-<key>/manifest.json   version, kind, encoder, dim, count, rows, key
+                               texts.json      the strings, in row order
+                               vectors.npy     (rows, dim) float16
+                               offsets.npy     (count + 1,) int64 (tokens tables only)
+
+``key`` hashes the kind, the encoder's name and dim and every string, so another encoder
+or other data gives another folder. A table is written in a temp folder and renamed into
+place: a reader sees a whole table or none, and two processes building the same table
+both succeed (the second rename loses and its copy is dropped). A folder that fails its
+checks (a missing or truncated file, a manifest from another version) is rebuilt, with
+a warning. To rebuild everything, delete ``<cache dir>/store``.
+
+    store = FeatureStore(encoder)
+    sentences, tokens = store.tables(view_and_instruction_texts, instruction_texts)
+    sentences.rows(["a bed"])  # (1, dim) float32
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from navq_core.encoders.base import TextEncoder
+from navq_core.encoders.cache import default_cache_dir
+
+log = logging.getLogger(__name__)
+
+STORE_DIRNAME = "store"  # under the cache dir
+STORE_VERSION = 1  # bump when the layout changes: older folders then fail their check and are rebuilt
+STORE_DTYPE = np.dtype("<f2")  # half the disk and page cache of fp32; see FP16_RTOL
+# fp16 keeps 11 significant bits: a stored value is within 2**-11 (relative) of the encoder's.
+FP16_RTOL = 2.0**-11
+ENCODE_CHUNK = 256  # strings per encoder call: below PROGRESS_MIN_TEXTS, so the store's bar is the only one
+SENTENCES, TOKENS = "sentences", "tokens"
+MANIFEST, TEXTS, VECTORS, OFFSETS = "manifest.json", "texts.json", "vectors.npy", "offsets.npy"
+
+
+@dataclass(frozen=True)
+class TextTable:
+    """Encoder outputs of distinct strings: row ``row[text]`` (sentences) or rows
+    ``offsets[i]:offsets[i + 1]`` of ``vectors`` (tokens of string i)."""
+
+    path: Path
+    kind: str
+    texts: tuple[str, ...]
+    vectors: np.ndarray  # (rows, D) float16, memory-mapped
+    offsets: np.ndarray | None = None  # (count + 1,) int64, tokens tables only
+
+    @cached_property
+    def row(self) -> dict[str, int]:
+        return {t: i for i, t in enumerate(self.texts)}
+
+    @property
+    def dim(self) -> int:
+        return int(self.vectors.shape[1])
+
+    def rows(self, texts: Sequence[str]) -> np.ndarray:
+        """(N, D) float32 sentence rows of ``texts`` (KeyError for a string not in the table)."""
+        assert self.kind == SENTENCES, f"{self.path} is a {self.kind} table"
+        index = np.fromiter((self.row[t] for t in texts), dtype=np.int64, count=len(texts))
+        return np.asarray(self.vectors[index], dtype=np.float32)
+
+    def tokens(self, text: str, max_len: int | None = None) -> np.ndarray:
+        """(T, D) float32 token rows of one string, the first ``max_len`` of them if given."""
+        assert self.offsets is not None, f"{self.path} is a {self.kind} table"
+        i = self.row[text]
+        start, stop = int(self.offsets[i]), int(self.offsets[i + 1])
+        if max_len is not None:
+            stop = min(stop, start + max_len)
+        return np.asarray(self.vectors[start:stop], dtype=np.float32)
+
+
+class StoredTokens(Mapping):
+    """instr_id -> (T, D) float32 token rows, read from a tokens table on access (not held in memory)."""
+
+    def __init__(self, table: TextTable, texts: Mapping[str, str], max_len: int) -> None:
+        self.table, self.texts, self.max_len = table, dict(texts), max_len
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.table.tokens(self.texts[key], self.max_len)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.texts)
+
+    def __len__(self) -> int:
+        return len(self.texts)
+
+
+class FeatureStore:
+    """Text tables of one encoder under ``root`` (default ``<cache dir>/store``)."""
+
+    def __init__(self, encoder: TextEncoder, root: str | Path | None = None) -> None:
+        self.encoder = encoder
+        self.root = Path(root) if root is not None else default_cache_dir() / STORE_DIRNAME
+
+    def key(self, kind: str, texts: Sequence[str]) -> str:
+        """Hash of the kind, the encoder's name and dim and the distinct strings."""
+        h = hashlib.sha256(json.dumps([STORE_VERSION, kind, self.encoder.name, self.encoder.dim]).encode())
+        for t in sorted(set(texts)):
+            h.update(t.encode("utf-8", "surrogatepass") + b"\0")
+        return h.hexdigest()[:20]
+
+    def folder(self, kind: str, texts: Sequence[str]) -> Path:
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.encoder.name)
+        return self.root / f"{kind}-{safe}-{self.key(kind, texts)}"
+
+    def tables(self, sentences: Sequence[str], tokens: Sequence[str] = ()) -> tuple[TextTable, TextTable | None]:
+        """The sentence table of ``sentences`` and the tokens table of ``tokens`` (None when
+        empty), built where missing with one progress bar over both."""
+        jobs = [(SENTENCES, sorted(set(sentences)))] + ([(TOKENS, sorted(set(tokens)))] if tokens else [])
+        found = {kind: self._open(self.folder(kind, texts), kind, texts) for kind, texts in jobs}
+        todo = [(kind, texts) for kind, texts in jobs if found[kind] is None]
+        if todo:
+            total = sum(len(texts) for _, texts in todo)
+            with tqdm(total=total, desc=f"feature store ({self.encoder.name})", unit="text", disable=total < ENCODE_CHUNK) as bar:
+                for kind, texts in todo:
+                    found[kind] = self._build(self.folder(kind, texts), kind, texts, bar)
+        return found[SENTENCES], found.get(TOKENS)
+
+    # ------------------------------------------------------------------ reading
+    def _open(self, path: Path, kind: str, texts: list[str]) -> TextTable | None:
+        """The table in ``path``; None when absent, or when it fails a check (then it is moved away)."""
+        if not path.exists():
+            return None
+        try:
+            return _read(path, kind, texts, self.encoder)
+        except (OSError, ValueError, KeyError) as err:
+            log.warning("feature store %s is unusable (%s): rebuilding it", path, err)
+            _discard(path)
+            return None
+
+    # ------------------------------------------------------------------ writing
+    def _build(self, path: Path, kind: str, texts: list[str], bar: tqdm) -> TextTable:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.parent / f".tmp-{path.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        tmp.mkdir()
+        try:
+            rows = self._encode_into(tmp, kind, texts, bar)
+            manifest = {"version": STORE_VERSION, "kind": kind, "encoder": self.encoder.name, "dim": self.encoder.dim,
+                        "count": len(texts), "rows": rows, "key": self.key(kind, texts), "dtype": STORE_DTYPE.str}
+            (tmp / TEXTS).write_text(json.dumps(texts), encoding="utf-8")
+            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1), encoding="utf-8")  # last: marks the folder whole
+            try:
+                os.rename(tmp, path)
+            except OSError:  # another process renamed its copy first: keep that one
+                if not path.is_dir():
+                    raise
+                log.info("feature store %s was built meanwhile by another process", path)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return _read(path, kind, texts, self.encoder)
+
+    def _encode_into(self, folder: Path, kind: str, texts: list[str], bar: tqdm) -> int:
+        """Encode ``texts`` in chunks into ``folder``'s .npy files; returns the number of rows."""
+        dim = self.encoder.dim
+        if kind == SENTENCES:
+            out = np.lib.format.open_memmap(folder / VECTORS, mode="w+", dtype=STORE_DTYPE, shape=(len(texts), dim))
+            for k in range(0, len(texts), ENCODE_CHUNK):
+                chunk = texts[k : k + ENCODE_CHUNK]
+                out[k : k + len(chunk)] = _checked(self.encoder.encode(chunk), len(chunk), dim, self.encoder.name)
+                bar.update(len(chunk))
+            out.flush()
+            del out
+            return len(texts)
+        parts, lengths = [], []
+        for k in range(0, len(texts), ENCODE_CHUNK):
+            chunk = texts[k : k + ENCODE_CHUNK]
+            for emb in self.encoder.encode_tokens(chunk):
+                parts.append(_checked(emb, None, dim, self.encoder.name))
+                lengths.append(len(emb))
+            bar.update(len(chunk))
+        vectors = np.concatenate(parts) if parts else np.zeros((0, dim), STORE_DTYPE)
+        np.save(folder / VECTORS, vectors)
+        np.save(folder / OFFSETS, np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64))
+        return len(vectors)
+
+
+def _checked(x: np.ndarray, n: int | None, dim: int, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32)
+    if x.ndim != 2 or x.shape[1] != dim or (n is not None and len(x) != n):
+        raise ValueError(f"encoder {name!r} returned shape {x.shape}, expected ({n if n is not None else 'T'}, {dim})")
+    if not np.isfinite(x).all() or np.abs(x).max(initial=0.0) > np.finfo(STORE_DTYPE).max:
+        raise ValueError(f"encoder {name!r} returned values that fp16 cannot hold (inf, nan or beyond {np.finfo(STORE_DTYPE).max})")
+    return x.astype(STORE_DTYPE)
+
+
+def _read(path: Path, kind: str, texts: list[str], encoder: TextEncoder) -> TextTable:
+    """Open and check a table folder (ValueError / OSError / KeyError when it does not fit)."""
+    m = json.loads((path / MANIFEST).read_text(encoding="utf-8"))
+    want = {"version": STORE_VERSION, "kind": kind, "encoder": encoder.name, "dim": encoder.dim, "count": len(texts), "dtype": STORE_DTYPE.str}
+    wrong = {k: m.get(k) for k, v in want.items() if m.get(k) != v}
+    if wrong:
+        raise ValueError(f"manifest has {wrong}, expected {({k: want[k] for k in wrong})}")
+    vectors = np.load(path / VECTORS, mmap_mode="r")  # ValueError when the file is truncated
+    if vectors.shape != (m["rows"], encoder.dim) or vectors.dtype != STORE_DTYPE:
+        raise ValueError(f"{VECTORS} is {vectors.dtype} {vectors.shape}, the manifest says ({m['rows']}, {encoder.dim})")
+    offsets = None
+    if kind == TOKENS:
+        offsets = np.load(path / OFFSETS)
+        if offsets.shape != (len(texts) + 1,) or int(offsets[-1]) != m["rows"] or (np.diff(offsets) < 0).any():
+            raise ValueError(f"{OFFSETS} does not fit {len(texts)} strings of {m['rows']} rows")
+    return TextTable(path, kind, tuple(texts), vectors, offsets)
+
+
+def _discard(path: Path) -> None:
+    """Move a bad folder out of the way (atomically), then delete it."""
+    trash = path.parent / f".trash-{path.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        os.rename(path, trash)
+    except OSError:
+        return  # another process moved it already
+    shutil.rmtree(trash, ignore_errors=True)

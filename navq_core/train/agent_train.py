@@ -17,13 +17,18 @@ DDP on CPU (gloo) or GPU (nccl)::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
+import math
+import os
+import random
 import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -45,6 +50,10 @@ from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 
 log = logging.getLogger(__name__)
 KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+PRECISIONS = ("fp32", "bf16")
+# threads=0 (auto): a second intra-op thread pays off only from this many episodes per step
+# (ENV.md: 2 threads gain nothing at batch 8, 1.3x at 64, 1.4x at 256 fp32); below it, 1.
+AUTO_THREADS_MIN_BATCH = 64
 
 
 @dataclass
@@ -84,7 +93,79 @@ class AgentTrainConfig:
     seed: int = 0
     out_dir: str = "runs/agent"
     device: str = "cpu"
-    threads: int = 1  # torch intra-op threads: small per-step ops run ~20x faster on 1 thread than on oversubscribed cores
+    threads: int = 0  # torch intra-op threads, 0 = auto (threads_for); small per-step ops run ~20x slower on oversubscribed cores
+    precision: str = "fp32"  # fp32 | bf16: forward/backward under bfloat16 autocast (AMX); weights and optimizer stay fp32
+    warmup_iters: int = 0  # linear lr warm-up over the first iterations
+    min_lr_ratio: float = 1.0  # cosine decay from lr to lr * min_lr_ratio over the run; 1.0 = a constant lr
+    # Fields newer than the first checkpoints: absent from an old train_config, their
+    # defaults are the old behaviour (fp32, constant lr).
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio")
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.threads < 0 or self.warmup_iters < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
+            raise ValueError(f"need threads >= 0, warmup_iters >= 0 and 0 <= min_lr_ratio <= 1, got {self.threads}, {self.warmup_iters}, {self.min_lr_ratio}")
+
+
+# ----------------------------------------------------------------------------- numerics
+def threads_for(cfg: AgentTrainConfig, world_size: int = 1) -> int:
+    """cfg.threads, or for 0 (auto) this process's share of the cores from AUTO_THREADS_MIN_BATCH episodes a step, else 1."""
+    if cfg.threads > 0:
+        return cfg.threads
+    cores = max(1, len(os.sched_getaffinity(0)) // max(world_size, 1))
+    return cores if cfg.batch_size >= AUTO_THREADS_MIN_BATCH else 1
+
+
+def autocast(cfg: AgentTrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
+    """bfloat16 autocast for precision=bf16 (a no-op context for fp32)."""
+    if cfg.precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def lr_at(it: int, cfg: AgentTrainConfig) -> float:
+    """Linear warm-up, then cosine decay to lr * min_lr_ratio over stages 2 + 3 (stage 1's schedule)."""
+    total = cfg.pretrain_iters + cfg.dagger_iters
+    warmup = min(cfg.warmup_iters, max(total - 1, 0))
+    if it < warmup:
+        return cfg.lr * (it + 1) / (warmup + 1)
+    progress = (it - warmup) / max(total - warmup, 1)
+    min_lr = cfg.lr * cfg.min_lr_ratio
+    return min_lr + 0.5 * (1.0 + math.cos(math.pi * progress)) * (cfg.lr - min_lr)
+
+
+def make_optimizer(model: torch.nn.Module, cfg: AgentTrainConfig) -> torch.optim.Optimizer:
+    """AdamW with weight decay on weight matrices only: not on biases, norms or embeddings (stage 1, nanoGPT)."""
+    embeddings = {id(m.weight) for m in model.modules() if isinstance(m, torch.nn.Embedding)}
+    params = [p for p in model.parameters() if p.requires_grad]
+    decay = [p for p in params if p.dim() >= 2 and id(p) not in embeddings]
+    rest = [p for p in params if p.dim() < 2 or id(p) in embeddings]
+    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": rest, "weight_decay": 0.0}], lr=cfg.lr)
+
+
+def load_optimizer_state(optim: torch.optim.Optimizer, state: dict, model: torch.nn.Module) -> None:
+    """Load ``state``; one written before the decay groups (a single group over
+    model.parameters()) has its per-parameter moments moved to the new groups."""
+    if len(state["param_groups"]) == 1 and len(optim.param_groups) > 1:
+        position = {id(p): k for k, p in enumerate(model.parameters())}  # the old single group's order
+        new_index = {position[id(p)]: k for k, p in enumerate(p for g in optim.param_groups for p in g["params"])}
+        groups = optim.state_dict()["param_groups"]
+        state = {"state": {new_index[int(i)]: v for i, v in state["state"].items()}, "param_groups": groups}
+        log.info("optimizer state from before the weight-decay groups: moments moved to the new groups")
+    optim.load_state_dict(state)
+
+
+def rng_states(rng: np.random.Generator, gen: torch.Generator) -> dict:
+    """Every random stream the loop draws from (saved in last.pt so a resumed run repeats an uninterrupted one)."""
+    return {"numpy": rng.bit_generator.state, "generator": gen.get_state(), "torch": torch.get_rng_state(), "python": random.getstate()}
+
+
+def set_rng_states(states: dict, rng: np.random.Generator, gen: torch.Generator) -> None:
+    rng.bit_generator.state = states["numpy"]
+    gen.set_state(states["generator"])
+    torch.set_rng_state(states["torch"])
+    random.setstate(states["python"])
 
 
 # ----------------------------------------------------------------------------- losses
@@ -163,12 +244,15 @@ def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, enco
 
 
 # ----------------------------------------------------------------------------- loop
-def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
-    """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL)."""
+def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | None = None) -> Path:
+    """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL).
+
+    ``stop_after``: stop (resumably, at an evaluation) after that many iterations.
+    """
     from navq_core.checkpoints import AGENT_KIND, agent_checkpoint, load_checkpoint, save_checkpoint
 
-    torch.set_num_threads(cfg.threads)
     dist = distributed.init_distributed(torch.device(cfg.device).type)
+    torch.set_num_threads(threads_for(cfg, dist.world_size))
     device = distributed.device_for(dist, cfg.device)
     torch.manual_seed(cfg.seed + dist.rank)
     rng = np.random.default_rng([cfg.seed, dist.rank])
@@ -179,13 +263,21 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     train_pool, dev_pool = make_pools(cfg, encoder)
     q_source = q_source_for(cfg, [train_pool, dev_pool], device)
     model = NavQModel(cfg.model).to(device)
-    optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optim = make_optimizer(model, cfg)
+    gen = torch.Generator().manual_seed(cfg.seed + dist.rank)
     start_iter, best = 0, -1.0
     if resume and (out / "last.pt").exists():
         last = load_checkpoint(out / "last.pt", AGENT_KIND, map_location=device)
         model.load_state_dict(last.model)
-        optim.load_state_dict(last.optimizer)
+        load_optimizer_state(optim, last.optimizer, model)
         start_iter, best = last.iter, last.best_val if last.best_val is not None else -1.0
+        saved = (last.extra or {}).get("rng")
+        if saved is not None and dist.world_size == 1:
+            set_rng_states(saved, rng, gen)
+        else:  # a checkpoint from before the saved RNG, or ranks that only rank 0's state was saved for
+            torch.manual_seed(cfg.seed + dist.rank + start_iter)
+            rng = np.random.default_rng([cfg.seed, dist.rank, start_iter])
+            gen.manual_seed(cfg.seed + dist.rank + start_iter)
         log.info("resumed from %s at iteration %d", out / "last.pt", start_iter)
     distributed.broadcast_parameters(model, dist)
     agent = NavQAgent(model, device)
@@ -193,27 +285,33 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
     qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
 
     def checkpoint(iteration: int, with_optimizer: bool, best_val: float):
-        return agent_checkpoint(model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, encoder.name), q_source=cfg.q_source,
+        ckpt = agent_checkpoint(model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, encoder.name), q_source=cfg.q_source,
                                 qmodel=qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg), iteration=iteration,
                                 optimizer=optim if with_optimizer else None, best_val=best_val)
+        if with_optimizer:
+            ckpt.extra["rng"] = rng_states(rng, gen)
+        return ckpt
 
     log_file = out / "metrics.jsonl"
-    gen = torch.Generator().manual_seed(cfg.seed + dist.rank)
     t0 = time.perf_counter()
     window_s, window_episodes = 0.0, 0  # training time (evaluations excluded) and episodes since the last record
-    bar = tqdm(range(start_iter, total), desc="agent", unit="it", disable=not dist.is_main, initial=start_iter, total=total)
+    end = total if stop_after is None else min(total, stop_after)
+    bar = tqdm(range(start_iter, end), desc="agent", unit="it", disable=not dist.is_main, initial=start_iter, total=total)
     for it in bar:
         t_iter = time.perf_counter()
         model.train()
+        for group in optim.param_groups:
+            group["lr"] = lr_at(it, cfg)
         pick = rng.choice(len(train_pool.episodes), cfg.batch_size, replace=len(train_pool.episodes) < cfg.batch_size)
         specs = train_pool.specs([train_pool.episodes[i] for i in pick])
         stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
         hist = agent.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
-        _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
-        loss = rollout_loss(teacher, cfg, device)
-        if stage == "dagger":
-            _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
-            loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
+        with autocast(cfg, device):  # forward under autocast; backward follows the forward's dtypes
+            _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
+            loss = rollout_loss(teacher, cfg, device)
+            if stage == "dagger":
+                _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
+                loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         distributed.all_reduce_grads(model, dist)
@@ -222,9 +320,9 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False) -> Path:
         bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
         window_s += time.perf_counter() - t_iter
         window_episodes += len(specs) * dist.world_size
-        if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 == total):
+        if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 in (total, end)):
             m = evaluate(agent, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
-            row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
+            row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "lr": lr_at(it, cfg), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
                    # training episodes per second since the previous record (all ranks; a DAgger
                    # episode is rolled out twice), and this process's peak resident memory
                    "episodes_per_s": round(window_episodes / max(window_s, 1e-9), 3),

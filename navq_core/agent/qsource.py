@@ -103,7 +103,7 @@ class ModelQSource:
         move = None if prev is None else move_angles(prev, step.position)
         q = session.step(step.views, move, candidate_angles(step))  # add_node + predict in one pass
         self.last_pos[key] = step.position
-        return q.cpu().numpy()
+        return q.float().cpu().numpy()  # float32 also when the caller runs under bf16 autocast
 
 
 def make_q_source(

@@ -12,11 +12,12 @@ import torch
 
 from navq_core.agent.batch_runner import RolloutMode, run_batch
 from navq_core.agent.navq_agent import NavQAgent
-from navq_core.agent.qsource import GroundTruthQSource
+from navq_core.agent.qsource import GroundTruthQSource, ModelQSource
 from navq_core.checkpoints import config_from_dict, load_checkpoint
 from navq_core.config import load_config
 from navq_core.encoders import HashTextEncoder
 from navq_core.models.navq import NavQModel
+from navq_core.models.qmodel import QModel, QModelConfig
 from navq_core.train import agent_train
 from navq_core.train.agent_train import (AUTO_THREADS_MIN_BATCH, AgentTrainConfig, autocast, load_optimizer_state, lr_at, make_optimizer,
                                          make_pools, rollout_loss, threads_for, train_agent)
@@ -36,12 +37,17 @@ def _teacher_loss(cfg: AgentTrainConfig, model: NavQModel, pool, q_source) -> tu
     return loss, [r.result.output.fused.detach().float() for r in records]
 
 
-def test_bf16_agrees_with_fp32_on_a_fixed_batch() -> None:
+@pytest.mark.parametrize("q_kind", ["gt", "model"])
+def test_bf16_agrees_with_fp32_on_a_fixed_batch(q_kind: str) -> None:
     fp32 = load_config(AgentTrainConfig, None, TINY)
     bf16 = dataclasses.replace(fp32, precision="bf16")
     pool, _ = make_pools(fp32, HashTextEncoder())
-    q_source = GroundTruthQSource.from_scenes(pool.graphs(), pool.features, pool.episodes, fp32.gamma)
     torch.manual_seed(0)
+    if q_kind == "gt":
+        q_source = GroundTruthQSource.from_scenes(pool.graphs(), pool.features, pool.episodes, fp32.gamma)
+    else:  # a random Q-model: its features must reach the agent as float32 numpy under autocast too
+        dim = fp32.model.q_dim
+        q_source = ModelQSource(QModel(QModelConfig(in_dim=dim, q_dim=dim, d_model=32, n_layer=1, n_head=2)).eval())
     model = NavQModel(fp32.model).eval()
     loss_a, logits_a = _teacher_loss(fp32, model, pool, q_source)
     loss_b, logits_b = _teacher_loss(bf16, model, pool, q_source)

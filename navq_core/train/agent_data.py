@@ -112,8 +112,9 @@ def _stored_pool(pool: EpisodePool, store: FeatureStore, max_text_len: int) -> E
         pool.features[scan] = SceneFeatures(scan, ids, views, sentences.vectors, objects)
     if tokens is not None:
         pool.tokens = StoredTokens(tokens, {e.instr_id: e.instruction for e in pool.episodes}, max_text_len)
-        table = dict(zip(sorted(set(instructions)), sentences.rows(sorted(set(instructions)))))
-        pool.goals = {e.instr_id: table[e.instruction] for e in pool.episodes}
+        distinct = sorted(set(instructions))
+        goals = dict(zip(distinct, sentences.rows(distinct)))
+        pool.goals = {e.instr_id: goals[e.instruction] for e in pool.episodes}
     return pool
 
 

@@ -98,12 +98,17 @@ class ModelQSource:
         self.last_pos.pop(key, None)
 
     def predict(self, key: str, step: StepInput) -> np.ndarray:
+        import torch  # loaded with the model already (this module stays importable without torch)
+
         session = self.sessions[key]
         prev = self.last_pos.get(key)
         move = None if prev is None else move_angles(prev, step.position)
-        q = session.step(step.views, move, candidate_angles(step))  # add_node + predict in one pass
+        # The frozen Q-model runs in fp32 also inside a bf16 training loop: the Q-features
+        # then equal evaluation's (no autocast) and the offline sampler's (predict_every_step).
+        with torch.autocast(session.device.type, enabled=False):
+            q = session.step(step.views, move, candidate_angles(step))  # add_node + predict in one pass
         self.last_pos[key] = step.position
-        return q.float().cpu().numpy()  # float32 also when the caller runs under bf16 autocast
+        return q.cpu().numpy()
 
 
 def make_q_source(

@@ -2,8 +2,10 @@
 
 Stage 2 (pre-training): teacher-forced rollouts along the pseudo expert's moves with SAP
 on the fused, global, local and future logits, OG at the goal and the two progress
-tasks. Stage 3 (DAgger): a teacher-forced rollout (weight 0.2) plus a rollout sampled from
-the agent's own policy (weight 1.0), every visited state labelled by the pseudo expert.
+tasks (``pretrain_mode=offline``: the same states, sampled and batched by train/offline.py).
+Stage 3 (DAgger): a teacher-forced rollout (weight 0.2) plus a rollout sampled from
+the agent's own policy (weight 1.0), every visited state labelled by the pseudo expert
+(``dagger_teacher=offline``: the teacher-forced half from the offline sampler).
 The Q-model is frozen throughout; it only provides Q-features.
 
 Single process::
@@ -52,6 +54,7 @@ from navq_core.train.offline import OfflineSampler, offline_loss
 log = logging.getLogger(__name__)
 KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
 PRETRAIN_MODES = ("rollout", "offline")
+DAGGER_TEACHERS = ("rollout", "offline")
 PRECISIONS = ("fp32", "bf16")
 # threads=0 (auto): a second intra-op thread pays off only from this many episodes per step
 # (ENV.md: 2 threads gain nothing at batch 8, 1.3x at 64, 1.4x at 256 fp32); below it, 1.
@@ -85,6 +88,7 @@ class AgentTrainConfig:
     offline_batch_size: int = 128  # pretrain_mode=offline: states per batch
     offline_off_path: float = 0.5  # pretrain_mode=offline: share of walks that stray from the expert and recover
     dagger_iters: int = 600  # stage 3: DAgger batches
+    dagger_teacher: str = "rollout"  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
     batch_size: int = 16
     lr: float = 5e-4
     weight_decay: float = 0.01
@@ -105,13 +109,15 @@ class AgentTrainConfig:
     # Fields newer than the first checkpoints: absent from an old train_config, their
     # defaults are the old behaviour (fp32, constant lr).
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio", "pretrain_mode", "offline_batch_size",
-                                              "offline_off_path")
+                                              "offline_off_path", "dagger_teacher")
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.pretrain_mode not in PRETRAIN_MODES:
             raise ValueError(f"pretrain_mode must be one of {PRETRAIN_MODES}, got {self.pretrain_mode!r}")
+        if self.dagger_teacher not in DAGGER_TEACHERS:
+            raise ValueError(f"dagger_teacher must be one of {DAGGER_TEACHERS}, got {self.dagger_teacher!r}")
         if self.offline_batch_size < 1 or not 0.0 <= self.offline_off_path <= 1.0:
             raise ValueError(f"need offline_batch_size >= 1 and 0 <= offline_off_path <= 1, got {self.offline_batch_size}, {self.offline_off_path}")
         if self.threads < 0 or self.warmup_iters < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
@@ -281,7 +287,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | N
     total = cfg.pretrain_iters + cfg.dagger_iters
     qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
     sampler = None
-    if cfg.pretrain_mode == "offline":
+    if "offline" in (cfg.pretrain_mode, cfg.dagger_teacher):
         sampler = OfflineSampler(train_pool, q_source, rng, model, encoder, max_steps=cfg.max_steps,
                                  off_path_prob=cfg.offline_off_path, device=device)
 
@@ -295,7 +301,7 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | N
 
     log_file = out / "metrics.jsonl"
     t0 = time.perf_counter()
-    window_s, window_episodes = 0.0, 0  # training time (evaluations excluded) and episodes since the last record
+    window_s, window_episodes, window_states = 0.0, 0, 0  # training time (evaluations excluded), episodes and states since the last record
     end = total if stop_after is None else min(total, stop_after)
     bar = tqdm(range(start_iter, end), desc="agent", unit="it", disable=not dist.is_main, initial=start_iter, total=total)
     for it in bar:
@@ -308,17 +314,22 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | N
         stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
         hist = agent.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
         episodes = len(specs)
+        offline_teacher = (cfg.pretrain_mode if stage == "pretrain" else cfg.dagger_teacher) == "offline"
         with autocast(cfg, device):  # forward under autocast; backward follows the forward's dtypes
-            if stage == "pretrain" and sampler is not None:
-                states = sampler.sample(cfg.offline_batch_size, history_only=hist)
-                loss = offline_loss(model, states, cfg.og_weight, cfg.progress_weight)
-                episodes = len(states.walks)
+            if offline_teacher:
+                ob = sampler.sample(cfg.offline_batch_size, history_only=hist)
+                loss = offline_loss(model, ob, cfg.og_weight, cfg.progress_weight)
+                states = len(ob.index)
+                if stage == "pretrain":
+                    episodes = len(ob.walks)
             else:
                 _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
                 loss = rollout_loss(teacher, cfg, device)
+                states = sum(len(r.active) for r in teacher)
             if stage == "dagger":
                 _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
                 loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
+                states += sum(len(r.active) for r in sampled)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         distributed.all_reduce_grads(model, dist)
@@ -327,14 +338,18 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | N
         bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
         window_s += time.perf_counter() - t_iter
         window_episodes += episodes * dist.world_size
+        window_states += states * dist.world_size
         if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 in (total, end)):
             m = evaluate(agent, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
             row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "lr": lr_at(it, cfg), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
-                   # training episodes per second since the previous record (all ranks; a DAgger
-                   # episode is rolled out twice), and this process's peak resident memory
+                   # training episodes and decision states (each a step the loss trains on) per
+                   # second since the previous record (all ranks; a DAgger episode is rolled out
+                   # twice, or once with dagger_teacher=offline, whose teacher states are counted
+                   # apart), and this process's peak resident memory
                    "episodes_per_s": round(window_episodes / max(window_s, 1e-9), 3),
+                   "states_per_s": round(window_states / max(window_s, 1e-9), 3),
                    "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / KIB_PER_MIB, 1)}
-            window_s, window_episodes = 0.0, 0
+            window_s, window_episodes, window_states = 0.0, 0, 0
             with open(log_file, "a", encoding="utf-8") as f:
                 f.write(json.dumps(row) + "\n")
             log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", it + 1, stage, loss.item(), m.sr, m.spl, m.rgs)

@@ -128,6 +128,6 @@ def test_resume_repeats_an_uninterrupted_run(tmp_path: Path, precision: str) -> 
     assert a.iter == b.iter == 6
     for k in a.model:
         torch.testing.assert_close(b.model[k], a.model[k], atol=0, rtol=0, msg=k)
-    strip = lambda d: [{k: v for k, v in json.loads(r).items() if k not in ("seconds", "episodes_per_s", "peak_rss_mb")}  # noqa: E731
+    strip = lambda d: [{k: v for k, v in json.loads(r).items() if k not in ("seconds", "episodes_per_s", "states_per_s", "peak_rss_mb")}  # noqa: E731
                        for r in (tmp_path / d / "metrics.jsonl").read_text().splitlines()]
     assert strip("a") == strip("b")

@@ -74,3 +74,40 @@ def test_offline_pretraining_through_the_cli(tmp_path: Path) -> None:
     assert row["iter"] == 5 and row["stage"] == "dagger"
     with pytest.raises(ValueError, match="pretrain_mode"):
         train_agent(load_config(AgentTrainConfig, None, [*TINY, "pretrain_mode=magic", f"out_dir={tmp_path}"]))
+
+
+@pytest.mark.parametrize("teacher", ["rollout", "offline"])
+def test_dagger_teacher_half_comes_from_the_chosen_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, teacher: str) -> None:
+    """dagger_teacher=offline: stage 3's teacher-forced half is the offline sampler's loss (no
+    teacher-forced rollout), the sampled rollout stays; rollout (the default) keeps both rollouts."""
+    from navq_core.agent.batch_runner import RolloutMode
+    from navq_core.train import agent_train, offline
+
+    modes, sampled_states = [], []
+    run_batch, sample = agent_train.run_batch, offline.OfflineSampler.sample
+
+    def spy_run_batch(agent, specs, *args, **kwargs):
+        if agent.model.training:  # training rollouts (evaluation runs in eval mode)
+            modes.append(args[2] if len(args) > 2 else kwargs.get("mode"))
+        return run_batch(agent, specs, *args, **kwargs)
+
+    def spy_sample(self, batch_size, history_only=False):
+        sampled_states.append(batch_size)
+        return sample(self, batch_size, history_only)
+
+    monkeypatch.setattr(agent_train, "run_batch", spy_run_batch)
+    monkeypatch.setattr(offline.OfflineSampler, "sample", spy_sample)
+    cfg = load_config(AgentTrainConfig, None, [*TINY, "pretrain_mode=offline", "offline_batch_size=16", f"dagger_teacher={teacher}",
+                                               "pretrain_iters=2", "dagger_iters=3", "eval_every=5", "data.max_dev_episodes=4",
+                                               "precision=bf16", f"out_dir={tmp_path}"])
+    train_agent(cfg)
+    want_teacher = 0 if teacher == "offline" else 3
+    assert modes.count(RolloutMode.TEACHER) == want_teacher and modes.count(RolloutMode.SAMPLE) == 3, modes
+    assert sampled_states == [16] * (2 + (3 if teacher == "offline" else 0))
+    row = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    assert row["stage"] == "dagger" and row["states_per_s"] > row["episodes_per_s"] > 0
+
+
+def test_bad_dagger_teacher_is_an_error() -> None:
+    with pytest.raises(ValueError, match="dagger_teacher"):
+        load_config(AgentTrainConfig, None, [*TINY, "dagger_teacher=magic"])

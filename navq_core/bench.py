@@ -63,47 +63,152 @@ def bench_qgt(graphs: dict[str, NavGraph], repeat: int = 3, reference: bool = Tr
 
 
 TRAIN_HOUSES = "(0,20)"  # bench train: training houses (the small configs' sizes, hash text features)
-AGENT_BATCH = 8  # bench train: episodes per agent iteration (config/agent_synthetic.yaml)
+AGENT_BATCH = 8  # bench train: today's episodes per agent iteration (config/agent_synthetic.yaml), the reference
+OFFLINE_BATCH = 256  # bench train: states per offline stage-2 batch
+DAGGER_BATCH = 32  # bench train: episodes per fast DAgger iteration
+REVERIE_SCANS = 2  # bench train: REVERIE train scans trained on (a subset: the store and the pools stay small)
+REVERIE_CONFIG = "config/agent_reverie.yaml"  # the REVERIE agent's sizes; its Q-model is the shipped one
+REVERIE_QMODEL = "checkpoints/reverie_text/qmodel.pt"
 
 
-def bench_train(iters: int = 10, device: str = "cpu") -> dict:
-    """Training throughput and peak memory of each stage: ``navq train`` on 20 synthetic houses
-    with the default (small CPU) model sizes and hash text features, one fresh process per
-    stage so each peak is its own. Stage 1 reports walks/s of its MAE and Q phases; stages
-    2 and 3 report training episodes/s (evaluation excluded; a DAgger iteration rolls each
-    episode out twice) and seconds per iteration."""
+def default_reverie_dir() -> Path | None:
+    """``../shared/data/reverie`` next to a source checkout, when present."""
+    conn = default_connectivity_dir()
+    return conn.parent if conn is not None else None
+
+
+def store_build_main(argv: list[str]) -> None:
+    """``python -c`` entry of bench train's store build: CONFIG ('' for none) CACHE_DIR OVERRIDE...; prints JSON."""
     import json
+
+    from navq_core.config import load_config
+    from navq_core.train.agent_train import AgentTrainConfig
+
+    config, cache_dir, *overrides = argv
+    print(json.dumps(_store_build(load_config(AgentTrainConfig, Path(config) if config else None, overrides), cache_dir)))
+
+
+def _store_build(cfg, cache_dir: str) -> dict:
+    """Build ``cfg``'s train and dev pools through a cold feature store under ``cache_dir``.
+    Seconds in the store (encoder load included) and in the whole pool build."""
+    from navq_core.encoders import make_text_encoder
+    from navq_core.store import FeatureStore
+    from navq_core.train.agent_train import make_pools
+
+    class TimedStore(FeatureStore):
+        seconds, strings = 0.0, 0
+
+        def tables(self, sentences, tokens=()):
+            t = time.perf_counter()
+            out = super().tables(sentences, tokens)
+            self.seconds += time.perf_counter() - t
+            self.strings += len(set(sentences))
+            return out
+
+    import resource
+
+    t = time.perf_counter()
+    encoder = make_text_encoder(cfg.encoder, cache_dir=Path(cache_dir))
+    store = TimedStore(encoder, Path(cache_dir) / "store")
+    train, dev = make_pools(cfg, encoder, store)
+    return {"build_s": round(store.seconds, 2), "pools_s": round(time.perf_counter() - t, 2), "strings": store.strings,
+            "train_episodes": len(train.episodes), "dev_episodes": len(dev.episodes), "encoder": encoder.name,
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+
+
+def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = None, threads: int = 0,
+                reverie_scans: int = REVERIE_SCANS) -> dict:
+    """Training throughput and peak memory of each stage, side by side in one run.
+
+    Stage 1: ``navq train qmodel`` on 20 synthetic houses (hash text features), walks/s of its
+    MAE and Q phases. Stages 2 and 3, on those houses with that Q-model and, when
+    ``reverie_dir`` is given, on ``reverie_scans`` REVERIE train scans (MiniLM, the shipped
+    Q-model, config/agent_reverie.yaml's sizes): today's paths at batch 8, fp32, 1 thread (the
+    references) and the fast ones (offline stage 2 at OFFLINE_BATCH states, bf16; DAgger at
+    DAGGER_BATCH episodes, bf16, its teacher-forced half from the offline sampler), each run
+    ``threads`` intra-op threads (0 = auto). A state is one decision step the loss trains on
+    (a teacher-forced rollout trains on each of its steps), counted alike on both paths; the
+    fast DAgger's teacher half takes as many states as a teacher-forced rollout of its
+    episodes would (the reference's states per episode). Each run is a fresh ``navq train``
+    process (its peak RSS its own); evaluation is excluded from the rates. The feature store
+    is built cold in a temp cache dir first (its time includes loading the encoder)."""
+    import json
+    import os
     import subprocess
     import sys
     import tempfile
 
+    from navq_core.config import load_config
     from navq_core.errors import NavqInputError
+    from navq_core.train.agent_train import AgentTrainConfig
 
     if iters < 1:
         raise NavqInputError(f"must be >= 1, got {iters}", "--train-iters")
+    repo = Path(__file__).resolve().parents[1]
 
-    def train(what: str, out: Path, overrides: list[str]) -> list[dict]:
-        argv = [sys.executable, "-m", "navq_core.cli", "train", what, "--set", *overrides, f"out_dir={out}", f"device={device}"]
-        proc = subprocess.run(argv, capture_output=True, text=True)
+    def train(what: str, out: Path, cache: Path, overrides: list[str], config: Path | None = None) -> list[dict]:
+        argv = [sys.executable, "-m", "navq_core.cli", "train", what, *(["--config", str(config)] if config else []),
+                "--set", *overrides, f"out_dir={out}", f"device={device}"]
+        env = {**os.environ, "NAVQ_CACHE_DIR": str(cache)}  # the store built above (warm), nothing from the user's cache
+        proc = subprocess.run(argv, capture_output=True, text=True, env=env)
         if proc.returncode != 0:
             raise NavqInputError(f"navq train {what} failed: {proc.stderr.strip().splitlines()[-1:]}", "bench train")
         return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if line.strip()]
 
-    out: dict = {"iters": iters, "device": device, "houses": 20}
+    def stages(tmp: Path, base: list[str], config: Path | None) -> dict:
+        """The store, then stage 2 and stage 3 as today and fast, on one data set."""
+        cache = tmp / "cache"
+        base = [*base, f"eval_every={iters}", "data.max_dev_episodes=2"]
+        code = "import sys; from navq_core.bench import store_build_main; store_build_main(sys.argv[1:])"
+        proc = subprocess.run([sys.executable, "-c", code, str(config or ""), str(cache), *base], capture_output=True, text=True)  # its own peak
+        if proc.returncode != 0:
+            raise NavqInputError(f"the store build failed: {proc.stderr.strip().splitlines()[-1:]}", "bench train")
+        res = {"store": json.loads(proc.stdout.strip().splitlines()[-1])}
+
+        def run(name: str, batch: int, precision: str, n_threads: int, extra: list[str]) -> dict:
+            row = train("agent", tmp / name, cache, [*base, f"batch_size={batch}", f"precision={precision}", f"threads={n_threads}", *extra], config)[-1]
+            return {"states_per_s": row["states_per_s"], "episodes_per_s": row["episodes_per_s"], "batch_size": batch, "precision": precision,
+                    "threads": n_threads, "peak_rss_mb": row["peak_rss_mb"]}
+
+        stage2 = [f"pretrain_iters={iters}", "dagger_iters=0"]
+        stage3 = ["pretrain_iters=0", f"dagger_iters={iters}"]
+        res["rollout"] = run("rollout", AGENT_BATCH, "fp32", 1, [*stage2, "pretrain_mode=rollout"])
+        res["offline"] = run("offline", AGENT_BATCH, "bf16", threads, [*stage2, "pretrain_mode=offline", f"offline_batch_size={OFFLINE_BATCH}"])
+        res["offline"]["batch_size"] = OFFLINE_BATCH  # states a batch (batch_size plays no part)
+        res["dagger_reference"] = run("dagger_ref", AGENT_BATCH, "fp32", 1, [*stage3, "dagger_teacher=rollout"])
+        per_episode = res["rollout"]["states_per_s"] / res["rollout"]["episodes_per_s"]  # a teacher-forced rollout's steps
+        teacher_states = max(1, round(DAGGER_BATCH * per_episode))
+        res["dagger"] = run("dagger", DAGGER_BATCH, "bf16", threads, [*stage3, "dagger_teacher=offline", f"offline_batch_size={teacher_states}"])
+        res["dagger"]["teacher_states"] = teacher_states
+        res.update(offline_states_per_s=res["offline"]["states_per_s"], rollout_states_per_s=res["rollout"]["states_per_s"],
+                   dagger_episodes_per_s=res["dagger"]["episodes_per_s"],
+                   offline_vs_rollout=round(res["offline"]["states_per_s"] / res["rollout"]["states_per_s"], 2),
+                   dagger_vs_reference=round(res["dagger"]["episodes_per_s"] / res["dagger_reference"]["episodes_per_s"], 2),
+                   peak_rss_mb=max(r["peak_rss_mb"] for r in res.values() if isinstance(r, dict)))
+        return res
+
+    out: dict = {"iters": iters, "device": device, "threads": threads}
     with tempfile.TemporaryDirectory(prefix="navq-bench-train-") as tmp:
         tmp = Path(tmp)
-        q = train("qmodel", tmp / "q", ["encoder=hash", f"data.train_seeds={TRAIN_HOUSES}", "data.val_seeds=(100000,100002)",
-                                        "data.val_samples=32", "data.max_len=10", "batch_size=16", f"mae_iters={iters}",
-                                        f"iters={iters}", f"eval_every={iters}", "warmup_iters=1", f"cache_dir={tmp / 'cache'}"])
+        q = train("qmodel", tmp / "q", tmp / "cache-q", ["encoder=hash", f"data.train_seeds={TRAIN_HOUSES}", "data.val_seeds=(100000,100002)",
+                                                         "data.val_samples=32", "data.max_len=10", "batch_size=16", f"mae_iters={iters}",
+                                                         f"iters={iters}", f"eval_every={iters}", "warmup_iters=1", f"cache_dir={tmp / 'cache-q'}"])
         out["stage1_mae"] = {"walks_per_s": round(q[0]["samples_per_s"], 2), "batch_size": 16}
         out["stage1_q"] = {"walks_per_s": round(q[-1]["samples_per_s"], 2), "batch_size": 16}
         out["stage1_peak_rss_mb"] = round(q[-1]["peak_rss_mb"], 1)
-        agent = ["encoder=hash", "q_source=model", f"qmodel={tmp / 'q' / 'best.pt'}", f"data.train_seeds={TRAIN_HOUSES}",
-                 "data.dev_seeds=(100000,100001)", "data.max_dev_episodes=2", f"batch_size={AGENT_BATCH}", f"eval_every={iters}"]
-        for name, budget in (("stage2", [f"pretrain_iters={iters}", "dagger_iters=0"]), ("stage3", ["pretrain_iters=0", f"dagger_iters={iters}"])):
-            row = train("agent", tmp / name, agent + budget)[-1]
-            out[name] = {"episodes_per_s": row["episodes_per_s"], "s_per_iter": round(AGENT_BATCH / row["episodes_per_s"], 3),
-                         "batch_size": AGENT_BATCH, "peak_rss_mb": row["peak_rss_mb"]}
+        synthetic = ["encoder=hash", "q_source=model", f"qmodel={tmp / 'q' / 'best.pt'}", f"data.train_seeds={TRAIN_HOUSES}",
+                     "data.dev_seeds=(100000,100001)"]
+        out["synthetic"] = {"data": "synthetic houses (0,20), hash encoder", **stages(tmp / "synthetic", synthetic, None)}
+        if reverie_dir is not None:
+            from navq_core.data.reverie import ReverieDataset
+
+            config = repo / REVERIE_CONFIG
+            dev = set(load_config(AgentTrainConfig, config, []).data.dev_scans)
+            scans = sorted({e.scan for e in ReverieDataset(reverie_dir).episodes("train")} - dev)[:reverie_scans]
+            reverie = [f"data.data_dir={reverie_dir}", f"qmodel={repo / REVERIE_QMODEL}", f"data.train_scans={list(scans)!r}",
+                       f"data.dev_scans={[sorted(dev)[0]]!r}"]
+            out["reverie"] = {"data": f"{reverie_dir}: {len(scans)} of the train scans (a subset), MiniLM", "train_scans": scans,
+                              **stages(tmp / "reverie", reverie, config)}
     return out
 
 

@@ -35,13 +35,16 @@ def register(sub: argparse._SubParsersAction, plugins: Mapping[str, Bench], miss
     p = sub.add_parser("bench", help="run benchmarks, print JSON", description="Run navq's benchmarks; the last line is JSON.")
     p.add_argument("which", nargs="*", metavar="BENCH", help=f"benchmarks to run, of: {', '.join(names)} (default: all)")
     p.add_argument("--connectivity-dir", type=Path, default=None, help="qgt: MP3D connectivity folder (default: ../shared/data/reverie/connectivity if present, else synthetic houses)")
-    p.add_argument("--no-shared", action="store_true", help="qgt: ignore ../shared and use synthetic houses")
+    p.add_argument("--no-shared", action="store_true", help="qgt, train: ignore ../shared and use synthetic houses only")
     p.add_argument("--synthetic", type=int, default=50, help="qgt: number of synthetic houses when no connectivity folder is found")
     p.add_argument("--repeat", type=int, default=3, help="qgt: best of this many runs of the fast path")
     p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
     for plugin in plugins.values():
         plugin.add_arguments(p)
-    p.add_argument("--train-iters", type=int, default=10, help="train: iterations timed per stage (default 10)")
+    p.add_argument("--train-iters", type=int, default=3, help="train: iterations timed per stage and path (default 3)")
+    p.add_argument("--train-threads", type=int, default=0, help="train: intra-op threads of the fast paths (default 0 = auto; the references run 1)")
+    p.add_argument("--reverie-dir", type=Path, default=None, help="train: REVERIE-layout folder (default: ../shared/data/reverie if present)")
+    p.add_argument("--reverie-scans", type=int, default=2, help="train: REVERIE train scans to train on (a subset; default 2)")
     p.add_argument("--device", default="cpu", help="train: torch device (default cpu)")
     p.set_defaults(func=functools.partial(run, plugins=dict(plugins), missing=dict(missing)))
 
@@ -69,5 +72,6 @@ def run(args: argparse.Namespace, *, plugins: Mapping[str, Bench], missing: Mapp
         if name in which:
             out[name] = plugin.run(args)
     if "train" in which:
-        out["train"] = bench.bench_train(args.train_iters, args.device)
+        reverie_dir = args.reverie_dir or (None if args.no_shared else bench.default_reverie_dir())
+        out["train"] = bench.bench_train(args.train_iters, args.device, reverie_dir, args.train_threads, args.reverie_scans)
     return out

@@ -71,6 +71,7 @@ class AgentDataConfig:
     data_dir: str = ""  # reverie: a REVERIE-layout folder
     train_split: str = "train"
     dev_scans: tuple[str, ...] = ()  # reverie: train scans held out as dev-unseen (never trained on)
+    train_scans: tuple[str, ...] = ()  # reverie: train only on these scans (a subset, e.g. ``navq bench train``); () = all but dev_scans
     max_train_episodes: int = 0  # 0 = all
     max_dev_episodes: int = 200
 
@@ -126,11 +127,13 @@ class AgentTrainConfig:
 
 # ----------------------------------------------------------------------------- numerics
 def threads_for(cfg: AgentTrainConfig, world_size: int = 1) -> int:
-    """cfg.threads, or for 0 (auto) this process's share of the cores from AUTO_THREADS_MIN_BATCH episodes a step, else 1."""
+    """cfg.threads, or for 0 (auto) this process's share of the cores from AUTO_THREADS_MIN_BATCH
+    rows a step (episodes, or the offline sampler's states when it is used), else 1."""
     if cfg.threads > 0:
         return cfg.threads
     cores = max(1, len(os.sched_getaffinity(0)) // max(world_size, 1))
-    return cores if cfg.batch_size >= AUTO_THREADS_MIN_BATCH else 1
+    rows = max(cfg.batch_size, cfg.offline_batch_size if "offline" in (cfg.pretrain_mode, cfg.dagger_teacher) else 0)
+    return cores if rows >= AUTO_THREADS_MIN_BATCH else 1
 
 
 def autocast(cfg: AgentTrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
@@ -225,7 +228,7 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
 
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
-        train_scans = [s for s in scans if s not in set(d.dev_scans)]
+        train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
         train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store)
         dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store)
         return train, dev

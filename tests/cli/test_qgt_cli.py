@@ -133,10 +133,22 @@ def test_bench_latency_reports_navq_vs_baseline() -> None:
 
 @pytest.mark.slow
 def test_bench_train_reports_each_stage() -> None:
-    train = last_json(navq("bench", "train", "--train-iters", "2"))["train"]
-    assert train["iters"] == 2
+    """The synthetic half (--no-shared: no REVERIE run); every rate, ratio and peak of the JSON."""
+    train = last_json(navq("bench", "train", "--train-iters", "2", "--train-threads", "1", "--no-shared", timeout=600))["train"]
+    assert train["iters"] == 2 and "reverie" not in train
     for stage in ("stage1_mae", "stage1_q"):
         assert train[stage]["walks_per_s"] > 0
-    for stage in ("stage2", "stage3"):
-        assert train[stage]["episodes_per_s"] > 0 and train[stage]["peak_rss_mb"] > 100
-        assert train[stage]["s_per_iter"] == pytest.approx(train[stage]["batch_size"] / train[stage]["episodes_per_s"], rel=0.01)
+    syn = train["synthetic"]
+    assert syn["store"]["build_s"] > 0 and syn["store"]["strings"] > 0 and syn["store"]["train_episodes"] == 100
+    for path, batch, precision in (("rollout", 8, "fp32"), ("offline", 256, "bf16"), ("dagger_reference", 8, "fp32"), ("dagger", 32, "bf16")):
+        run = syn[path]
+        assert (run["batch_size"], run["precision"]) == (batch, precision), path
+        assert run["states_per_s"] > 0 and run["episodes_per_s"] > 0 and run["peak_rss_mb"] > 100, path
+    # a teacher-forced rollout trains on each of its steps: more states than episodes
+    assert syn["rollout"]["states_per_s"] > syn["rollout"]["episodes_per_s"]
+    assert syn["dagger"]["teacher_states"] >= 32
+    assert syn["offline_states_per_s"] == syn["offline"]["states_per_s"] and syn["rollout_states_per_s"] == syn["rollout"]["states_per_s"]
+    assert syn["dagger_episodes_per_s"] == syn["dagger"]["episodes_per_s"]
+    assert syn["offline_vs_rollout"] == pytest.approx(syn["offline_states_per_s"] / syn["rollout_states_per_s"], abs=0.01)
+    assert syn["dagger_vs_reference"] == pytest.approx(syn["dagger"]["episodes_per_s"] / syn["dagger_reference"]["episodes_per_s"], abs=0.01)
+    assert syn["peak_rss_mb"] == max(syn[k]["peak_rss_mb"] for k in ("store", "rollout", "offline", "dagger_reference", "dagger"))

@@ -70,6 +70,9 @@ def test_auto_threads_follow_the_batch(monkeypatch: pytest.MonkeyPatch) -> None:
     assert threads_for(dataclasses.replace(cfg, batch_size=AUTO_THREADS_MIN_BATCH)) == 2
     assert threads_for(dataclasses.replace(cfg, batch_size=AUTO_THREADS_MIN_BATCH), world_size=2) == 1
     assert threads_for(dataclasses.replace(cfg, threads=3, batch_size=1)) == 3
+    offline = dataclasses.replace(cfg, batch_size=1, offline_batch_size=AUTO_THREADS_MIN_BATCH)
+    assert threads_for(offline) == 1  # the sampler is not used
+    assert threads_for(dataclasses.replace(offline, pretrain_mode="offline")) == threads_for(dataclasses.replace(offline, dagger_teacher="offline")) == 2
 
 
 def test_lr_warms_up_then_decays() -> None:

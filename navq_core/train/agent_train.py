@@ -23,7 +23,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import math
 import os
 import random
 import resource
@@ -50,6 +49,7 @@ from navq_core.store import FeatureStore
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 from navq_core.train.offline import OfflineSampler, offline_loss
+from navq_core.train.schedule import warmup_cosine
 
 log = logging.getLogger(__name__)
 KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
@@ -145,13 +145,7 @@ def autocast(cfg: AgentTrainConfig, device: torch.device) -> contextlib.Abstract
 
 def lr_at(it: int, cfg: AgentTrainConfig) -> float:
     """Linear warm-up, then cosine decay to lr * min_lr_ratio over stages 2 + 3 (stage 1's schedule)."""
-    total = cfg.pretrain_iters + cfg.dagger_iters
-    warmup = min(cfg.warmup_iters, max(total - 1, 0))
-    if it < warmup:
-        return cfg.lr * (it + 1) / (warmup + 1)
-    progress = (it - warmup) / max(total - warmup, 1)
-    min_lr = cfg.lr * cfg.min_lr_ratio
-    return min_lr + 0.5 * (1.0 + math.cos(math.pi * progress)) * (cfg.lr - min_lr)
+    return warmup_cosine(it, cfg.pretrain_iters + cfg.dagger_iters, cfg.lr, cfg.warmup_iters, cfg.min_lr_ratio)
 
 
 def make_optimizer(model: torch.nn.Module, cfg: AgentTrainConfig) -> torch.optim.Optimizer:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import math
 import os
 import resource
 import sys
@@ -51,6 +50,7 @@ from navq_core.models.qmodel import QModel, QModelConfig, param_counts
 from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, save_checkpoint
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
 from navq_core.train.qmodel_data import QModelDataset, WalkSample, build_scene_data
+from navq_core.train.schedule import warmup_cosine
 
 logger = logging.getLogger(__name__)
 
@@ -247,13 +247,7 @@ def plot_metrics(records: Sequence[MetricsRecord], path: str | Path) -> None:
 def lr_at(it: int, cfg: Stage1Config) -> float:
     """Linear warm-up then cosine decay, restarted at the start of the Q phase."""
     start, length = (0, cfg.mae_iters) if it < cfg.mae_iters else (cfg.mae_iters, cfg.iters)
-    t = it - start
-    warmup = min(cfg.warmup_iters, max(length - 1, 0))
-    if t < warmup:
-        return cfg.lr * (t + 1) / (warmup + 1)
-    progress = (t - warmup) / max(length - warmup, 1)
-    min_lr = cfg.lr * cfg.min_lr_ratio
-    return min_lr + 0.5 * (1.0 + math.cos(math.pi * progress)) * (cfg.lr - min_lr)
+    return warmup_cosine(it - start, length, cfg.lr, cfg.warmup_iters, cfg.min_lr_ratio)
 
 
 def _seed(seed: int, stream: int, rank: int, index: int) -> int:

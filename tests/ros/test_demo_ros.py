@@ -72,6 +72,8 @@ def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_p
             os.killpg(proc.pid, signal.SIGKILL)
     reader.join(5)
     err = proc.stderr.read()
+    if rc != 130:
+        print(err)  # whole, in the failure report (an assertion message is cut)
     assert rc == 130, (rc, err[-3000:], lines[-20:])
     assert "navq demo: interrupted" in err and "Traceback" not in err, err[-3000:]
     assert not any(ln.startswith("episode 20/20") for ln in lines)

@@ -133,7 +133,6 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
              params: Path | None = None, split: str = "val_unseen", episodes_per_house: int = 2, verbose: bool = False) -> dict:
     """Bring up the nodes, run ``episodes`` episodes, print and return the metrics summary."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
     if episodes < 1:
         raise NavqInputError(f"must be >= 1, got {episodes}", "--episodes")
@@ -163,10 +162,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                           f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
                           + (f", {hist} history-only steps" if hist else ""), flush=True)
                     traces.append(trace)
-        # Ctrl-C: the nodes are stopped; what ended is still reported and recorded below. rclpy's own
-        # SIGINT handler shuts the context down, so an executor may say so before Python raises
-        # KeyboardInterrupt: both mean the same (the Jazzy idiom).
-        except (KeyboardInterrupt, ExternalShutdownException):
+        except KeyboardInterrupt:  # Ctrl-C (the driver says so however rclpy saw it): what ended is still reported below
             interrupted = True
         finally:
             if driver is not None:

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from navq_msgs.msg import Decision, EpisodeResult, Observation, QFeatures
@@ -86,10 +86,19 @@ class EpisodeDriver(Node):
         self._executor.add_node(self)
 
     # ------------------------------------------------------------------ spinning
+    def _spin_once(self, timeout_s: float) -> None:
+        """One executor turn. Ctrl-C reaches rclpy's SIGINT handler, which shuts the context down,
+        and the executor may say so (ExternalShutdownException) before Python raises
+        KeyboardInterrupt: both are the same interrupt to whoever drives the episodes."""
+        try:
+            self._executor.spin_once(timeout_sec=timeout_s)
+        except ExternalShutdownException as err:
+            raise KeyboardInterrupt from err
+
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
-            self._executor.spin_once(timeout_sec=min(left, 0.05))
+            self._spin_once(min(left, 0.05))
 
     def spin_until(self, done: Callable[[], bool], timeout: float, check: Callable[[], None] | None = None) -> bool:
         """Spin until ``done()`` (True) or the timeout (False); ``check`` may raise to abort."""
@@ -100,7 +109,7 @@ class EpisodeDriver(Node):
             left = end - time.monotonic()
             if left <= 0:
                 return False
-            self._executor.spin_once(timeout_sec=min(left, 0.05))
+            self._spin_once(min(left, 0.05))
         return True
 
     def wait_ready(self, need_q_model: bool, timeout: float, check: Callable[[], None] | None = None) -> None:

@@ -93,7 +93,6 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
     ``bridge`` / ``robot``: extra map_bridge_node / fake_robot_node parameters.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
     from navq_core.robot.house_map import save_house_map
     from navq_core.synth import generate_house, split_seeds
@@ -157,8 +156,6 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                             trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
                             sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
                             _report("sim", k + 1, episodes, sim_traces[-1])
-        except ExternalShutdownException as err:  # Ctrl-C seen by rclpy's handler first: the same as KeyboardInterrupt
-            raise KeyboardInterrupt from err
         finally:
             if driver is not None:
                 driver.destroy_node()

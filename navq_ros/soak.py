@@ -71,7 +71,6 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
              metrics: Path | None = None, verbose: bool = False) -> dict:
     """Run the soak (see the module docstring); return the summary (``--metrics`` also gets the RSS samples)."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from tqdm import tqdm
 
     if episodes < 1:
@@ -132,8 +131,6 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
                     bar.set_postfix({n.removesuffix("_node"): f"{v[-1]:.0f}MB" for n, v in rss.items()} | {"lost": lost})
                 elapsed = time.monotonic() - t0
                 driver.spin_for(LATE_S)  # a duplicate result would come now
-        except ExternalShutdownException as err:  # Ctrl-C seen by rclpy's handler first: the same as KeyboardInterrupt
-            raise KeyboardInterrupt from err
         finally:
             if driver is not None:
                 driver.destroy_node()

@@ -29,6 +29,10 @@ from navq_ros import qos, topics
 
 SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
 RETRY_S = 0.5  # between refused start_episode calls
+# How long one start_episode round trip may take before it is sent again. Fast DDS drops a
+# service response when the server has not yet matched the client's response reader (100 ms
+# grace), which a loaded machine can outlast just after a new server appears.
+ANSWER_S = 5.0
 LATE_S = 2.0  # how long a step's messages may trail the episode's result
 
 
@@ -73,6 +77,7 @@ class EpisodeDriver(Node):
     def __init__(self, name: str = "navq_driver", watch_observations: bool = True, **kwargs) -> None:
         super().__init__(name, **kwargs)
         self._client = self.create_client(StartEpisode, topics.START_EPISODE)
+        self._linked = False  # a probe has come back from the current start_episode server
         self._traces: dict[str, EpisodeTrace] = {}
         self._orphans: dict[str, list] = {}  # messages that came before the service response
         self._forgotten: set[str] = set()  # episodes whose late messages are dropped (forget)
@@ -136,15 +141,33 @@ class EpisodeDriver(Node):
         if not self.spin_until(lambda: not missing(), timeout, check):
             raise TimeoutError(f"nodes not ready after {timeout:g} s; missing: {'; '.join(missing())}")
         self.spin_for(SETTLE_S)
+        self._linked = False  # the server may be a new one (sim_node gave way to map_bridge_node)
+        self._probe(time.monotonic() + timeout, check)
+
+    def _probe(self, end: float, check: Callable[[], None] | None) -> None:
+        """Send the always-refused probe until an answer comes back: from then on the server's
+        responses reach this client, so a real start's answer cannot be lost (see ANSWER_S)."""
+        while not self._linked:
+            future = self._client.call_async(StartEpisode.Request(index=topics.PROBE_INDEX))
+            left = end - time.monotonic()
+            if self.spin_until(future.done, max(0.1, min(ANSWER_S, left)), check):
+                self._linked = True
+            else:
+                self._client.remove_pending_request(future)
+                if time.monotonic() >= end:
+                    raise TimeoutError(f"service {topics.START_EPISODE} answered no probe (index {topics.PROBE_INDEX}) "
+                                       f"within {ANSWER_S:g} s per try")
 
     # ------------------------------------------------------------------ episodes
     def start_episode(self, index: int = -1, instr_id: str = "", timeout: float = 30.0,
                       check: Callable[[], None] | None = None, text: str = "") -> StartEpisode.Response:
         """Call start_episode until it is accepted (a refusal is retried until the timeout)."""
         end = time.monotonic() + timeout
+        self._probe(end, check)
         while True:
             future = self._client.call_async(StartEpisode.Request(index=index, instr_id=instr_id, text=text))
             if not self.spin_until(future.done, max(0.1, end - time.monotonic()), check):
+                self._linked = False
                 raise TimeoutError(f"start_episode did not answer within {timeout:g} s")
             response = future.result()
             if response.accepted:

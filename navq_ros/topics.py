@@ -23,6 +23,9 @@ CAMERA = "camera/image_raw"  # sensor_msgs/Image (fake_robot_node -> map_bridge_
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray, VIEW (every node)
 
 START_EPISODE = "start_episode"  # navq_msgs/srv/StartEpisode (served by sim_node or map_bridge_node)
+# A StartEpisode index both servers always refuse, with no side effect: the driver's round trip
+# that proves a new server's responses reach it before it asks for a real start.
+PROBE_INDEX = -2
 
 __all__ = [
     "CAMERA",
@@ -36,6 +39,7 @@ __all__ = [
     "INSTRUCTION",
     "OBSERVATION",
     "ODOM",
+    "PROBE_INDEX",
     "Q_FEATURES",
     "ROBOT_POSE",
     "START_EPISODE",

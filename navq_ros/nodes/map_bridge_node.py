@@ -278,6 +278,8 @@ class MapBridgeNode(Node):
         return response
 
     def _refusal(self, request: StartEpisode.Request, p: BridgeParams) -> str:
+        if request.index < -1:  # topics.PROBE_INDEX among them: always refused, as by sim_node
+            return f"episode index {request.index} is not -1 (map_bridge_node runs the one episode it is given)"
         if self.ledger.running is None and not request.text.strip():  # a running episode is the first reason
             return "map_bridge_node needs the instruction in 'text'"
         refusal = self.ledger.refusal(self._obs_pub.get_subscription_count(), p.min_listeners, self._obs_pub.topic_name)

@@ -171,6 +171,8 @@ class SimNode(Node):
         return response
 
     def _pick(self, request: StartEpisode.Request) -> int:
+        if request.index < -1:  # topics.PROBE_INDEX among them: always refused
+            raise NavqInputError(f"episode index {request.index} is not -1 (the next) or 0-{len(self.source) - 1}", "start_episode")
         if request.instr_id:
             return self.source.index_of(request.instr_id)
         if request.index < 0:

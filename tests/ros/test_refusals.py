@@ -108,11 +108,15 @@ def test_sim_node_refuses_a_bad_index_or_instr_id_and_still_serves(graph) -> Non
     assert not r.accepted and r.num_episodes == 4 and "episode index 99 out of range (0-3)" in r.message
     r = _call(graph, graph.sim, instr_id="no-such-episode")
     assert not r.accepted and "no episode with instr_id 'no-such-episode'" in r.message
+    r = _call(graph, graph.sim, index=topics.PROBE_INDEX, instr_id="synth100000_0_0")  # the driver's probe: refused, whatever else it says
+    assert not r.accepted and "episode index -2 is not -1 (the next) or 0-3" in r.message
     r = _call(graph, graph.sim, index=1)  # still serving
     assert r.accepted and r.index == 1 and r.episode_id
 
 
 def test_map_bridge_node_refuses_no_pose_empty_text_and_a_robot_off_the_map(graph) -> None:
+    r = _call(graph, graph.bridge, index=topics.PROBE_INDEX, text="go to the sink")
+    assert not r.accepted and r.message.startswith("episode index -2 is not -1")
     r = _call(graph, graph.bridge, text="go to the sink")
     assert not r.accepted and "no robot pose yet on 'amcl_pose'" in r.message
     for text in ("", "   "):

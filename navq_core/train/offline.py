@@ -217,6 +217,8 @@ class OfflineSampler:
         self.max_steps, self.off_path_prob, self.max_random, self.states_per_walk = max_steps, off_path_prob, max_random, states_per_walk
         self.device = torch.device(device)
         self._expert_walks: dict[str, Walk] = {}  # the expert's walk of an episode never changes
+        # ... nor, the Q-model being frozen and causal, its Q-features: per step, (C_k, Dq) for its candidates
+        self._expert_q: dict[str, list[np.ndarray]] = {}
 
     def sample_walk(self) -> Walk:
         """A walk of a random episode: the expert's, or (``off_path_prob``) one that strays and recovers."""
@@ -340,17 +342,31 @@ class OfflineSampler:
             last = {}
             for w, k in rows:
                 last[w] = k
-            walks_in = []
+            by_walk: dict[int, list[np.ndarray]] = {}
+            todo = []  # walks to run: an expert walk whole (its Q-features are kept), another up to its last state used
             for w in last:
-                states = walks[w].states[: last[w] + 1]
+                instr_id = walks[w].spec.episode.instr_id
+                expert = self._expert_walks.get(instr_id) is walks[w]
+                if expert and instr_id in self._expert_q:
+                    by_walk[w] = self._expert_q[instr_id]
+                else:
+                    todo.append((w, len(walks[w].states) if expert else last[w] + 1, expert))
+            walks_in = []
+            for w, n, _ in todo:
+                states = walks[w].states[:n]
                 views = np.stack([s.step.views for s in states])
                 moves = np.stack([move_angles(a.step.position, b.step.position) for a, b in zip(states, states[1:])]) \
                     if len(states) > 1 else np.zeros((0, MOVE_ANGLE_DIM), np.float32)
                 walks_in.append((views, moves, [candidate_angles(s.step) for s in states]))
-            with torch.autocast(self.device.type, enabled=False):  # the frozen Q-model runs in fp32, as online
-                q = predict_every_step(self.q_source.model, walks_in)
-            by_walk = dict(zip(last, q))
-            return [by_walk[w][k].float().cpu().numpy() for w, k in rows]
+            if walks_in:
+                # Step k's candidates see nodes 0..k only (block-causal), so a whole walk's rows equal its prefixes'.
+                with torch.autocast(self.device.type, enabled=False):  # the frozen Q-model runs in fp32, as online
+                    q = predict_every_step(self.q_source.model, walks_in)
+                for (w, _, expert), rows_w in zip(todo, q):
+                    by_walk[w] = [r.float().cpu().numpy() for r in rows_w]
+                    if expert:
+                        self._expert_q[walks[w].spec.episode.instr_id] = by_walk[w]
+            return [by_walk[w][k] for w, k in rows]
         out, key = [], None
         for (w, k), s in zip(rows, steps):
             if k == 0:

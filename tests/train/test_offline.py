@@ -196,3 +196,23 @@ def test_sample_fills_the_batch(pool, models) -> None:
     assert hist.batch.future is None
     with pytest.raises(ValueError, match="Q-feature source"):
         OfflineSampler(pool, None, np.random.default_rng(0), model, HashTextEncoder())
+
+
+def test_an_expert_walks_kept_q_features_equal_its_prefixes(pool, models) -> None:
+    """The expert's walks (and their Q-features, the Q-model being frozen and block-causal) are
+    kept: a prefix state built from the kept whole-walk Q-features equals one built fresh."""
+    model, qmodel = models
+    enc = HashTextEncoder()
+    kept = OfflineSampler(pool, ModelQSource(qmodel), np.random.default_rng(0), model, enc, max_steps=MAX_STEPS, off_path_prob=0.0)
+    with torch.no_grad():
+        walk = kept.sample_walk()
+        assert kept.sample_walk() is walk or len(pool.episodes) > 1
+        k = len(walk.states) // 2
+        kept.build([walk], [(0, len(walk.states) - 1)])  # keeps its Q-features
+        assert walk.spec.episode.instr_id in kept._expert_q
+        a = kept.build([walk], [(0, k)]).batch.future
+        fresh = OfflineSampler(pool, ModelQSource(qmodel), np.random.default_rng(0), model, enc, max_steps=MAX_STEPS)
+        b = fresh.build([trace_walk(walk.spec, expert_chooser, enc, MAX_STEPS)], [(0, k)]).batch.future
+    assert k > 0 and walk.spec.episode.instr_id not in fresh._expert_q
+    torch.testing.assert_close(a.node_feats, b.node_feats, atol=ATOL, rtol=1e-5)
+    torch.testing.assert_close(a.match, b.match, atol=ATOL, rtol=1e-5)

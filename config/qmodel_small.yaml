@@ -1,4 +1,4 @@
-# Stage 1 (Q-model) at CPU size: python -m navq_core.train.stage1 config/qmodel_small.yaml
+# Stage 1 (Q-model) at CPU size: navq train qmodel --config config/qmodel_small.yaml
 # Synthetic training houses, MiniLM text features (R(N) = mean of a node's 36 view texts).
 model:
   in_dim: 384        # MiniLM-L6 sentence embeddings

@@ -2,17 +2,17 @@
 
 Single process::
 
-    python -m navq_core.train.stage1 config/qmodel_small.yaml out_dir=/tmp/qm iters=500
+    navq train qmodel --config config/qmodel_small.yaml --set out_dir=/tmp/qm iters=500
 
 DDP (gloo on CPU, nccl on CUDA), the batch size is global and split over the ranks::
 
-    torchrun --standalone --nproc_per_node=2 -m navq_core.train.stage1 config/qmodel_small.yaml
+    torchrun --standalone --nproc_per_node=2 -m navq_core.cli train qmodel --config config/qmodel_small.yaml
 
-Resume an interrupted run (same out_dir): add ``resume=True``. Every evaluation writes
-``out_dir/last.pt`` (model, optimizer, iteration, RNG state), ``best.pt`` when the
-validation MSE improves, a line of ``metrics.jsonl`` and ``loss.png``. Sampling is
-seeded per (seed, rank, iteration), so a resumed run repeats an uninterrupted one.
-Walks are drawn ``data.bucket`` batches at a time and grouped by length, which roughly
+Resume an interrupted run (same out_dir): add ``--resume`` (or ``--set resume=True``).
+Every evaluation writes ``out_dir/last.pt`` (model, optimizer, iteration, RNG state),
+``best.pt`` when the validation MSE improves, a line of ``metrics.jsonl`` and ``loss.png``.
+Sampling is seeded per (seed, rank, iteration), so a resumed run repeats an uninterrupted
+one. Walks are drawn ``data.bucket`` batches at a time and grouped by length, which roughly
 halves the padded tokens.
 
 Validation compares against two baselines on the same held-out samples: the mean
@@ -25,9 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
 import resource
-import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -440,19 +438,3 @@ def train_qmodel(cfg: Stage1Config) -> Path:
     finally:
         teardown(ctx)
 
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m navq_core.train.stage1 [CONFIG.yaml] [key=value ...]``; prints a JSON summary."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    path = args.pop(0) if args and "=" not in args[0] else None
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    cfg = load_config(path, args)
-    ckpt = train_qmodel(cfg)
-    if int(os.environ.get("RANK", "0")) == 0:
-        last = read_metrics(Path(cfg.out_dir) / METRICS_FILE)[-1]
-        print(json.dumps({"checkpoint": str(ckpt), **asdict(last)}))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -220,17 +220,20 @@ def test_encoder_dim_must_match_the_model(tmp_path):
 
 @pytest.mark.slow
 def test_ddp_under_torchrun(tmp_path):
+    """``navq train qmodel`` under torchrun: two gloo ranks; rank 0 alone prints the summary and writes metrics."""
     out = tmp_path / "ddp"
-    args = [f"--{a}" for a in (
+    overrides = [
         f"encoder=hash:{HASH_DIM}", f"model.in_dim={HASH_DIM}", f"model.q_dim={HASH_DIM}", "model.d_model=32",
         "model.n_head=2", "model.n_layer=1", "data.train_seeds=(0, 2)", "data.val_seeds=(100000, 100001)",
         "data.max_len=4", "data.val_samples=16", "batch_size=8", "mae_iters=2", "iters=3", "eval_every=5",
-        f"out_dir={out}", f"cache_dir={tmp_path / 'cache'}")]
+        f"out_dir={out}", f"cache_dir={tmp_path / 'cache'}"]
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-                           "-m", "navq_core.train.stage1", *args], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=300)
+                           "-m", "navq_core.cli", "train", "qmodel", "--set", *overrides], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert summary["iter"] == 5 and Path(summary["checkpoint"]).is_file()
+    summaries = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    assert len(summaries) == 1, proc.stdout[-3000:]  # rank 0 alone prints
+    summary = summaries[0]
+    assert summary["last"]["iter"] == 5 and Path(summary["checkpoint"]).is_file()
     assert len(read_metrics(out / METRICS_FILE)) == 2  # the end of MAE and the end: rank 0 alone writes

@@ -1,0 +1,234 @@
+"""The training loop both stages share: :class:`Trainer` owns its shape, a subclass fills in the parts.
+
+A subclass builds its data, model and optimizer, hands the last two to ``Trainer.__init__``
+and writes the hooks; ``run()`` does the rest (stage1.py and agent_train.py are the two)::
+
+    class LinearTrainer(Trainer):
+        desc, plot_file = "linear", "curves.png"
+
+        def __init__(self, cfg: Config, dist: DistContext) -> None:
+            self.cfg, model = cfg, torch.nn.Linear(cfg.dim, 1)
+            super().__init__(model, adamw(model, cfg.lr, cfg.weight_decay), dist=dist, out_dir=cfg.out_dir,
+                             total_iters=cfg.iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
+            if cfg.resume:
+                self.resume()  # out_dir/last.pt, through restore()
+
+        def lr_at(self, it):  # the learning rate of iteration ``it``
+            return warmup_cosine(it, self.cfg.iters, self.cfg.lr, self.cfg.warmup_iters, self.cfg.min_lr_ratio)
+
+        def train_step(self, it):  # one batch: the loss and what it trained on (all ranks)
+            x, y = batch(it)
+            loss = F.mse_loss(self.model(x), y)
+            self.optimize(loss)  # zero_grad, backward, all-reduce, clip, step
+            return float(loss), {"samples": len(x)}
+
+        def evaluate(self, done, losses, timing):  # rank 0: the metrics row and a score (higher = better)
+            mse = validation_mse(self.model)
+            return {"iter": done, "loss": mean(losses), "val_mse": mse, **timing}, -mse
+
+        def checkpoint(self, done, full): ...  # last.pt (full: optimizer + RNG state) or best.pt
+        def restore(self, path): ...  # load last.pt; returns (iterations done, best score)
+        def plot(self, metrics, png): ...  # metrics.jsonl -> the curves PNG
+
+    path = LinearTrainer(cfg, dist).run()  # best.pt, else last.pt
+
+The loop: each iteration sets ``lr_at(it)`` on every parameter group and calls
+``train_step(it)``. At every evaluation point (every ``eval_every`` iterations, the last
+iteration of this run, and ``extra_eval_points()``) rank 0 calls ``evaluate``, appends the row
+to ``metrics.jsonl``, redraws the plot, saves ``best.pt`` when the score improves and then
+``last.pt``; every rank then meets at a barrier. ``timing`` holds the row's ``seconds`` (since
+this run started), a ``<name>_per_s`` rate for each count ``train_step`` returns (over
+training time since the previous evaluation point, evaluations excluded) and
+``peak_rss_mb``. A fresh run (nothing resumed) starts a fresh ``metrics.jsonl`` and removes a
+stale ``best.pt``. ``run(stop_after=n)`` stops, resumably, after iteration ``n``.
+"""
+
+from __future__ import annotations
+
+import abc
+import json
+import logging
+import resource
+import time
+from collections.abc import Collection
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import torch
+import torch.nn as nn
+from tqdm import tqdm
+
+from navq_core.checkpoints import Checkpoint, save_checkpoint
+from navq_core.train import distributed
+from navq_core.train.distributed import DistContext
+
+logger = logging.getLogger(__name__)
+
+LAST_CKPT, BEST_CKPT, METRICS_FILE = "last.pt", "best.pt", "metrics.jsonl"
+POSTFIX_EVERY = 10  # iterations between tqdm postfix updates (each reads the loss)
+KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+MIN_SECONDS = 1e-9  # a rate's floor on elapsed time: no division by zero on a coarse clock
+SECONDS_DIGITS, RATE_DIGITS, RSS_DIGITS = 1, 3, 1  # rounding in the metrics row: noise beyond these
+TORCH_BETAS = (0.9, 0.999)  # AdamW's own defaults (the agent trainer's)
+
+Row = dict[str, Any]  # one line of metrics.jsonl
+
+
+def adamw(model: nn.Module, lr: float, weight_decay: float, betas: tuple[float, float] = TORCH_BETAS,
+          decay_embeddings: bool = False) -> torch.optim.AdamW:
+    """AdamW with weight decay on weight matrices only (nanoGPT): never on biases or norms (1-d
+    parameters), on ``nn.Embedding`` tables only when ``decay_embeddings``."""
+    embeddings = set() if decay_embeddings else {id(m.weight) for m in model.modules() if isinstance(m, nn.Embedding)}
+    params = [p for p in model.parameters() if p.requires_grad]
+    decay = [p for p in params if p.dim() >= 2 and id(p) not in embeddings]
+    rest = [p for p in params if p.dim() < 2 or id(p) in embeddings]
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": rest, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=lr, betas=betas)
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / KIB_PER_MIB
+
+
+def read_rows(path: str | Path) -> list[Row]:
+    """The rows of a metrics.jsonl."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+@dataclass
+class Window:
+    """Training since the previous evaluation point: its seconds (evaluations excluded), losses and counts."""
+
+    seconds: float = 0.0
+    losses: list[float] = field(default_factory=list)
+    counts: dict[str, float] = field(default_factory=dict)
+
+    def add(self, seconds: float, loss: float, counts: dict[str, float]) -> None:
+        self.seconds += seconds
+        self.losses.append(loss)
+        for name, n in counts.items():
+            self.counts[name] = self.counts.get(name, 0) + n
+
+    def rates(self) -> dict[str, float]:
+        """``<name>_per_s`` for each count."""
+        return {f"{name}_per_s": round(n / max(self.seconds, MIN_SECONDS), RATE_DIGITS) for name, n in self.counts.items()}
+
+
+class Trainer(abc.ABC):
+    """The loop; subclasses write the hooks (see the module docstring)."""
+
+    desc: ClassVar[str] = "train"  # the progress bar's label
+    plot_file: ClassVar[str] = "curves.png"  # the curves PNG in out_dir
+
+    def __init__(self, model: nn.Module, optimizer: torch.optim.Optimizer, *, dist: DistContext, out_dir: str | Path,
+                 total_iters: int, eval_every: int, grad_clip: float, net: nn.Module | None = None) -> None:
+        """``model``: what checkpoints hold and clipping sees; ``net``: what ``train_step`` calls when it
+        is not ``model`` (a DistributedDataParallel wrapper, which all-reduces gradients in backward)."""
+        self.model, self.optimizer = model, optimizer
+        self.net = model if net is None else net
+        self.dist, self.out_dir = dist, Path(out_dir)
+        self.total_iters, self.eval_every, self.grad_clip = total_iters, eval_every, grad_clip
+        self.start_iter = 0  # iterations done before this run (resume() sets it)
+        self.best_score: float | None = None  # the best evaluate() score so far (higher = better)
+
+    # ------------------------------------------------------------------------- hooks
+    @abc.abstractmethod
+    def lr_at(self, it: int) -> float:
+        """The learning rate of iteration ``it`` (0-based)."""
+
+    @abc.abstractmethod
+    def train_step(self, it: int) -> tuple[float, dict[str, float]]:
+        """One training step (calling ``optimize``): the loss, and the counts it trained on summed
+        over the ranks (e.g. ``{"samples": 32}``), which become ``<name>_per_s`` rates."""
+
+    @abc.abstractmethod
+    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[Row, float | None]:
+        """Rank 0, after ``done`` iterations: the metrics row and a model-selection score (higher =
+        better, None = no candidate for best.pt). ``losses``: train_step's since the previous point."""
+
+    @abc.abstractmethod
+    def checkpoint(self, done: int, full: bool) -> Checkpoint:
+        """The checkpoint after ``done`` iterations: ``full`` (last.pt) with optimizer and RNG state."""
+
+    @abc.abstractmethod
+    def restore(self, path: Path) -> tuple[int, float | None]:
+        """Load last.pt into the model, optimizer and RNGs; returns (iterations done, best score)."""
+
+    @abc.abstractmethod
+    def plot(self, metrics: Path, png: Path) -> None:
+        """Draw metrics.jsonl's curves to ``png``."""
+
+    def phase(self, it: int) -> str:
+        """The phase iteration ``it`` belongs to (shown on the progress bar)."""
+        return "train"
+
+    def extra_eval_points(self) -> Collection[int]:
+        """Iteration counts to evaluate at besides every eval_every and the end."""
+        return ()
+
+    # ------------------------------------------------------------------------- the loop
+    def resume(self) -> None:
+        """Continue from out_dir/last.pt when it exists (else start from scratch)."""
+        path = self.out_dir / LAST_CKPT
+        if not path.is_file():
+            logger.info("resume: no %s yet, starting from scratch", path)
+            return
+        self.start_iter, self.best_score = self.restore(path)
+        logger.info("resumed from %s at iteration %d", path, self.start_iter)
+
+    def optimize(self, loss: torch.Tensor) -> None:
+        """zero_grad, backward, average the gradients over the ranks, clip (grad_clip > 0), step."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.net is self.model:  # no DDP wrapper to all-reduce during backward (a no-op on one process)
+            distributed.all_reduce_grads(self.model, self.dist)
+        if self.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
+        self.optimizer.step()
+
+    def run(self, stop_after: int | None = None) -> Path:
+        """Train to total_iters (or stop, resumably, after ``stop_after``); returns best.pt, else last.pt."""
+        end = self.total_iters if stop_after is None else min(self.total_iters, stop_after)
+        if self.dist.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            if self.start_iter == 0:  # a fresh run: a fresh log, no stale best.pt
+                (self.out_dir / METRICS_FILE).write_text("")
+                (self.out_dir / BEST_CKPT).unlink(missing_ok=True)
+        eval_points = {end, *self.extra_eval_points()}
+        t0 = time.perf_counter()
+        window = Window()
+        bar = tqdm(range(self.start_iter, end), initial=self.start_iter, total=self.total_iters, desc=self.desc,
+                   unit="it", disable=not self.dist.is_main)
+        for it in bar:
+            t_step = time.perf_counter()
+            lr = self.lr_at(it)
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
+            loss, counts = self.train_step(it)
+            window.add(time.perf_counter() - t_step, loss, counts)
+            if it % POSTFIX_EVERY == 0:
+                bar.set_postfix(phase=self.phase(it), loss=f"{loss:.4g}")
+            done = it + 1
+            if done % self.eval_every == 0 or done in eval_points:
+                if self.dist.is_main:
+                    timing = {"seconds": round(time.perf_counter() - t0, SECONDS_DIGITS), **window.rates(),
+                              "peak_rss_mb": round(peak_rss_mb(), RSS_DIGITS)}
+                    self._record(done, window.losses, timing)
+                window = Window()
+                self.dist.barrier()
+        best = self.out_dir / BEST_CKPT
+        return best if best.is_file() else self.out_dir / LAST_CKPT
+
+    def _record(self, done: int, losses: list[float], timing: dict[str, float]) -> None:
+        """Rank 0: evaluate, append the row, redraw the plot, save best.pt (on a better score) and last.pt."""
+        row, score = self.evaluate(done, losses, timing)
+        metrics = self.out_dir / METRICS_FILE
+        with open(metrics, "a", encoding="utf-8") as f:
+            f.write(json.dumps(row) + "\n")
+        self.plot(metrics, self.out_dir / self.plot_file)
+        if score is not None and (self.best_score is None or score > self.best_score):
+            self.best_score = score
+            save_checkpoint(self.out_dir / BEST_CKPT, self.checkpoint(done, full=False))
+        save_checkpoint(self.out_dir / LAST_CKPT, self.checkpoint(done, full=True))

@@ -8,12 +8,12 @@ DDP (gloo on CPU, nccl on CUDA), the batch size is global and split over the ran
 
     torchrun --standalone --nproc_per_node=2 -m navq_core.cli train qmodel --config config/qmodel_small.yaml
 
-Resume an interrupted run (same out_dir): add ``--resume`` (or ``--set resume=True``).
-Every evaluation writes ``out_dir/last.pt`` (model, optimizer, iteration, RNG state),
-``best.pt`` when the validation MSE improves, a line of ``metrics.jsonl`` and ``loss.png``.
-Sampling is seeded per (seed, rank, iteration), so a resumed run repeats an uninterrupted
-one. Walks are drawn ``data.bucket`` batches at a time and grouped by length, which roughly
-halves the padded tokens.
+Resume an interrupted run (same out_dir): add ``--resume`` (or ``--set resume=True``). The
+loop is navq_core.train.trainer's: every evaluation writes ``out_dir/last.pt`` (model,
+optimizer, iteration, RNG state), ``best.pt`` when the validation MSE improves, a line of
+``metrics.jsonl`` and ``loss.png``. Sampling is seeded per (seed, rank, iteration), so a
+resumed run repeats an uninterrupted one. Walks are drawn ``data.bucket`` batches at a time
+and grouped by length, which roughly halves the padded tokens.
 
 Validation compares against two baselines on the same held-out samples: the mean
 ground-truth Q of the training edges, and R(A), the candidate's own descriptor (which the
@@ -23,10 +23,7 @@ model never sees: it only sees the views toward A from the current node).
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
-import resource
-import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -45,10 +42,11 @@ from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
 from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
-from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, save_checkpoint
+from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
 from navq_core.train.qmodel_data import QModelDataset, WalkSample, build_scene_data
 from navq_core.train.schedule import warmup_cosine
+from navq_core.train.trainer import Trainer, adamw, read_rows
 
 logger = logging.getLogger(__name__)
 
@@ -56,10 +54,8 @@ SOURCES = ("synthetic", "reverie")
 PHASE_MAE, PHASE_Q = "mae", "q"
 VAL_SEED_OFFSET = 1_000_003  # the validation walks use their own stream, apart from training's
 STREAM_STEP, STREAM_WALKS = 0, 1  # random streams: per-iteration (MAE masks, dropout), per-pool walks
-LAST_CKPT, BEST_CKPT = "last.pt", "best.pt"
-METRICS_FILE, PLOT_FILE = "metrics.jsonl", "loss.png"
-POSTFIX_EVERY = 10  # iterations between tqdm postfix updates
-KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+PLOT_FILE = "loss.png"
+STAGE1_BETAS = (0.9, 0.95)  # nanoGPT's AdamW betas: a shorter second-moment memory, steadier for transformers
 
 # ----------------------------------------------------------------------------- config
 @dataclass
@@ -212,8 +208,7 @@ def score(preds: Iterable[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]) -> Q
 
 
 def read_metrics(path: str | Path) -> list[MetricsRecord]:
-    lines = Path(path).read_text().splitlines()
-    return [MetricsRecord(**json.loads(line)) for line in lines if line.strip()]
+    return [MetricsRecord(**row) for row in read_rows(path)]
 
 
 def plot_metrics(records: Sequence[MetricsRecord], path: str | Path) -> None:
@@ -253,64 +248,76 @@ def _seed(seed: int, stream: int, rank: int, index: int) -> int:
     return int(np.random.SeedSequence((seed, stream, rank, index)).generate_state(1)[0])
 
 
-class Stage1Trainer:
-    """The stage-1 loop; ``run()`` trains and returns the best checkpoint's path."""
+class Stage1Trainer(Trainer):
+    """Stage 1 on the shared loop (navq_core.train.trainer); ``run()`` returns best.pt, else last.pt."""
+
+    desc, plot_file = "stage1", PLOT_FILE
 
     def __init__(self, cfg: Stage1Config, dist_ctx: DistContext | None = None) -> None:
+        dist = dist_ctx or DistContext()
+        if cfg.batch_size % dist.world_size:
+            raise ValueError(f"batch_size {cfg.batch_size} must split evenly over {dist.world_size} ranks")
         self.cfg = cfg
-        self.dist = dist_ctx or DistContext()
-        if cfg.batch_size % self.dist.world_size:
-            raise ValueError(f"batch_size {cfg.batch_size} must split evenly over {self.dist.world_size} ranks")
-        self.device = device_for(self.dist, cfg.device)
-        self.out_dir = Path(cfg.out_dir)
-        self.train_data, self.val_data = self._datasets()
+        self.device = device_for(dist, cfg.device)
+        self.train_data, self.val_data = load_datasets(cfg, dist)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank and every run
-        self.model = QModel(cfg.model).to(self.device)
-        # what training calls: under DDP the wrapper (it all-reduces gradients); each phase leaves one head unused
-        self.net = DistributedDataParallel(self.model, find_unused_parameters=True) if self.dist.world_size > 1 else self.model
-        self.optimizer = self._optimizer()
-        self.start_iter, self.best_val = 0, float("inf")
+        model = QModel(cfg.model).to(self.device)
+        # under DDP training calls the wrapper (it all-reduces gradients); each phase leaves one head unused
+        net = DistributedDataParallel(model, find_unused_parameters=True) if dist.world_size > 1 else None
+        optimizer = adamw(model, cfg.lr, cfg.weight_decay, betas=STAGE1_BETAS, decay_embeddings=True)
+        super().__init__(model, optimizer, dist=dist, out_dir=cfg.out_dir, total_iters=cfg.mae_iters + cfg.iters,
+                         eval_every=cfg.eval_every, grad_clip=cfg.grad_clip, net=net)
         self._pool_id, self._pool = -1, []  # the current pool of length-bucketed batches (see _walks)
         with torch.no_grad():  # the Q head starts out predicting the mean target: training learns the residual
-            self.model.q_head.weight.zero_()
-            self.model.q_head.bias.copy_(torch.from_numpy(self.train_data.mean_q()))
-        self._resume()
-        if self.dist.is_main:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
+            model.q_head.weight.zero_()
+            model.q_head.bias.copy_(torch.from_numpy(self.train_data.mean_q()))
+        if cfg.resume:
+            self.resume()
+        if dist.is_main:
             self._prepare_eval()
-            logger.info("Q-model parameters: %s", param_counts(self.model))
+            logger.info("Q-model parameters: %s", param_counts(model))
 
-    def _datasets(self) -> tuple[QModelDataset, QModelDataset]:
-        # rank 0 encodes first (filling the encoder's disk cache), the others then hit it
-        if not self.dist.is_main:
-            self.dist.barrier()
-        train, val = load_scenes(self.cfg)
-        if self.dist.is_main:
-            self.dist.barrier()
-        dim = train[0][1].dim
-        if (self.cfg.model.in_dim, self.cfg.model.q_dim) != (dim, dim):
-            raise NavqInputError(f"encoder {self.cfg.encoder!r} gives {dim}-d features but model.in_dim = "
-                                 f"{self.cfg.model.in_dim}, model.q_dim = {self.cfg.model.q_dim}", "config")
+    # ------------------------------------------------------------------------- Trainer hooks
+    def lr_at(self, it: int) -> float:
+        return lr_at(it, self.cfg)
 
-        def dataset(scenes: SceneList) -> QModelDataset:
-            return QModelDataset(build_scene_data(scenes, self.cfg.gamma, self.cfg.data.workers), self.cfg.data.max_len)
+    def phase(self, it: int) -> str:
+        return PHASE_MAE if it < self.cfg.mae_iters else PHASE_Q
 
-        return dataset(train), dataset(val)
+    def extra_eval_points(self) -> tuple[int, ...]:
+        return (self.cfg.mae_iters,)  # the end of the MAE phase
 
-    def _optimizer(self) -> torch.optim.Optimizer:
-        # nanoGPT: weight decay on matrices only, not on biases, LayerNorms or embeddings' 1-d params
-        params = [p for p in self.model.parameters() if p.requires_grad]
-        groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": self.cfg.weight_decay},
-                  {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
-        return torch.optim.AdamW(groups, lr=self.cfg.lr, betas=(0.9, 0.95))
+    def train_step(self, it: int) -> tuple[float, dict[str, float]]:
+        cfg, mae = self.cfg, it < self.cfg.mae_iters
+        rng = np.random.default_rng(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # MAE masks
+        torch.manual_seed(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # dropout: reproducible, hence resumable
+        batch = self.train_data.collate(self._walks(it), self.device, cfg.model.mask_ratio if mae else 0.0, rng)
+        out = self.net(batch.inputs)
+        if mae:
+            loss = recon_loss(out.recon, batch.inputs.views, batch.inputs.mae_mask, batch.inputs.node_mask)
+        else:
+            loss = q_loss(out.q, batch.target, batch.inputs.cand_mask)
+        self.optimize(loss)
+        return float(loss.detach()), {"samples": cfg.batch_size}  # batch_size is global
 
-    def _resume(self) -> None:
-        path = self.out_dir / LAST_CKPT
-        if not self.cfg.resume:
-            return
-        if not path.is_file():
-            logger.info("resume: no %s yet, starting from scratch", path)
-            return
+    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
+        """The metrics row; the score is minus the held-out MSE, in the Q phase only."""
+        q, recon = self.validate()
+        phase, loss = self.phase(done - 1), float(np.mean(losses))
+        rec = MetricsRecord(done, phase, loss, q.mse, q.cosine, recon, self.base_mean.mse, self.base_mean.cosine,
+                            self.base_ra.mse, self.base_ra.cosine, lr_at(done - 1, self.cfg), **timing)
+        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f",
+                    done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine)
+        return asdict(rec), -q.mse if phase == PHASE_Q else None
+
+    def checkpoint(self, done: int, full: bool) -> Checkpoint:
+        return Checkpoint(kind=QMODEL_KIND, config=asdict(self.cfg.model), model=self.model.state_dict(),
+                          train_config=asdict(self.cfg), iter=done,
+                          optimizer=self.optimizer.state_dict() if full else None,
+                          rng_state=torch.get_rng_state() if full else None,
+                          best_val=None if self.best_score is None else -self.best_score)  # the best val MSE
+
+    def restore(self, path: Path) -> tuple[int, float | None]:
         ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
         if ckpt.config != asdict(self.cfg.model):
             raise NavqInputError(f"resume: the checkpoint's model config {ckpt.config} differs from {asdict(self.cfg.model)}", path)
@@ -320,9 +327,12 @@ class Stage1Trainer:
             self.optimizer.load_state_dict(ckpt.optimizer)
         if ckpt.rng_state is not None:
             torch.set_rng_state(ckpt.rng_state.cpu())
-        self.start_iter, self.best_val = ckpt.iter, ckpt.best_val if ckpt.best_val is not None else float("inf")
-        logger.info("resumed from %s at iteration %d", path, self.start_iter)
+        return ckpt.iter, None if ckpt.best_val is None else -ckpt.best_val
 
+    def plot(self, metrics: Path, png: Path) -> None:
+        plot_metrics(read_metrics(metrics), png)
+
+    # ------------------------------------------------------------------------- stage 1's own
     def _prepare_eval(self) -> None:
         cfg = self.cfg
         self.val_batches = self.val_data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, self.device)
@@ -335,7 +345,7 @@ class Stage1Trainer:
         logger.info("baselines on %d held-out walks: mean Q %s, R(A) %s", cfg.data.val_samples, self.base_mean, self.base_ra)
 
     @torch.no_grad()
-    def evaluate(self) -> tuple[QScore, float]:
+    def validate(self) -> tuple[QScore, float]:
         """(Q score, MAE reconstruction MSE) on the fixed held-out walks."""
         self.model.eval()
         q = score((self.model(b.inputs).q, b.target, b.inputs.cand_mask) for b in self.val_batches)
@@ -346,27 +356,6 @@ class Stage1Trainer:
         self.model.train()
         return q, float(np.mean(recon))
 
-    def step(self, it: int) -> float:
-        """One optimisation step; returns the loss."""
-        cfg, mae = self.cfg, it < self.cfg.mae_iters
-        rng = np.random.default_rng(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # MAE masks
-        torch.manual_seed(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # dropout: reproducible, hence resumable
-        batch = self.train_data.collate(self._walks(it), self.device, cfg.model.mask_ratio if mae else 0.0, rng)
-        lr = lr_at(it, cfg)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-        out = self.net(batch.inputs)
-        if mae:
-            loss = recon_loss(out.recon, batch.inputs.views, batch.inputs.mae_mask, batch.inputs.node_mask)
-        else:
-            loss = q_loss(out.q, batch.target, batch.inputs.cand_mask)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
-        self.optimizer.step()
-        return float(loss.detach())
-
     def _walks(self, it: int) -> list[WalkSample]:
         """This rank's walks for iteration ``it``: one of the length-bucketed batches of its pool."""
         pool_id, k = divmod(it, self.cfg.data.bucket)
@@ -376,57 +365,23 @@ class Stage1Trainer:
             self._pool_id = pool_id
         return self._pool[k]
 
-    def run(self, stop_after: int | None = None) -> Path:
-        """Train to mae_iters + iters (or stop, resumably, after ``stop_after`` iterations)."""
-        cfg, total = self.cfg, self.cfg.mae_iters + self.cfg.iters
-        end = total if stop_after is None else min(total, stop_after)
-        if self.dist.is_main and self.start_iter == 0:  # a fresh run: a fresh log, no stale best.pt
-            (self.out_dir / METRICS_FILE).write_text("")
-            (self.out_dir / BEST_CKPT).unlink(missing_ok=True)
-        t0 = t_last = time.time()
-        losses: list[float] = []
-        bar = tqdm(range(self.start_iter, end), initial=self.start_iter, total=total, desc="stage1",
-                   disable=not self.dist.is_main)
-        for it in bar:
-            losses.append(self.step(it))
-            if it % POSTFIX_EVERY == 0:
-                bar.set_postfix(phase=PHASE_MAE if it < cfg.mae_iters else PHASE_Q, loss=f"{losses[-1]:.4g}")
-            done = it + 1
-            if done % cfg.eval_every == 0 or done in (end, cfg.mae_iters):
-                if self.dist.is_main:
-                    now = time.time()
-                    self._record(it, float(np.mean(losses)), now - t0, len(losses) * cfg.batch_size / max(now - t_last, 1e-9))
-                    t_last = time.time()
-                losses = []
-                self.dist.barrier()
-        best = self.out_dir / BEST_CKPT
-        return best if best.is_file() else self.out_dir / LAST_CKPT
 
-    def _record(self, it: int, loss: float, seconds: float, samples_per_s: float) -> MetricsRecord:
-        """Evaluate, append to metrics.jsonl, redraw the plot and save checkpoints (rank 0)."""
-        q, recon = self.evaluate()
-        phase = PHASE_MAE if it < self.cfg.mae_iters else PHASE_Q
-        rec = MetricsRecord(it + 1, phase, loss, q.mse, q.cosine, recon, self.base_mean.mse, self.base_mean.cosine,
-                            self.base_ra.mse, self.base_ra.cosine, lr_at(it, self.cfg), seconds, samples_per_s,
-                            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / KIB_PER_MIB)
-        with open(self.out_dir / METRICS_FILE, "a") as f:
-            f.write(json.dumps(asdict(rec)) + "\n")
-        plot_metrics(read_metrics(self.out_dir / METRICS_FILE), self.out_dir / PLOT_FILE)
-        if phase == PHASE_Q and q.mse < self.best_val:
-            self.best_val = q.mse
-            save_checkpoint(self.out_dir / BEST_CKPT, self._checkpoint(it + 1, full=False))
-        save_checkpoint(self.out_dir / LAST_CKPT, self._checkpoint(it + 1, full=True))
-        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f",
-                    rec.iter, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine)
-        return rec
+def load_datasets(cfg: Stage1Config, dist: DistContext) -> tuple[QModelDataset, QModelDataset]:
+    """The (training, held-out) walk datasets; rank 0 encodes first (filling the encoder's disk cache), the others then hit it."""
+    if not dist.is_main:
+        dist.barrier()
+    train, val = load_scenes(cfg)
+    if dist.is_main:
+        dist.barrier()
+    dim = train[0][1].dim
+    if (cfg.model.in_dim, cfg.model.q_dim) != (dim, dim):
+        raise NavqInputError(f"encoder {cfg.encoder!r} gives {dim}-d features but model.in_dim = "
+                             f"{cfg.model.in_dim}, model.q_dim = {cfg.model.q_dim}", "config")
 
-    def _checkpoint(self, done: int, full: bool) -> Checkpoint:
-        return Checkpoint(kind=QMODEL_KIND, config=asdict(self.cfg.model), model=self.model.state_dict(),
-                          train_config=asdict(self.cfg), iter=done,
-                          optimizer=self.optimizer.state_dict() if full else None,
-                          rng_state=torch.get_rng_state() if full else None,
-                          best_val=None if self.best_val == float("inf") else self.best_val)
+    def dataset(scenes: SceneList) -> QModelDataset:
+        return QModelDataset(build_scene_data(scenes, cfg.gamma, cfg.data.workers), cfg.data.max_len)
 
+    return dataset(train), dataset(val)
 
 
 def train_qmodel(cfg: Stage1Config) -> Path:

@@ -23,7 +23,6 @@ from navq_core.synth import generate_house
 from navq_core.checkpoints import load_checkpoint, load_qmodel
 from navq_core.train.qmodel_data import QModelDataset, build_scene_data
 from navq_core.train.stage1 import (
-    METRICS_FILE,
     PLOT_FILE,
     Stage1Config,
     Stage1Trainer,
@@ -31,6 +30,7 @@ from navq_core.train.stage1 import (
     read_metrics,
     train_qmodel,
 )
+from navq_core.train.trainer import METRICS_FILE
 
 REPO = Path(__file__).resolve().parents[2]
 CPU = torch.device("cpu")

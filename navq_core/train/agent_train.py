@@ -6,7 +6,9 @@ tasks (``pretrain_mode=offline``: the same states, sampled and batched by train/
 Stage 3 (DAgger): a teacher-forced rollout (weight 0.2) plus a rollout sampled from
 the agent's own policy (weight 1.0), every visited state labelled by the pseudo expert
 (``dagger_teacher=offline``: the teacher-forced half from the offline sampler).
-The Q-model is frozen throughout; it only provides Q-features.
+The Q-model is frozen throughout; it only provides Q-features. The loop is
+navq_core.train.trainer's: every evaluation appends to ``metrics.jsonl``, redraws
+``curves.png`` and writes ``last.pt`` (resumable: ``--resume``) and ``best.pt`` (by dev SPL).
 
 Single process::
 
@@ -21,24 +23,21 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import logging
 import os
 import random
-import resource
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
+from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, load_checkpoint
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
@@ -50,9 +49,10 @@ from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 from navq_core.train.offline import OfflineSampler, offline_loss
 from navq_core.train.schedule import warmup_cosine
+from navq_core.train.trainer import Trainer, adamw, read_rows
 
 log = logging.getLogger(__name__)
-KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
+PLOT_FILE = "curves.png"
 PRETRAIN_MODES = ("rollout", "offline")
 DAGGER_TEACHERS = ("rollout", "offline")
 PRECISIONS = ("fp32", "bf16")
@@ -149,12 +149,8 @@ def lr_at(it: int, cfg: AgentTrainConfig) -> float:
 
 
 def make_optimizer(model: torch.nn.Module, cfg: AgentTrainConfig) -> torch.optim.Optimizer:
-    """AdamW with weight decay on weight matrices only: not on biases, norms or embeddings (stage 1, nanoGPT)."""
-    embeddings = {id(m.weight) for m in model.modules() if isinstance(m, torch.nn.Embedding)}
-    params = [p for p in model.parameters() if p.requires_grad]
-    decay = [p for p in params if p.dim() >= 2 and id(p) not in embeddings]
-    rest = [p for p in params if p.dim() < 2 or id(p) in embeddings]
-    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": rest, "weight_decay": 0.0}], lr=cfg.lr)
+    """AdamW with weight decay on weight matrices only: not on biases, norms or embeddings (nanoGPT)."""
+    return adamw(model, cfg.lr, cfg.weight_decay)
 
 
 def load_optimizer_state(optim: torch.optim.Optimizer, state: dict, model: torch.nn.Module) -> None:
@@ -244,120 +240,118 @@ def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, enco
 
 
 # ----------------------------------------------------------------------------- loop
-def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | None = None) -> Path:
-    """Run stage 2 then stage 3; returns the path of the best checkpoint (by dev SPL).
+class AgentTrainer(Trainer):
+    """Stages 2 + 3 on the shared loop (navq_core.train.trainer); best.pt by dev SPL."""
 
-    ``stop_after``: stop (resumably, at an evaluation) after that many iterations.
-    """
-    from navq_core.checkpoints import AGENT_KIND, agent_checkpoint, load_checkpoint, save_checkpoint
+    desc, plot_file = "agent", PLOT_FILE
 
-    dist = distributed.init_distributed(torch.device(cfg.device).type)
-    torch.set_num_threads(threads_for(cfg, dist.world_size))
-    device = distributed.device_for(dist, cfg.device)
-    torch.manual_seed(cfg.seed + dist.rank)
-    rng = np.random.default_rng([cfg.seed, dist.rank])
-    out = Path(cfg.out_dir)
-    if dist.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-    encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
-    train_pool, dev_pool = make_pools(cfg, encoder)
-    q_source = q_source_for(cfg, [train_pool, dev_pool], device)
-    model = NavQModel(cfg.model).to(device)
-    optim = make_optimizer(model, cfg)
-    gen = torch.Generator().manual_seed(cfg.seed + dist.rank)
-    start_iter, best = 0, -1.0
-    if resume and (out / "last.pt").exists():
-        last = load_checkpoint(out / "last.pt", AGENT_KIND, map_location=device)
-        model.load_state_dict(last.model)
-        load_optimizer_state(optim, last.optimizer, model)
-        start_iter, best = last.iter, last.best_val if last.best_val is not None else -1.0
-        saved = (last.extra or {}).get("rng")
-        if saved is not None and dist.world_size == 1:
-            set_rng_states(saved, rng, gen)
-        else:  # a checkpoint from before the saved RNG, or ranks that only rank 0's state was saved for
-            torch.manual_seed(cfg.seed + dist.rank + start_iter)
-            rng = np.random.default_rng([cfg.seed, dist.rank, start_iter])
-            gen.manual_seed(cfg.seed + dist.rank + start_iter)
-        log.info("resumed from %s at iteration %d", out / "last.pt", start_iter)
-    distributed.broadcast_parameters(model, dist)
-    agent = NavQAgent(model, device)
-    total = cfg.pretrain_iters + cfg.dagger_iters
-    qmodel = q_source.model if isinstance(q_source, ModelQSource) else None
-    sampler = None
-    if "offline" in (cfg.pretrain_mode, cfg.dagger_teacher):
-        sampler = OfflineSampler(train_pool, q_source, rng, model, encoder, max_steps=cfg.max_steps,
-                                 off_path_prob=cfg.offline_off_path, device=device)
+    def __init__(self, cfg: AgentTrainConfig, dist_ctx: distributed.DistContext | None = None, resume: bool = False) -> None:
+        dist = dist_ctx or distributed.DistContext()
+        torch.set_num_threads(threads_for(cfg, dist.world_size))
+        self.cfg = cfg
+        self.device = device = distributed.device_for(dist, cfg.device)
+        torch.manual_seed(cfg.seed + dist.rank)
+        self.rng = np.random.default_rng([cfg.seed, dist.rank])
+        self.encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
+        self.train_pool, self.dev_pool = make_pools(cfg, self.encoder)
+        self.q_source = q_source_for(cfg, [self.train_pool, self.dev_pool], device)
+        model = NavQModel(cfg.model).to(device)
+        super().__init__(model, make_optimizer(model, cfg), dist=dist, out_dir=cfg.out_dir,
+                         total_iters=cfg.pretrain_iters + cfg.dagger_iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
+        self.gen = torch.Generator().manual_seed(cfg.seed + dist.rank)  # DAgger's sampled actions
+        if resume:
+            self.resume()  # before the sampler takes self.rng, which restore() may replace
+        distributed.broadcast_parameters(model, dist)
+        self.agent = NavQAgent(model, device)
+        self.qmodel = self.q_source.model if isinstance(self.q_source, ModelQSource) else None
+        self.sampler = None
+        if "offline" in (cfg.pretrain_mode, cfg.dagger_teacher):
+            self.sampler = OfflineSampler(self.train_pool, self.q_source, self.rng, model, self.encoder, max_steps=cfg.max_steps,
+                                          off_path_prob=cfg.offline_off_path, device=device)
 
-    def checkpoint(iteration: int, with_optimizer: bool, best_val: float):
-        ckpt = agent_checkpoint(model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, encoder.name), q_source=cfg.q_source,
-                                qmodel=qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg), iteration=iteration,
-                                optimizer=optim if with_optimizer else None, best_val=best_val)
-        if with_optimizer:
-            ckpt.extra["rng"] = rng_states(rng, gen)
-        return ckpt
+    def lr_at(self, it: int) -> float:
+        return lr_at(it, self.cfg)
 
-    log_file = out / "metrics.jsonl"
-    t0 = time.perf_counter()
-    window_s, window_episodes, window_states = 0.0, 0, 0  # training time (evaluations excluded), episodes and states since the last record
-    end = total if stop_after is None else min(total, stop_after)
-    bar = tqdm(range(start_iter, end), desc="agent", unit="it", disable=not dist.is_main, initial=start_iter, total=total)
-    for it in bar:
-        t_iter = time.perf_counter()
-        model.train()
-        for group in optim.param_groups:
-            group["lr"] = lr_at(it, cfg)
-        pick = rng.choice(len(train_pool.episodes), cfg.batch_size, replace=len(train_pool.episodes) < cfg.batch_size)
-        specs = train_pool.specs([train_pool.episodes[i] for i in pick])
-        stage = "pretrain" if it < cfg.pretrain_iters else "dagger"
-        hist = agent.uses_future and rng.random() < cfg.model.future_dropout  # trains the fallback gate
+    def phase(self, it: int) -> str:
+        return "pretrain" if it < self.cfg.pretrain_iters else "dagger"
+
+    def train_step(self, it: int) -> tuple[float, dict[str, float]]:
+        cfg, pool = self.cfg, self.train_pool
+        self.model.train()
+        pick = self.rng.choice(len(pool.episodes), cfg.batch_size, replace=len(pool.episodes) < cfg.batch_size)
+        specs = pool.specs([pool.episodes[i] for i in pick])
+        stage = self.phase(it)
+        hist = self.agent.uses_future and self.rng.random() < cfg.model.future_dropout  # trains the fallback gate
         episodes = len(specs)
         offline_teacher = (cfg.pretrain_mode if stage == "pretrain" else cfg.dagger_teacher) == "offline"
-        with autocast(cfg, device):  # forward under autocast; backward follows the forward's dtypes
+        with autocast(cfg, self.device):  # forward under autocast; backward follows the forward's dtypes
             if offline_teacher:
-                ob = sampler.sample(cfg.offline_batch_size, history_only=hist)
-                loss = offline_loss(model, ob, cfg.og_weight, cfg.progress_weight)
+                ob = self.sampler.sample(cfg.offline_batch_size, history_only=hist)
+                loss = offline_loss(self.model, ob, cfg.og_weight, cfg.progress_weight)
                 states = len(ob.index)
                 if stage == "pretrain":
                     episodes = len(ob.walks)
             else:
-                _, teacher = run_batch(agent, specs, q_source, encoder, RolloutMode.TEACHER, cfg.max_steps, record=True, history_only=hist)
-                loss = rollout_loss(teacher, cfg, device)
+                _, teacher = run_batch(self.agent, specs, self.q_source, self.encoder, RolloutMode.TEACHER, cfg.max_steps, record=True,
+                                       history_only=hist)
+                loss = rollout_loss(teacher, cfg, self.device)
                 states = sum(len(r.active) for r in teacher)
             if stage == "dagger":
-                _, sampled = run_batch(agent, specs, q_source, encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True, generator=gen, history_only=hist)
-                loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, device)
+                _, sampled = run_batch(self.agent, specs, self.q_source, self.encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True,
+                                       generator=self.gen, history_only=hist)
+                loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, self.device)
                 states += sum(len(r.active) for r in sampled)
-        optim.zero_grad(set_to_none=True)
-        loss.backward()
-        distributed.all_reduce_grads(model, dist)
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        optim.step()
-        bar.set_postfix(loss=f"{loss.item():.3f}", stage=stage)
-        window_s += time.perf_counter() - t_iter
-        window_episodes += episodes * dist.world_size
-        window_states += states * dist.world_size
-        if dist.is_main and ((it + 1) % cfg.eval_every == 0 or it + 1 in (total, end)):
-            m = evaluate(agent, dev_pool, q_source, encoder, cfg.batch_size, cfg.max_steps)
-            row = {"iter": it + 1, "stage": stage, "loss": loss.item(), "lr": lr_at(it, cfg), "dev": m.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
-                   # training episodes and decision states (each a step the loss trains on) per
-                   # second since the previous record (all ranks; a DAgger episode is rolled out
-                   # twice, or once with dagger_teacher=offline, whose teacher states are counted
-                   # apart), and this process's peak resident memory
-                   "episodes_per_s": round(window_episodes / max(window_s, 1e-9), 3),
-                   "states_per_s": round(window_states / max(window_s, 1e-9), 3),
-                   "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / KIB_PER_MIB, 1)}
-            window_s, window_episodes, window_states = 0.0, 0, 0
-            with open(log_file, "a", encoding="utf-8") as f:
-                f.write(json.dumps(row) + "\n")
-            log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", it + 1, stage, loss.item(), m.sr, m.spl, m.rgs)
-            save_checkpoint(out / "last.pt", checkpoint(it + 1, True, max(best, m.spl)))
-            if m.spl > best:
-                best = m.spl
-                save_checkpoint(out / "best.pt", checkpoint(it + 1, False, best))
-    if dist.is_main:
-        plot_agent_metrics(log_file, out / "curves.png")
-    distributed.teardown(dist)
-    return out / "best.pt"
+        self.optimize(loss)
+        # training episodes and decision states (each a step the loss trains on), all ranks; a DAgger
+        # episode is rolled out twice, or once with dagger_teacher=offline, whose teacher states count apart
+        ranks = self.dist.world_size
+        return loss.item(), {"episodes": episodes * ranks, "states": states * ranks}
+
+    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
+        """The metrics row (the loss of the last step) and dev SPL as the score."""
+        # the module-level evaluate(): greedy rollouts over the dev pool
+        m = evaluate(self.agent, self.dev_pool, self.q_source, self.encoder, self.cfg.batch_size, self.cfg.max_steps)
+        stage = self.phase(done - 1)
+        log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", done, stage, losses[-1], m.sr, m.spl, m.rgs)
+        return {"iter": done, "stage": stage, "loss": losses[-1], "lr": lr_at(done - 1, self.cfg), "dev": m.as_dict(), **timing}, m.spl
+
+    def checkpoint(self, done: int, full: bool) -> Checkpoint:
+        cfg = self.cfg
+        ckpt = agent_checkpoint(self.model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, self.encoder.name),
+                                q_source=cfg.q_source, qmodel=self.qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg),
+                                iteration=done, optimizer=self.optimizer if full else None, best_val=self.best_score)
+        if full:
+            ckpt.extra["rng"] = rng_states(self.rng, self.gen)
+        return ckpt
+
+    def restore(self, path: Path) -> tuple[int, float | None]:
+        cfg, rank = self.cfg, self.dist.rank
+        last = load_checkpoint(path, AGENT_KIND, map_location=self.device)
+        self.model.load_state_dict(last.model)
+        load_optimizer_state(self.optimizer, last.optimizer, self.model)
+        saved = (last.extra or {}).get("rng")
+        if saved is not None and self.dist.world_size == 1:
+            set_rng_states(saved, self.rng, self.gen)
+        else:  # a checkpoint from before the saved RNG, or ranks that only rank 0's state was saved for
+            torch.manual_seed(cfg.seed + rank + last.iter)
+            self.rng = np.random.default_rng([cfg.seed, rank, last.iter])
+            self.gen.manual_seed(cfg.seed + rank + last.iter)
+        return last.iter, last.best_val
+
+    def plot(self, metrics: Path, png: Path) -> None:
+        plot_agent_metrics(metrics, png)
+
+
+def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | None = None) -> Path:
+    """Run stage 2 then stage 3 (DDP under torchrun); returns best.pt (by dev SPL), else last.pt.
+
+    ``stop_after``: stop (resumably, at an evaluation) after that many iterations.
+    """
+    ctx = distributed.init_distributed(torch.device(cfg.device).type)
+    try:
+        return AgentTrainer(cfg, ctx, resume=resume).run(stop_after)
+    finally:
+        distributed.teardown(ctx)
 
 
 def plot_agent_metrics(jsonl: Path, png: Path) -> None:
@@ -367,7 +361,7 @@ def plot_agent_metrics(jsonl: Path, png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for line in jsonl.read_text().splitlines() if line.strip()]
+    rows = read_rows(jsonl)
     if not rows:
         return
     it = [r["iter"] for r in rows]

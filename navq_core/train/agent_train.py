@@ -355,17 +355,17 @@ def train_agent(cfg: AgentTrainConfig, resume: bool = False, stop_after: int | N
 
 
 def plot_agent_metrics(jsonl: Path, png: Path) -> None:
-    """Loss and dev SR / SPL over iterations (matplotlib, Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Loss and dev SR / SPL over iterations (matplotlib's Figure API: pyplot's backend is untouched)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     rows = read_rows(jsonl)
     if not rows:
         return
     it = [r["iter"] for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    fig = Figure(figsize=(10, 4))
+    FigureCanvasAgg(fig)
+    a, b = fig.subplots(1, 2)
     a.plot(it, [r["loss"] for r in rows], marker="o")
     a.set(title="training loss", xlabel="iteration")
     for key in ("sr", "spl", "rgs"):
@@ -374,4 +374,3 @@ def plot_agent_metrics(jsonl: Path, png: Path) -> None:
     b.legend()
     fig.tight_layout()
     fig.savefig(png)
-    plt.close(fig)

@@ -72,6 +72,20 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     return path
 
 
+def half_weights(ckpt: Checkpoint) -> Checkpoint:
+    """A copy for shipping: fp32 weights (the model's and an embedded Q-model's) stored as fp16,
+    no optimizer or RNG state. Loading casts them back into the fp32 modules."""
+
+    def half(obj: Any) -> Any:
+        if isinstance(obj, torch.Tensor):
+            return obj.half() if obj.dtype == torch.float32 else obj
+        if isinstance(obj, dict):
+            return {k: half(v) for k, v in obj.items()}
+        return obj
+
+    return dataclasses.replace(ckpt, model=half(ckpt.model), extra=half(ckpt.extra), optimizer=None, rng_state=None)
+
+
 def load_checkpoint(path: str | Path, expected_kind: str, map_location: torch.device | str = "cpu") -> Checkpoint:
     """Read a checkpoint of ``expected_kind`` (NavqInputError naming the file otherwise)."""
     path = Path(path)
@@ -219,4 +233,4 @@ def load_q_model(path: str | Path, device: torch.device | str = "cpu") -> QModel
 
 
 __all__ = ["AGENT_KIND", "QMODEL_KIND", "AgentBundle", "Checkpoint", "agent_checkpoint", "check_state_dict", "checkpoint_kind",
-           "config_from_dict", "load_agent", "load_checkpoint", "load_q_model", "load_qmodel", "save_agent", "save_checkpoint"]
+           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_qmodel", "save_agent", "save_checkpoint"]

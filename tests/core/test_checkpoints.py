@@ -14,6 +14,7 @@ from navq_core.checkpoints import (
     QMODEL_KIND,
     Checkpoint,
     checkpoint_kind,
+    half_weights,
     load_agent,
     load_checkpoint,
     load_q_model,
@@ -103,3 +104,19 @@ def test_history_only_agents_serve_no_q_model(tmp_path: Path) -> None:
         load_q_model(path)
     with pytest.raises(NavqInputError, match="not found"):
         load_q_model(tmp_path / "missing.pt")
+
+
+def test_half_weights_ships_fp16_that_loads_back_into_fp32_models(tmp_path: Path) -> None:
+    path = _agent(tmp_path)
+    full = load_checkpoint(path, AGENT_KIND)
+    slim = save_checkpoint(tmp_path / "slim.pt", half_weights(dataclasses.replace(full, optimizer={"state": {}}, rng_state=torch.zeros(2))))
+    raw = load_checkpoint(slim, AGENT_KIND)
+    assert raw.optimizer is None and raw.rng_state is None
+    assert {t.dtype for t in raw.model.values() if t.is_floating_point()} == {torch.float16}
+    assert {t.dtype for t in raw.extra["qmodel"]["model"].values() if t.is_floating_point()} == {torch.float16}
+    assert slim.stat().st_size < 0.6 * path.stat().st_size
+    a, b = load_agent(path), load_agent(slim)
+    for (k, x), y in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        assert y.dtype == x.dtype, k  # cast back into the fp32 module
+        torch.testing.assert_close(y, x.half().to(x.dtype), atol=0, rtol=0, msg=k)
+    assert b.qmodel is not None and next(b.qmodel.parameters()).dtype == torch.float32

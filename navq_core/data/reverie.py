@@ -215,7 +215,12 @@ class ReverieDataset:
         return all(e.target_obj_id is not None for e in self.episodes(split))
 
     def _read_split(self, split: str) -> list[Episode]:
-        path = self.split_path(split)
+        return self.episodes_from_file(self.split_path(split))
+
+    def episodes_from_file(self, path: str | Path) -> list[Episode]:
+        """The episodes of a REVERIE-format file anywhere (e.g. generated instructions,
+        ``navq augment``), validated against this folder's graphs like a split; not cached."""
+        path = Path(path)
         data = read_json(path)
         if not isinstance(data, list):
             raise NavqInputError("expected a list of REVERIE items", path)

@@ -6,6 +6,6 @@ imports what it runs (torch, networkx, ...) inside its ``run``. ``bench`` is reg
 apart, with the benchmarks plugins add (see :mod:`navq_core.cli`).
 """
 
-from navq_core.commands import ablate, eval, qgt, score, synth, train
+from navq_core.commands import ablate, augment, eval, qgt, score, synth, train
 
-COMMANDS = [train.register, eval.register, ablate.register, score.register, qgt.register, synth.register]
+COMMANDS = [train.register, eval.register, ablate.register, score.register, qgt.register, synth.register, augment.register]

@@ -28,7 +28,7 @@ import os
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
@@ -41,6 +41,7 @@ from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, load
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
+from navq_core.errors import NavqInputError
 from navq_core.eval.metrics import Metrics, score_results
 from navq_core.models.losses import step_loss
 from navq_core.models.navq import NavQConfig, NavQModel
@@ -50,6 +51,9 @@ from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
 from navq_core.train.offline import OfflineSampler, offline_loss
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
+
+if TYPE_CHECKING:
+    from navq_core.data.reverie import ReverieDataset
 
 log = logging.getLogger(__name__)
 PLOT_FILE = "curves.png"
@@ -74,6 +78,10 @@ class AgentDataConfig:
     train_scans: tuple[str, ...] = ()  # reverie: train only on these scans (a subset, e.g. ``navq bench train``); () = all but dev_scans
     max_train_episodes: int = 0  # 0 = all
     max_dev_episodes: int = 200
+    # reverie: REVERIE-format files whose episodes join the training pool (``navq augment``'s
+    # generated instructions); an episode on a dev scan is an error naming its file.
+    extra_train_files: tuple[str, ...] = ()
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files",)
 
 
 @dataclass
@@ -201,6 +209,14 @@ def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.
                          episodes=[e for p in pools for e in p.episodes], gamma=cfg.gamma)
 
 
+def check_extra_train_files(ds: ReverieDataset, files: tuple[str, ...], dev_scans: set[str]) -> None:
+    """NavqInputError naming the file when an extra training file has episodes on a dev scan."""
+    for path in files:
+        on_dev = sorted({e.scan for e in ds.episodes_from_file(path)} & dev_scans)
+        if on_dev:
+            raise NavqInputError(f"data.extra_train_files: episodes on dev scans {on_dev[:5]} (never train on them)", path)
+
+
 def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore | None = None) -> tuple[EpisodePool, EpisodePool]:
     """Train and dev pools, encoded through ``store`` (default: the feature store under the cache dir)."""
     d = cfg.data
@@ -219,7 +235,9 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store)
+        check_extra_train_files(ReverieDataset(d.data_dir), d.extra_train_files, set(d.dev_scans))
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store,
+                             extra_files=d.extra_train_files)
         dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store)
         return train, dev
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")

@@ -12,7 +12,7 @@ Examples::
     navq augment --out runs/augment/reverie_aug.json
     navq augment --data-dir ../shared/data/reverie --exclude-scans-from config/agent_reverie.yaml \\
         --per-object 2 --seed 1 --out runs/augment/reverie_aug_x2.json
-    navq train agent --config config/agent_reverie.yaml --set 'data.extra_train_files=[runs/augment/reverie_aug.json]'
+    navq train agent --config config/agent_reverie.yaml --set "data.extra_train_files=['runs/augment/reverie_aug.json']"
 """
 
 from __future__ import annotations

@@ -129,17 +129,12 @@ def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: 
 
 
 def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
-                 store: FeatureStore | None = None, extra_files: Sequence[str | Path] = ()) -> EpisodePool:
-    """REVERIE episodes of a split (optionally only some scans, a seeded subset), plus the
-    episodes of REVERIE-format ``extra_files`` on the same scans (generated instructions:
-    ``navq augment``); the subset is drawn from both together."""
+                 store: FeatureStore | None = None) -> EpisodePool:
+    """REVERIE episodes of a split (optionally only some scans, a seeded subset)."""
     from navq_core.data.reverie import ReverieDataset
 
     ds = ReverieDataset(data_dir)
-    wanted = set(scans) if scans is not None else None
-    episodes = ds.episodes(split, scans=wanted)
-    for path in extra_files:
-        episodes.extend(e for e in ds.episodes_from_file(path) if wanted is None or e.scan in wanted)
+    episodes = ds.episodes(split, scans=set(scans) if scans is not None else None)
     if max_episodes is not None and len(episodes) > max_episodes:
         pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)
         episodes = [episodes[i] for i in sorted(pick)]

@@ -47,7 +47,7 @@ from navq_core.models.losses import step_loss
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.store import FeatureStore
 from navq_core.train import distributed
-from navq_core.train.agent_data import EpisodePool, reverie_pool, synthetic_pool
+from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, synthetic_pool
 from navq_core.train.offline import OfflineSampler, offline_loss
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
@@ -78,8 +78,8 @@ class AgentDataConfig:
     train_scans: tuple[str, ...] = ()  # reverie: train only on these scans (a subset, e.g. ``navq bench train``); () = all but dev_scans
     max_train_episodes: int = 0  # 0 = all
     max_dev_episodes: int = 200
-    # reverie: REVERIE-format files whose episodes join the training pool (``navq augment``'s
-    # generated instructions); an episode on a dev scan is an error naming its file.
+    # reverie: REVERIE-format files whose episodes join stage 2's pool, not stage 3's (``navq augment``'s
+    # generated instructions: pre-train on real + generated, fine-tune on real); an episode on a dev scan is an error naming its file.
     extra_train_files: tuple[str, ...] = ()
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files",)
 
@@ -235,12 +235,29 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
-        check_extra_train_files(ReverieDataset(d.data_dir), d.extra_train_files, set(d.dev_scans))
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store,
-                             extra_files=d.extra_train_files)
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store)
         dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store)
         return train, dev
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
+
+
+def pretrain_pool(cfg: AgentTrainConfig, encoder: TextEncoder, train: EpisodePool, store: FeatureStore | None = None) -> EpisodePool:
+    """Stage 2's pool: ``train`` plus the episodes of ``data.extra_train_files`` on its scans
+    (pre-train on real + generated, fine-tune on real: DAgger keeps ``train``); ``train``
+    itself when there are none."""
+    d = cfg.data
+    if not d.extra_train_files:
+        return train
+    if d.source != "reverie":
+        raise ValueError(f"data.extra_train_files needs data.source=reverie, got {d.source!r}")
+    from navq_core.data.reverie import ReverieDataset
+
+    ds = ReverieDataset(d.data_dir)
+    check_extra_train_files(ds, d.extra_train_files, set(d.dev_scans))
+    extra = [e for path in d.extra_train_files for e in ds.episodes_from_file(path) if e.scan in train.scenes]
+    log.info("stage 2 pool: %d real + %d generated episodes (%s)", len(train.episodes), len(extra), ", ".join(d.extra_train_files))
+    return build_pool([train.scenes[s] for s in sorted(train.scenes)], [*train.episodes, *extra], encoder, cfg.model.max_text_len,
+                      store or FeatureStore(encoder))
 
 
 def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, encoder: TextEncoder, batch_size: int, max_steps: int) -> Metrics:
@@ -272,7 +289,8 @@ class AgentTrainer(Trainer):
         self.rng = np.random.default_rng([cfg.seed, dist.rank])
         self.encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
         self.train_pool, self.dev_pool = make_pools(cfg, self.encoder)
-        self.q_source = q_source_for(cfg, [self.train_pool, self.dev_pool], device)
+        self.pretrain_pool = pretrain_pool(cfg, self.encoder, self.train_pool)  # train_pool + data.extra_train_files
+        self.q_source = q_source_for(cfg, [self.pretrain_pool, self.dev_pool], device)
         model = NavQModel(cfg.model).to(device)
         super().__init__(model, make_optimizer(model, cfg), dist=dist, out_dir=cfg.out_dir,
                          total_iters=cfg.pretrain_iters + cfg.dagger_iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
@@ -282,10 +300,19 @@ class AgentTrainer(Trainer):
         distributed.broadcast_parameters(model, dist)
         self.agent = NavQAgent(model, device)
         self.qmodel = self.q_source.model if isinstance(self.q_source, ModelQSource) else None
-        self.sampler = None
-        if "offline" in (cfg.pretrain_mode, cfg.dagger_teacher):
-            self.sampler = OfflineSampler(self.train_pool, self.q_source, self.rng, model, self.encoder, max_steps=cfg.max_steps,
-                                          off_path_prob=cfg.offline_off_path, device=device)
+        # the offline sampler of each stage that uses one, over that stage's pool (one sampler when the pools are one)
+        self.samplers: dict[str, OfflineSampler] = {}
+        for stage, mode in (("pretrain", cfg.pretrain_mode), ("dagger", cfg.dagger_teacher)):
+            if mode != "offline":
+                continue
+            pool = self.pool_of(stage)
+            shared = next((s for s in self.samplers.values() if s.pool is pool), None)
+            self.samplers[stage] = shared or OfflineSampler(pool, self.q_source, self.rng, model, self.encoder, max_steps=cfg.max_steps,
+                                                            off_path_prob=cfg.offline_off_path, device=device)
+
+    def pool_of(self, stage: str) -> EpisodePool:
+        """Stage 2 trains on real + generated episodes, stage 3 on the real ones."""
+        return self.pretrain_pool if stage == "pretrain" else self.train_pool
 
     def lr_at(self, it: int) -> float:
         return lr_at(it, self.cfg)
@@ -294,17 +321,17 @@ class AgentTrainer(Trainer):
         return "pretrain" if it < self.cfg.pretrain_iters else "dagger"
 
     def train_step(self, it: int) -> tuple[float, dict[str, float]]:
-        cfg, pool = self.cfg, self.train_pool
+        cfg, stage = self.cfg, self.phase(it)
+        pool = self.pool_of(stage)
         self.model.train()
         pick = self.rng.choice(len(pool.episodes), cfg.batch_size, replace=len(pool.episodes) < cfg.batch_size)
         specs = pool.specs([pool.episodes[i] for i in pick])
-        stage = self.phase(it)
         hist = self.agent.uses_future and self.rng.random() < cfg.model.future_dropout  # trains the fallback gate
         episodes = len(specs)
         offline_teacher = (cfg.pretrain_mode if stage == "pretrain" else cfg.dagger_teacher) == "offline"
         with autocast(cfg, self.device):  # forward under autocast; backward follows the forward's dtypes
             if offline_teacher:
-                ob = self.sampler.sample(cfg.offline_batch_size, history_only=hist)
+                ob = self.samplers[stage].sample(cfg.offline_batch_size, history_only=hist)
                 loss = offline_loss(self.model, ob, cfg.og_weight, cfg.progress_weight)
                 states = len(ob.index)
                 if stage == "pretrain":

@@ -15,7 +15,7 @@ from navq_core.data.instructions import (GENERATED_PATH_ID_OFFSET, AugmentConfig
                                          room_phrases, scan_levels, verb_it)
 from navq_core.data.reverie import BBOX_DIR, CONNECTIVITY_DIR, SPLITS_DIR, ReverieDataset
 from navq_core.errors import NavqInputError
-from navq_core.train.agent_train import AgentDataConfig, AgentTrainConfig, make_pools
+from navq_core.train.agent_train import AgentDataConfig, AgentTrainConfig, make_pools, pretrain_pool
 from navq_core.checkpoints import config_from_dict
 
 REPO = Path(__file__).resolve().parents[2]
@@ -147,7 +147,7 @@ def _cfg(ds: ReverieDataset, files: tuple[str, ...]) -> AgentTrainConfig:
     return AgentTrainConfig(data=data, encoder="hash")
 
 
-def test_extra_train_files_join_the_training_pool(ds: ReverieDataset, entries: list[dict], tmp_path: Path) -> None:
+def test_extra_train_files_join_stage_2s_pool_only(ds: ReverieDataset, entries: list[dict], tmp_path: Path) -> None:
     from navq_core.encoders import make_text_encoder
 
     aug = tmp_path / "aug.json"
@@ -155,18 +155,21 @@ def test_extra_train_files_join_the_training_pool(ds: ReverieDataset, entries: l
     cfg = _cfg(ds, (str(aug),))
     encoder = make_text_encoder(cfg.encoder)
     train, _ = make_pools(cfg, encoder)
+    pre = pretrain_pool(cfg, encoder, train)
     real = ds.episodes("train", scans={SCANS[0]})
     generated = [e for e in ds.episodes_from_file(aug) if e.scan == SCANS[0]]  # train_scans keeps SCANS[0] only
-    assert len(train.episodes) == len(real) + len(generated) and generated
-    assert {e.instr_id for e in generated} <= {e.instr_id for e in train.episodes}
-    assert len(train.tokens) == len(train.episodes) and set(train.scenes) == {SCANS[0]}
+    assert [e.instr_id for e in train.episodes] == [e.instr_id for e in real]  # stage 3 fine-tunes on real episodes
+    assert len(pre.episodes) == len(real) + len(generated) and generated  # stage 2: real + generated
+    assert {e.instr_id for e in generated} <= {e.instr_id for e in pre.episodes}
+    assert len(pre.tokens) == len(pre.episodes) and set(pre.scenes) == {SCANS[0]}
+    assert pretrain_pool(_cfg(ds, ()), encoder, train) is train
 
     # a file with an episode on a dev scan is an error that names the file
     leak = tmp_path / "leak.json"
     dev_item = next(i for i in json.loads(ds.split_path("train").read_text()) if i["scan"] in DEV_SCANS)
     leak.write_text(json.dumps([*entries[:2], dev_item]))
     with pytest.raises(NavqInputError, match="leak.json.*dev scans"):
-        make_pools(_cfg(ds, (str(leak),)), encoder)
+        pretrain_pool(_cfg(ds, (str(leak),)), encoder, train)
 
 
 def test_old_data_configs_load_without_the_new_field() -> None:

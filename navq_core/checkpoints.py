@@ -73,17 +73,11 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
 
 
 def half_weights(ckpt: Checkpoint) -> Checkpoint:
-    """A copy for shipping: fp32 weights (the model's and an embedded Q-model's) stored as fp16,
-    no optimizer or RNG state. Loading casts them back into the fp32 modules."""
-
-    def half(obj: Any) -> Any:
-        if isinstance(obj, torch.Tensor):
-            return obj.half() if obj.dtype == torch.float32 else obj
-        if isinstance(obj, dict):
-            return {k: half(v) for k, v in obj.items()}
-        return obj
-
-    return dataclasses.replace(ckpt, model=half(ckpt.model), extra=half(ckpt.extra), optimizer=None, rng_state=None)
+    """A copy for shipping: the model's fp32 weights stored as fp16, no optimizer or RNG state;
+    loading casts them back into the fp32 modules. An embedded Q-model stays as it is: it must
+    equal the Q-model file it came from (qmodel_node and the agent use the same weights)."""
+    half = {k: v.half() if v.dtype == torch.float32 else v for k, v in ckpt.model.items()}
+    return dataclasses.replace(ckpt, model=half, optimizer=None, rng_state=None)
 
 
 def load_checkpoint(path: str | Path, expected_kind: str, map_location: torch.device | str = "cpu") -> Checkpoint:

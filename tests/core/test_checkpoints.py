@@ -113,10 +113,11 @@ def test_half_weights_ships_fp16_that_loads_back_into_fp32_models(tmp_path: Path
     raw = load_checkpoint(slim, AGENT_KIND)
     assert raw.optimizer is None and raw.rng_state is None
     assert {t.dtype for t in raw.model.values() if t.is_floating_point()} == {torch.float16}
-    assert {t.dtype for t in raw.extra["qmodel"]["model"].values() if t.is_floating_point()} == {torch.float16}
-    assert slim.stat().st_size < 0.6 * path.stat().st_size
+    assert {t.dtype for t in raw.extra["qmodel"]["model"].values() if t.is_floating_point()} == {torch.float32}  # kept exact
+    assert slim.stat().st_size < 0.75 * path.stat().st_size
     a, b = load_agent(path), load_agent(slim)
     for (k, x), y in zip(a.model.state_dict().items(), b.model.state_dict().values()):
         assert y.dtype == x.dtype, k  # cast back into the fp32 module
         torch.testing.assert_close(y, x.half().to(x.dtype), atol=0, rtol=0, msg=k)
-    assert b.qmodel is not None and next(b.qmodel.parameters()).dtype == torch.float32
+    for x, y in zip(a.qmodel.state_dict().values(), b.qmodel.state_dict().values()):
+        assert torch.equal(x, y)

@@ -83,6 +83,11 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if rclpy.ok():
+            raise
+        # Ctrl-C shut the context down while the executor was taking a message, and rclpy's take
+        # can then fail inside pybind11 ("Unable to convert call argument"): the node is stopping anyway.
     except (NavqInputError, ParameterException, OSError) as err:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
         code = EXIT_FAILED

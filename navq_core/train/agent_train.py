@@ -53,7 +53,7 @@ from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
 
 if TYPE_CHECKING:
-    from navq_core.data.reverie import ReverieDataset
+    from navq_core.types import Episode
 
 log = logging.getLogger(__name__)
 PLOT_FILE = "curves.png"
@@ -209,10 +209,10 @@ def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.
                          episodes=[e for p in pools for e in p.episodes], gamma=cfg.gamma)
 
 
-def check_extra_train_files(ds: ReverieDataset, files: tuple[str, ...], dev_scans: set[str]) -> None:
-    """NavqInputError naming the file when an extra training file has episodes on a dev scan."""
-    for path in files:
-        on_dev = sorted({e.scan for e in ds.episodes_from_file(path)} & dev_scans)
+def check_extra_train_files(files: dict[str, list[Episode]], dev_scans: set[str]) -> None:
+    """NavqInputError naming the file when an extra training file (path -> its episodes) has episodes on a dev scan."""
+    for path, episodes in files.items():
+        on_dev = sorted({e.scan for e in episodes} & dev_scans)
         if on_dev:
             raise NavqInputError(f"data.extra_train_files: episodes on dev scans {on_dev[:5]} (never train on them)", path)
 
@@ -253,8 +253,9 @@ def pretrain_pool(cfg: AgentTrainConfig, encoder: TextEncoder, train: EpisodePoo
     from navq_core.data.reverie import ReverieDataset
 
     ds = ReverieDataset(d.data_dir)
-    check_extra_train_files(ds, d.extra_train_files, set(d.dev_scans))
-    extra = [e for path in d.extra_train_files for e in ds.episodes_from_file(path) if e.scan in train.scenes]
+    files = {path: ds.episodes_from_file(path) for path in d.extra_train_files}  # each file read once
+    check_extra_train_files(files, set(d.dev_scans))
+    extra = [e for episodes in files.values() for e in episodes if e.scan in train.scenes]
     log.info("stage 2 pool: %d real + %d generated episodes (%s)", len(train.episodes), len(extra), ", ".join(d.extra_train_files))
     return build_pool([train.scenes[s] for s in sorted(train.scenes)], [*train.episodes, *extra], encoder, cfg.model.max_text_len,
                       store or FeatureStore(encoder))

@@ -33,6 +33,7 @@ the expert stops, and OG is supervised, at every viewpoint that sees the target.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -53,6 +54,31 @@ from navq_core.models.losses import StepTargets, step_loss
 from navq_core.sim.env import NavEnv
 from navq_core.train.agent_data import EpisodePool
 from navq_core.types import Action
+
+# Expert walks (and their Q-features) kept for reuse: a REVERIE walk holds ~0.3 MB of
+# per-step arrays, so 4,096 of them stay near 1.3 GB while the whole train pool (39k
+# episodes with generated instructions) would grow past 10 GB.
+EXPERT_CACHE_WALKS = 4096
+
+
+class _LRU(OrderedDict):
+    """A dict that keeps its ``capacity`` most recently used entries."""
+
+    def __init__(self, capacity: int) -> None:
+        super().__init__()
+        self.capacity = capacity
+
+    def get(self, key, default=None):
+        if key not in self:
+            return default
+        self.move_to_end(key)
+        return self[key]
+
+    def __setitem__(self, key, value) -> None:
+        super().__setitem__(key, value)
+        self.move_to_end(key)
+        while len(self) > self.capacity:
+            self.popitem(last=False)
 
 
 # ----------------------------------------------------------------------------- walks
@@ -205,20 +231,23 @@ class OfflineSampler:
 
     def __init__(self, pool: EpisodePool, q_source: QSource | None, rng: np.random.Generator, model,
                  object_encoder: TextEncoder, *, max_steps: int = REVERIE_MAX_STEPS, off_path_prob: float = 0.5,
-                 max_random: int = 3, states_per_walk: int = 0, device: torch.device | str = "cpu") -> None:
+                 max_random: int = 3, states_per_walk: int = 0, device: torch.device | str = "cpu",
+                 cache_walks: int = EXPERT_CACHE_WALKS) -> None:
         if not pool.episodes:
             raise ValueError("the offline sampler needs a pool with episodes")
-        if not 0.0 <= off_path_prob <= 1.0 or max_random < 1 or states_per_walk < 0:
-            raise ValueError(f"off_path_prob {off_path_prob} must lie in [0, 1], max_random {max_random} >= 1, states_per_walk {states_per_walk} >= 0")
+        if not 0.0 <= off_path_prob <= 1.0 or max_random < 1 or states_per_walk < 0 or cache_walks < 1:
+            raise ValueError(f"off_path_prob {off_path_prob} must lie in [0, 1], max_random {max_random} >= 1, "
+                             f"states_per_walk {states_per_walk} >= 0, cache_walks {cache_walks} >= 1")
         if q_source is None and model.config.uses_future_batch:
             raise ValueError("the agent's future branch needs a Q-feature source")
         self.pool, self.q_source, self.rng, self.model = pool, q_source, rng, model
         self.object_encoder = _MemoEncoder(object_encoder)
         self.max_steps, self.off_path_prob, self.max_random, self.states_per_walk = max_steps, off_path_prob, max_random, states_per_walk
         self.device = torch.device(device)
-        self._expert_walks: dict[str, Walk] = {}  # the expert's walk of an episode never changes
+        # the expert's walk of an episode never changes (the most recent ``cache_walks`` are kept) ...
+        self._expert_walks: _LRU = _LRU(cache_walks)
         # ... nor, the Q-model being frozen and causal, its Q-features: per step, (C_k, Dq) for its candidates
-        self._expert_q: dict[str, list[np.ndarray]] = {}
+        self._expert_q: _LRU = _LRU(cache_walks)
 
     def sample_walk(self) -> Walk:
         """A walk of a random episode: the expert's, or (``off_path_prob``) one that strays and recovers."""
@@ -227,9 +256,11 @@ class OfflineSampler:
             start = int(self.rng.integers(max(1, len(episode.path) - 1)))
             length = int(self.rng.integers(1, self.max_random + 1))
             return trace_walk(self.pool.spec(episode), off_path_chooser(self.rng, start, length), self.object_encoder, self.max_steps)
-        if episode.instr_id not in self._expert_walks:
-            self._expert_walks[episode.instr_id] = trace_walk(self.pool.spec(episode), expert_chooser, self.object_encoder, self.max_steps)
-        return self._expert_walks[episode.instr_id]
+        walk = self._expert_walks.get(episode.instr_id)
+        if walk is None:
+            walk = trace_walk(self.pool.spec(episode), expert_chooser, self.object_encoder, self.max_steps)
+            self._expert_walks[episode.instr_id] = walk
+        return walk
 
     def sample(self, batch_size: int, history_only: bool = False) -> OfflineBatch:
         """``batch_size`` states from fresh walks (``history_only``: without Q-features)."""
@@ -346,7 +377,7 @@ class OfflineSampler:
             todo = []  # walks to run: an expert walk whole (its Q-features are kept), another up to its last state used
             for w in last:
                 instr_id = walks[w].spec.episode.instr_id
-                expert = self._expert_walks.get(instr_id) is walks[w]
+                expert = self._expert_walks.get(instr_id) is walks[w]  # (an evicted expert walk counts as another)
                 if expert and instr_id in self._expert_q:
                     by_walk[w] = self._expert_q[instr_id]
                 else:

@@ -216,3 +216,25 @@ def test_an_expert_walks_kept_q_features_equal_its_prefixes(pool, models) -> Non
     assert k > 0 and walk.spec.episode.instr_id not in fresh._expert_q
     torch.testing.assert_close(a.node_feats, b.node_feats, atol=ATOL, rtol=1e-5)
     torch.testing.assert_close(a.match, b.match, atol=ATOL, rtol=1e-5)
+
+
+def test_the_kept_expert_walks_are_bounded_and_change_no_batch(pool, models) -> None:
+    """A sampler keeping 2 expert walks holds at most 2 (and their Q-features), and builds
+    the same batches, from the same seed, as one that keeps every walk."""
+    model, qmodel = models
+    enc = HashTextEncoder()
+
+    def sampler(cache_walks: int) -> OfflineSampler:
+        return OfflineSampler(pool, ModelQSource(qmodel), np.random.default_rng(3), model, enc,
+                              max_steps=MAX_STEPS, off_path_prob=0.3, cache_walks=cache_walks)
+
+    small, big = sampler(2), sampler(10_000)
+    with torch.no_grad():
+        for _ in range(4):
+            a, b = small.sample(12), big.sample(12)
+            torch.testing.assert_close(a.batch.future.node_feats, b.batch.future.node_feats, atol=ATOL, rtol=1e-5)
+            assert a.index == b.index and torch.equal(a.targets.expert_slot, b.targets.expert_slot)
+            assert len(small._expert_walks) <= 2 and len(small._expert_q) <= 2
+    assert len(big._expert_walks) > 2  # the pool has more episodes than the small cache holds
+    with pytest.raises(ValueError, match="cache_walks"):
+        sampler(0)

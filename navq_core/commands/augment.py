@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> dict:
 
     from tqdm import tqdm
 
-    from navq_core.data.instructions import AugmentConfig, InstructionGenerator, load_room_labels, number, summary
+    from navq_core.data.instructions import AugmentConfig, InstructionGenerator, number, summary
+    from navq_core.data.rooms import load_room_labels
     from navq_core.data.reverie import ReverieDataset
 
     try:

@@ -42,18 +42,15 @@ import math
 import zlib
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
 from navq_core.data.reverie import ReverieDataset
 from navq_core.errors import NavqInputError
-from navq_core.graph.loaders import read_json
 
 logger = logging.getLogger(__name__)
 
-ROOMS_FILE = Path("rooms/viewpoint_rooms.json")
 GENERATED_PATH_ID_OFFSET = 1_000_000  # generated path_ids start here: REVERIE's go up to ~7k
 SAME_LEVEL_GAP_M = 0.4  # sorted viewpoint heights further apart than this start a new run (steps of a stair are ~0.6-1 m apart)
 MIN_LEVEL_VIEWPOINTS = 5  # a run with fewer viewpoints is a staircase or landing, not a floor
@@ -209,20 +206,6 @@ class GeneratedPath:
 
 
 # ----------------------------------------------------------------------------- ingredients
-def load_room_labels(data_dir: str | Path) -> dict[str, dict[str, str]]:
-    """``rooms/viewpoint_rooms.json`` of a REVERIE-layout folder: scan -> viewpoint -> region code."""
-    path = Path(data_dir) / ROOMS_FILE
-    data = read_json(path)
-    if not isinstance(data, dict) or not isinstance(data.get("scans"), dict):
-        raise NavqInputError("expected {'labels': {...}, 'scans': {scan: {viewpoint: [code, index]}}}", path)
-    out: dict[str, dict[str, str]] = {}
-    for scan, vps in data["scans"].items():
-        if not isinstance(vps, dict):
-            raise NavqInputError(f"scan {scan}: expected {{viewpoint: [code, index]}}", path)
-        out[scan] = {vp: str(v[0]) for vp, v in vps.items() if isinstance(v, list) and v}
-    return out
-
-
 def room_phrases(code: str | None) -> tuple[str, ...]:
     """The names a region code is called by; () for unlabelled / junk / unknown codes."""
     if code is None or code in UNNAMED_ROOMS:
@@ -452,4 +435,4 @@ def summary(paths: Sequence[GeneratedPath]) -> dict[str, Any]:
 
 
 __all__ = ["AugmentConfig", "GeneratedPath", "InstructionGenerator", "Levels", "Target",
-           "load_room_labels", "room_phrases", "scan_levels", "summary", "verbs_for", "TEMPLATE_IDS"]
+           "room_phrases", "scan_levels", "summary", "verbs_for", "TEMPLATE_IDS"]

@@ -94,3 +94,4 @@ class StepOutput(NamedTuple):
     obj_logits: torch.Tensor  # (B, O), -inf on padding
     progress_history: torch.Tensor | None  # (B, G, PROGRESS_BINS) from GE's node features, None without progress heads
     progress_future: torch.Tensor | None  # (B, G, PROGRESS_BINS) from FE's node features, None without FE or progress heads
+    room_logits: torch.Tensor | None = None  # (B, G, room_classes) from GE's node features, None without a room head

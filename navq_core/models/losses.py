@@ -1,7 +1,7 @@
 """Training losses of the NavQ agent (paper 3.4, supplementary "Training Tasks").
 
 SAP (single-step action prediction) on the fused / global / local / future logits, OG
-(object grounding) and the two progress tasks. Every loss is a mean over the targets that
+(object grounding), the two progress tasks and the optional room-type task (issue #13). Every loss is a mean over the targets that
 are not IGNORE_INDEX and is 0 (still differentiable) when all of them are.
 """
 
@@ -66,13 +66,21 @@ class StepTargets:
     object_target: torch.Tensor  # (B,) long: target object when the expert stops here, else IGNORE_INDEX
     progress_history: torch.Tensor  # (B, G) s1 ratios
     progress_future: torch.Tensor  # (B, G) s2 ratios
+    room: torch.Tensor | None = None  # (B, G) long room class per slot, IGNORE_INDEX where unknown; None = no room labels
+
+
+def room_loss(logits: torch.Tensor, room: torch.Tensor) -> torch.Tensor:
+    """(B, G, K) room logits, (B, G) long classes (IGNORE_INDEX: padding, [stop], unlabelled)."""
+    assert logits.shape[:2] == room.shape, f"room logits {tuple(logits.shape)} vs targets {tuple(room.shape)}"
+    return _cross_entropy(logits.flatten(0, 1), room.flatten())
 
 
 def step_loss(out: StepOutput, batch: StepBatch, targets: StepTargets, og_weight: float = 1.0,
-              progress_weight: float = 1.0) -> torch.Tensor:
-    """SAP (fused + global + local + future) + OG + progress losses of one step.
+              progress_weight: float = 1.0, room_weight: float = 0.0) -> torch.Tensor:
+    """SAP (fused + global + local + future) + OG + progress (+ room) losses of one step.
 
-    The same for a step of an online rollout and for a batch of offline sampled states.
+    The same for a step of an online rollout and for a batch of offline sampled states. The
+    room task needs a room head and room targets (the offline sampler's, given room labels).
     """
     slot = targets.expert_slot
     loss = sap_loss(out.fused, slot) + sap_loss(out.global_logits, slot)
@@ -86,4 +94,8 @@ def step_loss(out: StepOutput, batch: StepBatch, targets: StepTargets, og_weight
         loss = loss + progress_weight * progress_loss(out.progress_history, targets.progress_history, unvisited)
         if out.progress_future is not None:
             loss = loss + progress_weight * progress_loss(out.progress_future, targets.progress_future, unvisited)
+    if room_weight > 0:
+        if out.room_logits is None or targets.room is None:
+            raise ValueError("room_weight > 0 needs a room head (model.room_classes) and room targets (room labels)")
+        loss = loss + room_weight * room_loss(out.room_logits, targets.room)
     return loss

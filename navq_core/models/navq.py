@@ -89,15 +89,21 @@ class NavQConfig:
     # its name with the instruction): grounding from the first iteration, where the OG head
     # alone learns slowly (REVERIE's many objects per viewpoint).
     obj_match_logit: bool = False
+    # Auxiliary room-type head on GE's node outputs (issue #13): the number of room classes
+    # (navq_core.data.rooms.ROOM_CLASSES on REVERIE), 0 = none. Trained only; nothing reads it
+    # to act.
+    room_classes: int = 0
 
     # Fields newer than the shipped checkpoints; their defaults are those checkpoints' behaviour.
-    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit",)
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit", "room_classes")
 
     def __post_init__(self) -> None:
         if self.hidden % self.n_head:
             raise ValueError(f"NavQConfig: hidden {self.hidden} not divisible by n_head {self.n_head}")
         if self.future and self.q_into_ge:
             raise ValueError("NavQConfig: q_into_ge replaces FE: use it with future=False")
+        if self.room_classes < 0:
+            raise ValueError(f"NavQConfig: room_classes {self.room_classes} must be >= 0 (0 = no room head)")
 
     @classmethod
     def paper(cls, **overrides: object) -> NavQConfig:
@@ -389,6 +395,8 @@ class Heads(nn.Module):
         self.progress_history = nn.Linear(H, PROGRESS_BINS) if config.progress_heads else None
         has_future_progress = config.progress_heads and config.future
         self.progress_future = nn.Linear(H, PROGRESS_BINS) if has_future_progress else None
+        # Room type of every map node from GE's outputs (a single Linear, as the progress heads).
+        self.room = nn.Linear(H, config.room_classes) if config.room_classes else None
 
     def fusion_weights(
         self, ge_stop: torch.Tensor, le_stop: torch.Tensor, fe_stop: torch.Tensor | None
@@ -580,6 +588,7 @@ class NavQModel(nn.Module):
             obj_logits=obj_logits,
             progress_history=None if heads.progress_history is None else heads.progress_history(ge_out),
             progress_future=None if heads.progress_future is None or fe_out is None else heads.progress_future(fe_out),
+            room_logits=None if heads.room is None else heads.room(ge_out),
         )
 
     def check_inputs(self, batch: StepBatch) -> None:

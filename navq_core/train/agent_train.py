@@ -39,6 +39,7 @@ from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
 from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, load_checkpoint
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
+from navq_core.data.rooms import ROOM_CLASSES, RoomLabels, training_room_labels
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
 from navq_core.errors import NavqInputError
@@ -106,6 +107,10 @@ class AgentTrainConfig:
     sample_weight: float = 1.0  # stage 3: the sampled rollout's loss weight (paper)
     og_weight: float = 1.0
     progress_weight: float = 1.0  # 0 = the "without progress losses" ablation
+    # Auxiliary room-type task (issue #13): GE's node outputs predict each map node's room
+    # (rooms/viewpoint_rooms.json of the training scans, never the dev scans'). Offline
+    # batches only (the sampler gives the room targets); needs model.room_classes.
+    room_weight: float = 0.0
     max_steps: int = REVERIE_MAX_STEPS
     eval_every: int = 200
     seed: int = 0
@@ -118,7 +123,7 @@ class AgentTrainConfig:
     # Fields newer than the first checkpoints: absent from an old train_config, their
     # defaults are the old behaviour (fp32, constant lr).
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio", "pretrain_mode", "offline_batch_size",
-                                              "offline_off_path", "dagger_teacher")
+                                              "offline_off_path", "dagger_teacher", "room_weight")
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -131,6 +136,16 @@ class AgentTrainConfig:
             raise ValueError(f"need offline_batch_size >= 1 and 0 <= offline_off_path <= 1, got {self.offline_batch_size}, {self.offline_off_path}")
         if self.threads < 0 or self.warmup_iters < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
             raise ValueError(f"need threads >= 0, warmup_iters >= 0 and 0 <= min_lr_ratio <= 1, got {self.threads}, {self.warmup_iters}, {self.min_lr_ratio}")
+        if self.room_weight < 0:
+            raise ValueError(f"room_weight {self.room_weight} must be >= 0")
+        if self.room_weight > 0:
+            if self.data.source != "reverie":
+                raise ValueError(f"room_weight > 0 needs REVERIE room labels (data.source=reverie), got data.source={self.data.source!r}")
+            if self.model.room_classes != len(ROOM_CLASSES):
+                raise ValueError(f"room_weight > 0 needs model.room_classes={len(ROOM_CLASSES)} (navq_core.data.rooms.ROOM_CLASSES), "
+                                 f"got {self.model.room_classes}")
+            if "offline" not in (self.pretrain_mode, self.dagger_teacher):
+                raise ValueError("room_weight > 0 trains on offline batches: set pretrain_mode=offline (or dagger_teacher=offline)")
 
 
 # ----------------------------------------------------------------------------- numerics
@@ -276,6 +291,16 @@ def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, enco
 
 
 # ----------------------------------------------------------------------------- loop
+def room_labels(cfg: AgentTrainConfig) -> RoomLabels | None:
+    """The room task's labels (room_weight > 0): every scan's but the dev scans' (model selection
+    never sees them, and nothing at test time reads room labels)."""
+    if cfg.room_weight <= 0:
+        return None
+    rooms = training_room_labels(cfg.data.data_dir, exclude_scans=cfg.data.dev_scans)
+    assert not rooms.scans & set(cfg.data.dev_scans), "room labels of a dev scan"
+    return rooms
+
+
 class AgentTrainer(Trainer):
     """Stages 2 + 3 on the shared loop (navq_core.train.trainer); best.pt by dev SPL."""
 
@@ -303,13 +328,14 @@ class AgentTrainer(Trainer):
         self.qmodel = self.q_source.model if isinstance(self.q_source, ModelQSource) else None
         # the offline sampler of each stage that uses one, over that stage's pool (one sampler when the pools are one)
         self.samplers: dict[str, OfflineSampler] = {}
+        self.rooms = room_labels(cfg)
         for stage, mode in (("pretrain", cfg.pretrain_mode), ("dagger", cfg.dagger_teacher)):
             if mode != "offline":
                 continue
             pool = self.pool_of(stage)
             shared = next((s for s in self.samplers.values() if s.pool is pool), None)
             self.samplers[stage] = shared or OfflineSampler(pool, self.q_source, self.rng, model, self.encoder, max_steps=cfg.max_steps,
-                                                            off_path_prob=cfg.offline_off_path, device=device)
+                                                            off_path_prob=cfg.offline_off_path, device=device, rooms=self.rooms)
 
     def pool_of(self, stage: str) -> EpisodePool:
         """Stage 2 trains on real + generated episodes, stage 3 on the real ones."""
@@ -333,7 +359,7 @@ class AgentTrainer(Trainer):
         with autocast(cfg, self.device):  # forward under autocast; backward follows the forward's dtypes
             if offline_teacher:
                 ob = self.samplers[stage].sample(cfg.offline_batch_size, history_only=hist)
-                loss = offline_loss(self.model, ob, cfg.og_weight, cfg.progress_weight)
+                loss = offline_loss(self.model, ob, cfg.og_weight, cfg.progress_weight, cfg.room_weight)
                 states = len(ob.index)
                 if stage == "pretrain":
                     episodes = len(ob.walks)

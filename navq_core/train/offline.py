@@ -47,7 +47,8 @@ from navq_core.agent.inputs import StepInput, featurize
 from navq_core.agent.navq_agent import _cosine, panorama_batch, text_batch
 from navq_core.agent.qsource import ModelQSource, QSource, candidate_angles, move_angles
 from navq_core.agent.topo_map import TopoMap
-from navq_core.constants import MOVE_ANGLE_DIM, REVERIE_MAX_STEPS, STOP_SLOT
+from navq_core.constants import IGNORE_INDEX, MOVE_ANGLE_DIM, REVERIE_MAX_STEPS, STOP_SLOT
+from navq_core.data.rooms import RoomLabels
 from navq_core.encoders.base import TextEncoder
 from navq_core.models.batch import FutureBatch, GraphBatch, PanoramaBatch, PanoramaTokens, StepBatch
 from navq_core.models.losses import StepTargets, step_loss
@@ -232,7 +233,7 @@ class OfflineSampler:
     def __init__(self, pool: EpisodePool, q_source: QSource | None, rng: np.random.Generator, model,
                  object_encoder: TextEncoder, *, max_steps: int = REVERIE_MAX_STEPS, off_path_prob: float = 0.5,
                  max_random: int = 3, states_per_walk: int = 0, device: torch.device | str = "cpu",
-                 cache_walks: int = EXPERT_CACHE_WALKS) -> None:
+                 cache_walks: int = EXPERT_CACHE_WALKS, rooms: RoomLabels | None = None) -> None:
         if not pool.episodes:
             raise ValueError("the offline sampler needs a pool with episodes")
         if not 0.0 <= off_path_prob <= 1.0 or max_random < 1 or states_per_walk < 0 or cache_walks < 1:
@@ -244,6 +245,7 @@ class OfflineSampler:
         self.object_encoder = _MemoEncoder(object_encoder)
         self.max_steps, self.off_path_prob, self.max_random, self.states_per_walk = max_steps, off_path_prob, max_random, states_per_walk
         self.device = torch.device(device)
+        self.rooms = rooms  # room targets of the map nodes (training scans' labels only), None = no room task
         # the expert's walk of an episode never changes (the most recent ``cache_walks`` are kept) ...
         self._expert_walks: _LRU = _LRU(cache_walks)
         # ... nor, the Q-model being frozen and causal, its Q-features: per step, (C_k, Dq) for its candidates
@@ -416,14 +418,20 @@ class OfflineSampler:
         def t(x) -> torch.Tensor:
             return torch.as_tensor(np.asarray(x), device=self.device)
 
+        room = None
+        if self.rooms is not None:
+            room = np.full((len(states), g), IGNORE_INDEX, dtype=np.int64)
+            for i, ((w, _), s) in enumerate(zip(index, states)):
+                room[i, : len(s.slots)] = self.rooms.targets(walks[w].spec.episode.scan, s.slots)
         return StepTargets(t([s.expert_slot for s in states]), t([s.local_target for s in states]),
-                           t([s.object_target for s in states]), t(p1), t(p2))
+                           t([s.object_target for s in states]), t(p1), t(p2), None if room is None else t(room))
 
 
 def _fields(pano: PanoramaBatch) -> list[torch.Tensor | None]:
     return [getattr(pano, f) for f in PanoramaBatch.__dataclass_fields__]
 
 
-def offline_loss(model, ob: OfflineBatch, og_weight: float = 1.0, progress_weight: float = 1.0) -> torch.Tensor:
+def offline_loss(model, ob: OfflineBatch, og_weight: float = 1.0, progress_weight: float = 1.0,
+                 room_weight: float = 0.0) -> torch.Tensor:
     """The rollout's step loss (:func:`navq_core.models.losses.step_loss`) over the sampled states."""
-    return step_loss(model(ob.batch), ob.batch, ob.targets, og_weight, progress_weight)
+    return step_loss(model(ob.batch), ob.batch, ob.targets, og_weight, progress_weight, room_weight)

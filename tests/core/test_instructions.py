@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from navq_core.cli import main
-from navq_core.data.instructions import (GENERATED_PATH_ID_OFFSET, AugmentConfig, InstructionGenerator, load_room_labels,
-                                         room_phrases, scan_levels, verb_it)
+from navq_core.data.instructions import GENERATED_PATH_ID_OFFSET, AugmentConfig, InstructionGenerator, room_phrases, scan_levels, verb_it
+from navq_core.data.rooms import load_room_labels
 from navq_core.data.reverie import BBOX_DIR, CONNECTIVITY_DIR, SPLITS_DIR, ReverieDataset
 from navq_core.errors import NavqInputError
 from navq_core.train.agent_train import AgentDataConfig, AgentTrainConfig, make_pools, pretrain_pool

@@ -131,6 +131,9 @@ def test_offline_states_equal_the_online_rollout(pool, models, q_kind) -> None:
                 targets = rec.targets(torch.device("cpu"))
                 for f in fields(targets):
                     a, b = getattr(ob.targets, f.name), getattr(targets, f.name)
+                    if f.name == "room":  # no room labels on either side (the room test below has them)
+                        assert a is None and b is None
+                        continue
                     _same(a[:, None] if a.dim() == 1 else a, b[:, None] if b.dim() == 1 else b, i, exact=True)
 
 

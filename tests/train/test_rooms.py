@@ -108,3 +108,30 @@ def test_a_reverie_training_run_with_the_room_task(tmp_path: Path, reverie_dir: 
     assert main(["train", "agent", "--set", *overrides]) == 0
     agent = load_agent(tmp_path / "best.pt")
     assert agent.model.config.room_classes == len(ROOM_CLASSES) and agent.model.heads.room is not None
+
+
+def test_the_reverie_configs_train_on_no_dev_scan(reverie_dir: Path, tmp_path: Path) -> None:
+    """config/agent_reverie.yaml's split, as built: no training episode (real, generated, or of
+    the room task's labels) comes from a dev scan, and the dev pool holds dev scans only."""
+    from navq_core.config import load_config
+    from navq_core.data.instructions import AugmentConfig, InstructionGenerator
+    from navq_core.data.reverie import ReverieDataset
+    from navq_core.encoders import make_text_encoder
+    from navq_core.train.agent_train import make_pools, pretrain_pool
+
+    ds = ReverieDataset(reverie_dir)
+    gen = InstructionGenerator(ds, load_room_labels(reverie_dir), exclude_scans=DEV_SCANS)
+    aug = tmp_path / "aug.json"
+    aug.write_text(json.dumps([p.entry for p in gen.generate(["17DRP5sb8fy", "1LXtFkjw3qL"], AugmentConfig(seed=0, per_object=1))]))
+    cfg = load_config(AgentTrainConfig, REPO / "config" / "agent_reverie.yaml",
+                      [f"data.data_dir={reverie_dir}", "encoder=hash", "data.max_dev_episodes=0", f"data.extra_train_files=['{aug}']",
+                       "pretrain_mode=offline", "room_weight=0.5", f"model.room_classes={len(ROOM_CLASSES)}"])
+    assert set(cfg.data.dev_scans) == set(DEV_SCANS) and len(DEV_SCANS) == 10
+    encoder = make_text_encoder(cfg.encoder)
+    train, dev = make_pools(cfg, encoder)
+    pre = pretrain_pool(cfg, encoder, train)
+    all_scans = {e.scan for e in ds.episodes(cfg.data.train_split)}
+    assert {e.scan for e in train.episodes} == all_scans - set(DEV_SCANS)
+    assert {e.scan for e in pre.episodes} == all_scans - set(DEV_SCANS) and len(pre.episodes) > len(train.episodes)
+    assert {e.scan for e in dev.episodes} == set(DEV_SCANS)
+    assert not room_labels(cfg).scans & set(DEV_SCANS)

@@ -42,3 +42,5 @@ MOVE_ANGLE_DIM = 4
 # Position feature of a graph node seen from the current node: sin/cos relative heading,
 # sin/cos relative elevation, straight-line distance / 30, graph distance / 30, hops / 10.
 POS_DIM = 7
+POS_SIN_ELEVATION, POS_EUCLIDEAN = 2, 4  # the columns a node's height above the current node is read from
+DIST_SCALE_M = 30.0  # DUET's position feature: distances / 30 m

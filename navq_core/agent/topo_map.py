@@ -17,10 +17,9 @@ import torch
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from navq_core.constants import POS_DIM
+from navq_core.constants import DIST_SCALE_M, POS_DIM
 from navq_core.graph.geometry import heading_elevation
 
-DIST_SCALE_M = 30.0  # DUET's position feature: distances / 30 m
 HOP_SCALE = 10.0  # ... and hops / 10
 
 

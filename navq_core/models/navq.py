@@ -43,7 +43,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from navq_core.constants import ANGLE_DIM, NUM_VIEWS, POS_DIM, STOP_SLOT
+from navq_core.constants import ANGLE_DIM, DIST_SCALE_M, NUM_VIEWS, POS_DIM, POS_EUCLIDEAN, POS_SIN_ELEVATION, STOP_SLOT
 from navq_core.models.batch import (
     PROGRESS_BINS,
     GraphBatch,
@@ -62,6 +62,8 @@ OBJ_MATCH_SCALE_INIT = 10.0  # obj_match_logit: a 0.1 higher cosine is +1 logit 
 TOKEN_VIEW, TOKEN_CANDIDATE, TOKEN_OBJECT = 0, 1, 2
 NUM_TOKEN_TYPES = 3
 NUM_BRANCHES = 3  # fusion weights are over (GE, LE, FE)
+STOREY_M = 3.0  # floor_emb: Matterport storeys are ~2.5-3.5 m apart
+MAX_FLOOR_DELTA = 2  # floor_emb: floors further than this from the start share the last embedding
 
 
 @dataclass
@@ -93,9 +95,12 @@ class NavQConfig:
     # (navq_core.data.rooms.ROOM_CLASSES on REVERIE), 0 = none. Trained only; nothing reads it
     # to act.
     room_classes: int = 0
+    # Floor cue (issue #13): GE and FE add an embedding of each node's floor relative to the
+    # episode's start (its height from the position features, in storeys), for "upstairs".
+    floor_emb: bool = False
 
     # Fields newer than the shipped checkpoints; their defaults are those checkpoints' behaviour.
-    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit", "room_classes")
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit", "room_classes", "floor_emb")
 
     def __post_init__(self) -> None:
         if self.hidden % self.n_head:
@@ -114,6 +119,22 @@ class NavQConfig:
     def uses_future_batch(self) -> bool:
         """Whether the model reads a FutureBatch (FE, or Q-features fed into GE)."""
         return self.future or self.q_into_ge
+
+
+def relative_floors(graph: GraphBatch) -> torch.Tensor:
+    """(B, G) long floor of every slot relative to the episode's start, shifted to [0, 2 MAX_FLOOR_DELTA].
+
+    A node's height above the current node is its straight-line distance times the sine of
+    its elevation (both in the position features); minus the start's (the slot first
+    visited at step 1), in storeys, rounded and clipped. [stop] and padding read as the
+    start's floor.
+    """
+    pos = graph.pos_feats.float()
+    above_current = pos[..., POS_SIN_ELEVATION] * pos[..., POS_EUCLIDEAN] * DIST_SCALE_M  # (B, G) metres
+    is_start = (graph.step_ids == 1) & graph.node_mask  # (B, G)
+    start = (above_current * is_start).sum(dim=1, keepdim=True)  # (B, 1)
+    floors = torch.round((above_current - start) / STOREY_M).clamp(-MAX_FLOOR_DELTA, MAX_FLOOR_DELTA).long()
+    return torch.where(graph.node_mask, floors, 0) + MAX_FLOOR_DELTA
 
 
 def padding_bias(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -329,6 +350,7 @@ class GraphEncoder(nn.Module):
         self.stop = nn.Parameter(torch.randn(H) * INIT_STD)  # the [stop] node's input
         self.step_emb = nn.Embedding(config.max_steps, H)
         self.pos_proj = nn.Sequential(nn.Linear(POS_DIM, H), nn.LayerNorm(H))
+        self.floor_emb = nn.Embedding(2 * MAX_FLOOR_DELTA + 1, H) if config.floor_emb else None
         self.drop = nn.Dropout(config.dropout)
         self.layers = nn.ModuleList(GraphAwareLayer(config) for _ in range(n_layers))
         self.ln_f = nn.LayerNorm(H)
@@ -342,7 +364,10 @@ class GraphEncoder(nn.Module):
             x = x + self.match_emb(match, x)
         is_stop = torch.arange(x.shape[1], device=x.device).view(1, -1, 1) == STOP_SLOT  # (1, G, 1)
         x = torch.where(is_stop, self.stop, x)
-        x = self.drop(x + self.step_emb(graph.step_ids) + self.pos_proj(graph.pos_feats))
+        x = x + self.step_emb(graph.step_ids) + self.pos_proj(graph.pos_feats)
+        if self.floor_emb is not None:
+            x = x + self.floor_emb(relative_floors(graph))
+        x = self.drop(x)
         node_bias = padding_bias(graph.node_mask, x.dtype)  # (B, 1, 1, G)
         # Zero the distances of padded pairs: they are masked anyway, and may be inf.
         pair_real = graph.node_mask[:, :, None] & graph.node_mask[:, None, :]  # (B, G, G)

@@ -1,7 +1,9 @@
-"""The shipped synthetic agent still scores what checkpoints/synthetic/MANIFEST.md says, on 20 test_unseen episodes.
+"""The shipped agents still score what their MANIFEST says on a fixed slice of episodes.
 
-In process (``navq eval``, no ROS), with the MANIFEST's command. A different torch or BLAS
-may flip an episode, so each rate may move by one episode in 20 (5 points).
+checkpoints/synthetic: NavQ on 20 test_unseen episodes; checkpoints/reverie_text: NavQ and
+history-only on 40 dev-unseen episodes (a featurization or model regression shows here). In
+process (``navq eval``, no ROS), with the MANIFEST's command. A different torch or BLAS may
+flip an episode, so each rate may move by one episode of the slice.
 """
 
 from __future__ import annotations
@@ -19,11 +21,14 @@ SHIPPED = REPO / "checkpoints" / "synthetic" / "navq.pt"
 MANIFEST = REPO / "checkpoints" / "synthetic" / "MANIFEST.md"
 HOUSES, EPISODES_PER_HOUSE = 10, 2
 TOLERANCE = 100.0 / (HOUSES * EPISODES_PER_HOUSE)  # points: one episode of 20
+REVERIE_MANIFEST = REPO / "checkpoints" / "reverie_text" / "MANIFEST.md"
+REVERIE_SLICE = 40  # dev-unseen episodes of the reverie_text check (navq eval --max-episodes: a seeded subset)
+REVERIE_TOLERANCE = 100.0 / REVERIE_SLICE  # points: one episode of 40
 
 
-def manifest_row(title: str, agent: str) -> dict[str, float]:
+def manifest_row(title: str, agent: str, manifest: Path = MANIFEST) -> dict[str, float]:
     """The metrics of ``agent`` in the MANIFEST table that follows the line starting with ``title``."""
-    lines = MANIFEST.read_text().splitlines()
+    lines = manifest.read_text().splitlines()
     start = next(k for k, ln in enumerate(lines) if ln.startswith(title))
     header = next(ln for ln in lines[start:] if ln.startswith("| agent"))
     row = next(ln for ln in lines[start:] if ln.startswith(f"| {agent} |"))
@@ -46,3 +51,25 @@ def test_the_shipped_agent_scores_its_manifest_on_20_test_unseen_episodes(tmp_pa
     assert got["n"] == HOUSES * EPISODES_PER_HOUSE and got["invalid"] == 0 and got["missing"] == 0
     for key, value in expected.items():
         assert got[key] == pytest.approx(value, abs=TOLERANCE), (key, got[key], value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent, file", [("NavQ", "navq.pt"), ("history-only", "baseline.pt")])
+def test_the_shipped_reverie_text_agents_score_their_manifest_on_40_dev_unseen_episodes(
+        tmp_path: Path, reverie_dir: Path, agent: str, file: str) -> None:
+    text = REVERIE_MANIFEST.read_text()
+    expected = manifest_row(f"dev-unseen check, {REVERIE_SLICE} episodes", agent, REVERIE_MANIFEST)
+    assert set(expected) == {"sr", "osr", "spl", "rgs", "rgspl"}
+    cmd = re.search(r"`(navq eval --data-dir \.\./shared/data/reverie --split train --scans [^`]*)`", text).group(1).split()
+    scans = cmd[cmd.index("--scans") + 1: cmd.index("--max-episodes")]
+    dev_scans = re.search(r"dev_scans: \[([^\]]*)\]", (REPO / "config" / "agent_reverie.yaml").read_text()).group(1)
+    assert scans == [s.strip() for s in dev_scans.split(",")]  # the slice is dev-unseen (never trained on)
+    assert cmd[cmd.index("--max-episodes") + 1:] == [str(REVERIE_SLICE), "--checkpoint", "checkpoints/reverie_text/navq.pt", "--out", "PREDS.json"]
+    args = [*cmd[1:cmd.index("--checkpoint")], "--checkpoint", str(REPO / "checkpoints" / "reverie_text" / file), "--out", str(tmp_path / "p.json")]
+    args[args.index("--data-dir") + 1] = str(reverie_dir)
+    proc = subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["n"] == REVERIE_SLICE and got["invalid"] == 0 and got["missing"] == 0
+    for key, value in expected.items():
+        assert got[key] == pytest.approx(value, abs=REVERIE_TOLERANCE), (key, got[key], value)

@@ -18,7 +18,7 @@ from navq_core.models.batch import (
     StepOutput,
     TextBatch,
 )
-from navq_core.models.losses import og_loss, progress_bins, progress_loss, sap_loss
+from navq_core.models.losses import og_loss, progress_bins, progress_loss, room_loss, sap_loss
 from navq_core.models.navq import OBJ_MATCH_SCALE_INIT, NavQConfig, NavQModel, fuse_logits
 
 INF = float("inf")
@@ -180,7 +180,9 @@ def _real_parts(out: StepOutput, i: int, s: tuple[int, int, int, int]) -> list[t
             out.fusion_weights[i], out.obj_logits[i, :O], out.progress_history[i, :G], out.progress_future[i, :G]]
 
 
-def test_padding_does_not_change_real_outputs(navq: NavQModel) -> None:
+@pytest.mark.parametrize("overrides", [{}, {"floor_emb": True, "room_classes": 5}])
+def test_padding_does_not_change_real_outputs(navq: NavQModel, overrides: dict) -> None:
+    navq = make_model(**overrides) if overrides else navq
     samples = [make_sample(navq.config, *s, seed=i) for i, s in enumerate(SIZES)]
     batched = run(navq, collate(samples, seed=1))
     for i, s in enumerate(SIZES):
@@ -311,10 +313,14 @@ def _losses(out: StepOutput, graph: GraphBatch, pano: PanoramaBatch) -> torch.Te
     for progress in (out.progress_history, out.progress_future):
         if progress is not None:
             loss = loss + progress_loss(progress, ratio, allowed)
+    if out.room_logits is not None:
+        rooms = torch.randint(out.room_logits.shape[-1], graph.node_mask.shape).masked_fill(~graph.node_mask, IGNORE_INDEX)
+        loss = loss + room_loss(out.room_logits, rooms)
     return loss
 
 
-@pytest.mark.parametrize("overrides", [{}, {"future": False}, {"future": False, "q_into_ge": True}, {"obj_match_logit": True}])
+@pytest.mark.parametrize("overrides", [{}, {"future": False}, {"future": False, "q_into_ge": True}, {"obj_match_logit": True},
+                                       {"floor_emb": True, "room_classes": 5}])
 def test_gradients_reach_every_parameter(overrides: dict[str, bool]) -> None:
     model = make_model(**overrides).train()
     _, pano, graph, _ = batch = collate([make_sample(model.config, *s, seed=i) for i, s in enumerate(SIZES)])
@@ -433,3 +439,35 @@ def test_checkpoints_from_before_a_field_was_added_still_load(tmp_path) -> None:
     torch.save(raw, tmp_path / "older.pt")
     with pytest.raises(NavqInputError, match=r"older\.pt.*missing keys \['hidden'\]"):
         load_agent(tmp_path / "older.pt")
+
+
+def test_relative_floors_are_the_nodes_storeys_above_the_start() -> None:
+    """floor_emb's floor index, from the position features, equals rounding the true height
+    differences (node - start) to storeys (brute force from the map's positions)."""
+    import numpy as np
+
+    from navq_core.agent.topo_map import TopoMap
+    from navq_core.models.batch import GraphBatch
+    from navq_core.models.navq import MAX_FLOOR_DELTA, STOREY_M, relative_floors
+
+    z = {"s": 0.0, "a": 0.4, "b": 3.1, "c": 6.3, "d": 9.5, "e": -2.8}  # start, same floor, +1, +2, +3 (clipped), -1
+    xy = {n: np.array([4.0 * k, 1.0 * k]) for k, n in enumerate(z)}
+    tmap = TopoMap()
+    tmap.visit("s", np.array([*xy["s"], z["s"]]), 1, None, None)
+    tmap.visit("a", np.array([*xy["a"], z["a"]]), 2, None, None)  # the agent now stands at "a"
+    for n in ("b", "c", "d", "e"):
+        tmap.see_candidate("a", n, np.array([*xy[n], z[n]]), 5.0, 0.0)
+    tmap.graph.add_edge("s", "a", length=4.0)
+    metric, hops = tmap.distances()
+    pos = torch.as_tensor(tmap.pos_feats("a", 0.3, metric, hops))[None]
+    g = pos.shape[1]
+    graph = GraphBatch(torch.zeros(1, g, 8), torch.ones(1, g, dtype=torch.bool), torch.as_tensor(tmap.visited_mask())[None],
+                       torch.as_tensor(tmap.step_ids())[None], pos, torch.zeros(1, g, g), torch.zeros(1, 0, dtype=torch.long))
+    got = relative_floors(graph)[0].tolist()
+    slots = [""] + [n.node_id for n in tmap.nodes]
+    want = [MAX_FLOOR_DELTA] + [int(np.clip(round((z[n] - z["s"]) / STOREY_M), -MAX_FLOOR_DELTA, MAX_FLOOR_DELTA)) + MAX_FLOOR_DELTA
+                                for n in slots[1:]]
+    assert got == want == [2, 2, 2, 3, 4, 4, 1]
+    model = NavQModel(NavQConfig(hidden=32, n_head=2, floor_emb=True))
+    assert model.ge.floor_emb is not None and model.fe.floor_emb is not None
+    assert NavQModel(NavQConfig(hidden=32, n_head=2)).ge.floor_emb is None

@@ -321,6 +321,9 @@ class TimedQSource:
     def reset(self, key: str) -> None:
         self.source.reset(key)
 
+    def release(self, key: str) -> None:
+        self.source.release(key)
+
     def predict(self, key: str, step):
         t = time.perf_counter()
         out = self.source.predict(key, step)

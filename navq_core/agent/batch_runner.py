@@ -141,6 +141,9 @@ def run_batch(
             else:
                 still.append(i)
         active = still
+    if q_source is not None:
+        for key in keys:  # a Q-model session per episode would otherwise outlive it (DAgger: thousands)
+            q_source.release(key)
     runs = [EpisodeRun(e.episode.instr_id, tuple(e.trajectory), e.pred_obj_id, s) for e, s in zip(envs, stopped)]
     return runs, records
 

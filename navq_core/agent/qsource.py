@@ -45,6 +45,9 @@ class QSource(Protocol):
     def predict(self, key: str, step: StepInput) -> np.ndarray:
         """(C, Dq) Q-features of the step's candidates (after recording the step)."""
 
+    def release(self, key: str) -> None:
+        """End an episode: drop what was kept for it (a no-op for an unknown key)."""
+
 
 class GroundTruthQSource:
     """Exact Q-features of the full scene graphs: {(scan, src, dst): q}."""
@@ -67,6 +70,9 @@ class GroundTruthQSource:
     def reset(self, key: str) -> None:
         pass
 
+    def release(self, key: str) -> None:
+        pass
+
     def predict(self, key: str, step: StepInput) -> np.ndarray:
         scan = self.scan_of[key]
         return np.stack([self.table[scan, step.node_id, c.node_id] for c in step.candidates]) if step.candidates else np.zeros((0, 0), np.float32)
@@ -76,6 +82,9 @@ class ObservedQSource:
     """No foresight: a frontier node is described by the view that looks at it."""
 
     def reset(self, key: str) -> None:
+        pass
+
+    def release(self, key: str) -> None:
         pass
 
     def predict(self, key: str, step: StepInput) -> np.ndarray:
@@ -95,6 +104,11 @@ class ModelQSource:
 
     def reset(self, key: str) -> None:
         self.sessions[key] = self._session_cls(self.model)
+        self.last_pos.pop(key, None)
+
+    def release(self, key: str) -> None:
+        """Free the episode's session (its K/V cache: ~1 MB per episode at the REVERIE size)."""
+        self.sessions.pop(key, None)
         self.last_pos.pop(key, None)
 
     def predict(self, key: str, step: StepInput) -> np.ndarray:

@@ -403,9 +403,13 @@ class OfflineSampler:
         out, key = [], None
         for (w, k), s in zip(rows, steps):
             if k == 0:
+                if key is not None:
+                    self.q_source.release(key)
                 key = walks[w].spec.episode.instr_id
                 self.q_source.reset(key)
             out.append(self.q_source.predict(key, s))
+        if key is not None:
+            self.q_source.release(key)
         return out
 
     def _targets(self, walks: list[Walk], index: list[tuple[int, int]], g: int) -> StepTargets:

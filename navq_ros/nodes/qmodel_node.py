@@ -169,8 +169,7 @@ class QModelNode(ModelLifecycleNode):
     def _drop(self, episode_id: str) -> None:
         self._last_step.pop(episode_id, None)
         if self._source is not None:
-            self._source.sessions.pop(episode_id, None)
-            self._source.last_pos.pop(episode_id, None)
+            self._source.release(episode_id)
 
     def _on_result(self, msg: EpisodeResult) -> None:
         self._ended.append(msg.episode_id)

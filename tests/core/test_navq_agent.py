@@ -126,3 +126,16 @@ def test_bad_inputs_raise_value_errors(pool) -> None:
         agent.reset([spec.instruction])  # (a node keeps the step it was first visited at)
         with pytest.raises(ValueError, match="max_steps"):
             agent.observe([replace(step, step=NavQConfig().max_steps + 5)])
+
+
+def test_a_batch_run_frees_its_q_model_sessions(pool) -> None:
+    """run_batch releases each episode's Q-model session at its end (DAgger would otherwise keep
+    one K/V cache per training episode for the whole run)."""
+    torch.manual_seed(0)
+    agent = NavQAgent(NavQModel(NavQConfig(**SMALL)).eval())
+    qsource = ModelQSource(QModel(QModelConfig(in_dim=DIM, q_dim=DIM, d_model=32, n_layer=1, n_head=2)).eval())
+    with torch.no_grad():
+        runs, _ = run_batch(agent, pool.specs()[:3], qsource, HashTextEncoder(), RolloutMode.TEACHER)
+    assert len(runs) == 3 and all(len(r.trajectory) > 1 for r in runs)
+    assert qsource.sessions == {} and qsource.last_pos == {}
+    qsource.release("never-started")  # an unknown key is a no-op

@@ -49,7 +49,7 @@ from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.store import FeatureStore
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, synthetic_pool
-from navq_core.train.offline import OfflineSampler, offline_loss
+from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
 
@@ -97,6 +97,7 @@ class AgentTrainConfig:
     pretrain_mode: str = "rollout"  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
     offline_batch_size: int = 128  # pretrain_mode=offline: states per batch
     offline_off_path: float = 0.5  # pretrain_mode=offline: share of walks that stray from the expert and recover
+    offline_cache_walks: int = EXPERT_CACHE_WALKS  # offline: expert walks (and Q-features) kept for reuse, ~0.3 MB each on REVERIE
     dagger_iters: int = 600  # stage 3: DAgger batches
     dagger_teacher: str = "rollout"  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
     batch_size: int = 16
@@ -123,7 +124,7 @@ class AgentTrainConfig:
     # Fields newer than the first checkpoints: absent from an old train_config, their
     # defaults are the old behaviour (fp32, constant lr).
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio", "pretrain_mode", "offline_batch_size",
-                                              "offline_off_path", "dagger_teacher", "room_weight")
+                                              "offline_off_path", "dagger_teacher", "room_weight", "offline_cache_walks")
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -132,8 +133,9 @@ class AgentTrainConfig:
             raise ValueError(f"pretrain_mode must be one of {PRETRAIN_MODES}, got {self.pretrain_mode!r}")
         if self.dagger_teacher not in DAGGER_TEACHERS:
             raise ValueError(f"dagger_teacher must be one of {DAGGER_TEACHERS}, got {self.dagger_teacher!r}")
-        if self.offline_batch_size < 1 or not 0.0 <= self.offline_off_path <= 1.0:
-            raise ValueError(f"need offline_batch_size >= 1 and 0 <= offline_off_path <= 1, got {self.offline_batch_size}, {self.offline_off_path}")
+        if self.offline_batch_size < 1 or not 0.0 <= self.offline_off_path <= 1.0 or self.offline_cache_walks < 1:
+            raise ValueError(f"need offline_batch_size >= 1, 0 <= offline_off_path <= 1 and offline_cache_walks >= 1, "
+                             f"got {self.offline_batch_size}, {self.offline_off_path}, {self.offline_cache_walks}")
         if self.threads < 0 or self.warmup_iters < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
             raise ValueError(f"need threads >= 0, warmup_iters >= 0 and 0 <= min_lr_ratio <= 1, got {self.threads}, {self.warmup_iters}, {self.min_lr_ratio}")
         if self.room_weight < 0:
@@ -335,7 +337,8 @@ class AgentTrainer(Trainer):
             pool = self.pool_of(stage)
             shared = next((s for s in self.samplers.values() if s.pool is pool), None)
             self.samplers[stage] = shared or OfflineSampler(pool, self.q_source, self.rng, model, self.encoder, max_steps=cfg.max_steps,
-                                                            off_path_prob=cfg.offline_off_path, device=device, rooms=self.rooms)
+                                                            off_path_prob=cfg.offline_off_path, device=device, rooms=self.rooms,
+                                                            cache_walks=cfg.offline_cache_walks)
 
     def pool_of(self, stage: str) -> EpisodePool:
         """Stage 2 trains on real + generated episodes, stage 3 on the real ones."""

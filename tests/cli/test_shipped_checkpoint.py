@@ -60,7 +60,7 @@ def test_the_shipped_reverie_text_agents_score_their_manifest_on_40_dev_unseen_e
     text = REVERIE_MANIFEST.read_text()
     expected = manifest_row(f"dev-unseen check, {REVERIE_SLICE} episodes", agent, REVERIE_MANIFEST)
     assert set(expected) == {"sr", "osr", "spl", "rgs", "rgspl"}
-    cmd = re.search(r"`(navq eval --data-dir \.\./shared/data/reverie --split train --scans [^`]*)`", text).group(1).split()
+    cmd = re.search(r"`(navq eval --data-dir \.\./shared/data/reverie --split train --scans [^`]* --max-episodes [^`]*)`", text).group(1).split()
     scans = cmd[cmd.index("--scans") + 1: cmd.index("--max-episodes")]
     dev_scans = re.search(r"dev_scans: \[([^\]]*)\]", (REPO / "config" / "agent_reverie.yaml").read_text()).group(1)
     assert scans == [s.strip() for s in dev_scans.split(",")]  # the slice is dev-unseen (never trained on)

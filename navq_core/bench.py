@@ -82,7 +82,7 @@ def store_build_main(argv: list[str]) -> None:
     import json
 
     from navq_core.config import load_config
-    from navq_core.train.agent_train import AgentTrainConfig
+    from navq_core.train.agent_train import AgentTrainConfig, bf16_is_native
 
     config, cache_dir, *overrides = argv
     print(json.dumps(_store_build(load_config(AgentTrainConfig, Path(config) if config else None, overrides), cache_dir)))
@@ -125,7 +125,7 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
     ``reverie_dir`` is given, on ``reverie_scans`` REVERIE train scans (MiniLM, the shipped
     Q-model, config/agent_reverie.yaml's sizes): today's paths at batch 8, fp32, 1 thread (the
     references) and the fast ones (offline stage 2 at OFFLINE_BATCH states, bf16; DAgger at
-    DAGGER_BATCH episodes, bf16, its teacher-forced half from the offline sampler), each run
+    DAGGER_BATCH episodes, bf16 (fp32 where the device has no native bf16 kernels), its teacher-forced half from the offline sampler), each run
     ``threads`` intra-op threads (0 = auto). A state is one decision step the loss trains on
     (a teacher-forced rollout trains on each of its steps), counted alike on both paths; the
     fast DAgger's teacher half takes as many states as a teacher-forced rollout of its
@@ -137,6 +137,8 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
     import subprocess
     import sys
     import tempfile
+
+    import torch
 
     from navq_core.config import load_config
     from navq_core.errors import NavqInputError
@@ -170,15 +172,16 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
             return {"states_per_s": row["states_per_s"], "episodes_per_s": row["episodes_per_s"], "batch_size": batch, "precision": precision,
                     "threads": n_threads, "peak_rss_mb": row["peak_rss_mb"]}
 
+        fast = "bf16" if bf16_is_native(torch.device(device)) else "fp32"  # bf16 without native kernels is the slow path
         stage2 = [f"pretrain_iters={iters}", "dagger_iters=0"]
         stage3 = ["pretrain_iters=0", f"dagger_iters={iters}"]
         res["rollout"] = run("rollout", AGENT_BATCH, "fp32", 1, [*stage2, "pretrain_mode=rollout"])
-        res["offline"] = run("offline", AGENT_BATCH, "bf16", threads, [*stage2, "pretrain_mode=offline", f"offline_batch_size={OFFLINE_BATCH}"])
+        res["offline"] = run("offline", AGENT_BATCH, fast, threads, [*stage2, "pretrain_mode=offline", f"offline_batch_size={OFFLINE_BATCH}"])
         res["offline"]["batch_size"] = OFFLINE_BATCH  # states a batch (batch_size plays no part)
         res["dagger_reference"] = run("dagger_ref", AGENT_BATCH, "fp32", 1, [*stage3, "dagger_teacher=rollout"])
         per_episode = res["rollout"]["states_per_s"] / res["rollout"]["episodes_per_s"]  # a teacher-forced rollout's steps
         teacher_states = max(1, round(DAGGER_BATCH * per_episode))
-        res["dagger"] = run("dagger", DAGGER_BATCH, "bf16", threads, [*stage3, "dagger_teacher=offline", f"offline_batch_size={teacher_states}"])
+        res["dagger"] = run("dagger", DAGGER_BATCH, fast, threads, [*stage3, "dagger_teacher=offline", f"offline_batch_size={teacher_states}"])
         res["dagger"]["teacher_states"] = teacher_states
         res.update(offline_states_per_s=res["offline"]["states_per_s"], rollout_states_per_s=res["rollout"]["states_per_s"],
                    dagger_episodes_per_s=res["dagger"]["episodes_per_s"],

@@ -161,6 +161,18 @@ def threads_for(cfg: AgentTrainConfig, world_size: int = 1) -> int:
     return cores if rows >= AUTO_THREADS_MIN_BATCH else 1
 
 
+def bf16_is_native(device: torch.device) -> bool:
+    """Whether ``device`` runs bfloat16 matmuls in native kernels: CUDA, or a CPU with
+    AVX512-BF16 / AMX (oneDNN). Elsewhere (e.g. an AVX2-only CPU) torch falls back to generic
+    gemm loops: a bf16 training step measured ~8x slower than fp32 on an AVX2 EPYC."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    try:
+        return torch.backends.mkldnn.is_available() and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch without the query: assume the slow path
+        return False
+
+
 def autocast(cfg: AgentTrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
     """bfloat16 autocast for precision=bf16 (a no-op context for fp32)."""
     if cfg.precision == "bf16":
@@ -313,6 +325,9 @@ class AgentTrainer(Trainer):
         torch.set_num_threads(threads_for(cfg, dist.world_size))
         self.cfg = cfg
         self.device = device = distributed.device_for(dist, cfg.device)
+        if cfg.precision == "bf16" and not bf16_is_native(device):
+            log.warning("precision=bf16 on a %s without native bfloat16 kernels (CPU: no AVX512-BF16 / AMX): "
+                        "torch falls back to slow generic ones; precision=fp32 is several times faster here", device.type)
         torch.manual_seed(cfg.seed + dist.rank)
         self.rng = np.random.default_rng([cfg.seed, dist.rank])
         self.encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())

@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from navq_core.graph import NavGraph, load_connectivity_dir, save_geojson
 from navq_core.qgt import q_features
+from navq_core.train.agent_train import bf16_is_native
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -140,7 +142,8 @@ def test_bench_train_reports_each_stage() -> None:
         assert train[stage]["walks_per_s"] > 0
     syn = train["synthetic"]
     assert syn["store"]["build_s"] > 0 and syn["store"]["strings"] > 0 and syn["store"]["train_episodes"] == 100
-    for path, batch, precision in (("rollout", 8, "fp32"), ("offline", 256, "bf16"), ("dagger_reference", 8, "fp32"), ("dagger", 32, "bf16")):
+    fast = "bf16" if bf16_is_native(torch.device("cpu")) else "fp32"  # the fast paths' precision where bf16 has native kernels
+    for path, batch, precision in (("rollout", 8, "fp32"), ("offline", 256, fast), ("dagger_reference", 8, "fp32"), ("dagger", 32, fast)):
         run = syn[path]
         assert (run["batch_size"], run["precision"]) == (batch, precision), path
         assert run["states_per_s"] > 0 and run["episodes_per_s"] > 0 and run["peak_rss_mb"] > 100, path

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import pytest
@@ -111,3 +112,20 @@ def test_dagger_teacher_half_comes_from_the_chosen_path(tmp_path: Path, monkeypa
 def test_bad_dagger_teacher_is_an_error() -> None:
     with pytest.raises(ValueError, match="dagger_teacher"):
         load_config(AgentTrainConfig, None, [*TINY, "dagger_teacher=magic"])
+
+
+@pytest.mark.parametrize("precision, native, warns", [("bf16", False, True), ("bf16", True, False), ("fp32", False, False)])
+def test_bf16_without_native_kernels_warns(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
+                                           precision: str, native: bool, warns: bool) -> None:
+    """bf16 autocast on a CPU without AVX512-BF16 / AMX runs generic gemm loops (far slower than fp32): say so."""
+    from navq_core.train import agent_train
+
+    monkeypatch.setattr(agent_train, "bf16_is_native", lambda device: native)
+    cfg = load_config(AgentTrainConfig, None, [*TINY, f"precision={precision}", f"out_dir={tmp_path}"])
+    with caplog.at_level(logging.WARNING, logger=agent_train.__name__):
+        agent_train.AgentTrainer(cfg)
+    said = [r.getMessage() for r in caplog.records if "bfloat16" in r.getMessage()]
+    assert bool(said) == warns, said
+    if warns:
+        assert "precision=fp32" in said[0]
+

@@ -82,7 +82,7 @@ def store_build_main(argv: list[str]) -> None:
     import json
 
     from navq_core.config import load_config
-    from navq_core.train.agent_train import AgentTrainConfig, bf16_is_native
+    from navq_core.train.agent_train import AgentTrainConfig
 
     config, cache_dir, *overrides = argv
     print(json.dumps(_store_build(load_config(AgentTrainConfig, Path(config) if config else None, overrides), cache_dir)))
@@ -142,7 +142,7 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
 
     from navq_core.config import load_config
     from navq_core.errors import NavqInputError
-    from navq_core.train.agent_train import AgentTrainConfig
+    from navq_core.train.agent_train import AgentTrainConfig, bf16_is_native
 
     if iters < 1:
         raise NavqInputError(f"must be >= 1, got {iters}", "--train-iters")

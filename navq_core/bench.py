@@ -125,9 +125,10 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
     ``reverie_dir`` is given, on ``reverie_scans`` REVERIE train scans (MiniLM, the shipped
     Q-model, config/agent_reverie.yaml's sizes): today's paths at batch 8, fp32, 1 thread (the
     references) and the fast ones (offline stage 2 at OFFLINE_BATCH states, bf16; DAgger at
-    DAGGER_BATCH episodes, bf16 (fp32 where the device has no native bf16 kernels), its teacher-forced half from the offline sampler), each run
-    ``threads`` intra-op threads (0 = auto). A state is one decision step the loss trains on
-    (a teacher-forced rollout trains on each of its steps), counted alike on both paths; the
+    DAGGER_BATCH episodes, bf16, its teacher-forced half from the offline sampler; both fp32
+    where the device has no native bf16 kernels), each run ``threads`` intra-op threads
+    (0 = auto). A state is one decision step the loss trains on (a teacher-forced rollout
+    trains on each of its steps), counted alike on both paths; the
     fast DAgger's teacher half takes as many states as a teacher-forced rollout of its
     episodes would (the reference's states per episode). Each run is a fresh ``navq train``
     process (its peak RSS its own); evaluation is excluded from the rates. The feature store

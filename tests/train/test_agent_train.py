@@ -128,4 +128,3 @@ def test_bf16_without_native_kernels_warns(tmp_path: Path, monkeypatch: pytest.M
     assert bool(said) == warns, said
     if warns:
         assert "precision=fp32" in said[0]
-

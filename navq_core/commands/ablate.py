@@ -3,11 +3,14 @@
     navq ablate --config config/ablate_synthetic.yaml            # train + eval every row, write tables
     navq ablate --config config/ablate_synthetic.yaml --dry-run  # print the commands only
     navq ablate --config config/ablate_synthetic.yaml --tables-only
+    navq ablate --config config/ablate_reverie_text.yaml --only fe_only gt_fe   # some rows only
 
 Each row is ``navq train agent`` with the row's overrides then ``navq eval`` of its best
 checkpoint; the gamma table adds a ``navq train qmodel`` per gamma. Jobs whose output
 exists are skipped, so an interrupted run continues where it stopped. Writes
-``table4.md``, ``gamma.md``, ``results.json``, ``table4.png`` and ``gamma.png`` in out_dir.
+``table4.md``, ``gamma.md``, ``results.json``, ``table4.png`` and ``gamma.png`` in out_dir;
+the tables give each row's standard error and its paired difference to the history-only
+row (``baseline``) over the same episodes, from the per-episode files the evals write.
 """
 
 from __future__ import annotations
@@ -15,11 +18,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from navq_core.errors import NavqInputError
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ablate", help="train and evaluate the paper's ablation rows, write the tables", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", type=Path, required=True, help="ablation YAML (see config/ablate_synthetic.yaml)")
     p.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE", help="config overrides, e.g. --set jobs=1 out_dir=runs/abl")
+    p.add_argument("--only", nargs="+", default=None, metavar="ROW", help="run only these rows (Table 4 names, or gamma_0p3 ...) and what they wait on; the tables show every finished row")
     p.add_argument("--dry-run", action="store_true", help="print the jobs and their commands, run nothing")
     p.add_argument("--tables-only", action="store_true", help="write the tables from the finished jobs, run nothing")
     p.set_defaults(func=run)
@@ -32,6 +38,11 @@ def run(args: argparse.Namespace) -> dict:
 
     cfg = ablation.load(args.config, args.overrides)
     jobs = ablation.plan(cfg)
+    if args.only:
+        try:
+            jobs = ablation.select(jobs, cfg, args.only)
+        except ValueError as err:
+            raise NavqInputError(str(err), args.config) from None
     if args.dry_run:
         for job in jobs:
             print(f"{'done' if job.done else 'todo'}  {job.name:24s} {job.command()}")

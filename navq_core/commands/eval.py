@@ -49,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "text-similarity frontier search or a random walk (seed 0)")
     p.add_argument("--encoder", default="minilm", help="--agent text-frontier: text encoder spec (default minilm)")
     p.add_argument("--out", type=Path, required=True, help="predictions JSON (REVERIE submission format)")
+    p.add_argument("--per-episode", type=Path, default=None, help="also write each episode's metrics (JSON, as navq score --per-episode) here")
     p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH, help=f"episodes run side by side (default {DEFAULT_BATCH})")
     p.add_argument("--max-steps", type=int, default=REVERIE_MAX_STEPS, help=f"decision budget (default {REVERIE_MAX_STEPS})")
     p.add_argument("--q-source", choices=["checkpoint", "gt", "observed"], default="checkpoint", help="override where Q-features come from (gt = the upper bound)")
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> dict:
 
     from navq_core.checkpoints import load_agent
     from navq_core.encoders import default_cache_dir, make_text_encoder
-    from navq_core.eval.metrics import format_metrics, score_results, write_predictions
+    from navq_core.eval.metrics import format_metrics, score_results, write_episode_results, write_predictions
     from navq_core.store import FeatureStore
     from navq_core.train.agent_data import reverie_pool, synthetic_pool
 
@@ -129,9 +130,14 @@ def run(args: argparse.Namespace) -> dict:
     summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint) if bundle else None, "agent": args.agent or "checkpoint",
                      "out": str(args.out), "episodes": len(preds)}
     if has_gt:
-        metrics = score_results(triples, graphs).metrics
-        print(format_metrics(metrics))
-        summary.update(metrics.as_dict())
+        report = score_results(triples, graphs)
+        print(format_metrics(report.metrics))
+        summary.update(report.metrics.as_dict())
+        if args.per_episode is not None:
+            args.per_episode.parent.mkdir(parents=True, exist_ok=True)
+            write_episode_results(args.per_episode, report.episodes)
+    elif args.per_episode is not None:
+        log.warning("split %s has no ground truth: no per-episode metrics written to %s", split, args.per_episode)
     return summary
 
 

@@ -31,7 +31,10 @@ log = logging.getLogger(__name__)
 METRIC_KEYS = ("osr", "sr", "spl", "rgs", "rgspl")
 BEST_CKPT = "best.pt"
 TRAIN_FILE, EVAL_FILE, PRED_FILE, LOG_FILE = "train.json", "eval.json", "predictions.json", "job.log"
+EPISODE_FILE = "per_episode.json"  # navq eval --per-episode: the standard errors come from it
 FULL_ROW = "full"  # the Table 4 row that is also the gamma table's row at the base gamma
+REFERENCE_ROW = "baseline"  # the paired differences are taken against this row (history-only)
+EPISODE_METRICS = {"sr": "success", "spl": "spl", "rgs": "rgs"}  # table column -> EpisodeResult field
 
 
 @dataclass
@@ -116,9 +119,31 @@ def plan(cfg: AblationConfig) -> list[Job]:
         g, qdir = gamma_name(gamma), out / "qmodels" / gamma_name(gamma)
         agent(g, out / "gamma" / g, [*full.overrides, f"qmodel={qdir / BEST_CKPT}", f"gamma={gamma}"], (f"qmodel:{g}",))
     for name, folder in agents:
-        argv = ["eval", *cfg.eval_args, "--checkpoint", str(folder / BEST_CKPT), "--out", str(folder / PRED_FILE)]
+        argv = ["eval", *cfg.eval_args, "--checkpoint", str(folder / BEST_CKPT), "--out", str(folder / PRED_FILE),
+                "--per-episode", str(folder / EPISODE_FILE)]
         jobs.append(Job(f"eval:{name}", argv, folder / EVAL_FILE, folder / "eval.log", (f"train:{name}",)))
     return jobs
+
+
+def row_names(cfg: AblationConfig) -> list[str]:
+    """What ``--only`` accepts: the Table 4 rows and the gamma table's rows."""
+    return [r.name for r in cfg.rows] + [gamma_name(g) for g in cfg.gammas if g != cfg.base_gamma]
+
+
+def select(jobs: list[Job], cfg: AblationConfig, names: Sequence[str]) -> list[Job]:
+    """The jobs of the named rows and the jobs they wait on (a gamma row's Q-model)."""
+    unknown = sorted(set(names) - set(row_names(cfg)))
+    if unknown:
+        raise ValueError(f"--only: unknown rows {unknown}; the config's rows are {row_names(cfg)}")
+    by_name = {j.name: j for j in jobs}
+    keep = {j.name for j in jobs if j.name.split(":", 1)[1] in names}
+    stack = list(keep)
+    while stack:
+        for dep in by_name[stack.pop()].after:
+            if dep not in keep:
+                keep.add(dep)
+                stack.append(dep)
+    return [j for j in jobs if j.name in keep]
 
 
 def _run(job: Job) -> dict:
@@ -179,7 +204,7 @@ def _metrics(folder: Path) -> dict | None:
     if not path.is_file():
         return None
     data = json.loads(path.read_text())
-    return {k: float(data[k]) for k in METRIC_KEYS} | {"episodes": int(data.get("episodes", 0))}
+    return {k: float(data[k]) for k in METRIC_KEYS} | {"episodes": int(data.get("episodes", 0)), "n": int(data.get("n", data.get("episodes", 0)))}
 
 
 def _dev(folder: Path) -> dict | None:
@@ -191,6 +216,38 @@ def _dev(folder: Path) -> dict | None:
     return max((r["dev"] for r in rows), key=lambda m: m["spl"], default=None)
 
 
+def _episodes(folder: Path) -> dict[str, dict] | None:
+    path = folder / EPISODE_FILE
+    if not path.is_file():
+        return None
+    return {e["instr_id"]: e for e in json.loads(path.read_text())}
+
+
+def _mean_se(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and its standard error (sample standard deviation / sqrt(n))."""
+    n = len(values)
+    mean = sum(values) / n
+    var = sum((v - mean) ** 2 for v in values) / (n - 1) if n > 1 else 0.0
+    return mean, (var / n) ** 0.5
+
+
+def standard_errors(episodes: dict[str, dict] | None, reference: dict[str, dict] | None) -> dict | None:
+    """Per metric (x 100): the row's standard error and, over the episodes both rows ran,
+    the paired difference to the reference row with its standard error."""
+    if not episodes:
+        return None
+    out: dict = {}
+    shared = sorted(set(episodes) & set(reference)) if reference else []
+    for key, field in EPISODE_METRICS.items():
+        _, se = _mean_se([100.0 * float(e[field]) for e in episodes.values()])
+        out[f"{key}_se"] = se
+        if shared:
+            diff, diff_se = _mean_se([100.0 * (float(episodes[i][field]) - float(reference[i][field])) for i in shared])
+            out[f"{key}_diff"], out[f"{key}_diff_se"] = diff, diff_se
+    out["paired_n"] = len(shared)
+    return out
+
+
 def _table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
@@ -200,26 +257,47 @@ def _fmt(m: dict | None) -> list[str]:
     return [f"{m[k]:.1f}" for k in METRIC_KEYS] if m else ["–"] * len(METRIC_KEYS)
 
 
+def _fmt_se(se: dict | None) -> list[str]:
+    """The SE columns: SPL's standard error, and SR / SPL / RGS minus the reference row's."""
+    if not se:
+        return ["–"] * 4
+    cols = [f"{se['spl_se']:.1f}"]
+    for key in EPISODE_METRICS:
+        cols.append(f"{se[key + '_diff']:+.1f} ± {se[key + '_diff_se']:.1f}" if key + "_diff" in se else "–")
+    return cols
+
+
 def results(cfg: AblationConfig) -> dict:
     out = Path(cfg.out_dir)
-    table4 = [{"name": r.name, "label": r.label, "test": _metrics(out / "rows" / r.name), "dev": _dev(out / "rows" / r.name)}
-              for r in cfg.rows]
+    reference = _episodes(out / "rows" / REFERENCE_ROW)
+
+    def entry(folder: Path) -> dict:
+        return {"test": _metrics(folder), "dev": _dev(folder), "se": standard_errors(_episodes(folder), reference)}
+
+    table4 = [{"name": r.name, "label": r.label, **entry(out / "rows" / r.name)} for r in cfg.rows]
     gamma = []
     for g in cfg.gammas:
         folder = out / "rows" / FULL_ROW if g == cfg.base_gamma else out / "gamma" / gamma_name(g)
-        gamma.append({"gamma": g, "test": _metrics(folder), "dev": _dev(folder)})
-    return {"eval": " ".join(cfg.eval_args), "table4": table4, "gamma": gamma}
+        gamma.append({"gamma": g, **entry(folder)})
+    return {"eval": " ".join(cfg.eval_args), "reference": REFERENCE_ROW, "table4": table4, "gamma": gamma}
 
 
 def write_tables(cfg: AblationConfig) -> dict:
     """table4.md, gamma.md, results.json, table4.png, gamma.png under out_dir."""
     out = Path(cfg.out_dir)
     res = results(cfg)
-    head = ["", *[k.upper() for k in METRIC_KEYS]]
-    t4 = _table(head, [[r["label"], *_fmt(r["test"])] for r in res["table4"]])
-    (out / "table4.md").write_text(f"Table 4 (future branch), `navq eval {res['eval']}`:\n\n{t4}")
-    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}", *_fmt(g["test"])] for g in res["gamma"]])
-    (out / "gamma.md").write_text(f"Decay ratio gamma (Q-model and agent retrained per gamma), `navq eval {res['eval']}`:\n\n{gt}")
+    ref = res["reference"]
+    head = ["", *[k.upper() for k in METRIC_KEYS], "n", "SE(SPL)", *[f"Δ{k.upper()} vs {ref}" for k in EPISODE_METRICS]]
+    note = (f"SE: standard error over episodes; Δ: the paired difference to the `{ref}` row over the same episodes "
+            "(mean ± standard error). Dashes: not run, or no per-episode file.")
+
+    def cells(r: dict) -> list[str]:
+        return [*_fmt(r["test"]), str(r["test"]["n"]) if r["test"] else "–", *_fmt_se(r["se"])]
+
+    t4 = _table(head, [[r["label"], *cells(r)] for r in res["table4"]])
+    (out / "table4.md").write_text(f"Table 4 (future branch), `navq eval {res['eval']}`:\n\n{t4}\n{note}\n")
+    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}", *cells(g)] for g in res["gamma"]])
+    (out / "gamma.md").write_text(f"Decay ratio gamma (Q-model and agent retrained per gamma), `navq eval {res['eval']}`:\n\n{gt}\n{note}\n")
     (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     _plot(res, out)
     return res
@@ -256,4 +334,5 @@ def _plot(res: dict, out: Path) -> None:
         plt.close(fig)
 
 
-__all__ = ["AblationConfig", "AblationRow", "Job", "load", "plan", "results", "run_jobs", "write_tables"]
+__all__ = ["AblationConfig", "AblationRow", "Job", "load", "plan", "results", "row_names", "run_jobs", "select", "standard_errors",
+           "write_tables"]

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -37,6 +38,35 @@ def test_plan_orders_dependencies_and_shares_the_budget(tmp_path: Path) -> None:
     # the row's overrides come after the shared ones (qmodel= clears the base Q-model)
     base = by["train:baseline"].argv
     assert base.index("qmodel=") > base.index("qmodel=q.pt")
+
+
+def test_only_selects_rows_and_what_they_wait_on(tmp_path: Path) -> None:
+    cfg = ablation.load(_config(tmp_path))
+    jobs = ablation.plan(cfg)
+    assert [j.name for j in ablation.select(jobs, cfg, ["full"])] == ["train:full", "eval:full"]
+    assert [j.name for j in ablation.select(jobs, cfg, ["gamma_0"])] == ["qmodel:gamma_0", "train:gamma_0", "eval:gamma_0"]
+    assert ablation.row_names(cfg) == ["baseline", "full", "gamma_0"]
+    with pytest.raises(ValueError, match=r"unknown rows \['nope'\]"):
+        ablation.select(jobs, cfg, ["full", "nope"])
+
+
+def test_standard_errors_match_a_direct_computation() -> None:
+    rng = np.random.default_rng(0)
+    ids = [f"e{i}" for i in range(40)]
+
+    def episodes(p: float) -> dict[str, dict]:
+        return {i: {"instr_id": i, "success": bool(rng.random() < p), "spl": float(rng.random()), "rgs": bool(rng.random() < p / 2)}
+                for i in ids}
+
+    row, ref = episodes(0.4), episodes(0.3)
+    se = ablation.standard_errors(row, {k: ref[k] for k in ids[:30]})  # the reference ran 30 of the 40
+    for key, field in ablation.EPISODE_METRICS.items():
+        x = 100.0 * np.array([float(row[i][field]) for i in ids])
+        assert se[f"{key}_se"] == pytest.approx(x.std(ddof=1) / np.sqrt(40))
+        d = 100.0 * np.array([float(row[i][field]) - float(ref[i][field]) for i in ids[:30]])
+        assert se[f"{key}_diff"] == pytest.approx(d.mean()) and se[f"{key}_diff_se"] == pytest.approx(d.std(ddof=1) / np.sqrt(30))
+    assert se["paired_n"] == 30
+    assert ablation.standard_errors(None, ref) is None and "sr_diff" not in ablation.standard_errors(row, None)
 
 
 @pytest.mark.parametrize("bad, match", [({"gammas": [0.0]}, "base_gamma"), ({"rows": ROWS[:1]}, "full"),
@@ -82,6 +112,12 @@ def test_tiny_ablation_end_to_end(tmp_path: Path) -> None:
     assert "(1) history only" in table and "–" not in table and (out / "table4.png").stat().st_size > 0
     assert (out / "gamma.png").stat().st_size > 0
     assert (out / "gamma/gamma_0/job.log").read_text().startswith("$ navq train agent")
+    # navq eval --per-episode wrote what the standard errors come from; it agrees with the summary
+    for r in res["table4"]:
+        per = json.loads((out / "rows" / r["name"] / "per_episode.json").read_text())
+        assert len(per) == 2 and 100.0 * sum(e["success"] for e in per) / 2 == pytest.approx(r["test"]["sr"])
+        assert r["se"]["paired_n"] == 2
+    assert res["table4"][0]["se"]["spl_diff"] == 0.0 and "SE(SPL)" in table
     # a second run has nothing left to do
     again = subprocess.run([sys.executable, "-m", "navq_core.cli", "ablate", "--config", str(cfg), "--dry-run"], cwd=REPO,
                            capture_output=True, text=True, check=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -233,7 +233,7 @@ def qgt_graphs(connectivity_dir: Path | None, synthetic: int) -> tuple[str, dict
     return f"synthetic:{synthetic}", {h.graph.name: h.graph for h in houses}
 
 
-def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
+def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: Sequence[int] = ()) -> dict:
     """Per-decision latency at batch 1 on CPU: NavQ (Q-model + FE) vs the history-only agent.
 
     The same small-config models (random weights: latency does not depend on them), the same
@@ -241,6 +241,12 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
     A NavQ decision is NavQAgent.observe, the Q-model's predict and NavQAgent.act (one
     thread, in turn: see NavQAgent on why a worker thread does not help); in the ROS system
     the Q-model runs in its own process while the agent's history branch runs (``navq bench ros``).
+
+    The breakdown: ``qmodel_ms`` (the Q-model's predict), ``fe_ms`` (the future branch, FE),
+    ``ratio_qmodel_off`` (NavQ without the Q-model's time over history-only: the ratio when
+    the Q-model runs beside the agent, off the critical path). ``fe_layers`` adds NavQ agents
+    with other FE depths to the same interleaved run (``variants``, one row each): what a
+    lighter FE would cost, before one is trained.
     """
     import torch  # deferred, as every heavy import of this module: ``navq --help`` does not pay for it
 
@@ -256,26 +262,62 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     encoder = HashTextEncoder()
+    default_layers = NavQConfig().fe_layers
+    layers = [default_layers, *(n for n in dict.fromkeys(fe_layers) if n != default_layers)]
     pool = synthetic_pool(split_seeds("val_unseen")[:episodes], 1, 2, encoder, NavQConfig().max_text_len)
-    navq = NavQAgent(NavQModel(NavQConfig()).eval())
-    base = NavQAgent(NavQModel(NavQConfig(future=False)).eval())
     qsource = TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
-    runs = (("navq", navq, qsource), ("baseline", base, None))
+    runs = [(f"navq_fe{n}", TimedFuture(NavQAgent(NavQModel(NavQConfig(fe_layers=n)).eval())), qsource) for n in layers]
+    runs.append(("baseline", None, None))
+    base = NavQAgent(NavQModel(NavQConfig(future=False)).eval())
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
-    q_times: list[float] = []
+    q_times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
-                for name, agent, q in runs:
-                    timed = TimedAgent(agent)
+                for name, fe_timer, q in runs:
+                    timed = TimedAgent(fe_timer.agent if fe_timer else base)
                     qsource.seconds = []
                     run_batch(timed, [spec], q, encoder)
                     q_s = qsource.seconds if q is not None else [0.0] * len(timed.step_s)
                     times[name] += [a + b for a, b in zip(timed.step_s, q_s, strict=True)]
-                    q_times += qsource.seconds
-    ms = {name: 1000 * float(np.median(t)) for name, t in times.items()}
-    return {"navq_ms": round(ms["navq"], 3), "baseline_ms": round(ms["baseline"], 3), "ratio": round(ms["navq"] / ms["baseline"], 3),
-            "qmodel_ms": round(1000 * float(np.median(q_times)), 3), "decisions": sum(len(t) for t in times.values())}
+                    q_times[name] += q_s
+    med = {name: 1000 * float(np.median(t)) for name, t in times.items()}
+    base_ms = med["baseline"]
+
+    def variant(n: int, fe_timer: TimedFuture) -> dict:
+        name = f"navq_fe{n}"
+        without_q = [t - q for t, q in zip(times[name], q_times[name], strict=True)]
+        return {"fe_layers": n, "navq_ms": round(med[name], 3), "ratio": round(med[name] / base_ms, 3),
+                "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3),
+                "ratio_qmodel_off": round(1000 * float(np.median(without_q)) / base_ms, 3)}
+
+    variants = [variant(n, fe_timer) for n, (_, fe_timer, _) in zip(layers, runs)]
+    first = variants[0]
+    out = {"navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
+           "qmodel_ms": round(1000 * float(np.median(q_times[runs[0][0]])), 3), "fe_ms": first["fe_ms"],
+           "ratio_qmodel_off": first["ratio_qmodel_off"], "fe_layers": first["fe_layers"],
+           "decisions": sum(len(t) for t in times.values())}
+    if len(variants) > 1:
+        out["variants"] = variants
+    return out
+
+
+class TimedFuture:
+    """A NavQAgent whose model's future branch (FE) is timed (``seconds``, one per call)."""
+
+    def __init__(self, agent) -> None:
+        self.agent = agent
+        self.seconds: list[float] = []
+        model = agent.model
+        branch = model.future_branch
+
+        def timed(batch):
+            t = time.perf_counter()
+            out = branch(batch)
+            self.seconds.append(time.perf_counter() - t)
+            return out
+
+        model.future_branch = timed  # an instance attribute: this one model, for this benchmark
 
 
 class TimedAgent:

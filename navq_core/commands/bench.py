@@ -39,6 +39,7 @@ def register(sub: argparse._SubParsersAction, plugins: Mapping[str, Bench], miss
     p.add_argument("--synthetic", type=int, default=50, help="qgt: number of synthetic houses when no connectivity folder is found")
     p.add_argument("--repeat", type=int, default=3, help="qgt: best of this many runs of the fast path")
     p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
+    p.add_argument("--fe-layers", type=int, nargs="+", default=[], metavar="N", help="latency: also time NavQ agents with these FE depths, in the same run (rows of `variants`)")
     for plugin in plugins.values():
         plugin.add_arguments(p)
     p.add_argument("--train-iters", type=int, default=3, help="train: iterations timed per stage and path (default 3)")
@@ -67,7 +68,9 @@ def run(args: argparse.Namespace, *, plugins: Mapping[str, Bench], missing: Mapp
         source, graphs = bench.qgt_graphs(args.connectivity_dir or (None if args.no_shared else bench.default_connectivity_dir()), args.synthetic)
         out["qgt"] = {"source": source, **bench.bench_qgt(graphs, repeat=args.repeat, reference=not args.no_reference)}
     if "latency" in which:
-        out["latency"] = bench.bench_latency()
+        if any(n < 1 for n in args.fe_layers):
+            raise NavqInputError(f"--fe-layers must be >= 1, got {args.fe_layers}", "navq bench latency")
+        out["latency"] = bench.bench_latency(fe_layers=args.fe_layers)
     for name, plugin in plugins.items():
         if name in which:
             out[name] = plugin.run(args)

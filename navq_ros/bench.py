@@ -77,9 +77,7 @@ def _p90(xs: list[float]) -> float:
 def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path,
             between: Callable[[int], None] | None = None) -> list:
     """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and idle."""
-    import rclpy
-
-    from navq_ros.driver import EpisodeDriver
+    from navq_ros.driver import EpisodeDriver, ros_session
     from navq_core.process import Bringup
     from navq_ros.launcher import launch_specs
 
@@ -87,22 +85,15 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     overrides = {"sim_node": {**source_args, "min_listeners": len(nodes) - 1},  # agent (+ Q-model); the driver skips them
                  "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}}
     specs = launch_specs(params, str(ckpt), nodes, tmp, overrides)
-    rclpy.init()
-    driver = None
     traces = []
-    try:
-        with Bringup(specs, sink=None) as bringup:
-            check = bringup.check
-            driver = EpisodeDriver("navq_bench_driver", watch_observations=False)  # a fourth reader would skew the timing
-            driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-            for k in range(episodes):
-                traces.append(driver.run_episode(index=k, timeout=120.0, check=check))
-                if between is not None:
-                    between(k)
-    finally:
-        if driver is not None:
-            driver.destroy_node()
-        rclpy.try_shutdown()
+    with ros_session() as own, Bringup(specs, sink=None) as bringup:
+        check = bringup.check
+        driver = own(EpisodeDriver("navq_bench_driver", watch_observations=False))  # a fourth reader would skew the timing
+        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+        for k in range(episodes):
+            traces.append(driver.run_episode(index=k, timeout=120.0, check=check))
+            if between is not None:
+                between(k)
     return traces
 
 

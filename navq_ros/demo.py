@@ -28,7 +28,7 @@ from navq_core.eval.metrics import format_metrics, score_episode, summarize
 from navq_core.process import Bringup
 from navq_core.sim.scenes import EpisodeSource, synthetic_source
 from navq_ros import share
-from navq_ros.driver import EpisodeDriver, EpisodeTrace
+from navq_ros.driver import EpisodeDriver, EpisodeTrace, ros_session
 from navq_ros.launcher import launch_specs
 
 log = logging.getLogger(__name__)
@@ -132,8 +132,6 @@ def _sink(verbose: bool):
 def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = None, metrics: Path | None = None,
              params: Path | None = None, split: str = "val_unseen", episodes_per_house: int = 2, verbose: bool = False) -> dict:
     """Bring up the nodes, run ``episodes`` episodes, print and return the metrics summary."""
-    import rclpy
-
     if episodes < 1:
         raise NavqInputError(f"must be >= 1, got {episodes}", "--episodes")
     ckpt = resolve_checkpoint(checkpoint)
@@ -146,12 +144,10 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     interrupted = False
     with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
-        rclpy.init()
-        driver = None
         try:
-            with Bringup(specs, sink=_sink(verbose)) as bringup:
+            with ros_session() as own, Bringup(specs, sink=_sink(verbose)) as bringup:
                 check = bringup.check
-                driver = EpisodeDriver("navq_demo_driver")
+                driver = own(EpisodeDriver("navq_demo_driver"))
                 print(f"navq demo: starting {', '.join(nodes)} ({ckpt}) ...", flush=True)
                 driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
                 for k in range(episodes):
@@ -164,10 +160,6 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                     traces.append(trace)
         except KeyboardInterrupt:  # Ctrl-C (the driver says so however rclpy saw it): what ended is still reported below
             interrupted = True
-        finally:
-            if driver is not None:
-                driver.destroy_node()
-            rclpy.try_shutdown()
     if interrupted and not traces:
         raise KeyboardInterrupt
     report = summarize([scored(t, source) for t in traces])

@@ -6,19 +6,22 @@ and returns the episode's result: what ``navq demo``, ``navq bench ros`` and the
 It spins its own executor, so callers stay plain sequential code (like
 nav2_simple_commander's verbs)::
 
-    rclpy.init()
-    driver = EpisodeDriver()
-    driver.wait_ready(need_q_model=True, timeout=60)
-    trace = driver.run_episode(index=0, timeout=60)
-    print(trace.result.success, trace.result.trajectory)
+    with ros_session() as own:
+        driver = own(EpisodeDriver())
+        driver.wait_ready(need_q_model=True, timeout=60)
+        trace = driver.run_episode(index=0, timeout=60)
+        print(trace.result.success, trace.result.trajectory)
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import TypeVar
 
+import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -34,6 +37,33 @@ RETRY_S = 0.5  # between refused start_episode calls
 # grace), which a loaded machine can outlast just after a new server appears.
 ANSWER_S = 5.0
 LATE_S = 2.0  # how long a step's messages may trail the episode's result
+
+
+N = TypeVar("N", bound=Node)
+
+
+@contextmanager
+def ros_session() -> Iterator[Callable[[N], N]]:
+    """``rclpy.init()`` for a command's own nodes (its drivers); yields ``own(node) -> node``.
+
+    On the way out, however it is left (Ctrl-C included), the owned nodes are destroyed,
+    newest first, then ``rclpy.try_shutdown()`` (the Jazzy idiom; rclpy's SIGINT handler may
+    have shut the context down already). Open a :class:`~navq_core.process.Bringup` inside
+    it, so that the child processes stop before this process leaves the graph.
+    """
+    rclpy.init()
+    nodes: list[Node] = []
+
+    def own(node: N) -> N:
+        nodes.append(node)
+        return node
+
+    try:
+        yield own
+    finally:
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown()
 
 
 @dataclass

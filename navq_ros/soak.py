@@ -31,7 +31,7 @@ from navq_core.process import Bringup
 from navq_core.synth import split_seeds
 from navq_ros import qos, topics
 from navq_ros.demo import EPISODE_TIMEOUT_S, STARTUP_TIMEOUT_S, _sink, agent_nodes, needs_q_model, resolve_checkpoint, synthetic_sim
-from navq_ros.driver import LATE_S, EpisodeDriver
+from navq_ros.driver import LATE_S, EpisodeDriver, ros_session
 from navq_ros.launcher import launch_specs
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,6 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
              episodes_per_house: int = 2, warmup: int | None = None, params: Path | None = None,
              metrics: Path | None = None, verbose: bool = False) -> dict:
     """Run the soak (see the module docstring); return the summary (``--metrics`` also gets the RSS samples)."""
-    import rclpy
     from tqdm import tqdm
 
     if episodes < 1:
@@ -97,44 +96,37 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
     rss: dict[str, list[float]] = {name: [] for name in nodes}  # MB after each episode
     with tempfile.TemporaryDirectory(prefix="navq-soak-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
-        rclpy.init()
-        driver = None
-        try:
-            with Bringup(specs, sink=_sink(verbose)) as bringup:
-                check = bringup.check
-                driver = EpisodeDriver("navq_soak_driver", watch_observations=False)
-                driver.create_subscription(EpisodeResult, topics.EPISODE_RESULT, lambda m: results.update([m.episode_id]), qos.STEP)
-                print(f"navq soak: starting {', '.join(nodes)} ({ckpt}), {episodes} episodes on {houses} {split} houses ...",
-                      file=sys.stderr, flush=True)
-                driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                t0 = time.monotonic()
-                bar = tqdm(range(episodes), desc="soak", unit="ep", file=sys.stderr)
-                for k in bar:
-                    try:
-                        response = driver.start_episode(index=k % cycle, timeout=EPISODE_TIMEOUT_S, check=check)
-                    except TimeoutError as err:  # refused all along: a start without a result
-                        refused += 1
-                        log.error("episode %d: %s", k, err)
+        with ros_session() as own, Bringup(specs, sink=_sink(verbose)) as bringup:
+            check = bringup.check
+            driver = own(EpisodeDriver("navq_soak_driver", watch_observations=False))
+            driver.create_subscription(EpisodeResult, topics.EPISODE_RESULT, lambda m: results.update([m.episode_id]), qos.STEP)
+            print(f"navq soak: starting {', '.join(nodes)} ({ckpt}), {episodes} episodes on {houses} {split} houses ...",
+                  file=sys.stderr, flush=True)
+            driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+            t0 = time.monotonic()
+            bar = tqdm(range(episodes), desc="soak", unit="ep", file=sys.stderr)
+            for k in bar:
+                try:
+                    response = driver.start_episode(index=k % cycle, timeout=EPISODE_TIMEOUT_S, check=check)
+                except TimeoutError as err:  # refused all along: a start without a result
+                    refused += 1
+                    log.error("episode %d: %s", k, err)
+                else:
+                    started.append(response.episode_id)
+                    trace = driver.trace(response.episode_id)
+                    if driver.spin_until(lambda: trace.result is not None, EPISODE_TIMEOUT_S, check):
+                        outcomes[trace.result.outcome] += 1
+                        driver.spin_until(lambda: results[response.episode_id] > 0, LATE_S)  # the counter's copy of it
                     else:
-                        started.append(response.episode_id)
-                        trace = driver.trace(response.episode_id)
-                        if driver.spin_until(lambda: trace.result is not None, EPISODE_TIMEOUT_S, check):
-                            outcomes[trace.result.outcome] += 1
-                            driver.spin_until(lambda: results[response.episode_id] > 0, LATE_S)  # the counter's copy of it
-                        else:
-                            timeouts += 1
-                            log.error("episode %d (%s) did not end within %g s", k, response.episode_id, EPISODE_TIMEOUT_S)
-                        driver.forget(response.episode_id)  # a thousand traces would grow this process, not the nodes
-                    for name in nodes:
-                        rss[name].append(rss_bytes(bringup.children[name].proc.pid) / 2**20)
-                    lost = refused + sum(results[e] != 1 for e in started)
-                    bar.set_postfix({n.removesuffix("_node"): f"{v[-1]:.0f}MB" for n, v in rss.items()} | {"lost": lost})
-                elapsed = time.monotonic() - t0
-                driver.spin_for(LATE_S)  # a duplicate result would come now
-        finally:
-            if driver is not None:
-                driver.destroy_node()
-            rclpy.try_shutdown()
+                        timeouts += 1
+                        log.error("episode %d (%s) did not end within %g s", k, response.episode_id, EPISODE_TIMEOUT_S)
+                    driver.forget(response.episode_id)  # a thousand traces would grow this process, not the nodes
+                for name in nodes:
+                    rss[name].append(rss_bytes(bringup.children[name].proc.pid) / 2**20)
+                lost = refused + sum(results[e] != 1 for e in started)
+                bar.set_postfix({n.removesuffix("_node"): f"{v[-1]:.0f}MB" for n, v in rss.items()} | {"lost": lost})
+            elapsed = time.monotonic() - t0
+            driver.spin_for(LATE_S)  # a duplicate result would come now
     lost = refused + sum(1 for eid in started if results[eid] != 1)
     ours = set(started)
     summary: dict = {

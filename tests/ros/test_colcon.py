@@ -19,11 +19,10 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-import rclpy  # noqa: E402
 
 from conftest import REPO, STARTUP_S, LineLog  # noqa: E402
 from navq_core.process import Bringup, NodeSpec  # noqa: E402
-from navq_ros.driver import EpisodeDriver  # noqa: E402
+from navq_ros.driver import EpisodeDriver, ros_session  # noqa: E402
 
 VENV_BIN = Path(sys.prefix) / "bin"
 BUILD_TIMEOUT_S = 600
@@ -82,14 +81,12 @@ def test_an_episode_runs_through_the_colcon_install(workspace, tmp_path: Path) -
     specs = [NodeSpec("sim_node", (str(exe / "sim_node"), "--ros-args", "-p", "synthetic.num_houses:=1")),
              NodeSpec("agent_node", (str(exe / "agent_node"), "--ros-args", "-p", f"checkpoint:={CHECKPOINT}"))]
     bringup = Bringup(specs, sink=log, env=env, cwd=tmp_path).start()  # cwd: nothing of navq here
-    rclpy.init()
-    driver = EpisodeDriver("colcon_test_driver")
     try:
-        driver.wait_ready(False, STARTUP_S, check=_alive(bringup))
-        trace = driver.run_episode(index=0, timeout=120.0, check=_alive(bringup))
+        with ros_session() as own:
+            driver = own(EpisodeDriver("colcon_test_driver"))
+            driver.wait_ready(False, STARTUP_S, check=_alive(bringup))
+            trace = driver.run_episode(index=0, timeout=120.0, check=_alive(bringup))
     finally:
-        driver.destroy_node()
-        rclpy.try_shutdown()
         codes = bringup.stop()
     shipped = ws / "install" / "navq_ros" / "share" / "navq_ros" / "checkpoints" / "synthetic" / "baseline.pt"
     assert any(f"loaded history-only agent from {shipped};" in line for line in log.of("agent_node")), log.of("agent_node")[-5:]

@@ -28,14 +28,13 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-import rclpy  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from conftest import EPISODES_PER_HOUSE, HOUSES, SPLIT, STARTUP_S, LineLog, sim_overrides  # noqa: E402
 from navq_core.process import Bringup  # noqa: E402
 from navq_ros import topics  # noqa: E402
-from navq_ros.driver import EpisodeTrace  # noqa: E402
+from navq_ros.driver import EpisodeTrace, ros_session  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 from navq_ros.robot_demo import RobotDriver  # noqa: E402
 
@@ -54,14 +53,12 @@ def system(ros_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
                  "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "faults", overrides)
     bringup = Bringup(specs, sink=log, env=ros_env).start()
-    rclpy.init()
-    driver = RobotDriver("test_faults_driver")
     try:
-        driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
-        yield SimpleNamespace(bringup=bringup, driver=driver, log=log)
+        with ros_session() as own:
+            driver = own(RobotDriver("test_faults_driver"))
+            driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
+            yield SimpleNamespace(bringup=bringup, driver=driver, log=log)
     finally:
-        driver.destroy_node()
-        rclpy.try_shutdown()
         codes = bringup.stop()
     assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
 

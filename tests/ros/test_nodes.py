@@ -19,7 +19,6 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-import rclpy  # noqa: E402
 from lifecycle_msgs.msg import Transition  # noqa: E402
 from lifecycle_msgs.srv import ChangeState  # noqa: E402
 from navq_msgs.msg import Decision  # noqa: E402
@@ -28,7 +27,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from conftest import SPLIT, STARTUP_S, LineLog, sim_overrides  # noqa: E402
 from navq_ros import qos, topics  # noqa: E402
-from navq_ros.driver import EpisodeDriver  # noqa: E402
+from navq_ros.driver import EpisodeDriver, ros_session  # noqa: E402
 from navq_core.process import Bringup  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 
@@ -42,14 +41,12 @@ def system(ros_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
                  "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "nodes", overrides)
     bringup = Bringup(specs, sink=log, env=ros_env).start()
-    rclpy.init()
-    driver = EpisodeDriver("test_driver")
     try:
-        driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
-        yield SimpleNamespace(bringup=bringup, driver=driver, log=log, ckpt=checkpoints.navq)
+        with ros_session() as own:
+            driver = own(EpisodeDriver("test_driver"))
+            driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
+            yield SimpleNamespace(bringup=bringup, driver=driver, log=log, ckpt=checkpoints.navq)
     finally:
-        driver.destroy_node()
-        rclpy.try_shutdown()
         codes = bringup.stop()
     assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
 

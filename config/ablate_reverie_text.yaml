@@ -40,5 +40,7 @@ rows:
   - {name: full, label: "(5) QM + FE (NavQ)", overrides: []}
   - {name: gt_ge, label: "(6) GT Q-features into GE", overrides: [model.future=False, model.q_into_ge=True, q_source=gt]}
   - {name: gt_fe, label: "(7) GT Q-features into FE (upper bound)", overrides: [q_source=gt]}
+  # not in the paper: a one-layer FE (navq bench latency --fe-layers 1: what it costs per decision)
+  - {name: fe_1layer, label: "(5') QM + FE with 1 layer", overrides: [model.fe_layers=1]}
 out_dir: runs/ablate_reverie_text
 jobs: 2

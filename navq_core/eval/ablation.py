@@ -315,9 +315,10 @@ def _plot(res: dict, out: Path) -> None:
         fig, ax = plt.subplots(figsize=(9, 4))
         x = np.arange(len(rows))
         for k, key in enumerate(("sr", "spl", "rgs")):
-            ax.bar(x + (k - 1) * 0.27, [r["test"][key] for r in rows], 0.27, label=key.upper())
+            errors = [r["se"][f"{key}_se"] if r.get("se") else 0.0 for r in rows]  # one standard error
+            ax.bar(x + (k - 1) * 0.27, [r["test"][key] for r in rows], 0.27, yerr=errors, capsize=3, label=key.upper())
         ax.set_xticks(x, [r["name"] for r in rows], rotation=20)
-        ax.set(title="future-branch ablation", ylabel="%")
+        ax.set(title="future-branch ablation (error bars: 1 SE over episodes)", ylabel="%")
         ax.legend()
         fig.tight_layout()
         fig.savefig(out / "table4.png")

@@ -266,16 +266,16 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     layers = [default_layers, *(n for n in dict.fromkeys(fe_layers) if n != default_layers)]
     pool = synthetic_pool(split_seeds("val_unseen")[:episodes], 1, 2, encoder, NavQConfig().max_text_len)
     qsource = TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
-    runs = [(f"navq_fe{n}", TimedFuture(NavQAgent(NavQModel(NavQConfig(fe_layers=n)).eval())), qsource) for n in layers]
-    runs.append(("baseline", None, None))
+    navqs = {n: TimedFuture(NavQAgent(NavQModel(NavQConfig(fe_layers=n)).eval())) for n in layers}  # default depth first
     base = NavQAgent(NavQModel(NavQConfig(future=False)).eval())
+    runs = [*((f"navq_fe{n}", t.agent, qsource) for n, t in navqs.items()), ("baseline", base, None)]
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     q_times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
-                for name, fe_timer, q in runs:
-                    timed = TimedAgent(fe_timer.agent if fe_timer else base)
+                for name, agent, q in runs:
+                    timed = TimedAgent(agent)
                     qsource.seconds = []
                     run_batch(timed, [spec], q, encoder)
                     q_s = qsource.seconds if q is not None else [0.0] * len(timed.step_s)
@@ -291,10 +291,10 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
                 "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3),
                 "ratio_qmodel_off": round(1000 * float(np.median(without_q)) / base_ms, 3)}
 
-    variants = [variant(n, fe_timer) for n, (_, fe_timer, _) in zip(layers, runs)]
+    variants = [variant(n, t) for n, t in navqs.items()]
     first = variants[0]
     out = {"navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
-           "qmodel_ms": round(1000 * float(np.median(q_times[runs[0][0]])), 3), "fe_ms": first["fe_ms"],
+           "qmodel_ms": round(1000 * float(np.median(q_times[f"navq_fe{default_layers}"])), 3), "fe_ms": first["fe_ms"],
            "ratio_qmodel_off": first["ratio_qmodel_off"], "fe_layers": first["fe_layers"],
            "decisions": sum(len(t) for t in times.values())}
     if len(variants) > 1:

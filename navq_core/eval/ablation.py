@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import statistics
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -226,9 +227,7 @@ def _episodes(folder: Path) -> dict[str, dict] | None:
 def _mean_se(values: Sequence[float]) -> tuple[float, float]:
     """Mean and its standard error (sample standard deviation / sqrt(n))."""
     n = len(values)
-    mean = sum(values) / n
-    var = sum((v - mean) ** 2 for v in values) / (n - 1) if n > 1 else 0.0
-    return mean, (var / n) ** 0.5
+    return statistics.fmean(values), (statistics.stdev(values) / n**0.5 if n > 1 else 0.0)
 
 
 def standard_errors(episodes: dict[str, dict] | None, reference: dict[str, dict] | None) -> dict | None:

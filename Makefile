@@ -56,7 +56,7 @@ $(STAMPS)/package: $(STAMPS)/msgs $(PKG_SOURCES)
 	@touch $@
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=30
 
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow"

@@ -40,6 +40,8 @@ log = logging.getLogger(__name__)
 STOP_TIMEOUT_S = 10.0  # SIGINT -> SIGTERM
 KILL_TIMEOUT_S = 3.0  # SIGTERM -> SIGKILL
 POLL_S = 0.1
+TAIL_LINES = 3  # a node's last lines quoted when it exits unexpectedly
+CRASH_TAIL_LINES = 40  # ... when a signal killed it: the faulthandler stacks the nodes print (spin_node)
 LINES_KEPT = 5000  # per node, for wait_for_line and tests
 
 Sink = Callable[[str, str], None]  # (node name, line)
@@ -142,6 +144,11 @@ class Bringup:
         with self._lock:
             return list(self.children[name].lines)
 
+    def tail(self, name: str, rc: int | None) -> str:
+        """The last lines of ``name`` for an error message: more of them when a signal killed it (rc < 0)."""
+        n = CRASH_TAIL_LINES if rc is not None and rc < 0 else TAIL_LINES
+        return " | ".join(self.output(name)[-n:])
+
     def wait_for_line(self, name: str, pattern: str, timeout: float, after: int = 0) -> str:
         """Block until a line of ``name`` (from index ``after`` on) matches the regex ``pattern``.
 
@@ -177,7 +184,7 @@ class Bringup:
         (the ``check`` callback of EpisodeDriver's waits)."""
         dead = self.failed()
         if dead is not None:
-            raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {' | '.join(self.output(dead[0])[-3:])}")
+            raise NavqInputError(f"{dead[0]} exited with status {dead[1]}: {self.tail(*dead)}")
 
     def wait(self, stop_event: threading.Event | None = None) -> tuple[str, int] | None:
         """Block until a node exits on its own (returned) or ``stop_event`` is set (None)."""
@@ -240,7 +247,7 @@ class Bringup:
         """Raise NavqInputError naming each child of ``codes`` that did not exit 0, with its last lines."""
         unclean = {name: rc for name, rc in codes.items() if rc != 0}
         if unclean:
-            detail = "; ".join(f"{name} exited with status {rc}: {' | '.join(self.output(name)[-3:])}" for name, rc in unclean.items())
+            detail = "; ".join(f"{name} exited with status {rc}: {self.tail(name, rc)}" for name, rc in unclean.items())
             raise NavqInputError(f"not every node shut down cleanly: {detail}")
 
 

@@ -29,6 +29,7 @@ from navq_msgs.msg import Decision, EpisodeResult, Observation, QFeatures
 from navq_msgs.srv import StartEpisode
 
 from navq_ros import qos, topics
+from navq_ros.shutdown import settle, try_shutdown
 
 SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
 RETRY_S = 0.5  # between refused start_episode calls
@@ -48,7 +49,8 @@ def ros_session() -> Iterator[Callable[[N], N]]:
 
     On the way out, however it is left (Ctrl-C included), the owned nodes are destroyed,
     newest first, then ``rclpy.try_shutdown()`` (the Jazzy idiom; rclpy's SIGINT handler may
-    have shut the context down already). Open a :class:`~navq_core.process.Bringup` inside
+    have shut the context down already: after Ctrl-C they wait for that shutdown to finish,
+    :func:`navq_ros.shutdown.settle`). Open a :class:`~navq_core.process.Bringup` inside
     it, so that the child processes stop before this process leaves the graph.
     """
     rclpy.init()
@@ -60,10 +62,13 @@ def ros_session() -> Iterator[Callable[[N], N]]:
 
     try:
         yield own
+    except KeyboardInterrupt:
+        settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first
+        raise
     finally:
         for node in reversed(nodes):
             node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
 
 
 @dataclass

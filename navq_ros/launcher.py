@@ -121,7 +121,7 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
             codes = bringup.stop(timeout=0.5)
     if dead is not None:
         name, rc = dead
-        tail = " | ".join(bringup.output(name)[-3:])
+        tail = bringup.tail(name, rc)
         raise NavqInputError(f"{name} exited with status {rc}; stopped the others (last output: {tail})")
     bringup.raise_unclean(codes)  # a node that needed SIGTERM / SIGKILL (or failed on SIGINT) is an error too
     return {"command": "launch", "nodes": list(bringup.specs), "exit_codes": codes}

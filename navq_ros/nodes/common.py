@@ -4,6 +4,7 @@ lifecycle transitions of the model nodes, a warm-up input, taking a waiting mess
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -22,6 +23,7 @@ from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
 from navq_core.types import Candidate
 from navq_ros.params import Param, TypedParams, help_text
+from navq_ros.shutdown import settle, try_shutdown
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -41,19 +43,6 @@ def handle_help(args: Sequence[str] | None, name: str, summary: str, table: Sequ
     return bool(ns.help)
 
 
-def try_shutdown() -> None:
-    """``rclpy.try_shutdown()``, tolerating rclpy's SIGINT handler shutting the context down first.
-
-    On rclpy 7.1 the signal handler's own shutdown can race the ``ok()`` check inside
-    ``try_shutdown`` ("rcl_shutdown already called"): the context is down either way.
-    """
-    try:
-        rclpy.try_shutdown()
-    except RuntimeError as err:  # rclpy's RCLError
-        if "already called" not in str(err):
-            raise
-
-
 def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[Param], make: Callable[[], Node],
               on_shutdown: Callable[[Node], None] | None = None, start: Callable[[Node], None] | None = None,
               executor_for: Callable[[Node], Executor] | None = None) -> int:
@@ -64,13 +53,17 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     the new node before spinning (lifecycle nodes: :func:`autostart`); ``executor_for(node)``
     gives the executor to spin in (default: rclpy's global single-threaded one).
     ``on_shutdown`` runs before the node is destroyed while the context is still up (e.g. to
-    end a running episode as aborted).
+    end a running episode as aborted): on exits that are not a signal's, since rclpy's signal
+    handler shuts the context down itself. After Ctrl-C / SIGTERM nothing is destroyed before
+    that shutdown has finished (:func:`navq_ros.shutdown.settle`).
     """
     if handle_help(args, name, doc.split("\n\n")[1], table):
         return EXIT_OK
+    faulthandler.enable()  # a crash in native code (rmw, torch) prints every thread's Python stack to stderr
     rclpy.init(args=args)
-    node = None
+    node = executor = None
     code = EXIT_OK
+    interrupted = False
     try:
         node = make()
         if start is not None:
@@ -82,21 +75,26 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
             executor.add_node(node)
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        interrupted = True
     except RuntimeError:
         if rclpy.ok():
             raise
         # Ctrl-C shut the context down while the executor was taking a message, and rclpy's take
         # can then fail inside pybind11 ("Unable to convert call argument"): the node is stopping anyway.
+        interrupted = True
     except (NavqInputError, ParameterException, OSError) as err:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
         code = EXIT_FAILED
     finally:
+        if interrupted:
+            settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             if on_shutdown is not None and rclpy.ok():
                 on_shutdown(node)
             node.destroy_node()
-        try_shutdown()  # rclpy.try_shutdown(), see below
+        try_shutdown()
     return code
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -44,7 +45,7 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
 from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
-from navq_core.train.qmodel_data import QModelDataset, WalkSample, build_scene_data
+from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
 
@@ -172,6 +173,11 @@ class MetricsRecord:
     seconds: float  # since this process started training
     samples_per_s: float  # training samples per second since the previous record (all ranks)
     peak_rss_mb: float  # this process's peak resident memory
+    # The same measures on as many fixed walks of the *training* scenes: a train / held-out gap
+    # says the Q-model overfits its scenes, none says it underfits (more capacity or iterations).
+    # NaN in metrics files written before these columns.
+    seen_mse: float = math.nan
+    seen_baseline_mean_q_mse: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -225,6 +231,9 @@ def plot_metrics(records: Sequence[MetricsRecord], path: str | Path) -> None:
     q_recs = [r for r in records if r.phase == PHASE_Q]
     if q_recs:
         ax_val.plot([r.iter for r in q_recs], [r.val_mse for r in q_recs], marker="o", label="Q-model")
+        if not math.isnan(q_recs[-1].seen_mse):
+            ax_val.plot([r.iter for r in q_recs], [r.seen_mse for r in q_recs], marker=".", linestyle="--",
+                        label="Q-model, training scenes' walks")
         ax_val.axhline(q_recs[-1].baseline_mean_q_mse, color="gray", linestyle="--", label="mean Q")
         ax_val.axhline(q_recs[-1].baseline_ra_mse, color="gray", linestyle=":", label="R(A) (candidate's own R)")
     ax_train.set(xlabel="iteration", ylabel="squared L2 error", yscale="log", title="training loss")
@@ -303,11 +312,13 @@ class Stage1Trainer(Trainer):
     def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
         """The metrics row; the score is minus the held-out MSE, in the Q phase only."""
         q, recon = self.validate()
+        seen = self._score(self.seen_batches)
         phase, loss = self.phase(done - 1), float(np.mean(losses))
         rec = MetricsRecord(done, phase, loss, q.mse, q.cosine, recon, self.base_mean.mse, self.base_mean.cosine,
-                            self.base_ra.mse, self.base_ra.cosine, lr_at(done - 1, self.cfg), **timing)
-        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f",
-                    done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine)
+                            self.base_ra.mse, self.base_ra.cosine, lr_at(done - 1, self.cfg), **timing,
+                            seen_mse=seen.mse, seen_baseline_mean_q_mse=self.seen_base_mean.mse)
+        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f; training scenes' walks %.4g (mean-Q %.4g)",
+                    done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine, seen.mse, self.seen_base_mean.mse)
         return asdict(rec), -q.mse if phase == PHASE_Q else None
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
@@ -339,16 +350,26 @@ class Stage1Trainer(Trainer):
         mask_rng = np.random.default_rng(cfg.seed + VAL_SEED_OFFSET)
         self.val_mae_masks = [torch.from_numpy(mask_rng.random(tuple(b.inputs.views.shape[:3])) < cfg.model.mask_ratio).to(self.device)
                               for b in self.val_batches]
+        self.seen_batches = self.train_data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, self.device)
         mean_q = torch.from_numpy(self.train_data.mean_q()).to(self.device)
         self.base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.val_batches)
+        self.seen_base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.seen_batches)
         self.base_ra = score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in self.val_batches)
         logger.info("baselines on %d held-out walks: mean Q %s, R(A) %s", cfg.data.val_samples, self.base_mean, self.base_ra)
 
     @torch.no_grad()
+    def _score(self, batches: Sequence[QTrainBatch]) -> QScore:
+        """The Q score of the model (in eval mode) on fixed walks."""
+        self.model.eval()
+        q = score((self.model(b.inputs).q, b.target, b.inputs.cand_mask) for b in batches)
+        self.model.train()
+        return q
+
+    @torch.no_grad()
     def validate(self) -> tuple[QScore, float]:
         """(Q score, MAE reconstruction MSE) on the fixed held-out walks."""
+        q = self._score(self.val_batches)
         self.model.eval()
-        q = score((self.model(b.inputs).q, b.target, b.inputs.cand_mask) for b in self.val_batches)
         recon = []
         for b, m in zip(self.val_batches, self.val_mae_masks):
             inputs = dataclasses.replace(b.inputs, mae_mask=m)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from navq_core.train.stage1 import (
     Stage1Config,
     Stage1Trainer,
     load_config,
+    plot_metrics,
     read_metrics,
     train_qmodel,
 )
@@ -182,11 +184,25 @@ def test_training_beats_the_mean_q_baseline(tmp_path):
     assert final.iter == 510 and final.phase == "q" and records[0].phase == "mae"
     assert final.val_mse < 0.97 * final.baseline_mean_q_mse, records
     assert final.val_cosine > final.baseline_mean_q_cosine
+    # the training scenes' own walks: scored every evaluation, beaten too (they were trained on)
+    assert all(math.isfinite(r.seen_mse) and r.seen_baseline_mean_q_mse > 0 for r in records)
+    assert final.seen_mse < final.seen_baseline_mean_q_mse, records
     assert (Path(cfg.out_dir) / PLOT_FILE).stat().st_size > 0
     assert best.name == "best.pt" and (Path(cfg.out_dir) / "last.pt").is_file()
     ckpt = load_checkpoint(best, "qmodel")
     assert ckpt.train_config["encoder"] == cfg.encoder and ckpt.config == dataclasses.asdict(cfg.model)
     assert load_qmodel(best).config == cfg.model
+
+
+def test_metrics_written_before_the_training_scene_columns_still_read(tmp_path):
+    row = {"iter": 10, "phase": "q", "loss": 1.0, "val_mse": 1e-3, "val_cosine": 0.9, "val_recon": 0.1,
+           "baseline_mean_q_mse": 2e-3, "baseline_mean_q_cosine": 0.8, "baseline_ra_mse": 3e-3, "baseline_ra_cosine": 0.7,
+           "lr": 1e-3, "seconds": 1.0, "samples_per_s": 10.0, "peak_rss_mb": 100.0}
+    (tmp_path / METRICS_FILE).write_text(json.dumps(row) + "\n")
+    (rec,) = read_metrics(tmp_path / METRICS_FILE)
+    assert rec.val_mse == 1e-3 and math.isnan(rec.seen_mse) and math.isnan(rec.seen_baseline_mean_q_mse)
+    plot_metrics([rec], tmp_path / PLOT_FILE)  # the plot leaves the missing line out
+    assert (tmp_path / PLOT_FILE).stat().st_size > 0
 
 
 def test_resume_repeats_an_uninterrupted_run(tmp_path):

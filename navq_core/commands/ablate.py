@@ -4,6 +4,7 @@
     navq ablate --config config/ablate_synthetic.yaml --dry-run  # print the commands only
     navq ablate --config config/ablate_synthetic.yaml --tables-only
     navq ablate --config config/ablate_reverie_text.yaml --only fe_only gt_fe   # some rows only
+    navq ablate --config config/ablate_reverie_text.yaml --tables-only --previous docs/ablation_reverie_text/results.json
 
 Each row is ``navq train agent`` with the row's overrides then ``navq eval`` of its best
 checkpoint; the gamma table adds a ``navq train qmodel`` per gamma. Jobs whose output
@@ -11,6 +12,8 @@ exists are skipped, so an interrupted run continues where it stopped. Writes
 ``table4.md``, ``gamma.md``, ``results.json``, ``table4.png`` and ``gamma.png`` in out_dir;
 the tables give each row's standard error and its paired difference to the history-only
 row (``baseline``) over the same episodes, from the per-episode files the evals write.
+``--previous`` fills the rows this out_dir has not evaluated from an earlier run's
+``results.json`` (marked * in the tables): rows measured in another session stay in the table.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--only", nargs="+", default=None, metavar="ROW", help="run only these rows (Table 4 names, or gamma_0p3 ...) and what they wait on; the tables show every finished row")
     p.add_argument("--dry-run", action="store_true", help="print the jobs and their commands, run nothing")
     p.add_argument("--tables-only", action="store_true", help="write the tables from the finished jobs, run nothing")
+    p.add_argument("--previous", type=Path, default=None, metavar="RESULTS_JSON",
+                   help="an earlier run's results.json (same eval episodes): its rows fill the ones not evaluated here, marked *")
     p.set_defaults(func=run)
 
 
@@ -51,7 +56,7 @@ def run(args: argparse.Namespace) -> dict:
         todo = [j for j in jobs if not j.done]
         with tqdm(total=len(todo), desc="ablation jobs", unit="job") as bar:
             ablation.run_jobs(jobs, cfg.jobs, progress=lambda job: bar.update(1))
-    res = ablation.write_tables(cfg)
+    res = ablation.write_tables(cfg, previous=args.previous)
     print((Path(cfg.out_dir) / "table4.md").read_text())
     print((Path(cfg.out_dir) / "gamma.md").read_text())
     return {"command": "ablate", "out_dir": cfg.out_dir, "rows": len(res["table4"]), "gammas": len(res["gamma"])}

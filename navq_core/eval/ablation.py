@@ -281,21 +281,68 @@ def results(cfg: AblationConfig) -> dict:
     return {"eval": " ".join(cfg.eval_args), "reference": REFERENCE_ROW, "table4": table4, "gamma": gamma}
 
 
-def write_tables(cfg: AblationConfig) -> dict:
-    """table4.md, gamma.md, results.json, table4.png, gamma.png under out_dir."""
+def merge_previous(res: dict, previous: dict, source: str) -> dict:
+    """Fill the rows this run has not evaluated from an earlier run's ``results.json``.
+
+    A row (by name; gamma rows by gamma) with no test metrics here takes the earlier entry
+    whole, marked ``"from": source``; a row evaluated here keeps its own numbers and only
+    borrows the earlier selection (dev) metrics when it has none (an eval of a shipped
+    checkpoint, without its training folder). The earlier run must have evaluated the same
+    episodes: its paired differences are to its own reference row.
+    """
+    if previous.get("eval") != res["eval"] or previous.get("reference") != res["reference"]:
+        raise ValueError(f"{source}: evaluated with `{previous.get('eval')}` against {previous.get('reference')!r}, "
+                         f"not this config's `{res['eval']}` against {res['reference']!r}")
+
+    def fill(rows: list[dict], earlier: list[dict], key: str) -> None:
+        by_key = {r[key]: r for r in earlier}
+        for row in rows:
+            old = by_key.get(row[key])
+            if old is None or not old.get("test"):
+                continue
+            if row["test"] is None:
+                row.update(test=old["test"], dev=old.get("dev"), se=old.get("se"), **{"from": source})
+            elif row["dev"] is None:
+                row["dev"] = old.get("dev")
+
+    fill(res["table4"], previous.get("table4", []), "name")
+    fill(res["gamma"], previous.get("gamma", []), "gamma")
+    return res
+
+
+def write_tables(cfg: AblationConfig, previous: str | Path | None = None) -> dict:
+    """table4.md, gamma.md, results.json, table4.png, gamma.png under out_dir.
+
+    ``previous``: an earlier run's ``results.json`` whose rows fill the ones not run here
+    (:func:`merge_previous`); the tables mark them.
+    """
     out = Path(cfg.out_dir)
     res = results(cfg)
+    if previous is not None:
+        try:
+            earlier = json.loads(Path(previous).read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise NavqInputError(f"cannot read an earlier ablation's results: {err}", previous) from None
+        try:
+            merge_previous(res, earlier, str(previous))
+        except ValueError as err:
+            raise NavqInputError(str(err), previous) from None
     ref = res["reference"]
     head = ["", *[k.upper() for k in METRIC_KEYS], "n", "SE(SPL)", *[f"Δ{k.upper()} vs {ref}" for k in EPISODE_METRICS]]
     note = (f"SE: standard error over episodes; Δ: the paired difference to the `{ref}` row over the same episodes "
             "(mean ± standard error). Dashes: not run, or no per-episode file.")
+    if previous is not None:
+        note += f" Rows marked * come from an earlier run ({previous})."
 
     def cells(r: dict) -> list[str]:
         return [*_fmt(r["test"]), str(r["test"]["n"]) if r["test"] else "–", *_fmt_se(r["se"])]
 
-    t4 = _table(head, [[r["label"], *cells(r)] for r in res["table4"]])
+    def label(r: dict) -> str:
+        return r["label"] + (" *" if "from" in r else "")
+
+    t4 = _table(head, [[label(r), *cells(r)] for r in res["table4"]])
     (out / "table4.md").write_text(f"Table 4 (future branch), `navq eval {res['eval']}`:\n\n{t4}\n{note}\n")
-    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}", *cells(g)] for g in res["gamma"]])
+    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}" + (" *" if "from" in g else ""), *cells(g)] for g in res["gamma"]])
     (out / "gamma.md").write_text(f"Decay ratio gamma (Q-model and agent retrained per gamma), `navq eval {res['eval']}`:\n\n{gt}\n{note}\n")
     (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     _plot(res, out)
@@ -334,5 +381,5 @@ def _plot(res: dict, out: Path) -> None:
         plt.close(fig)
 
 
-__all__ = ["AblationConfig", "AblationRow", "Job", "load", "plan", "results", "row_names", "run_jobs", "select", "standard_errors",
-           "write_tables"]
+__all__ = ["AblationConfig", "AblationRow", "Job", "load", "merge_previous", "plan", "results", "row_names", "run_jobs", "select",
+           "standard_errors", "write_tables"]

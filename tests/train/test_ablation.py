@@ -84,6 +84,49 @@ def test_a_failed_job_stops_its_dependants(tmp_path: Path) -> None:
     assert not after.log.exists() and "no_such_key" in bad.log.read_text()
 
 
+def _evaluated(folder: Path, episodes: list[dict]) -> None:
+    """What navq eval leaves in a row folder: its summary and its per-episode file."""
+    folder.mkdir(parents=True)
+    n = len(episodes)
+    summary = {"episodes": n, "n": n, **{k: 100.0 * sum(float(e[f]) for e in episodes) / n
+                                         for k, f in {"osr": "success", "sr": "success", "spl": "spl", "rgs": "rgs", "rgspl": "spl"}.items()}}
+    (folder / ablation.EVAL_FILE).write_text(json.dumps(summary))
+    (folder / ablation.EPISODE_FILE).write_text(json.dumps(episodes))
+
+
+def test_previous_results_fill_the_rows_not_run_here(tmp_path: Path) -> None:
+    rows = ROWS + [{"name": "extra", "label": "(8) extra", "overrides": []}]
+    cfg = ablation.load(_config(tmp_path, rows=rows))
+    out = Path(cfg.out_dir)
+    ep = [{"instr_id": f"e{i}", "success": i % 2 == 0, "spl": 0.5 * (i % 2 == 0), "rgs": False} for i in range(4)]
+    _evaluated(out / "rows" / "baseline", ep)  # re-evaluated here, without its training folder
+    _evaluated(out / "rows" / "extra", [dict(e, success=True, spl=1.0) for e in ep])
+    earlier = ablation.results(cfg)
+    earlier["table4"][0]["dev"] = {"spl": 7.0}
+    earlier["table4"][1].update(test={"osr": 60.0, "sr": 60.0, "spl": 40.0, "rgs": 30.0, "rgspl": 20.0, "episodes": 4, "n": 4},
+                                dev={"spl": 9.0}, se={"sr_se": 1.0, "spl_se": 1.0, "rgs_se": 1.0, "paired_n": 4})
+    earlier["table4"][2]["test"]["sr"] = -1.0  # the earlier run's "extra" must not replace this run's
+    prev = tmp_path / "previous.json"
+    prev.write_text(json.dumps(earlier))
+
+    res = ablation.write_tables(cfg, previous=prev)
+    base, full, extra = res["table4"]
+    assert full["test"]["sr"] == 60.0 and full["dev"] == {"spl": 9.0} and full["from"] == str(prev)
+    assert base["dev"] == {"spl": 7.0} and "from" not in base  # its own numbers, the earlier selection metrics
+    assert extra["test"]["sr"] == 100.0 and extra["se"]["sr_diff"] == 50.0 and "from" not in extra
+    table = (out / "table4.md").read_text()
+    assert "| (5) NavQ * | 60.0 | 60.0 | 40.0 |" in table
+    assert "(1) history only |" in table and "(8) extra |" in table and str(prev) in table
+    # the rows came from other episodes: an error naming the file, nothing written over
+    other = dict(earlier, eval="--synthetic val_unseen")
+    prev.write_text(json.dumps(other))
+    with pytest.raises(NavqInputError, match="previous.json.*val_unseen"):
+        ablation.write_tables(cfg, previous=prev)
+    prev.write_text("{not json")
+    with pytest.raises(NavqInputError, match="previous.json"):
+        ablation.write_tables(cfg, previous=prev)
+
+
 @pytest.mark.slow
 def test_tiny_ablation_end_to_end(tmp_path: Path) -> None:
     """Q-models, agents and evals through `navq ablate`; tables with every row's numbers."""

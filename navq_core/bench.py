@@ -62,6 +62,7 @@ def bench_qgt(graphs: dict[str, NavGraph], repeat: int = 3, reference: bool = Tr
     return out
 
 
+QGE_RUN = "q_into_ge"  # bench latency: the "QM without FE" agent's run and output key
 TRAIN_HOUSES = "(0,20)"  # bench train: training houses (the small configs' sizes, hash text features)
 AGENT_BATCH = 8  # bench train: today's episodes per agent iteration (config/agent_synthetic.yaml), the reference
 OFFLINE_BATCH = 256  # bench train: states per offline stage-2 batch
@@ -233,11 +234,14 @@ def qgt_graphs(connectivity_dir: Path | None, synthetic: int) -> tuple[str, dict
     return f"synthetic:{synthetic}", {h.graph.name: h.graph for h in houses}
 
 
-def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: Sequence[int] = ()) -> dict:
+def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: Sequence[int] = (), q_into_ge: bool = False) -> dict:
     """Per-decision latency at batch 1 on CPU: NavQ (Q-model + FE) vs the history-only agent.
 
     The same small-config models (random weights: latency does not depend on them), the same
     episodes, interleaved so that machine noise hits both alike; medians over all decisions.
+    Every agent walks the expert's path (teacher forcing: it decides, the expert's move is
+    taken), so all of them decide on the same states and maps: agents with random weights
+    would otherwise wander to maps of different sizes, and the ratio would compare those.
     A NavQ decision is NavQAgent.observe, the Q-model's predict and NavQAgent.act (one
     thread, in turn: see NavQAgent on why a worker thread does not help); in the ROS system
     the Q-model runs in its own process while the agent's history branch runs (``navq bench ros``).
@@ -246,11 +250,12 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     ``ratio_qmodel_off`` (NavQ without the Q-model's time over history-only: the ratio when
     the Q-model runs beside the agent, off the critical path). ``fe_layers`` adds NavQ agents
     with other FE depths to the same interleaved run (``variants``, one row each): what a
-    lighter FE would cost, before one is trained.
+    lighter FE would cost, before one is trained. ``q_into_ge`` adds the "QM without FE"
+    agent (``model.q_into_ge``: the Q-features into GE, no FE) to the same run (key ``q_into_ge``).
     """
     import torch  # deferred, as every heavy import of this module: ``navq --help`` does not pay for it
 
-    from navq_core.agent.batch_runner import run_batch
+    from navq_core.agent.batch_runner import RolloutMode, run_batch
     from navq_core.agent.navq_agent import NavQAgent
     from navq_core.agent.qsource import ModelQSource
     from navq_core.encoders import HashTextEncoder
@@ -268,7 +273,8 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     qsource = TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
     navqs = {n: TimedFuture(NavQAgent(NavQModel(NavQConfig(fe_layers=n)).eval())) for n in layers}  # default depth first
     base = NavQAgent(NavQModel(NavQConfig(future=False)).eval())
-    runs = [*((f"navq_fe{n}", t.agent, qsource) for n, t in navqs.items()), ("baseline", base, None)]
+    qge = [(QGE_RUN, NavQAgent(NavQModel(NavQConfig(future=False, q_into_ge=True)).eval()), qsource)] if q_into_ge else []
+    runs = [*((f"navq_fe{n}", t.agent, qsource) for n, t in navqs.items()), *qge, ("baseline", base, None)]
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     q_times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     with torch.no_grad():
@@ -277,19 +283,20 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
                 for name, agent, q in runs:
                     timed = TimedAgent(agent)
                     qsource.seconds = []
-                    run_batch(timed, [spec], q, encoder)
+                    run_batch(timed, [spec], q, encoder, mode=RolloutMode.TEACHER)  # every agent decides on the same states
                     q_s = qsource.seconds if q is not None else [0.0] * len(timed.step_s)
                     times[name] += [a + b for a, b in zip(timed.step_s, q_s, strict=True)]
                     q_times[name] += q_s
     med = {name: 1000 * float(np.median(t)) for name, t in times.items()}
     base_ms = med["baseline"]
 
-    def variant(n: int, fe_timer: TimedFuture) -> dict:
-        name = f"navq_fe{n}"
+    def timing(name: str) -> dict:
         without_q = [t - q for t, q in zip(times[name], q_times[name], strict=True)]
-        return {"fe_layers": n, "navq_ms": round(med[name], 3), "ratio": round(med[name] / base_ms, 3),
-                "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3),
+        return {"navq_ms": round(med[name], 3), "ratio": round(med[name] / base_ms, 3),
                 "ratio_qmodel_off": round(1000 * float(np.median(without_q)) / base_ms, 3)}
+
+    def variant(n: int, fe_timer: TimedFuture) -> dict:
+        return {"fe_layers": n, **timing(f"navq_fe{n}"), "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3)}
 
     variants = [variant(n, t) for n, t in navqs.items()]
     first = variants[0]
@@ -299,6 +306,8 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
            "decisions": sum(len(t) for t in times.values())}
     if len(variants) > 1:
         out["variants"] = variants
+    if q_into_ge:
+        out[QGE_RUN] = timing(QGE_RUN)
     return out
 
 

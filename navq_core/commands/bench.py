@@ -40,6 +40,8 @@ def register(sub: argparse._SubParsersAction, plugins: Mapping[str, Bench], miss
     p.add_argument("--repeat", type=int, default=3, help="qgt: best of this many runs of the fast path")
     p.add_argument("--no-reference", action="store_true", help="qgt: skip the slow per-source Python DP baseline")
     p.add_argument("--latency-episodes", type=int, default=6, metavar="N", help="latency: episodes (one per val_unseen house), each run twice (default 6)")
+    p.add_argument("--q-into-ge", action="store_true",
+                   help="latency: also time the 'QM without FE' agent (model.q_into_ge: Q-features into GE, no FE) in the same run (key q_into_ge)")
     p.add_argument("--fe-layers", type=int, nargs="+", default=[], metavar="N", help="latency: also time NavQ agents with these FE depths, in the same run (rows of `variants`)")
     for plugin in plugins.values():
         plugin.add_arguments(p)
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace, *, plugins: Mapping[str, Bench], missing: Mapp
             raise NavqInputError(f"--fe-layers must be >= 1, got {args.fe_layers}", "navq bench latency")
         if args.latency_episodes < 1:
             raise NavqInputError(f"must be >= 1, got {args.latency_episodes}", "--latency-episodes")
-        out["latency"] = bench.bench_latency(episodes=args.latency_episodes, fe_layers=args.fe_layers)
+        out["latency"] = bench.bench_latency(episodes=args.latency_episodes, fe_layers=args.fe_layers, q_into_ge=args.q_into_ge)
     for name, plugin in plugins.items():
         if name in which:
             out[name] = plugin.run(args)

@@ -128,12 +128,15 @@ def test_unknown_bench_is_an_error() -> None:
 
 
 def test_bench_latency_reports_navq_vs_baseline() -> None:
-    lat = last_json(navq("bench", "latency", "--fe-layers", "1", "4", "--latency-episodes", "2"))["latency"]
+    lat = last_json(navq("bench", "latency", "--fe-layers", "1", "4", "--q-into-ge", "--latency-episodes", "2"))["latency"]
     assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0 and 0 < lat["qmodel_ms"] < lat["navq_ms"]
     assert 0 < lat["fe_ms"] < lat["navq_ms"] and lat["ratio_qmodel_off"] < lat["ratio"]
     assert lat["ratio"] == pytest.approx(lat["navq_ms"] / lat["baseline_ms"], rel=0.01)
     # the default FE depth first (the top-level keys), then the other depths asked for, once each
     assert [v["fe_layers"] for v in lat["variants"]] == [4, 1] and lat["variants"][0]["navq_ms"] == lat["navq_ms"]
+    # QM without FE: the Q-model's time is in its decision, so taking it out lowers the ratio
+    qge = lat["q_into_ge"]
+    assert qge["navq_ms"] > 0 and 0 < qge["ratio_qmodel_off"] < qge["ratio"] == pytest.approx(qge["navq_ms"] / lat["baseline_ms"], rel=0.01)
     assert navq("bench", "latency", "--fe-layers", "0").returncode == 2
     assert navq("bench", "latency", "--latency-episodes", "0").returncode == 2
 

@@ -281,18 +281,21 @@ def results(cfg: AblationConfig) -> dict:
     return {"eval": " ".join(cfg.eval_args), "reference": REFERENCE_ROW, "table4": table4, "gamma": gamma}
 
 
-def merge_previous(res: dict, previous: dict, source: str) -> dict:
-    """Fill the rows this run has not evaluated from an earlier run's ``results.json``.
+def merge_previous(res: dict, previous: dict, source: str) -> None:
+    """Fill, in place, the rows this run has not evaluated from an earlier run's ``results.json``.
 
     A row (by name; gamma rows by gamma) with no test metrics here takes the earlier entry
     whole, marked ``"from": source``; a row evaluated here keeps its own numbers and only
     borrows the earlier selection (dev) metrics when it has none (an eval of a shipped
     checkpoint, without its training folder). The earlier run must have evaluated the same
     episodes: its paired differences are to its own reference row.
+
+    Raises:
+        NavqInputError: the earlier run evaluated other episodes or against another reference row.
     """
     if previous.get("eval") != res["eval"] or previous.get("reference") != res["reference"]:
-        raise ValueError(f"{source}: evaluated with `{previous.get('eval')}` against {previous.get('reference')!r}, "
-                         f"not this config's `{res['eval']}` against {res['reference']!r}")
+        raise NavqInputError(f"evaluated with `{previous.get('eval')}` against {previous.get('reference')!r}, "
+                             f"not this config's `{res['eval']}` against {res['reference']!r}", source)
 
     def fill(rows: list[dict], earlier: list[dict], key: str) -> None:
         by_key = {r[key]: r for r in earlier}
@@ -307,7 +310,6 @@ def merge_previous(res: dict, previous: dict, source: str) -> dict:
 
     fill(res["table4"], previous.get("table4", []), "name")
     fill(res["gamma"], previous.get("gamma", []), "gamma")
-    return res
 
 
 def write_tables(cfg: AblationConfig, previous: str | Path | None = None) -> dict:
@@ -323,10 +325,7 @@ def write_tables(cfg: AblationConfig, previous: str | Path | None = None) -> dic
             earlier = json.loads(Path(previous).read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise NavqInputError(f"cannot read an earlier ablation's results: {err}", previous) from None
-        try:
-            merge_previous(res, earlier, str(previous))
-        except ValueError as err:
-            raise NavqInputError(str(err), previous) from None
+        merge_previous(res, earlier, str(previous))
     ref = res["reference"]
     head = ["", *[k.upper() for k in METRIC_KEYS], "n", "SE(SPL)", *[f"Δ{k.upper()} vs {ref}" for k in EPISODE_METRICS]]
     note = (f"SE: standard error over episodes; Δ: the paired difference to the `{ref}` row over the same episodes "
@@ -337,12 +336,12 @@ def write_tables(cfg: AblationConfig, previous: str | Path | None = None) -> dic
     def cells(r: dict) -> list[str]:
         return [*_fmt(r["test"]), str(r["test"]["n"]) if r["test"] else "–", *_fmt_se(r["se"])]
 
-    def label(r: dict) -> str:
-        return r["label"] + (" *" if "from" in r else "")
+    def mark(r: dict) -> str:  # a row read back from the earlier run
+        return " *" if "from" in r else ""
 
-    t4 = _table(head, [[label(r), *cells(r)] for r in res["table4"]])
+    t4 = _table(head, [[r["label"] + mark(r), *cells(r)] for r in res["table4"]])
     (out / "table4.md").write_text(f"Table 4 (future branch), `navq eval {res['eval']}`:\n\n{t4}\n{note}\n")
-    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}" + (" *" if "from" in g else ""), *cells(g)] for g in res["gamma"]])
+    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}" + mark(g), *cells(g)] for g in res["gamma"]])
     (out / "gamma.md").write_text(f"Decay ratio gamma (Q-model and agent retrained per gamma), `navq eval {res['eval']}`:\n\n{gt}\n{note}\n")
     (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     _plot(res, out)

@@ -144,7 +144,8 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
 
     from navq_core.config import load_config
     from navq_core.errors import NavqInputError
-    from navq_core.train.agent_train import AgentTrainConfig, bf16_is_native
+    from navq_core.train.agent_train import AgentTrainConfig
+    from navq_core.train.precision import bf16_is_native
 
     if iters < 1:
         raise NavqInputError(f"must be >= 1, got {iters}", "--train-iters")

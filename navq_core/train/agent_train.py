@@ -50,6 +50,7 @@ from navq_core.store import FeatureStore
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, synthetic_pool
 from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
+from navq_core.train.precision import PRECISIONS, autocast_for, warn_if_slow
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
 
@@ -60,7 +61,6 @@ log = logging.getLogger(__name__)
 PLOT_FILE = "curves.png"
 PRETRAIN_MODES = ("rollout", "offline")
 DAGGER_TEACHERS = ("rollout", "offline")
-PRECISIONS = ("fp32", "bf16")
 # threads=0 (auto): a second intra-op thread pays off only from this many episodes per step
 # (ENV.md: 2 threads gain nothing at batch 8, 1.3x at 64, 1.4x at 256 fp32); below it, 1.
 AUTO_THREADS_MIN_BATCH = 64
@@ -161,23 +161,9 @@ def threads_for(cfg: AgentTrainConfig, world_size: int = 1) -> int:
     return cores if rows >= AUTO_THREADS_MIN_BATCH else 1
 
 
-def bf16_is_native(device: torch.device) -> bool:
-    """Whether ``device`` runs bfloat16 matmuls in native kernels: CUDA, or a CPU with
-    AVX512-BF16 / AMX (oneDNN). Elsewhere (e.g. an AVX2-only CPU) torch falls back to generic
-    gemm loops: a bf16 training step measured ~8x slower than fp32 on an AVX2 EPYC."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    try:
-        return torch.backends.mkldnn.is_available() and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):  # a torch without the query: assume the slow path
-        return False
-
-
 def autocast(cfg: AgentTrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
     """bfloat16 autocast for precision=bf16 (a no-op context for fp32)."""
-    if cfg.precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
+    return autocast_for(cfg.precision, device)
 
 
 def lr_at(it: int, cfg: AgentTrainConfig) -> float:
@@ -325,9 +311,7 @@ class AgentTrainer(Trainer):
         torch.set_num_threads(threads_for(cfg, dist.world_size))
         self.cfg = cfg
         self.device = device = distributed.device_for(dist, cfg.device)
-        if cfg.precision == "bf16" and not bf16_is_native(device):
-            log.warning("precision=bf16 on a %s without native bfloat16 kernels (CPU: no AVX512-BF16 / AMX): "
-                        "torch falls back to slow generic ones; precision=fp32 is several times faster here", device.type)
+        warn_if_slow(cfg.precision, device)
         torch.manual_seed(cfg.seed + dist.rank)
         self.rng = np.random.default_rng([cfg.seed, dist.rank])
         self.encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())

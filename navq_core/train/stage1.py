@@ -45,6 +45,7 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
 from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
+from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
@@ -102,6 +103,8 @@ class Stage1Config:
     seed: int = 0
     out_dir: str = "out/qmodel"
     device: str = "cpu"  # 'cpu' or 'cuda' (DDP ranks use cuda:LOCAL_RANK)
+    precision: str = "fp32"  # fp32 | bf16: training steps under bfloat16 autocast (native on AVX512-BF16 / AMX / CUDA); evaluation stays fp32
+    threads: int = 0  # torch intra-op threads; 0 = torch's default (every core)
     resume: bool = False  # continue from out_dir/last.pt when it exists
 
     def __post_init__(self) -> None:
@@ -111,6 +114,9 @@ class Stage1Config:
             raise ValueError("nothing to train: mae_iters + iters == 0")
         if not 0.0 <= self.gamma <= 1.0 or self.lr <= 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
             raise ValueError(f"need gamma in [0, 1], lr > 0, min_lr_ratio in [0, 1]; got {self.gamma}, {self.lr}, {self.min_lr_ratio}")
+        check_precision(self.precision)
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
 
 
 def load_config(path: str | Path | None, overrides: Sequence[str] = ()) -> Stage1Config:
@@ -267,7 +273,10 @@ class Stage1Trainer(Trainer):
         if cfg.batch_size % dist.world_size:
             raise ValueError(f"batch_size {cfg.batch_size} must split evenly over {dist.world_size} ranks")
         self.cfg = cfg
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
         self.device = device_for(dist, cfg.device)
+        warn_if_slow(cfg.precision, self.device)
         self.train_data, self.val_data = load_datasets(cfg, dist)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank and every run
         model = QModel(cfg.model).to(self.device)
@@ -301,7 +310,8 @@ class Stage1Trainer(Trainer):
         rng = np.random.default_rng(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # MAE masks
         torch.manual_seed(_seed(cfg.seed, STREAM_STEP, self.dist.rank, it))  # dropout: reproducible, hence resumable
         batch = self.train_data.collate(self._walks(it), self.device, cfg.model.mask_ratio if mae else 0.0, rng)
-        out = self.net(batch.inputs)
+        with autocast_for(cfg.precision, self.device):  # backward follows the forward's dtypes
+            out = self.net(batch.inputs)
         if mae:
             loss = recon_loss(out.recon, batch.inputs.views, batch.inputs.mae_mask, batch.inputs.node_mask)
         else:

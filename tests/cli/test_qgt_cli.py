@@ -13,7 +13,7 @@ import torch
 
 from navq_core.graph import NavGraph, load_connectivity_dir, save_geojson
 from navq_core.qgt import q_features
-from navq_core.train.agent_train import bf16_is_native
+from navq_core.train.precision import bf16_is_native
 
 REPO = Path(__file__).resolve().parents[2]
 

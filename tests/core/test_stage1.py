@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import subprocess
@@ -159,6 +160,8 @@ def test_overrides():
     ("model=3", "names a section"),
     ("lr", "key=value"),
     ("model.n_head=5", "multiple of n_head"),
+    ("precision=fp16", "precision must be one of"),
+    ("threads=-1", "threads must be >= 0"),
 ])
 def test_bad_overrides(override: str, match: str):
     with pytest.raises(ValueError, match=match):
@@ -227,6 +230,26 @@ def test_resume_with_another_model_config_is_an_error(tmp_path):
     other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=64), resume=True)
     with pytest.raises(NavqInputError, match=r"last\.pt.*model config"):
         train_qmodel(other)
+
+
+def test_bf16_training_step_tracks_fp32(tmp_path, monkeypatch, caplog):
+    """precision=bf16 runs the step under bfloat16 autocast: the loss moves off fp32's (it must be
+    a different computation) but stays within bf16's ~3 significant digits; the weights stay fp32.
+    On a device without native bf16 kernels the trainer says fp32 is faster."""
+    from navq_core.train import precision
+
+    monkeypatch.setattr(precision, "bf16_is_native", lambda device: False)
+    losses = {}
+    for prec in ("fp32", "bf16"):
+        with caplog.at_level(logging.WARNING, logger=precision.__name__):
+            trainer = Stage1Trainer(_tiny(tmp_path / prec, "mae_iters=0", f"precision={prec}", "threads=1"))
+        warned = [r.getMessage() for r in caplog.records if "bfloat16" in r.getMessage()]
+        assert bool(warned) == (prec == "bf16"), warned
+        caplog.clear()
+        losses[prec], _ = trainer.train_step(0)
+        assert all(p.dtype == torch.float32 for p in trainer.model.parameters())
+    assert losses["bf16"] != losses["fp32"], "bf16 autocast did not change the computation"
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=2e-2), losses
 
 
 def test_encoder_dim_must_match_the_model(tmp_path):

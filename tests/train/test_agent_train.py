@@ -119,10 +119,11 @@ def test_bf16_without_native_kernels_warns(tmp_path: Path, monkeypatch: pytest.M
                                            precision: str, native: bool, warns: bool) -> None:
     """bf16 autocast on a CPU without AVX512-BF16 / AMX runs generic gemm loops (far slower than fp32): say so."""
     from navq_core.train import agent_train
+    from navq_core.train import precision as precision_module
 
-    monkeypatch.setattr(agent_train, "bf16_is_native", lambda device: native)
+    monkeypatch.setattr(precision_module, "bf16_is_native", lambda device: native)
     cfg = load_config(AgentTrainConfig, None, [*TINY, f"precision={precision}", f"out_dir={tmp_path}"])
-    with caplog.at_level(logging.WARNING, logger=agent_train.__name__):
+    with caplog.at_level(logging.WARNING, logger=precision_module.__name__):
         agent_train.AgentTrainer(cfg)
     said = [r.getMessage() for r in caplog.records if "bfloat16" in r.getMessage()]
     assert bool(said) == warns, said

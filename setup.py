@@ -72,6 +72,7 @@ setup(
         # navq_core's CLI finds the ROS commands here (it never imports navq_ros itself)
         ENTRY_POINTS["COMMAND_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["COMMANDS"].items()],
         ENTRY_POINTS["BENCH_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["BENCHES"].items()],
+        ENTRY_POINTS["RESOLVER_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["RESOLVERS"].items()],
     },
     zip_safe=False,
 )

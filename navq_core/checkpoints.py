@@ -38,6 +38,7 @@ from navq_core.constants import DEFAULT_GAMMA, Q_SOURCE_KINDS
 from navq_core.errors import NavqInputError
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
+from navq_core.paths import resolve
 
 logger = logging.getLogger(__name__)
 
@@ -81,8 +82,9 @@ def half_weights(ckpt: Checkpoint) -> Checkpoint:
 
 
 def load_checkpoint(path: str | Path, expected_kind: str, map_location: torch.device | str = "cpu") -> Checkpoint:
-    """Read a checkpoint of ``expected_kind`` (NavqInputError naming the file otherwise)."""
-    path = Path(path)
+    """Read a checkpoint of ``expected_kind`` (NavqInputError naming the file otherwise); ``path``
+    may be a ``package://`` URI of a shipped one (navq_core.paths)."""
+    path = resolve(path)
     if not path.is_file():
         raise NavqInputError("checkpoint file not found", path)
     try:

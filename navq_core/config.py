@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 import yaml
 
 from navq_core.errors import NavqInputError
+from navq_core.paths import resolve
 
 T = TypeVar("T")
 
@@ -96,7 +97,7 @@ def load_config(cls: type[T], path: str | Path | None, overrides: Sequence[str] 
     """Defaults of ``cls``, then the YAML file (if any), then ``a.b=value`` overrides."""
     cfg = cls()
     if path is not None:
-        path = Path(path)
+        path = resolve(path)  # a file, or a package:// URI of a shipped config
         try:
             raw = yaml.safe_load(path.read_text())
         except (OSError, yaml.YAMLError) as e:

@@ -1,4 +1,4 @@
-"""What navq_ros installs, in one table: node executables, navq commands, benchmarks.
+"""What navq_ros installs, in one table: node executables, navq commands, benchmarks, the package:// resolver.
 
 Plain data and no imports, so setup.py can read this file without importing the package
 (``runpy.run_path``). setup.py turns NODES into console scripts and ``lib/navq_ros/``
@@ -27,3 +27,8 @@ COMMANDS = {  # navq COMMAND -> its register(subparsers)
 }
 BENCH_GROUP = "navq.benches"  # = navq_core.cli.BENCH_GROUP
 BENCHES = {"ros": "navq_ros.commands.bench"}  # navq bench NAME -> module with add_arguments(parser), run(args)
+RESOLVER_GROUP = "navq.resolvers"  # = navq_core.paths.RESOLVER_GROUP
+RESOLVERS = {  # navq_core.paths: package://PKG/REL -> its file; config/... or checkpoints/... -> the installed copy
+    "package": "navq_ros.share:resolve",
+    "shipped": "navq_ros.share:shipped",
+}

@@ -5,7 +5,10 @@ The shipped checkpoints, the params file and the launch files install to
 alike). Every default that names one of them is written as a ROS resource URI,
 ``package://navq_ros/checkpoints/synthetic/navq.pt``, and :func:`resolve` turns it into
 the file under the package's share directory; any other path is left as it is (relative
-to the caller's working directory). The nodes and commands call it where they open files.
+to the caller's working directory). The nodes and commands call it where they open files;
+navq_core reaches :func:`resolve` and :func:`shipped` through the ``navq.resolvers`` entry
+points (navq_core.paths), so ``navq eval --checkpoint checkpoints/reverie_text/navq.pt`` and
+``navq train agent --config config/agent_reverie.yaml`` find the installed files too.
 
 Which share directory: the one of the navq_ros that is running. Imported from a source
 checkout (``python -m navq_ros...`` with the repository on PYTHONPATH, as the tests do),
@@ -84,4 +87,14 @@ def resolve(path: str | Path) -> Path:
     return full
 
 
-__all__ = ["PACKAGE", "SCHEME", "resolve", "share_directory"]
+def shipped(relative: str) -> Path | None:
+    """navq_core.paths' ``shipped`` lookup: navq_ros's installed copy of ``relative`` (a
+    checkout path such as ``config/agent_reverie.yaml``), None if it has none."""
+    try:
+        full = share_directory(PACKAGE) / relative
+    except NavqInputError:
+        return None
+    return full if full.exists() else None
+
+
+__all__ = ["PACKAGE", "SCHEME", "resolve", "share_directory", "shipped"]

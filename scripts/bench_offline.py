@@ -53,7 +53,7 @@ def main() -> None:
     cfg = load_config(AgentTrainConfig, REPO / "config/agent_synthetic.yaml", ["encoder=hash"])
     enc = HashTextEncoder()
     pool = synthetic_pool(range(args.houses), 5, 0, enc, cfg.model.max_text_len)
-    q_source = ModelQSource(load_qmodel(REPO / cfg.qmodel, torch.device("cpu")).eval())
+    q_source = ModelQSource(load_qmodel(cfg.qmodel, torch.device("cpu")).eval())
     model = NavQModel(cfg.model)
     optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
     agent = NavQAgent(model)

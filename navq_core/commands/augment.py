@@ -21,9 +21,10 @@ import argparse
 from pathlib import Path
 
 from navq_core.errors import NavqInputError
+from navq_core.paths import resolve
 
 DEFAULT_DATA_DIR = "../shared/data/reverie"
-DEFAULT_EXCLUDE_FROM = "config/agent_reverie.yaml"
+DEFAULT_EXCLUDE_FROM = "config/agent_reverie.yaml"  # the installed copy from outside a checkout (navq_core.paths)
 NO_FILE = "none"  # --exclude-scans-from / --holdout-split value that turns them off
 SUMMARY_SAMPLES = 5  # instructions shown in the printed summary by default
 
@@ -59,7 +60,7 @@ def dev_scans_of(config: str | Path) -> list[str]:
     """``data.dev_scans`` of an agent config YAML."""
     import yaml
 
-    path = Path(config)
+    path = resolve(config)
     try:
         raw = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as e:

@@ -98,3 +98,24 @@ def test_installed_model_nodes_load_the_shipped_checkpoints_from_any_directory(p
     shipped = prefix / "share" / "navq_ros" / "checkpoints" / "synthetic" / "navq.pt"
     assert f"agent from {shipped};" in agent and f"Q-model from {shipped} (" in qmodel
     assert codes == {"agent_node": 0, "qmodel_node": 0}  # SIGINT: the Jazzy shutdown path
+
+
+@pytest.mark.slow
+def test_the_installed_cli_finds_the_shipped_configs_and_checkpoints_from_any_directory(prefix: Path, installed_env: dict[str, str],
+                                                                                         tmp_path: Path, reverie_dir: Path) -> None:
+    """The README's checkout paths (config/..., checkpoints/...) from a user's directory: the installed copies
+    (navq_core.paths through navq_ros's resolvers); a user's own file of that name would win."""
+    def navq(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "navq_core.cli", *args], capture_output=True, text=True, env=installed_env,
+                              cwd=tmp_path, timeout=600)
+
+    share = prefix / "share" / "navq_ros"
+    aug = navq("augment", "--data-dir", str(reverie_dir), "--scans", "17DRP5sb8fy", "--out", "aug.json")  # default --exclude-scans-from
+    assert aug.returncode == 0, aug.stderr[-2000:]
+    assert f"using the installed {share / 'config' / 'agent_reverie.yaml'}" in aug.stderr
+    ev = navq("eval", "--synthetic", "test_unseen", "--houses", "1", "--episodes-per-house", "1", "--checkpoint",
+              "checkpoints/synthetic/baseline.pt", "--out", "p.json")
+    assert ev.returncode == 0, ev.stderr[-2000:]
+    assert f"using the installed {share / 'checkpoints' / 'synthetic' / 'baseline.pt'}" in ev.stderr
+    missing = navq("eval", "--synthetic", "test_unseen", "--checkpoint", "checkpoints/synthetic/nothing.pt", "--out", "p.json")
+    assert missing.returncode != 0 and "checkpoints/synthetic/nothing.pt: checkpoint file not found" in missing.stderr

@@ -9,7 +9,8 @@ import pytest
 
 import navq_ros.bench
 import navq_ros.commands
-from navq_core import cli
+import navq_ros.share
+from navq_core import cli, paths
 from navq_ros import entry_points
 from navq_ros.commands import bench as bench_command
 from navq_ros.cli import main, plugins
@@ -20,6 +21,9 @@ def test_the_table_provides_what_the_core_expects() -> None:
     assert set(entry_points.COMMANDS) == set(cli.ROS_COMMANDS)
     assert set(entry_points.BENCHES) == set(cli.ROS_BENCHES)
     assert set(entry_points.BRINGUP) | set(entry_points.ROBOT_NODES) == set(entry_points.NODES)
+    assert entry_points.RESOLVER_GROUP == paths.RESOLVER_GROUP and set(entry_points.RESOLVERS) == {paths.SCHEME, paths.SHIPPED}
+    assert pkgutil.resolve_name(entry_points.RESOLVERS[paths.SCHEME]) is navq_ros.share.resolve
+    assert pkgutil.resolve_name(entry_points.RESOLVERS[paths.SHIPPED]) is navq_ros.share.shipped
 
 
 def test_every_command_of_the_table_registers_under_its_name() -> None:

@@ -1,4 +1,4 @@
-"""What navq_ros installs, in one table: node executables, navq commands, benchmarks, the package:// resolver.
+"""What navq_ros installs, in one table: node executables, navq commands, benchmarks, path resolvers.
 
 Plain data and no imports, so setup.py can read this file without importing the package
 (``runpy.run_path``). setup.py turns NODES into console scripts and ``lib/navq_ros/``

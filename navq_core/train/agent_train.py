@@ -50,7 +50,7 @@ from navq_core.store import FeatureStore
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, synthetic_pool
 from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
-from navq_core.train.precision import PRECISIONS, autocast_for, warn_if_slow
+from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.schedule import warmup_cosine
 from navq_core.train.trainer import Trainer, adamw, read_rows
 
@@ -127,8 +127,7 @@ class AgentTrainConfig:
                                               "offline_off_path", "dagger_teacher", "room_weight", "offline_cache_walks")
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        check_precision(self.precision)
         if self.pretrain_mode not in PRETRAIN_MODES:
             raise ValueError(f"pretrain_mode must be one of {PRETRAIN_MODES}, got {self.pretrain_mode!r}")
         if self.dagger_teacher not in DAGGER_TEACHERS:

@@ -65,6 +65,29 @@ class Checkpoints:
     reference: list  # [(EpisodeRun, scored EpisodeResult)] of navq.pt by the in-process evaluator
 
 
+# Fast DDS's shared-memory transport may not recover when a process dies by SIGKILL and a new
+# one takes its place: the restarted node's topics match but nothing arrives
+# (eProsima/Fast-DDS#5053, #5469; seen here as a restarted fake_robot_node that never got its
+# initialpose in 30 s). The tests that kill nodes on purpose talk over UDP on 127.0.0.1 only:
+# rmw_fastrtps adds shared memory whenever the discovery range is LOCALHOST (whatever
+# FASTDDS_BUILTIN_TRANSPORTS says), so the range is SUBNET and the profile whitelists loopback.
+UDP_ONLY = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+            "FASTRTPS_DEFAULT_PROFILES_FILE": str(Path(__file__).with_name("fastdds_udp_loopback.xml"))}
+
+
+@pytest.fixture(scope="module")
+def fault_env(ros_env: dict[str, str]) -> Iterator[dict[str, str]]:
+    """ros_env plus UDP-only Fast DDS, for the nodes a module starts and for its own driver."""
+    saved = {k: os.environ.get(k) for k in UDP_ONLY}
+    os.environ.update(UDP_ONLY)  # read by every participant created from now on (the driver's)
+    yield {**ros_env, **UDP_ONLY}
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 def evaluate_inprocess(path: Path) -> list:
     """run_batch (greedy, batch 1: agent_node's batch size) on the test episodes, scored."""
     import torch

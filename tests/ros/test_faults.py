@@ -14,11 +14,13 @@ One bring-up for the module (sim_node, qmodel_node, agent_node; tests run in fil
 
 "Mid-episode" is made certain by freezing agent_node (SIGSTOP) right after the start: an
 episode of the test checkpoint takes well under a second. Every node exits 0 on SIGINT
-when the bring-ups stop.
+when the bring-ups stop. The module talks over UDP loopback only (conftest.fault_env: a
+SIGKILLed node breaks Fast DDS shared memory for its successor).
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from collections.abc import Iterator
@@ -47,12 +49,12 @@ FREEZE_TRIES = 3
 
 
 @pytest.fixture(scope="module")
-def system(ros_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
+def system(fault_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
     log = LineLog()
     overrides = {"sim_node": sim_overrides(min_listeners=3),  # agent, Q-model and the driver
                  "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "faults", overrides)
-    bringup = Bringup(specs, sink=log, env=ros_env).start()
+    bringup = Bringup(specs, sink=log, env=fault_env).start()
     try:
         with ros_session() as own:
             driver = own(RobotDriver("test_faults_driver"))
@@ -134,6 +136,20 @@ def _walks_like_the_evaluator(system, reference, old_ids: set[str] = frozenset()
     return traces
 
 
+def _shared_memory_maps(pid: int) -> list[str]:
+    with open(f"/proc/{pid}/maps") as f:
+        return [ln.split()[-1] for ln in f if "/dev/shm/fastrtps" in ln]
+
+
+@pytest.mark.slow
+def test_the_fault_system_talks_without_shared_memory(system) -> None:
+    # conftest.fault_env: a node killed here must not leave its successor a broken SHM port
+    pids = {name: child.proc.pid for name, child in system.bringup.children.items()}
+    pids["driver"] = os.getpid()
+    mapped = {name: _shared_memory_maps(pid) for name, pid in pids.items()}
+    assert not any(mapped.values()), mapped
+
+
 @pytest.mark.slow
 def test_a_killed_agent_times_out_its_episode_and_a_restarted_one_serves_the_next(system, reference) -> None:
     driver, bringup = system.driver, system.bringup
@@ -179,7 +195,7 @@ def test_a_restarted_sim_is_served_by_the_running_agent_and_qmodel(system, refer
 
 
 @pytest.mark.slow
-def test_a_silent_robot_pose_times_the_leg_out_and_the_episode_ends(system, reference, ros_env, checkpoints, overlay_dir) -> None:
+def test_a_silent_robot_pose_times_the_leg_out_and_the_episode_ends(system, reference, fault_env, checkpoints, overlay_dir) -> None:
     from navq_core.robot.house_map import save_house_map
     from navq_core.sim.scenes import synthetic_source
     from navq_core.synth import generate_house, split_seeds
@@ -196,7 +212,7 @@ def test_a_silent_robot_pose_times_the_leg_out_and_the_episode_ends(system, refe
         "fake_robot_node": {"map": str(map_path), "house_seed": house.seed, "speed_mps": ROBOT_SPEED},
     }
     specs = launch_specs(None, str(checkpoints.navq), ["fake_robot_node", "map_bridge_node"], overlay_dir / "faults-robot", overrides)
-    with Bringup(specs, sink=system.log, env=ros_env) as robot:
+    with Bringup(specs, sink=system.log, env=fault_env) as robot:
         check = lambda: _alive(agents, robot)  # noqa: E731
         driver.wait_ready(True, STARTUP_S, check)
         driver.place(house.graph.position(episode.start), episode.heading)

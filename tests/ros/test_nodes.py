@@ -4,7 +4,8 @@ One bring-up for the module (tests run in file order; the Q-model kill comes las
 the nodes walk the same trajectories with the same metrics as the in-process evaluator,
 sim_node rejects bad decisions and times out a silent agent, parameters are validated,
 and killing the Q-model degrades the agent to history-only until it comes back. When the
-bring-up stops, every node must exit 0 on SIGINT.
+bring-up stops, every node must exit 0 on SIGINT. The module talks over UDP loopback only
+(conftest.fault_env: a SIGKILLed node breaks Fast DDS shared memory for its successor).
 """
 
 from __future__ import annotations
@@ -35,12 +36,12 @@ EPISODE_S = 60.0
 
 
 @pytest.fixture(scope="module")
-def system(ros_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
+def system(fault_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
     log = LineLog()
     overrides = {"sim_node": sim_overrides(min_listeners=3),  # agent, Q-model and the driver all get step 0
                  "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "nodes", overrides)
-    bringup = Bringup(specs, sink=log, env=ros_env).start()
+    bringup = Bringup(specs, sink=log, env=fault_env).start()
     try:
         with ros_session() as own:
             driver = own(EpisodeDriver("test_driver"))

@@ -52,7 +52,7 @@ from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, sy
 from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
 from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import Trainer, adamw, read_rows
+from navq_core.train.trainer import RATE_DIGITS, Trainer, adamw, read_rows
 
 if TYPE_CHECKING:
     from navq_core.types import Episode
@@ -97,7 +97,7 @@ class AgentTrainConfig:
     pretrain_mode: str = "rollout"  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
     offline_batch_size: int = 128  # pretrain_mode=offline: states per batch
     offline_off_path: float = 0.5  # pretrain_mode=offline: share of walks that stray from the expert and recover
-    offline_cache_walks: int = EXPERT_CACHE_WALKS  # offline: expert walks (and Q-features) kept for reuse, ~0.3 MB each on REVERIE
+    offline_cache_walks: int = EXPERT_CACHE_WALKS  # offline: expert walks (and Q-features) kept for reuse (~0.4 MB each on REVERIE); hit rate ~ this / pool size
     dagger_iters: int = 600  # stage 3: DAgger batches
     dagger_teacher: str = "rollout"  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
     batch_size: int = 16
@@ -386,7 +386,12 @@ class AgentTrainer(Trainer):
         m = evaluate(self.agent, self.dev_pool, self.q_source, self.encoder, self.cfg.batch_size, self.cfg.max_steps)
         stage = self.phase(done - 1)
         log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", done, stage, losses[-1], m.sr, m.spl, m.rgs)
-        return {"iter": done, "stage": stage, "loss": losses[-1], "lr": lr_at(done - 1, self.cfg), "dev": m.as_dict(), **timing}, m.spl
+        row = {"iter": done, "stage": stage, "loss": losses[-1], "lr": lr_at(done - 1, self.cfg), "dev": m.as_dict(), **timing}
+        sampler = self.samplers.get(stage)
+        rate = sampler.take_cache_hit_rate() if sampler is not None else None
+        if rate is not None:
+            row["expert_cache_hit_rate"] = round(rate, RATE_DIGITS)
+        return row, m.spl
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         cfg = self.cfg

@@ -56,9 +56,11 @@ from navq_core.sim.env import NavEnv
 from navq_core.train.agent_data import EpisodePool
 from navq_core.types import Action
 
-# Expert walks (and their Q-features) kept for reuse: a REVERIE walk holds ~0.3 MB of
-# per-step arrays, so 4,096 of them stay near 1.3 GB while the whole train pool (39k
-# episodes with generated instructions) would grow past 10 GB.
+# Expert walks (and their Q-features) kept for reuse. A cache only pays when it holds much of
+# the pool: episodes are drawn uniformly, so its hit rate is ~capacity / pool size (the metrics
+# log it as ``expert_cache_hit_rate``). 4,096 holds a synthetic pool (1,000 episodes) whole; on
+# REVERIE + generated instructions (37,939 episodes, ~0.4 MB of per-step arrays per walk) 2,048
+# walks would hit ~5 % of lookups for ~0.8 GB, so the REVERIE recipes can keep a small one.
 EXPERT_CACHE_WALKS = 4096
 
 
@@ -250,6 +252,7 @@ class OfflineSampler:
         self._expert_walks: _LRU = _LRU(cache_walks)
         # ... nor, the Q-model being frozen and causal, its Q-features: per step, (C_k, Dq) for its candidates
         self._expert_q: _LRU = _LRU(cache_walks)
+        self.cache_lookups = self.cache_hits = 0  # expert-walk cache, since the last take_cache_hit_rate()
 
     def sample_walk(self) -> Walk:
         """A walk of a random episode: the expert's, or (``off_path_prob``) one that strays and recovers."""
@@ -259,10 +262,18 @@ class OfflineSampler:
             length = int(self.rng.integers(1, self.max_random + 1))
             return trace_walk(self.pool.spec(episode), off_path_chooser(self.rng, start, length), self.object_encoder, self.max_steps)
         walk = self._expert_walks.get(episode.instr_id)
+        self.cache_lookups += 1
+        self.cache_hits += walk is not None
         if walk is None:
             walk = trace_walk(self.pool.spec(episode), expert_chooser, self.object_encoder, self.max_steps)
             self._expert_walks[episode.instr_id] = walk
         return walk
+
+    def take_cache_hit_rate(self) -> float | None:
+        """Share of expert walks served from the cache since the last call (None: no lookup), then reset."""
+        rate = self.cache_hits / self.cache_lookups if self.cache_lookups else None
+        self.cache_lookups = self.cache_hits = 0
+        return rate
 
     def sample(self, batch_size: int, history_only: bool = False) -> OfflineBatch:
         """``batch_size`` states from fresh walks (``history_only``: without Q-features)."""

@@ -67,12 +67,14 @@ def test_offline_pretraining_through_the_cli(tmp_path: Path) -> None:
     """``navq train agent`` with pretrain_mode=offline: sampled-state batches, then DAgger; best.pt written."""
     from navq_core.cli import main
 
-    overrides = [*TINY, "pretrain_mode=offline", "offline_batch_size=32", "pretrain_iters=4", "dagger_iters=1", "eval_every=5",
+    overrides = [*TINY, "pretrain_mode=offline", "offline_batch_size=32", "pretrain_iters=4", "dagger_iters=1", "eval_every=4",
                  "data.max_dev_episodes=4", f"out_dir={tmp_path}"]
     assert main(["train", "agent", "--set", *overrides]) == 0
     assert (tmp_path / "best.pt").exists()
-    row = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    first, row = (json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines())
     assert row["iter"] == 5 and row["stage"] == "dagger"
+    assert 0.0 <= first["expert_cache_hit_rate"] <= 1.0  # the offline sampler's, over stage 2's iterations
+    assert "expert_cache_hit_rate" not in row  # stage 3 rolls out: no sampler
     with pytest.raises(ValueError, match="pretrain_mode"):
         train_agent(load_config(AgentTrainConfig, None, [*TINY, "pretrain_mode=magic", f"out_dir={tmp_path}"]))
 

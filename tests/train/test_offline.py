@@ -241,3 +241,19 @@ def test_the_kept_expert_walks_are_bounded_and_change_no_batch(pool, models) -> 
     assert len(big._expert_walks) > 2  # the pool has more episodes than the small cache holds
     with pytest.raises(ValueError, match="cache_walks"):
         sampler(0)
+
+
+def test_the_expert_cache_hit_rate_counts_repeated_episodes(pool, models) -> None:
+    """Every expert walk is looked up once: the misses are the distinct episodes drawn (a cache
+    that holds the pool keeps each), the rate resets when taken, None before any lookup."""
+    model, qmodel = models
+    sampler = OfflineSampler(pool, ModelQSource(qmodel), np.random.default_rng(4), model, HashTextEncoder(),
+                             max_steps=MAX_STEPS, off_path_prob=0.0, cache_walks=10_000)
+    assert sampler.take_cache_hit_rate() is None
+    with torch.no_grad():
+        for _ in range(3):
+            sampler.sample(24)
+    lookups = sampler.cache_lookups
+    assert lookups >= 24 // MAX_STEPS * 3 and len(sampler._expert_walks) < lookups  # some episode came twice
+    assert sampler.take_cache_hit_rate() == pytest.approx(1.0 - len(sampler._expert_walks) / lookups)
+    assert sampler.take_cache_hit_rate() is None

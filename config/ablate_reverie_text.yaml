@@ -7,7 +7,7 @@
 # two rows side by side), selects its checkpoint by dev SPL on the first 150 episodes of the
 # dev-unseen scans (data.dev_scans), and is evaluated once on all 1,604 episodes of those
 # scans. The tables give each row's standard error and its paired difference to `baseline`.
-# The gamma rows retrain the Q-model per gamma (~35 min each, checkpoints/reverie_text
+# The gamma rows retrain the Q-model per gamma (~25-35 min each, checkpoints/reverie_text
 # recipe) and then an agent on it: `--only gamma_0 gamma_0p3 gamma_0p7`.
 agent_config: config/agent_reverie.yaml
 agent_overrides:

@@ -68,11 +68,14 @@ class Checkpoints:
 # Fast DDS's shared-memory transport may not recover when a process dies by SIGKILL and a new
 # one takes its place: the restarted node's topics match but nothing arrives
 # (eProsima/Fast-DDS#5053, #5469; seen here as a restarted fake_robot_node that never got its
-# initialpose in 30 s). The tests that kill nodes on purpose talk over UDP on 127.0.0.1 only:
-# rmw_fastrtps adds shared memory whenever the discovery range is LOCALHOST (whatever
-# FASTDDS_BUILTIN_TRANSPORTS says), so the range is SUBNET and the profile whitelists loopback.
+# initialpose in 30 s). The tests that kill nodes on purpose talk over UDP only: rmw_fastrtps
+# adds shared memory whenever the discovery range is LOCALHOST (whatever
+# FASTDDS_BUILTIN_TRANSPORTS says), so the range is SUBNET and the nodes' profile whitelists
+# 127.0.0.1. This process may have loaded Fast DDS's profiles already (an earlier module's
+# participants), so its driver gets UDP from FASTDDS_BUILTIN_TRANSPORTS, read per participant.
 UDP_ONLY = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-            "FASTRTPS_DEFAULT_PROFILES_FILE": str(Path(__file__).with_name("fastdds_udp_loopback.xml"))}
+            "FASTRTPS_DEFAULT_PROFILES_FILE": str(Path(__file__).with_name("fastdds_udp_loopback.xml")),
+            "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
 
 
 @pytest.fixture(scope="module")

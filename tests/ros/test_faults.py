@@ -48,6 +48,11 @@ PANORAMA_TIMEOUT_S = 2.0  # a dead robot's panoramas never come: each step waits
 FREEZE_TRIES = 3
 
 
+def _shared_memory_maps(pid: int) -> list[str]:
+    with open(f"/proc/{pid}/maps") as f:
+        return [ln.split()[-1] for ln in f if "/dev/shm/fastrtps" in ln]
+
+
 @pytest.fixture(scope="module")
 def system(fault_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
     log = LineLog()
@@ -55,11 +60,13 @@ def system(fault_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
                  "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "faults", overrides)
     bringup = Bringup(specs, sink=log, env=fault_env).start()
+    # Fast DDS keeps the segments an earlier module's participants mapped in this process
+    shm_before = set(_shared_memory_maps(os.getpid()))
     try:
         with ros_session() as own:
             driver = own(RobotDriver("test_faults_driver"))
             driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
-            yield SimpleNamespace(bringup=bringup, driver=driver, log=log)
+            yield SimpleNamespace(bringup=bringup, driver=driver, log=log, shm_before=shm_before)
     finally:
         codes = bringup.stop()
     assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
@@ -136,17 +143,11 @@ def _walks_like_the_evaluator(system, reference, old_ids: set[str] = frozenset()
     return traces
 
 
-def _shared_memory_maps(pid: int) -> list[str]:
-    with open(f"/proc/{pid}/maps") as f:
-        return [ln.split()[-1] for ln in f if "/dev/shm/fastrtps" in ln]
-
-
 @pytest.mark.slow
 def test_the_fault_system_talks_without_shared_memory(system) -> None:
     # conftest.fault_env: a node killed here must not leave its successor a broken SHM port
-    pids = {name: child.proc.pid for name, child in system.bringup.children.items()}
-    pids["driver"] = os.getpid()
-    mapped = {name: _shared_memory_maps(pid) for name, pid in pids.items()}
+    mapped = {name: _shared_memory_maps(child.proc.pid) for name, child in system.bringup.children.items()}
+    mapped["driver"] = sorted(set(_shared_memory_maps(os.getpid())) - system.shm_before)  # none of its own
     assert not any(mapped.values()), mapped
 
 

@@ -62,7 +62,6 @@ from tqdm import tqdm
 from navq_core.checkpoints import Checkpoint, save_checkpoint
 from navq_core.train import distributed
 from navq_core.train.distributed import DistContext
-from navq_core.train.heap import bound_heap_fragmentation
 
 logger = logging.getLogger(__name__)
 
@@ -192,7 +191,6 @@ class Trainer(abc.ABC):
     def run(self, stop_after: int | None = None) -> Path:
         """Train to total_iters (or stop, resumably, after ``stop_after``); returns best.pt, else last.pt."""
         end = self.total_iters if stop_after is None else min(self.total_iters, stop_after)
-        bound_heap_fragmentation()  # varying batch shapes would otherwise fragment glibc's heap (train/heap.py)
         if self.dist.is_main:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             if self.start_iter == 0:  # a fresh run: a fresh log, no stale best.pt

@@ -81,14 +81,10 @@ UDP_ONLY = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
 @pytest.fixture(scope="module")
 def fault_env(ros_env: dict[str, str]) -> Iterator[dict[str, str]]:
     """ros_env plus UDP-only Fast DDS, for the nodes a module starts and for its own driver."""
-    saved = {k: os.environ.get(k) for k in UDP_ONLY}
-    os.environ.update(UDP_ONLY)  # read by every participant created from now on (the driver's)
-    yield {**ros_env, **UDP_ONLY}
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with pytest.MonkeyPatch.context() as mp:  # restores this process's environment afterwards
+        for k, v in UDP_ONLY.items():
+            mp.setenv(k, v)  # read by every participant created from now on (the driver's)
+        yield {**ros_env, **UDP_ONLY}
 
 
 def evaluate_inprocess(path: Path) -> list:

@@ -2,7 +2,9 @@
 
 :class:`Bringup` starts each :class:`NodeSpec` as its own process, streams every output
 line with a ``[name]`` prefix, and stops them cleanly: SIGINT first (rclpy's shutdown
-path), SIGTERM after ``stop_timeout`` seconds, SIGKILL as the last resort. It knows nothing
+path), SIGTERM after ``stop_timeout`` seconds, SIGKILL as the last resort. Just before the
+SIGKILL it sends ``STACKS_SIGNAL``, on which nodes started by ``navq_ros``'s ``spin_node``
+print every thread's Python stack (faulthandler), so a hung node says where it hung. It knows nothing
 of ROS: the node command lines come from the ROS package's launcher (``node_specs``,
 ``launch_specs``), and any other command line works the same.
 
@@ -41,7 +43,9 @@ STOP_TIMEOUT_S = 10.0  # SIGINT -> SIGTERM
 KILL_TIMEOUT_S = 3.0  # SIGTERM -> SIGKILL
 POLL_S = 0.1
 TAIL_LINES = 3  # a node's last lines quoted when it exits unexpectedly
-CRASH_TAIL_LINES = 40  # ... when a signal killed it: the faulthandler stacks the nodes print (spin_node)
+STACKS_SIGNAL = signal.SIGUSR1  # before SIGKILL: a hung node prints its threads' stacks (others just die of it)
+STACKS_WAIT_S = 1.0  # ... and gets this long to print them
+CRASH_TAIL_LINES = 60  # ... when a signal killed it: the faulthandler stacks the nodes print (spin_node)
 LINES_KEPT = 5000  # per node, for wait_for_line and tests
 
 Sink = Callable[[str, str], None]  # (node name, line)
@@ -221,6 +225,8 @@ class Bringup:
             alive = [c for c in children if c.proc.poll() is None]
             if not alive:
                 break
+            if s == signal.SIGKILL and sig != signal.SIGKILL:
+                self._ask_for_stacks(alive)
             for c in alive:
                 if s != sig:
                     log.warning("%s did not stop; sending %s", c.spec.name, signal.Signals(s).name)
@@ -234,6 +240,16 @@ class Bringup:
         for c in children:
             c.reader.join(timeout=2.0)
         return {c.spec.name: c.proc.poll() for c in children}
+
+    @staticmethod
+    def _ask_for_stacks(alive: list[_Child]) -> None:
+        for c in alive:
+            log.warning("%s did not stop; sending %s for its stacks", c.spec.name, STACKS_SIGNAL.name)
+            try:
+                c.proc.send_signal(STACKS_SIGNAL)
+            except ProcessLookupError:
+                pass
+        time.sleep(STACKS_WAIT_S)
 
     def __enter__(self) -> Bringup:
         return self.start()

@@ -21,9 +21,10 @@ from rclpy.utilities import remove_ros_args
 from navq_core.agent.inputs import StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
+from navq_core.process import STACKS_SIGNAL
 from navq_core.types import Candidate
 from navq_ros.params import Param, TypedParams, help_text
-from navq_ros.shutdown import settle, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -60,6 +61,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     if handle_help(args, name, doc.split("\n\n")[1], table):
         return EXIT_OK
     faulthandler.enable()  # a crash in native code (rmw, torch) prints every thread's Python stack to stderr
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)  # and so does a hung node that Bringup is about to SIGKILL
     rclpy.init(args=args)
     node = executor = None
     code = EXIT_OK
@@ -78,6 +80,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
         interrupted = True
     except RuntimeError:
         if rclpy.ok():
+            code = EXIT_FAILED  # leaving with a traceback (and so says a teardown watchdog that fires)
             raise
         # Ctrl-C shut the context down while the executor was taking a message, and rclpy's take
         # can then fail inside pybind11 ("Unable to convert call argument"): the node is stopping anyway.
@@ -85,16 +88,20 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     except (NavqInputError, ParameterException, OSError) as err:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
         code = EXIT_FAILED
+    except BaseException:
+        code = EXIT_FAILED
+        raise
     finally:
-        if interrupted:
-            settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            if on_shutdown is not None and rclpy.ok():
-                on_shutdown(node)
-            node.destroy_node()
-        try_shutdown()
+        with TeardownWatchdog(name, lambda: code):  # rmw teardown can hang (navq_ros/shutdown.py)
+            if interrupted:
+                settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first
+            if executor is not None:
+                executor.shutdown()
+            if node is not None:
+                if on_shutdown is not None and rclpy.ok():
+                    on_shutdown(node)
+                node.destroy_node()
+            try_shutdown()
     return code
 
 

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from navq_core.errors import NavqInputError
-from navq_core.process import Bringup, LineLog, NodeSpec
+from navq_core.process import STACKS_SIGNAL, Bringup, LineLog, NodeSpec
 
 
 POLITE = """
@@ -55,8 +55,31 @@ def test_stop_escalates_to_sigterm_then_sigkill() -> None:
         b.wait_for_line(s.name, "up", 10)
     t0 = time.monotonic()
     codes = b.stop()
-    assert codes == {"ignores_int": -signal.SIGTERM, "ignores_both": -signal.SIGKILL}
+    # ignoring SIGTERM too, it gets STACKS_SIGNAL before the SIGKILL and dies of that (no handler)
+    assert codes == {"ignores_int": -signal.SIGTERM, "ignores_both": -STACKS_SIGNAL}
     assert time.monotonic() - t0 < 10
+
+
+HUNG = """
+import faulthandler, signal, time
+faulthandler.register(signal.SIGUSR1, all_threads=True)
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+def stuck_in_shutdown():
+    print("up", flush=True)
+    while True:
+        time.sleep(0.05)
+stuck_in_shutdown()
+"""
+
+
+def test_a_hung_child_prints_its_stacks_before_the_sigkill() -> None:
+    assert STACKS_SIGNAL == signal.SIGUSR1  # what HUNG registers, as spin_node does
+    b = Bringup([_spec("hung", HUNG)], sink=None, stop_timeout=0.3).start()
+    b.wait_for_line("hung", "up", 10)
+    assert b.stop() == {"hung": -signal.SIGKILL}
+    stacks = "\n".join(b.output("hung"))
+    assert "stuck_in_shutdown" in stacks and "Current thread" in stacks, stacks
 
 
 def test_leaving_the_block_checks_that_every_child_exited_0() -> None:

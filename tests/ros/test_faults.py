@@ -94,19 +94,33 @@ def _set(driver, node: str, name: str, value) -> None:
         driver.destroy_client(client)
 
 
-def _endpoints(driver, topic: str, node: str, publishers: bool) -> set[tuple[int, ...]]:
-    infos = driver.get_publishers_info_by_topic(topic) if publishers else driver.get_subscriptions_info_by_topic(topic)
-    return {tuple(i.endpoint_gid) for i in infos if i.node_name == node}
+# What a restarted node must be linked on before it serves: (topic, as publisher). A killed
+# process's endpoints linger in the graph until its DDS lease runs out (seconds over UDP), so
+# "count >= 1" passes on the dead one's alone; each link needs an endpoint the dead one lacked.
+AGENT_LINKS = ((topics.OBSERVATION, False), (topics.Q_FEATURES, False), (topics.INSTRUCTION, False), (topics.DECISION, True))
+SIM_LINKS = ((topics.OBSERVATION, True), (topics.INSTRUCTION, True), (topics.EPISODE_RESULT, True), (topics.DECISION, False))
+LINK_SETTLE_S = 1.0  # the peers match the new endpoints as the driver sees them; a margin for their acks
 
 
-def _restart(system, name: str, ready_line: str, topic: str, publishers: bool, dead: set) -> None:
-    """Start ``name`` again and wait until its new endpoint on ``topic`` is in the graph (a killed
-    process's endpoints linger until DDS notices, so counting them proves nothing)."""
+def _endpoints(driver, node: str, links) -> dict[tuple[str, bool], set[tuple[int, ...]]]:
+    def gids(topic: str, publishers: bool) -> set[tuple[int, ...]]:
+        infos = driver.get_publishers_info_by_topic(topic) if publishers else driver.get_subscriptions_info_by_topic(topic)
+        return {tuple(i.endpoint_gid) for i in infos if i.node_name == node}
+    return {link: gids(*link) for link in links}
+
+
+def _restart(system, name: str, ready_line: str, dead: dict) -> None:
+    """Start ``name`` again and wait until it has a new endpoint on every link of ``dead``
+    (the endpoints of the process it replaces)."""
     bringup, driver = system.bringup, system.driver
     mark = len(bringup.output(name))
     bringup.start_node(name)
     bringup.wait_for_line(name, ready_line, STARTUP_S, after=mark)
-    assert driver.spin_until(lambda: _endpoints(driver, topic, name, publishers) - dead, 30), f"no new {topic} endpoint of {name}"
+
+    def unlinked() -> list[tuple[str, bool]]:
+        return [link for link, gids in _endpoints(driver, name, dead).items() if not gids - dead[link]]
+    assert driver.spin_until(lambda: not unlinked(), 30), f"{name} restarted without new endpoints on {unlinked()}"
+    driver.spin_for(LINK_SETTLE_S)
     driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
 
 
@@ -138,7 +152,10 @@ def _walks_like_the_evaluator(system, reference, old_ids: set[str] = frozenset()
         assert r.instr_id == run.instr_id and tuple(r.trajectory) == run.trajectory, f"episode {k}"
         assert r.outcome == ("stopped" if run.stopped else "budget")
         decisions = [s.decision for s in trace.steps]
-        assert all(d is not None and not d.history_only for d in decisions) and len(decisions) == r.step, decisions
+        assert len(decisions) == r.step, f"episode {k}: {len(decisions)} decisions for {r.step} steps"
+        bad = [(i, None if d is None else f"history-only after {d.q_wait_ms:.0f} ms") for i, d in enumerate(decisions)
+               if d is None or d.history_only]
+        assert not bad, f"episode {k}: decisions missing or without Q-features at steps {bad}"
         traces.append(trace)
     return traces
 
@@ -154,7 +171,7 @@ def test_the_fault_system_talks_without_shared_memory(system) -> None:
 @pytest.mark.slow
 def test_a_killed_agent_times_out_its_episode_and_a_restarted_one_serves_the_next(system, reference) -> None:
     driver, bringup = system.driver, system.bringup
-    dead = _endpoints(driver, topics.OBSERVATION, "agent_node", publishers=False)
+    dead = _endpoints(driver, "agent_node", AGENT_LINKS)
     _set(driver, "sim_node", "decision_timeout_s", DECISION_TIMEOUT_S)
     try:
         trace = _freeze_mid_episode(system, _longest(reference))
@@ -168,7 +185,7 @@ def test_a_killed_agent_times_out_its_episode_and_a_restarted_one_serves_the_nex
     # The node's log arrives through a pipe, after the result came over DDS: wait for it.
     assert driver.spin_until(lambda: any(f"episode {r.episode_id} timeout" in ln for ln in system.log.of("sim_node")), 10.0)
 
-    _restart(system, "agent_node", r"\bactive\b", topics.OBSERVATION, False, dead)
+    _restart(system, "agent_node", r"\bactive\b", dead)
     _walks_like_the_evaluator(system, reference, {r.episode_id})
     _alive(bringup)
 
@@ -178,7 +195,7 @@ def test_a_restarted_sim_is_served_by_the_running_agent_and_qmodel(system, refer
     driver, bringup = system.driver, system.bringup
     before = _walks_like_the_evaluator(system, reference)[:1]  # ids and Q-model histories of the first sim_node
     trace = _freeze_mid_episode(system, _longest(reference))
-    dead = _endpoints(driver, topics.OBSERVATION, "sim_node", publishers=True)
+    dead = _endpoints(driver, "sim_node", SIM_LINKS)
     assert bringup.stop_node("sim_node", signal.SIGKILL) == -signal.SIGKILL  # mid-episode
     bringup.signal_node("agent_node", signal.SIGCONT)  # it goes on with the dead episode: nobody listens any more
     driver.spin_for(2.0)
@@ -186,7 +203,7 @@ def test_a_restarted_sim_is_served_by_the_running_agent_and_qmodel(system, refer
     assert trace.result is None
 
     old_ids = {before[0].episode_id, trace.episode_id}
-    _restart(system, "sim_node", r"\bready\b", topics.OBSERVATION, True, dead)
+    _restart(system, "sim_node", r"\bready\b", dead)
     after = _walks_like_the_evaluator(system, reference, old_ids)
     session = trace.episode_id.rpartition(".")[2]
     assert all(t.episode_id.rpartition(".")[2] != session for t in after)  # the new sim_node's own ids

@@ -3,8 +3,8 @@
 :class:`Bringup` starts each :class:`NodeSpec` as its own process, streams every output
 line with a ``[name]`` prefix, and stops them cleanly: SIGINT first (rclpy's shutdown
 path), SIGTERM after ``stop_timeout`` seconds, SIGKILL as the last resort. Just before the
-SIGKILL it sends ``STACKS_SIGNAL``, on which nodes started by ``navq_ros``'s ``spin_node``
-print every thread's Python stack (faulthandler), so a hung node says where it hung. It knows nothing
+SIGKILL it sends ``STACKS_SIGNAL``, on which navq's nodes (their shared ``spin_node``) print
+every thread's Python stack (faulthandler), so a hung node says where it hung. It knows nothing
 of ROS: the node command lines come from the ROS package's launcher (``node_specs``,
 ``launch_specs``), and any other command line works the same.
 

@@ -129,10 +129,16 @@ class EpisodeDriver(Node):
     def _spin_once(self, timeout_s: float) -> None:
         """One executor turn. Ctrl-C reaches rclpy's SIGINT handler, which shuts the context down,
         and the executor may say so (ExternalShutdownException) before Python raises
-        KeyboardInterrupt: both are the same interrupt to whoever drives the episodes."""
+        KeyboardInterrupt: both are the same interrupt to whoever drives the episodes. So is a
+        RuntimeError from a take that the shutdown cut short (pybind11's "Unable to convert call
+        argument", as spin_node knows it) once the context is down."""
         try:
             self._executor.spin_once(timeout_sec=timeout_s)
         except ExternalShutdownException as err:
+            raise KeyboardInterrupt from err
+        except RuntimeError as err:
+            if self.context.ok():
+                raise
             raise KeyboardInterrupt from err
 
     def spin_for(self, seconds: float) -> None:

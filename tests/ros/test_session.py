@@ -1,4 +1,4 @@
-"""ros_session: a command's own nodes are destroyed and rclpy shut down, however the block ends."""
+"""ros_session: a command's own nodes are destroyed and rclpy shut down, however the block ends; a take cut short by Ctrl-C is an interrupt."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this enviro
 import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from navq_ros.driver import ros_session  # noqa: E402
+from navq_ros.driver import EpisodeDriver, ros_session  # noqa: E402
 
 
 def _destroyed(node: Node) -> bool:
@@ -35,3 +35,23 @@ def test_an_error_inside_still_cleans_up_and_propagates(ros_env) -> None:
     assert _destroyed(node) and not rclpy.ok()
     with ros_session():  # and a later session starts cleanly
         assert rclpy.ok()
+
+
+def _failing_take(driver, shut_down: bool) -> None:
+    def spin_once(timeout_sec: float) -> None:
+        if shut_down:
+            driver.context.shutdown()  # what rclpy's SIGINT thread does while the take is under way
+        raise RuntimeError("Unable to convert call argument '0' to Python object")
+    driver._executor.spin_once = spin_once
+
+
+def test_a_take_cut_short_by_ctrl_c_is_an_interrupt_and_any_other_failure_is_not(ros_env) -> None:
+    with ros_session() as own:
+        driver = own(EpisodeDriver("session_test_driver"))
+        _failing_take(driver, shut_down=False)
+        with pytest.raises(RuntimeError, match="Unable to convert"):  # the context is up: a real error
+            driver.spin_for(0.1)
+        _failing_take(driver, shut_down=True)
+        with pytest.raises(KeyboardInterrupt):  # demo / robot-demo then exit 130 with what ended
+            driver.spin_for(0.1)
+    assert _destroyed(driver) and not rclpy.ok()

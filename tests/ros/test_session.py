@@ -1,4 +1,5 @@
-"""ros_session: a command's own nodes are destroyed and rclpy shut down, however the block ends; a take cut short by Ctrl-C is an interrupt."""
+"""ros_session: a command's own nodes are destroyed and rclpy shut down, however the block
+ends; the driver calls a take that Ctrl-C cut short an interrupt."""
 
 from __future__ import annotations
 

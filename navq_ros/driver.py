@@ -29,7 +29,7 @@ from navq_msgs.msg import Decision, EpisodeResult, Observation, QFeatures
 from navq_msgs.srv import StartEpisode
 
 from navq_ros import qos, topics
-from navq_ros.shutdown import settle, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
 
 SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
 RETRY_S = 0.5  # between refused start_episode calls
@@ -38,6 +38,11 @@ RETRY_S = 0.5  # between refused start_episode calls
 # grace), which a loaded machine can outlast just after a new server appears.
 ANSWER_S = 5.0
 LATE_S = 2.0  # how long a step's messages may trail the episode's result
+# What a command leaves with when its ROS teardown hangs (navq_ros/shutdown.py): after Ctrl-C
+# what navq's CLI returns then (128 + SIGINT); otherwise the command's own result is not known
+# yet, and what it would write after the session is lost, so it fails.
+EXIT_INTERRUPTED = 130
+EXIT_TEARDOWN_HUNG = 1
 
 
 N = TypeVar("N", bound=Node)
@@ -51,10 +56,14 @@ def ros_session() -> Iterator[Callable[[N], N]]:
     newest first, then ``rclpy.try_shutdown()`` (the Jazzy idiom; rclpy's SIGINT handler may
     have shut the context down already: after Ctrl-C they wait for that shutdown to finish,
     :func:`navq_ros.shutdown.settle`). Open a :class:`~navq_core.process.Bringup` inside
-    it, so that the child processes stop before this process leaves the graph.
+    it, so that the child processes stop before this process leaves the graph. The teardown
+    is bounded as the nodes' is (:class:`~navq_ros.shutdown.TeardownWatchdog`): hung in the
+    middleware, the process leaves after 5 s with ``EXIT_INTERRUPTED`` after Ctrl-C and
+    ``EXIT_TEARDOWN_HUNG`` otherwise.
     """
     rclpy.init()
     nodes: list[Node] = []
+    code = EXIT_TEARDOWN_HUNG
 
     def own(node: N) -> N:
         nodes.append(node)
@@ -63,12 +72,14 @@ def ros_session() -> Iterator[Callable[[N], N]]:
     try:
         yield own
     except KeyboardInterrupt:
+        code = EXIT_INTERRUPTED
         settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first
         raise
     finally:
-        for node in reversed(nodes):
-            node.destroy_node()
-        try_shutdown()
+        with TeardownWatchdog(code):
+            for node in reversed(nodes):
+                node.destroy_node()
+            try_shutdown()
 
 
 @dataclass

@@ -12,17 +12,19 @@ first; :func:`try_shutdown` then ends the context if nobody did.
 The teardown itself can still hang inside the middleware: rarely (about one robot-demo run
 in fifty under the full test suite), ``destroy_node()`` after Ctrl-C never returns from
 ``rcl_node_fini`` in Fast DDS, and the node ignores every further SIGINT / SIGTERM until
-Bringup's SIGKILL. :class:`TeardownWatchdog` bounds it: a node whose teardown is not done
-after ``TEARDOWN_TIMEOUT_S`` prints every thread's stack, says so, and leaves with the
-exit status it was going to return anyway.
+Bringup's SIGKILL. rclpy's pybind11 binding (``destroy_when_not_in_use``) keeps the GIL
+there, so no Python thread, timer or signal handler can run (a Python watchdog thread fired
+only when the blocking call returned, in a test that blocks in C the same way). :class:`TeardownWatchdog` bounds it from C instead: faulthandler prints
+every thread's stack after ``TEARDOWN_TIMEOUT_S`` (its ``Timeout (0:00:05)!`` header), and a
+POSIX timer whose expiry runs libc's ``_exit(code)`` on a thread glibc starts (SIGEV_THREAD)
+ends the process ``EXIT_GRACE_S`` later with the status it was going to return anyway.
 """
 
 from __future__ import annotations
 
+import ctypes
 import faulthandler
-import os
 import sys
-import threading
 import time
 
 import rclpy
@@ -35,6 +37,68 @@ SETTLE_POLL_S = 0.005
 # Destroying a node and shutting its context down takes milliseconds; this long means hung in the
 # middleware (well under Bringup's STOP_TIMEOUT_S, so a launcher never needs its SIGTERM for it).
 TEARDOWN_TIMEOUT_S = 5.0
+EXIT_GRACE_S = 0.5  # between faulthandler's stacks and the exit: time to write them
+SIGEV_THREAD = 2  # <signal.h>: the timer's expiry calls a function on a new thread
+CLOCK_MONOTONIC = 1  # <time.h>
+SIGEVENT_SIZE = 64  # <bits/types/sigevent_t.h>: __SIGEV_MAX_SIZE
+
+
+class _Sigval(ctypes.Union):
+    _fields_ = [("sival_int", ctypes.c_int), ("sival_ptr", ctypes.c_void_p)]
+
+
+class _SigevThread(ctypes.Structure):
+    _fields_ = [("function", ctypes.c_void_p), ("attribute", ctypes.c_void_p)]
+
+
+class _SigevUnion(ctypes.Union):
+    _fields_ = [("pad", ctypes.c_int * ((SIGEVENT_SIZE - ctypes.sizeof(_Sigval) - 2 * ctypes.sizeof(ctypes.c_int))
+                                         // ctypes.sizeof(ctypes.c_int))),
+                ("thread", _SigevThread)]
+
+
+class _Sigevent(ctypes.Structure):
+    _fields_ = [("value", _Sigval), ("signo", ctypes.c_int), ("notify", ctypes.c_int), ("un", _SigevUnion)]
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+class ExitTimer:
+    """``_exit(code)`` after ``seconds`` unless cancelled, from a thread that needs no GIL.
+
+    A POSIX timer (``timer_create`` with SIGEV_THREAD) whose notify function is libc's
+    ``_exit`` itself, called with ``sigev_value.sival_int = code``: it fires even while the
+    main thread blocks in C holding the GIL, where a Python thread or signal handler never runs.
+    """
+
+    def __init__(self, seconds: float, code: int) -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if not hasattr(libc, "timer_create"):  # glibc < 2.34 keeps the POSIX timers in librt
+            libc = ctypes.CDLL("librt.so.1", use_errno=True)
+        self._libc = libc
+        event = _Sigevent(notify=SIGEV_THREAD)
+        event.value.sival_int = code
+        event.un.thread.function = ctypes.cast(ctypes.CDLL(None)._exit, ctypes.c_void_p).value
+        self._timer = ctypes.c_void_p()
+        if libc.timer_create(CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(self._timer)) != 0:
+            raise OSError(ctypes.get_errno(), "timer_create failed")
+        whole = int(seconds)
+        spec = _Itimerspec(it_value=_Timespec(whole, int((seconds - whole) * 1e9)))
+        if libc.timer_settime(self._timer, 0, ctypes.byref(spec), None) != 0:
+            err = ctypes.get_errno()
+            self.cancel()
+            raise OSError(err, "timer_settime failed")
+
+    def cancel(self) -> None:
+        if self._timer is not None:
+            self._libc.timer_delete(self._timer)
+            self._timer = None
 
 
 def settle(context: Context | None = None, timeout: float = SIGNAL_SHUTDOWN_WAIT_S) -> bool:
@@ -65,36 +129,39 @@ def try_shutdown() -> None:
             raise
 
 
-class TeardownWatchdog:
-    """Bound a node's teardown: ``with TeardownWatchdog(name, code):`` around destroying it.
+def _stderr_fd() -> int:
+    """The file descriptor behind ``sys.stderr``; 2 where it has none (an in-memory capture)."""
+    try:
+        return sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both an OSError and a ValueError
+        return 2
 
-    If the block has not finished after ``timeout`` seconds, a daemon thread writes a warning
-    and every thread's stack to stderr and ends the process with ``code()`` (``os._exit``:
-    the blocked main thread cannot be unwound). ``code`` is read when it fires, so it is the
-    status the node would have returned.
+
+class TeardownWatchdog:
+    """Bound a teardown: ``with TeardownWatchdog(code):`` around destroying nodes and the context.
+
+    If the block has not finished after ``timeout`` seconds, faulthandler writes every
+    thread's stack to stderr and, ``EXIT_GRACE_S`` later, the process ends with ``code``
+    (``_exit``: the blocked main thread cannot be unwound; Python's buffers are flushed on
+    the way in). Both run from C, so a teardown stuck in the middleware with the GIL held is
+    bounded too.
     """
 
-    def __init__(self, name: str, code, timeout: float = TEARDOWN_TIMEOUT_S) -> None:
-        self.name, self.code, self.timeout = name, code, timeout
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._watch, name="navq-teardown-watchdog", daemon=True)
-
-    def _watch(self) -> None:
-        if self._done.wait(self.timeout):
-            return
-        code = self.code()
-        sys.stderr.write(f"[WARN] [{self.name}]: ROS teardown still blocked after {self.timeout:g} s (inside the "
-                         f"middleware); leaving without it, exit status {code}. Stacks:\n")
-        sys.stderr.flush()
-        faulthandler.dump_traceback(all_threads=True)
-        os._exit(code)
+    def __init__(self, code: int, timeout: float = TEARDOWN_TIMEOUT_S) -> None:
+        self.code, self.timeout = code, timeout
+        self._exit: ExitTimer | None = None
 
     def __enter__(self) -> TeardownWatchdog:
-        self._thread.start()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        faulthandler.dump_traceback_later(self.timeout, exit=False, file=_stderr_fd())
+        self._exit = ExitTimer(self.timeout + EXIT_GRACE_S, self.code)
         return self
 
     def __exit__(self, *exc) -> None:
-        self._done.set()
+        self._exit.cancel()
+        faulthandler.cancel_dump_traceback_later()
 
 
-__all__ = ["SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "TeardownWatchdog", "settle", "try_shutdown"]
+__all__ = ["EXIT_GRACE_S", "SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "ExitTimer", "TeardownWatchdog", "settle",
+           "try_shutdown"]

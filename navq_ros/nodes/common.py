@@ -80,7 +80,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
         interrupted = True
     except RuntimeError:
         if rclpy.ok():
-            code = EXIT_FAILED  # leaving with a traceback (and so says a teardown watchdog that fires)
+            code = EXIT_FAILED  # leaving with a traceback (and so exits a teardown watchdog that fires)
             raise
         # Ctrl-C shut the context down while the executor was taking a message, and rclpy's take
         # can then fail inside pybind11 ("Unable to convert call argument"): the node is stopping anyway.
@@ -92,7 +92,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
         code = EXIT_FAILED
         raise
     finally:
-        with TeardownWatchdog(name, lambda: code):  # rmw teardown can hang (navq_ros/shutdown.py)
+        with TeardownWatchdog(code):  # rmw teardown can hang, the GIL held (navq_ros/shutdown.py)
             if interrupted:
                 settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first
             if executor is not None:

@@ -1,10 +1,13 @@
 """Leaving ROS after a signal: ``settle`` waits for rclpy's own shutdown of the context before
 anything is destroyed, a node that dies of a signal shows its Python stacks in the error, and
-one whose teardown hangs leaves after the watchdog's timeout, stacks printed."""
+a node or a command whose teardown hangs (in Python, or in C with the GIL held, as rclpy's
+binding does in Fast DDS) leaves after the watchdog's timeout, stacks printed."""
 
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -19,6 +22,7 @@ from rclpy.context import Context  # noqa: E402
 from conftest import STARTUP_S, sim_overrides  # noqa: E402
 from navq_core.errors import NavqInputError  # noqa: E402
 from navq_core.process import Bringup, NodeSpec  # noqa: E402
+from navq_ros.driver import EXIT_INTERRUPTED, EXIT_TEARDOWN_HUNG  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 from navq_ros.shutdown import TEARDOWN_TIMEOUT_S, settle  # noqa: E402
 
@@ -68,7 +72,7 @@ def test_a_node_killed_by_a_signal_shows_its_python_stacks(ros_env, overlay_dir)
 
 
 HANGS_IN_TEARDOWN = """
-import sys, time
+import ctypes, sys, time
 from rclpy.node import Node
 from navq_ros.nodes.common import spin_node
 
@@ -78,15 +82,19 @@ class HangsInTeardown(Node):
         print("spinning", flush=True)
 
     def destroy_node(self):
-        while True:  # as rcl_node_fini blocked inside Fast DDS once in a while
+        if HANG == "c-holding-the-gil":  # as rclpy's binding blocked in rcl_node_fini (Fast DDS) once in a while
+            ctypes.PyDLL(None).sleep(3600)  # a PyDLL call keeps the GIL: no Python thread can run meanwhile
+        while True:
             time.sleep(0.05)
 
 sys.exit(spin_node(None, "hangs_in_teardown", "hangs_in_teardown\\n\\nA node whose teardown never returns.", [], HangsInTeardown))
 """
 
 
-def test_a_node_whose_teardown_hangs_leaves_after_the_watchdog_timeout_with_its_stacks(ros_env) -> None:
-    b = Bringup([NodeSpec("hangs", (sys.executable, "-c", HANGS_IN_TEARDOWN))], sink=None, env=ros_env,
+@pytest.mark.parametrize("hang", ["python", "c-holding-the-gil"])
+def test_a_node_whose_teardown_hangs_leaves_after_the_watchdog_timeout_with_its_stacks(ros_env, hang: str) -> None:
+    script = f"HANG = {hang!r}\n" + HANGS_IN_TEARDOWN
+    b = Bringup([NodeSpec("hangs", (sys.executable, "-c", script))], sink=None, env=ros_env,
                 stop_timeout=TEARDOWN_TIMEOUT_S + 20.0).start()
     b.wait_for_line("hangs", "spinning", STARTUP_S)
     time.sleep(0.5)  # into rclpy.spin
@@ -96,4 +104,38 @@ def test_a_node_whose_teardown_hangs_leaves_after_the_watchdog_timeout_with_its_
     out = "\n".join(b.output("hangs"))
     assert codes == {"hangs": 0}, out  # the status the node was going to return after Ctrl-C
     assert TEARDOWN_TIMEOUT_S * 0.9 <= waited < TEARDOWN_TIMEOUT_S + 10.0, (waited, out)
-    assert f"ROS teardown still blocked after {TEARDOWN_TIMEOUT_S:g} s" in out and "in destroy_node" in out, out
+    assert "Timeout (0:00:05)!" in out and "in destroy_node" in out, out  # faulthandler's stacks, then the exit
+
+
+def test_the_exit_timer_ends_the_process_with_its_code_unless_cancelled() -> None:
+    script = ("import time; from navq_ros.shutdown import ExitTimer\n"
+              "ExitTimer(0.2, 0).cancel(); time.sleep(0.5); print('survived', flush=True)\n"
+              "ExitTimer(0.2, 7); time.sleep(30); print('not reached')")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=25)
+    assert proc.returncode == 7 and proc.stdout.split() == ["survived"], (proc.returncode, proc.stdout, proc.stderr)
+
+
+SESSION_HANGS = """
+import ctypes, sys
+from rclpy.node import Node
+from navq_ros.driver import ros_session
+
+class HangsInTeardown(Node):
+    def destroy_node(self):
+        ctypes.PyDLL(None).sleep(3600)  # blocked in C, the GIL held
+
+with ros_session() as own:
+    own(HangsInTeardown("session_hangs"))
+    print("in session", flush=True)
+    if sys.argv[1] == "interrupted":
+        raise KeyboardInterrupt
+print("not reached")
+"""
+
+
+@pytest.mark.parametrize("how, code", [("interrupted", EXIT_INTERRUPTED), ("done", EXIT_TEARDOWN_HUNG)])
+def test_a_command_whose_session_teardown_hangs_leaves_with_a_status_that_says_so(ros_env, how: str, code: int) -> None:
+    proc = subprocess.run([sys.executable, "-c", SESSION_HANGS, how], env={**os.environ, **ros_env},
+                          capture_output=True, text=True, timeout=TEARDOWN_TIMEOUT_S + 60)
+    assert proc.returncode == code, (proc.returncode, proc.stdout, proc.stderr)
+    assert proc.stdout.split() == ["in", "session"] and "in destroy_node" in proc.stderr, (proc.stdout, proc.stderr)

@@ -90,18 +90,20 @@ def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "--checkpoint" in proc.stderr
 
 
-@pytest.mark.parametrize("folder", ["synthetic", "reverie_text"])
-def test_shipped_checkpoints_load_and_match_their_manifest(folder: str) -> None:
-    """Each shipped folder holds qmodel.pt, navq.pt (embedding that Q-model) and baseline.pt."""
+@pytest.mark.parametrize("folder, embedded", [("synthetic", "qmodel.pt"), ("reverie_text", "qmodel_gamma0p3.pt")])
+def test_shipped_checkpoints_load_and_match_their_manifest(folder: str, embedded: str) -> None:
+    """Each shipped folder holds qmodel.pt, navq.pt (embedding the Q-model ``embedded``, as its
+    MANIFEST says) and baseline.pt."""
     from navq_core.checkpoints import load_agent
     from navq_core.checkpoints import load_qmodel
 
     root = REPO / "checkpoints" / folder
-    assert (root / "MANIFEST.md").is_file()
-    qmodel = load_qmodel(root / "qmodel.pt")
+    assert embedded in (root / "MANIFEST.md").read_text()
+    load_qmodel(root / "qmodel.pt")
+    qmodel = load_qmodel(root / embedded)
     navq_agent, baseline = load_agent(root / "navq.pt"), load_agent(root / "baseline.pt")
     assert navq_agent.model.config.future and navq_agent.q_source == "model" and navq_agent.qmodel is not None
-    for a, b in zip(navq_agent.qmodel.state_dict().values(), qmodel.state_dict().values()):
+    for a, b in zip(navq_agent.qmodel.state_dict().values(), qmodel.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     assert not baseline.model.config.future and baseline.qmodel is None
     assert navq_agent.encoder == baseline.encoder

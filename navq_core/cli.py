@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from navq_core.commands.bench import Bench
 
 EXIT_BAD_INPUT = 2  # the conventional "usage / bad input" status (argparse uses it too)
+EXIT_INTERRUPTED = 130  # 128 + SIGINT: the shell's status for a command that Ctrl-C ended
 
 # Commands and benchmarks from outside the core, found through these entry-point groups
 # (the pattern of ros2cli's ``ros2cli.command``): ``name = module:register`` adds the
@@ -128,7 +129,7 @@ def main(argv: Sequence[str] | None = None, plugins: Plugins | None = None) -> i
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"navq {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     if summary is not None:
         print(json.dumps(summary, sort_keys=True))
     return 0

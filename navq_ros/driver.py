@@ -28,6 +28,8 @@ from rclpy.node import Node
 from navq_msgs.msg import Decision, EpisodeResult, Observation, QFeatures
 from navq_msgs.srv import StartEpisode
 
+from navq_core.cli import EXIT_INTERRUPTED
+
 from navq_ros import qos, topics
 from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
 
@@ -38,10 +40,9 @@ RETRY_S = 0.5  # between refused start_episode calls
 # grace), which a loaded machine can outlast just after a new server appears.
 ANSWER_S = 5.0
 LATE_S = 2.0  # how long a step's messages may trail the episode's result
-# What a command leaves with when its ROS teardown hangs (navq_ros/shutdown.py): after Ctrl-C
-# what navq's CLI returns then (128 + SIGINT); otherwise the command's own result is not known
-# yet, and what it would write after the session is lost, so it fails.
-EXIT_INTERRUPTED = 130
+# What a command leaves with when its ROS teardown hangs (navq_ros/shutdown.py) other than
+# after Ctrl-C (then navq's EXIT_INTERRUPTED): its own result is not known yet, and what it
+# would write after the session is lost, so it fails.
 EXIT_TEARDOWN_HUNG = 1
 
 

@@ -14,8 +14,9 @@ in fifty under the full test suite), ``destroy_node()`` after Ctrl-C never retur
 ``rcl_node_fini`` in Fast DDS, and the node ignores every further SIGINT / SIGTERM until
 Bringup's SIGKILL. rclpy's pybind11 binding (``destroy_when_not_in_use``) keeps the GIL
 there, so no Python thread, timer or signal handler can run (a Python watchdog thread fired
-only when the blocking call returned, in a test that blocks in C the same way). :class:`TeardownWatchdog` bounds it from C instead: faulthandler prints
-every thread's stack after ``TEARDOWN_TIMEOUT_S`` (its ``Timeout (0:00:05)!`` header), and a
+only when the blocking call returned, in a test that blocks in C the same way).
+:class:`TeardownWatchdog` bounds it from C instead: faulthandler prints every thread's
+stack after ``TEARDOWN_TIMEOUT_S`` (its ``Timeout (0:00:05)!`` header), and a
 POSIX timer whose expiry runs libc's ``_exit(code)`` on a thread glibc starts (SIGEV_THREAD)
 ends the process ``EXIT_GRACE_S`` later with the status it was going to return anyway.
 """
@@ -78,13 +79,13 @@ class ExitTimer:
     """
 
     def __init__(self, seconds: float, code: int) -> None:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if not hasattr(libc, "timer_create"):  # glibc < 2.34 keeps the POSIX timers in librt
-            libc = ctypes.CDLL("librt.so.1", use_errno=True)
+        process = ctypes.CDLL(None, use_errno=True)
+        # glibc < 2.34 keeps the POSIX timers in librt
+        libc = process if hasattr(process, "timer_create") else ctypes.CDLL("librt.so.1", use_errno=True)
         self._libc = libc
         event = _Sigevent(notify=SIGEV_THREAD)
         event.value.sival_int = code
-        event.un.thread.function = ctypes.cast(ctypes.CDLL(None)._exit, ctypes.c_void_p).value
+        event.un.thread.function = ctypes.cast(process._exit, ctypes.c_void_p).value
         self._timer = ctypes.c_void_p()
         if libc.timer_create(CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(self._timer)) != 0:
             raise OSError(ctypes.get_errno(), "timer_create failed")

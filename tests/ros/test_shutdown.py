@@ -22,7 +22,8 @@ from rclpy.context import Context  # noqa: E402
 from conftest import STARTUP_S, sim_overrides  # noqa: E402
 from navq_core.errors import NavqInputError  # noqa: E402
 from navq_core.process import Bringup, NodeSpec  # noqa: E402
-from navq_ros.driver import EXIT_INTERRUPTED, EXIT_TEARDOWN_HUNG  # noqa: E402
+from navq_core.cli import EXIT_INTERRUPTED  # noqa: E402
+from navq_ros.driver import EXIT_TEARDOWN_HUNG  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 from navq_ros.shutdown import TEARDOWN_TIMEOUT_S, settle  # noqa: E402
 

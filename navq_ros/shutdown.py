@@ -19,6 +19,10 @@ only when the blocking call returned, in a test that blocks in C the same way).
 stack after ``TEARDOWN_TIMEOUT_S`` (its ``Timeout (0:00:05)!`` header), and a
 POSIX timer whose expiry runs libc's ``_exit(code)`` on a thread glibc starts (SIGEV_THREAD)
 ends the process ``EXIT_GRACE_S`` later with the status it was going to return anyway.
+
+The interpreter's own exit after a clean teardown can hang the same way (CI saw a
+``qmodel_node`` stuck in the final garbage collection, "<no Python frame>", the GIL held):
+:func:`bound_exit` arms the same pair for the rest of the process once its main is done.
 """
 
 from __future__ import annotations
@@ -39,6 +43,10 @@ SETTLE_POLL_S = 0.005
 # middleware (well under Bringup's STOP_TIMEOUT_S, so a launcher never needs its SIGTERM for it).
 TEARDOWN_TIMEOUT_S = 5.0
 EXIT_GRACE_S = 0.5  # between faulthandler's stacks and the exit: time to write them
+# A process's exit after its teardown (the final garbage collection of what is left of rclpy's
+# handles, module teardown) takes well under a second; teardown + exit bounds together stay under
+# Bringup's STOP_TIMEOUT_S (10 s), so a launcher's SIGTERM is never needed for either.
+EXIT_TIMEOUT_S = 3.0
 SIGEV_THREAD = 2  # <signal.h>: the timer's expiry calls a function on a new thread
 CLOCK_MONOTONIC = 1  # <time.h>
 SIGEVENT_SIZE = 64  # <bits/types/sigevent_t.h>: __SIGEV_MAX_SIZE
@@ -138,6 +146,27 @@ def _stderr_fd() -> int:
         return 2
 
 
+def _arm(timeout: float, code: int) -> ExitTimer:
+    """faulthandler's stacks after ``timeout``, ``_exit(code)`` ``EXIT_GRACE_S`` later."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    faulthandler.dump_traceback_later(timeout, exit=False, file=_stderr_fd())
+    return ExitTimer(timeout + EXIT_GRACE_S, code)
+
+
+_EXIT_BOUNDS: list[ExitTimer] = []  # armed for the rest of the process (never cancelled)
+
+
+def bound_exit(code: int, timeout: float = EXIT_TIMEOUT_S) -> None:
+    """For a process's main about to return ``code``: the process ends within ``timeout`` anyway.
+
+    Everything after it (returning from main, the interpreter's exit) must finish within
+    ``timeout``, or faulthandler prints every thread's stack and the process ends with
+    ``_exit(code)``: the status it was returning. Only for code that ends its process right after.
+    """
+    _EXIT_BOUNDS.append(_arm(timeout, code))
+
+
 class TeardownWatchdog:
     """Bound a teardown: ``with TeardownWatchdog(code):`` around destroying nodes and the context.
 
@@ -153,10 +182,7 @@ class TeardownWatchdog:
         self._exit: ExitTimer | None = None
 
     def __enter__(self) -> TeardownWatchdog:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        faulthandler.dump_traceback_later(self.timeout, exit=False, file=_stderr_fd())
-        self._exit = ExitTimer(self.timeout + EXIT_GRACE_S, self.code)
+        self._exit = _arm(self.timeout, self.code)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -164,5 +190,5 @@ class TeardownWatchdog:
         faulthandler.cancel_dump_traceback_later()
 
 
-__all__ = ["EXIT_GRACE_S", "SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "ExitTimer", "TeardownWatchdog", "settle",
-           "try_shutdown"]
+__all__ = ["EXIT_GRACE_S", "EXIT_TIMEOUT_S", "SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "ExitTimer",
+           "TeardownWatchdog", "bound_exit", "settle", "try_shutdown"]

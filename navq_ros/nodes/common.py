@@ -24,7 +24,7 @@ from navq_core.errors import NavqInputError
 from navq_core.process import STACKS_SIGNAL
 from navq_core.types import Candidate
 from navq_ros.params import Param, TypedParams, help_text
-from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, bound_exit, settle, try_shutdown
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -56,7 +56,9 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     ``on_shutdown`` runs before the node is destroyed while the context is still up (e.g. to
     end a running episode as aborted): on exits that are not a signal's, since rclpy's signal
     handler shuts the context down itself. After Ctrl-C / SIGTERM nothing is destroyed before
-    that shutdown has finished (:func:`navq_ros.shutdown.settle`).
+    that shutdown has finished (:func:`navq_ros.shutdown.settle`). The teardown, and the
+    process's exit after this returns, are each bounded (:mod:`navq_ros.shutdown`): it is a
+    process's main, to be returned from and exited with.
     """
     if handle_help(args, name, doc.split("\n\n")[1], table):
         return EXIT_OK
@@ -102,6 +104,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
                     on_shutdown(node)
                 node.destroy_node()
             try_shutdown()
+        bound_exit(code)  # and so can the interpreter's exit after it (the final garbage collection)
     return code
 
 

@@ -25,7 +25,7 @@ from navq_core.process import Bringup, NodeSpec  # noqa: E402
 from navq_core.cli import EXIT_INTERRUPTED  # noqa: E402
 from navq_ros.driver import EXIT_TEARDOWN_HUNG  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
-from navq_ros.shutdown import TEARDOWN_TIMEOUT_S, settle  # noqa: E402
+from navq_ros.shutdown import EXIT_TIMEOUT_S, TEARDOWN_TIMEOUT_S, settle  # noqa: E402
 
 SHUTDOWN_AFTER_S = 0.2
 
@@ -106,6 +106,43 @@ def test_a_node_whose_teardown_hangs_leaves_after_the_watchdog_timeout_with_its_
     assert codes == {"hangs": 0}, out  # the status the node was going to return after Ctrl-C
     assert TEARDOWN_TIMEOUT_S * 0.9 <= waited < TEARDOWN_TIMEOUT_S + 10.0, (waited, out)
     assert "Timeout (0:00:05)!" in out and "in destroy_node" in out, out  # faulthandler's stacks, then the exit
+
+
+HANGS_IN_EXIT = """
+import ctypes, sys
+from rclpy.node import Node
+from navq_ros.nodes.common import spin_node
+
+class HangsWhenCollected:  # as a handle whose destructor blocked in the final garbage collection (CI)
+    def __del__(self):
+        ctypes.PyDLL(None).sleep(3600)  # blocked in C, the GIL held
+
+class HangsInExit(Node):
+    def __init__(self):
+        super().__init__("hangs_in_exit")
+        print("spinning", flush=True)
+
+    def destroy_node(self):
+        super().destroy_node()
+        cycle = [HangsWhenCollected()]
+        cycle.append(cycle)  # unreachable from here on: collected by the interpreter's exit at the latest
+
+sys.exit(spin_node(None, "hangs_in_exit", "hangs_in_exit\\n\\nA node whose process never exits.", [], HangsInExit))
+"""
+
+
+def test_a_node_whose_process_exit_hangs_leaves_after_the_exit_bound_with_its_stacks(ros_env) -> None:
+    b = Bringup([NodeSpec("hangs", (sys.executable, "-c", HANGS_IN_EXIT))], sink=None, env=ros_env,
+                stop_timeout=EXIT_TIMEOUT_S + 20.0).start()
+    b.wait_for_line("hangs", "spinning", STARTUP_S)
+    time.sleep(0.5)  # into rclpy.spin
+    start = time.monotonic()
+    codes = b.stop()  # SIGINT only: the exit bound ends it long before the SIGTERM
+    waited = time.monotonic() - start
+    out = "\n".join(b.output("hangs"))
+    assert codes == {"hangs": 0}, out
+    assert EXIT_TIMEOUT_S * 0.9 <= waited < EXIT_TIMEOUT_S + 10.0, (waited, out)
+    assert f"Timeout (0:00:{EXIT_TIMEOUT_S:02.0f})!" in out and "in __del__" in out, out
 
 
 def test_the_exit_timer_ends_the_process_with_its_code_unless_cancelled() -> None:

@@ -23,6 +23,8 @@ ends the process ``EXIT_GRACE_S`` later with the status it was going to return a
 The interpreter's own exit after a clean teardown can hang the same way (CI saw a
 ``qmodel_node`` stuck in the final garbage collection, "<no Python frame>", the GIL held):
 :func:`bound_exit` arms the same pair for the rest of the process once its main is done.
+Hangs in DDS while rclpy's handles are destroyed are a known family (ros2/rclpy#456: a
+futex inside the middleware during capsule destruction, made rarer there, not gone).
 """
 
 from __future__ import annotations

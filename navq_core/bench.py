@@ -249,7 +249,11 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
 
     The breakdown: ``qmodel_ms`` (the Q-model's predict), ``fe_ms`` (the future branch, FE),
     ``ratio_qmodel_off`` (NavQ without the Q-model's time over history-only: the ratio when
-    the Q-model runs beside the agent, off the critical path). ``fe_layers`` adds NavQ agents
+    the Q-model runs beside the agent, off the critical path), ``ratio_overlapped`` (each
+    decision as max(observe, the Q-model's predict) + act over history-only: the Q-model in
+    its own process on another core, running while ``observe`` does, as agent_node and
+    qmodel_node do; exact for the "QM without FE" agent, whose GE waits in ``act`` for the
+    Q-features, where ``ratio_qmodel_off`` is a lower bound). ``fe_layers`` adds NavQ agents
     with other FE depths to the same interleaved run (``variants``, one row each): what a
     lighter FE would cost, before one is trained. ``q_into_ge`` adds the "QM without FE"
     agent (``model.q_into_ge``: the Q-features into GE, no FE) to the same run (key ``q_into_ge``).
@@ -278,6 +282,7 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     runs = [*((f"navq_fe{n}", t.agent, qsource) for n, t in navqs.items()), *qge, ("baseline", base, None)]
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     q_times: dict[str, list[float]] = {name: [] for name, *_ in runs}
+    overlapped: dict[str, list[float]] = {name: [] for name, *_ in runs}  # max(observe, Q-model) + act
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
@@ -288,13 +293,15 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
                     q_s = qsource.seconds if q is not None else [0.0] * len(timed.step_s)
                     times[name] += [a + b for a, b in zip(timed.step_s, q_s, strict=True)]
                     q_times[name] += q_s
+                    overlapped[name] += [max(o, q) + a for o, q, a in zip(timed.observe_s, q_s, timed.act_s, strict=True)]
     med = {name: 1000 * float(np.median(t)) for name, t in times.items()}
     base_ms = med["baseline"]
 
     def timing(name: str) -> dict:
         without_q = [t - q for t, q in zip(times[name], q_times[name], strict=True)]
         return {"navq_ms": round(med[name], 3), "ratio": round(med[name] / base_ms, 3),
-                "ratio_qmodel_off": round(1000 * float(np.median(without_q)) / base_ms, 3)}
+                "ratio_qmodel_off": round(1000 * float(np.median(without_q)) / base_ms, 3),
+                "ratio_overlapped": round(1000 * float(np.median(overlapped[name])) / base_ms, 3)}
 
     def variant(n: int, fe_timer: TimedFuture) -> dict:
         return {"fe_layers": n, **timing(f"navq_fe{n}"), "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3)}
@@ -303,7 +310,8 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     first = variants[0]
     out = {"navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
            "qmodel_ms": round(1000 * float(np.median(q_times[f"navq_fe{default_layers}"])), 3), "fe_ms": first["fe_ms"],
-           "ratio_qmodel_off": first["ratio_qmodel_off"], "fe_layers": first["fe_layers"],
+           "ratio_qmodel_off": first["ratio_qmodel_off"], "ratio_overlapped": first["ratio_overlapped"],
+           "fe_layers": first["fe_layers"],
            "decisions": sum(len(t) for t in times.values())}
     if len(variants) > 1:
         out["variants"] = variants
@@ -334,16 +342,17 @@ class TimedAgent:
     """A NavQAgent with its verbs timed, for run_batch (which calls the same verbs).
 
     ``step_s``: per decision, ``observe`` plus ``act`` (what runs between them, the
-    Q-model's predict, is not counted); ``reset_s``: the last ``reset`` (encoding the
-    instructions); ``idle_s``: an untimed sleep before each ``observe``, as a node sleeps
-    between its messages.
+    Q-model's predict, is not counted), and each part apart (``observe_s``, ``act_s``);
+    ``reset_s``: the last ``reset`` (encoding the instructions); ``idle_s``: an untimed
+    sleep before each ``observe``, as a node sleeps between its messages.
     """
 
     def __init__(self, agent, idle_s: float = 0.0) -> None:
         self.agent, self.idle_s = agent, idle_s
         self.step_s: list[float] = []
+        self.observe_s: list[float] = []
+        self.act_s: list[float] = []
         self.reset_s = 0.0
-        self._observe_s = 0.0
 
     def __getattr__(self, name: str):
         return getattr(self.agent, name)
@@ -358,12 +367,13 @@ class TimedAgent:
             time.sleep(self.idle_s)
         t = time.perf_counter()
         self.agent.observe(steps, rows)
-        self._observe_s = time.perf_counter() - t
+        self.observe_s.append(time.perf_counter() - t)
 
     def act(self, q_feats=None, sample: bool = False, generator=None):
         t = time.perf_counter()
         out = self.agent.act(q_feats, sample, generator)
-        self.step_s.append(self._observe_s + time.perf_counter() - t)
+        self.act_s.append(time.perf_counter() - t)
+        self.step_s.append(self.observe_s[-1] + self.act_s[-1])
         return out
 
 

@@ -11,10 +11,10 @@ agent_node (B = 1) and the benchmarks::
         result.actions                    # per row: a waypoint, or stop and an object
     agent.fallback(row)                   # step budget spent: where to end
 
-``observe`` runs the history branch at once, because it needs no Q-features (unless the
-model feeds them into GE, ``q_into_ge``): agent_node runs it while qmodel_node computes
-the Q-features in its own process and calls ``act`` when they arrive (or when they are
-late, with None). In one process a worker thread would not help: the per-step ops are
+``observe`` runs the history branch at once, because it needs no Q-features (a model that
+feeds them into GE, ``q_into_ge``, runs only LE there and GE in ``act``): agent_node runs
+it while qmodel_node computes the Q-features in its own process and calls ``act`` when
+they arrive (or when they are late, with None). In one process a worker thread would not help: the per-step ops are
 tens of microseconds, so the GIL serialises the two branches (measured slower than in turn).
 
 The rest of this module turns :class:`StepInput` features and the episodes' :class:`TopoMap`
@@ -72,7 +72,8 @@ class _Observed:
     steps: list[StepInput]
     batch: StepBatch  # future None
     slots: list[list[str]]
-    history: tuple[torch.Tensor, torch.Tensor] | None  # GE, LE outputs (None: GE waits for the Q-features)
+    ge_out: torch.Tensor | None  # (B, G, H); None: GE waits for the Q-features (q_into_ge)
+    le_out: torch.Tensor  # (B, 1+C+36+O, H)
 
 
 class NavQAgent:
@@ -130,8 +131,8 @@ class NavQAgent:
         graph, slots = graph_batch(states, steps, pano.cand_mask.shape[1], self.model.config.hidden, self.device)
         batch = StepBatch(embeds, mask, tokens, pano, graph)
         self.model.check_inputs(batch)
-        history = None if self.model.config.q_into_ge else self.model.history_branch(batch)
-        self._observed = _Observed(rows, steps, batch, slots, history)
+        ge_out = None if self.model.config.q_into_ge else self.model.global_branch(batch)
+        self._observed = _Observed(rows, steps, batch, slots, ge_out, self.model.local_branch(batch))
 
     def act(self, q_feats: Sequence[np.ndarray] | None = None, sample: bool = False,
             generator: torch.Generator | None = None) -> StepResult:
@@ -149,8 +150,8 @@ class NavQAgent:
         if self.uses_future and q_feats is not None:
             future = self._add_q(obs, states, q_feats)
         batch = replace(obs.batch, future=future)
-        ge_out, le_out = obs.history if obs.history is not None else self.model.history_branch(batch)
-        out = self.model.predict(batch, ge_out, le_out, self.model.future_branch(batch))
+        ge_out = obs.ge_out if obs.ge_out is not None else self.model.global_branch(batch)
+        out = self.model.predict(batch, ge_out, obs.le_out, self.model.future_branch(batch))
         actions = self._decide(out, obs, states, sample, generator)
         return StepResult(out, batch, self.uses_future and future is None, obs.slots, actions)
 

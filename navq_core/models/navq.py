@@ -28,6 +28,9 @@ agent runs the history branch while the Q-features are still being computed):
     fe_out = model.future_branch(batch)            FE, None when batch.future is None
     out = model.predict(batch, ge_out, le_out, fe_out)   fusion and heads
 
+``history_branch`` is ``global_branch`` (GE) and ``local_branch`` (LE); the "QM into GE"
+model's GE reads the Q-features, its LE does not, so the agent runs LE before they arrive.
+
 ``batch.future`` None says "no Q-features" (history-only); there is no other flag.
 
 Pre-LN transformer layers (nanoGPT) with a final LayerNorm per encoder, not DUET's post-LN
@@ -562,17 +565,24 @@ class NavQModel(nn.Module):
         return self.predict(batch, ge_out, le_out, fe_out)
 
     def history_branch(self, batch: StepBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """GE (B, G, H) and LE (B, 1+C+36+O, H) outputs. ``batch.future`` is read only by the
-        "QM into GE" ablation (``q_into_ge``); otherwise this needs no Q-features."""
+        """GE (B, G, H) and LE (B, 1+C+36+O, H) outputs: ``global_branch``, ``local_branch``."""
+        return self.global_branch(batch), self.local_branch(batch)
+
+    def global_branch(self, batch: StepBatch) -> torch.Tensor:
+        """GE's outputs (B, G, H). ``batch.future`` is read only by the "QM into GE" ablation
+        (``q_into_ge``); otherwise this needs no Q-features."""
         graph = batch.graph
         text_bias = padding_bias(batch.text_mask, batch.text_embeds.dtype)  # (B, 1, 1, T)
         ge_inputs = graph.node_embeds  # (B, G, H)
         if self.q_to_ge is not None and batch.future is not None:  # (slot 0 is then replaced by GE's stop embedding)
             unvisited = graph.node_mask & ~graph.visited  # (B, G)
             ge_inputs = ge_inputs + self.q_to_ge(batch.future.node_feats) * unvisited[..., None]
-        ge_out = self.ge(ge_inputs, graph, batch.text_embeds, text_bias)
-        le_out = self.le(batch.tokens, batch.pano, batch.text_embeds, text_bias)
-        return ge_out, le_out
+        return self.ge(ge_inputs, graph, batch.text_embeds, text_bias)
+
+    def local_branch(self, batch: StepBatch) -> torch.Tensor:
+        """LE's outputs (B, 1+C+36+O, H); never reads Q-features."""
+        text_bias = padding_bias(batch.text_mask, batch.text_embeds.dtype)  # (B, 1, 1, T)
+        return self.le(batch.tokens, batch.pano, batch.text_embeds, text_bias)
 
     def future_branch(self, batch: StepBatch) -> torch.Tensor | None:
         """FE outputs (B, G, H) over the map's Q-features; None without FE or without Q-features."""

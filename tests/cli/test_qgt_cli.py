@@ -137,6 +137,9 @@ def test_bench_latency_reports_navq_vs_baseline() -> None:
     # QM without FE: the Q-model's time is in its decision, so taking it out lowers the ratio
     qge = lat["q_into_ge"]
     assert qge["navq_ms"] > 0 and 0 < qge["ratio_qmodel_off"] < qge["ratio"] == pytest.approx(qge["navq_ms"] / lat["baseline_ms"], rel=0.01)
+    # the Q-model beside observe: per decision between "Q-model off" and "in series", so are the medians
+    for row in (lat, qge, *lat["variants"]):
+        assert row["ratio_qmodel_off"] <= row["ratio_overlapped"] <= row["ratio"], row
     assert navq("bench", "latency", "--fe-layers", "0").returncode == 2
     assert navq("bench", "latency", "--latency-episodes", "0").returncode == 2
 

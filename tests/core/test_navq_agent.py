@@ -70,6 +70,28 @@ def test_history_first_gives_the_same_decisions(pool, overrides) -> None:
     assert WholeStepAgent.mismatches == 0
 
 
+@pytest.mark.parametrize("overrides, in_observe, in_act", [
+    ({}, ["global", "local"], []),
+    ({"future": False, "q_into_ge": True}, ["local"], ["global"]),  # only GE waits for the Q-features
+], ids=["navq", "q_into_ge"])
+def test_observe_runs_every_encoder_that_needs_no_q_features(pool, monkeypatch, overrides, in_observe, in_act) -> None:
+    torch.manual_seed(0)
+    agent = NavQAgent(NavQModel(NavQConfig(**SMALL, **overrides)).eval())
+    calls: list[str] = []
+    for branch in ("global", "local"):
+        run = getattr(agent.model, f"{branch}_branch")
+        monkeypatch.setattr(agent.model, f"{branch}_branch", lambda batch, run=run, branch=branch: calls.append(branch) or run(batch))
+    spec, step = _first_step(pool)
+    q = np.zeros((len(step.candidates), DIM), dtype=np.float32)
+    with torch.no_grad():
+        agent.reset([spec.instruction])
+        agent.observe([step])
+        assert sorted(calls) == in_observe
+        calls.clear()
+        agent.act([q])
+    assert calls == in_act
+
+
 def _first_step(pool):
     spec = pool.specs()[0]
     return spec, featurize(NavEnv(spec.scene, spec.episode, 15).reset(), spec.features, HashTextEncoder())

@@ -14,8 +14,9 @@ agent_node (B = 1) and the benchmarks::
 ``observe`` runs the history branch at once, because it needs no Q-features (a model that
 feeds them into GE, ``q_into_ge``, runs only LE there and GE in ``act``): agent_node runs
 it while qmodel_node computes the Q-features in its own process and calls ``act`` when
-they arrive (or when they are late, with None). In one process a worker thread would not help: the per-step ops are
-tens of microseconds, so the GIL serialises the two branches (measured slower than in turn).
+they arrive (or when they are late, with None). In one process a worker thread would not
+help: the per-step ops are tens of microseconds, so the GIL serialises the two branches
+(measured slower than in turn).
 
 The rest of this module turns :class:`StepInput` features and the episodes' :class:`TopoMap`
 s into the model's batch tensors (navq_core.models.batch) and reads decisions back as node ids.

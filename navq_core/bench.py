@@ -290,7 +290,7 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
                     timed = TimedAgent(agent)
                     qsource.seconds = []
                     run_batch(timed, [spec], q, encoder, mode=RolloutMode.TEACHER)  # every agent decides on the same states
-                    q_s = qsource.seconds if q is not None else [0.0] * len(timed.step_s)
+                    q_s = qsource.seconds if q is not None else [0.0] * len(timed.act_s)
                     times[name] += [a + b for a, b in zip(timed.step_s, q_s, strict=True)]
                     q_times[name] += q_s
                     overlapped[name] += [max(o, q) + a for o, q, a in zip(timed.observe_s, q_s, timed.act_s, strict=True)]
@@ -349,10 +349,14 @@ class TimedAgent:
 
     def __init__(self, agent, idle_s: float = 0.0) -> None:
         self.agent, self.idle_s = agent, idle_s
-        self.step_s: list[float] = []
-        self.observe_s: list[float] = []
+        self.observe_s: list[float] = []  # per decision: the observe it decided (the last before its act)
         self.act_s: list[float] = []
         self.reset_s = 0.0
+        self._observe_s = 0.0
+
+    @property
+    def step_s(self) -> list[float]:
+        return [o + a for o, a in zip(self.observe_s, self.act_s, strict=True)]
 
     def __getattr__(self, name: str):
         return getattr(self.agent, name)
@@ -367,13 +371,13 @@ class TimedAgent:
             time.sleep(self.idle_s)
         t = time.perf_counter()
         self.agent.observe(steps, rows)
-        self.observe_s.append(time.perf_counter() - t)
+        self._observe_s = time.perf_counter() - t
 
     def act(self, q_feats=None, sample: bool = False, generator=None):
         t = time.perf_counter()
         out = self.agent.act(q_feats, sample, generator)
         self.act_s.append(time.perf_counter() - t)
-        self.step_s.append(self.observe_s[-1] + self.act_s[-1])
+        self.observe_s.append(self._observe_s)
         return out
 
 

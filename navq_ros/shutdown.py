@@ -156,9 +156,6 @@ def _arm(timeout: float, code: int) -> ExitTimer:
     return ExitTimer(timeout + EXIT_GRACE_S, code)
 
 
-_EXIT_BOUNDS: list[ExitTimer] = []  # armed for the rest of the process (never cancelled)
-
-
 def bound_exit(code: int, timeout: float = EXIT_TIMEOUT_S) -> None:
     """For a process's main about to return ``code``: the process ends within ``timeout`` anyway.
 
@@ -166,7 +163,7 @@ def bound_exit(code: int, timeout: float = EXIT_TIMEOUT_S) -> None:
     ``timeout``, or faulthandler prints every thread's stack and the process ends with
     ``_exit(code)``: the status it was returning. Only for code that ends its process right after.
     """
-    _EXIT_BOUNDS.append(_arm(timeout, code))
+    _arm(timeout, code)  # never cancelled: the kernel's timer outlives the ExitTimer object (no finalizer)
 
 
 class TeardownWatchdog:

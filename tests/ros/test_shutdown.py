@@ -92,17 +92,20 @@ sys.exit(spin_node(None, "hangs_in_teardown", "hangs_in_teardown\\n\\nA node who
 """
 
 
-@pytest.mark.parametrize("hang", ["python", "c-holding-the-gil"])
-def test_a_node_whose_teardown_hangs_leaves_after_the_watchdog_timeout_with_its_stacks(ros_env, hang: str) -> None:
-    script = f"HANG = {hang!r}\n" + HANGS_IN_TEARDOWN
+def _interrupt_hung_node(script: str, ros_env, bound: float) -> tuple[dict, float, str]:
+    """Start ``script`` (it prints "spinning"), Ctrl-C it; its codes, seconds to exit and output."""
     b = Bringup([NodeSpec("hangs", (sys.executable, "-c", script))], sink=None, env=ros_env,
-                stop_timeout=TEARDOWN_TIMEOUT_S + 20.0).start()
+                stop_timeout=bound + 20.0).start()
     b.wait_for_line("hangs", "spinning", STARTUP_S)
     time.sleep(0.5)  # into rclpy.spin
     start = time.monotonic()
-    codes = b.stop()  # SIGINT only: the watchdog ends it long before the SIGTERM
-    waited = time.monotonic() - start
-    out = "\n".join(b.output("hangs"))
+    codes = b.stop()  # SIGINT only: the bound ends it long before the SIGTERM
+    return codes, time.monotonic() - start, "\n".join(b.output("hangs"))
+
+
+@pytest.mark.parametrize("hang", ["python", "c-holding-the-gil"])
+def test_a_node_whose_teardown_hangs_leaves_after_the_watchdog_timeout_with_its_stacks(ros_env, hang: str) -> None:
+    codes, waited, out = _interrupt_hung_node(f"HANG = {hang!r}\n" + HANGS_IN_TEARDOWN, ros_env, TEARDOWN_TIMEOUT_S)
     assert codes == {"hangs": 0}, out  # the status the node was going to return after Ctrl-C
     assert TEARDOWN_TIMEOUT_S * 0.9 <= waited < TEARDOWN_TIMEOUT_S + 10.0, (waited, out)
     assert "Timeout (0:00:05)!" in out and "in destroy_node" in out, out  # faulthandler's stacks, then the exit
@@ -132,14 +135,7 @@ sys.exit(spin_node(None, "hangs_in_exit", "hangs_in_exit\\n\\nA node whose proce
 
 
 def test_a_node_whose_process_exit_hangs_leaves_after_the_exit_bound_with_its_stacks(ros_env) -> None:
-    b = Bringup([NodeSpec("hangs", (sys.executable, "-c", HANGS_IN_EXIT))], sink=None, env=ros_env,
-                stop_timeout=EXIT_TIMEOUT_S + 20.0).start()
-    b.wait_for_line("hangs", "spinning", STARTUP_S)
-    time.sleep(0.5)  # into rclpy.spin
-    start = time.monotonic()
-    codes = b.stop()  # SIGINT only: the exit bound ends it long before the SIGTERM
-    waited = time.monotonic() - start
-    out = "\n".join(b.output("hangs"))
+    codes, waited, out = _interrupt_hung_node(HANGS_IN_EXIT, ros_env, EXIT_TIMEOUT_S)
     assert codes == {"hangs": 0}, out
     assert EXIT_TIMEOUT_S * 0.9 <= waited < EXIT_TIMEOUT_S + 10.0, (waited, out)
     assert f"Timeout (0:00:{EXIT_TIMEOUT_S:02.0f})!" in out and "in __del__" in out, out

@@ -68,7 +68,7 @@ setup(
         (f"lib/{PACKAGE}", ros_executables()),
     ],
     entry_points={
-        "console_scripts": ["navq = navq_core.cli:main", *(f"{n} = {m}:main" for n, m in sorted(NODES.items()))],
+        "console_scripts": ["navq = navq_core.cli:entry", *(f"{n} = {m}:main" for n, m in sorted(NODES.items()))],
         # navq_core's CLI finds the ROS commands here (it never imports navq_ros itself)
         ENTRY_POINTS["COMMAND_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["COMMANDS"].items()],
         ENTRY_POINTS["BENCH_GROUP"]: [f"{n} = {t}" for n, t in ENTRY_POINTS["BENCHES"].items()],

@@ -1,6 +1,6 @@
 """navq's whole command line from this package: navq_core's CLI with navq_ros's commands.
 
-The installed ``navq`` (``navq_core.cli:main``) finds the ROS commands through the entry
+The installed ``navq`` (``navq_core.cli:entry``) finds the ROS commands through the entry
 points setup.py writes from :mod:`navq_ros.entry_points`. This module loads the same table
 itself, so a source checkout runs them even where the installed metadata is older or
 absent (the tests do)::
@@ -14,7 +14,6 @@ Importing it imports no rclpy: the commands import ROS when they run.
 from __future__ import annotations
 
 import pkgutil
-import sys
 from collections.abc import Sequence
 
 from navq_core import cli
@@ -32,4 +31,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.entry(plugins=plugins())  # the installed navq's exit, bounded as there

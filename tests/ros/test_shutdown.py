@@ -1,7 +1,8 @@
 """Leaving ROS after a signal: ``settle`` waits for rclpy's own shutdown of the context before
 anything is destroyed, a node that dies of a signal shows its Python stacks in the error, and
 a node or a command whose teardown hangs (in Python, or in C with the GIL held, as rclpy's
-binding does in Fast DDS) leaves after the watchdog's timeout, stacks printed."""
+binding does in Fast DDS) leaves after the watchdog's timeout, stacks printed; so does a node
+or a ``navq`` command whose process exit hangs after its work is done, with the status it had."""
 
 from __future__ import annotations
 
@@ -141,8 +142,36 @@ def test_a_node_whose_process_exit_hangs_leaves_after_the_exit_bound_with_its_st
     assert f"Timeout (0:00:{EXIT_TIMEOUT_S:02.0f})!" in out and "in __del__" in out, out
 
 
+COMMAND_EXIT_HANGS = """
+import ctypes, gc, sys
+import rclpy  # the process of a command that used ROS
+from navq_core.cli import entry
+
+class HangsWhenCollected:
+    def __del__(self):
+        ctypes.PyDLL(None).sleep(3600)  # blocked in C, the GIL held
+
+gc.disable()  # so that only the interpreter's exit collects it, after the command
+cycle = [HangsWhenCollected()]
+cycle.append(cycle)
+del cycle
+entry(["synth", "--seed", "3", "--describe"])
+"""
+
+
+def test_a_ros_command_whose_process_exit_hangs_leaves_with_its_status_after_the_exit_bound(ros_env) -> None:
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", COMMAND_EXIT_HANGS], env={**os.environ, **ros_env},
+                          capture_output=True, text=True, timeout=EXIT_TIMEOUT_S + 60)
+    waited = time.monotonic() - start
+    assert proc.returncode == 0, (proc.returncode, proc.stdout, proc.stderr)
+    assert '"scan": "synth_0003"' in proc.stdout.splitlines()[-1], proc.stdout  # its summary came out first
+    assert f"Timeout (0:00:{EXIT_TIMEOUT_S:02.0f})!" in proc.stderr and "in __del__" in proc.stderr, proc.stderr
+    assert waited < EXIT_TIMEOUT_S + 30.0, waited
+
+
 def test_the_exit_timer_ends_the_process_with_its_code_unless_cancelled() -> None:
-    script = ("import time; from navq_ros.shutdown import ExitTimer\n"
+    script = ("import time; from navq_core.exit_bound import ExitTimer\n"
               "ExitTimer(0.2, 0).cancel(); time.sleep(0.5); print('survived', flush=True)\n"
               "ExitTimer(0.2, 7); time.sleep(30); print('not reached')")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=25)

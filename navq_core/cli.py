@@ -141,8 +141,8 @@ def entry(argv: Sequence[str] | None = None, plugins: Plugins | None = None) -> 
     A command that used ROS 2 (rclpy imported) has its process exit bounded
     (:func:`navq_core.exit_bound.bound_exit`): the interpreter's exit after it can hang in the
     middleware while the last rclpy handles are collected, as a node's can (the ROS package's
-    shutdown module). Then faulthandler prints the stacks and the process leaves with the command's status
-    ``EXIT_TIMEOUT_S`` later, instead of never. In-process callers use :func:`main`.
+    shutdown module). Then faulthandler prints the stacks and the process leaves with the
+    command's status ``EXIT_TIMEOUT_S`` later, instead of never. In-process callers use :func:`main`.
     """
     code = main(argv, plugins)
     if "rclpy" in sys.modules:

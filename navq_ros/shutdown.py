@@ -24,8 +24,9 @@ The interpreter's own exit after a clean teardown can hang the same way (CI saw 
 ``qmodel_node`` stuck in the final garbage collection, "<no Python frame>", the GIL held):
 :func:`bound_exit` arms the same pair for the rest of the process once its main is done
 (both live in :mod:`navq_core.exit_bound`, which needs no ROS: ``navq``'s own entry point
-bounds a ROS command's exit the same way). Hangs in DDS while rclpy's handles are destroyed are a known family (ros2/rclpy#456: a
-futex inside the middleware during capsule destruction, made rarer there, not gone).
+bounds a ROS command's exit the same way). Hangs in DDS while rclpy's handles are destroyed
+are a known family (ros2/rclpy#456: a futex inside the middleware during capsule
+destruction, made rarer there, not gone).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import time
 import rclpy
 from rclpy.context import Context
 
-from navq_core.exit_bound import EXIT_GRACE_S, EXIT_TIMEOUT_S, ExitTimer, arm, bound_exit
+from navq_core.exit_bound import ExitTimer, arm
 
 # rclpy's deferred handler shuts the context down within milliseconds; a context still up after
 # this long was not being shut down by a signal (e.g. KeyboardInterrupt raised by other code).
@@ -98,5 +99,4 @@ class TeardownWatchdog:
         faulthandler.cancel_dump_traceback_later()
 
 
-__all__ = ["EXIT_GRACE_S", "EXIT_TIMEOUT_S", "SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "ExitTimer",
-           "TeardownWatchdog", "bound_exit", "settle", "try_shutdown"]
+__all__ = ["SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "TeardownWatchdog", "settle", "try_shutdown"]

@@ -21,10 +21,11 @@ from rclpy.utilities import remove_ros_args
 from navq_core.agent.inputs import StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
+from navq_core.exit_bound import bound_exit
 from navq_core.process import STACKS_SIGNAL
 from navq_core.types import Candidate
 from navq_ros.params import Param, TypedParams, help_text
-from navq_ros.shutdown import TeardownWatchdog, bound_exit, settle, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log

@@ -26,7 +26,8 @@ from navq_core.process import Bringup, NodeSpec  # noqa: E402
 from navq_core.cli import EXIT_INTERRUPTED  # noqa: E402
 from navq_ros.driver import EXIT_TEARDOWN_HUNG  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
-from navq_ros.shutdown import EXIT_TIMEOUT_S, TEARDOWN_TIMEOUT_S, settle  # noqa: E402
+from navq_core.exit_bound import EXIT_TIMEOUT_S  # noqa: E402
+from navq_ros.shutdown import TEARDOWN_TIMEOUT_S, settle  # noqa: E402
 
 SHUTDOWN_AFTER_S = 0.2
 

@@ -37,7 +37,7 @@ from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
-from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, load_checkpoint
+from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, check_state_dict, config_from_dict, load_checkpoint
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.data.rooms import ROOM_CLASSES, RoomLabels, training_room_labels
 from navq_core.encoders import default_cache_dir, make_text_encoder
@@ -92,6 +92,10 @@ class AgentTrainConfig:
     encoder: str = "minilm"  # text encoder spec (navq_core.encoders.make_text_encoder)
     q_source: str = "model"  # model (the Q-model) | gt (exact Q, the upper bound) | observed (FE w/o QM) | none
     qmodel: str = ""  # Q-model checkpoint for q_source=model
+    # An agent checkpoint whose weights start the run (fresh optimizer): fine-tuning, e.g.
+    # DAgger alone on a shipped agent with pretrain_iters=0. Its model config must equal ``model``.
+    # A resumed run (--resume with out_dir/last.pt) continues from last.pt instead.
+    init_from: str = ""
     gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features for q_source=gt
     pretrain_iters: int = 600  # stage 2: teacher-forced batches
     pretrain_mode: str = "rollout"  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
@@ -124,7 +128,7 @@ class AgentTrainConfig:
     # Fields newer than the first checkpoints: absent from an old train_config, their
     # defaults are the old behaviour (fp32, constant lr).
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio", "pretrain_mode", "offline_batch_size",
-                                              "offline_off_path", "dagger_teacher", "room_weight", "offline_cache_walks")
+                                              "offline_off_path", "dagger_teacher", "room_weight", "offline_cache_walks", "init_from")
 
     def __post_init__(self) -> None:
         check_precision(self.precision)
@@ -289,6 +293,20 @@ def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, enco
     return score_results(triples, pool.graphs()).metrics
 
 
+def init_weights(model: NavQModel, path: str | Path) -> None:
+    """Load an agent checkpoint's weights into ``model`` (fp16 weights are cast to the model's
+    dtype); NavqInputError naming the file when its model config or tensors differ."""
+    ckpt = load_checkpoint(path, AGENT_KIND)
+    theirs = config_from_dict(NavQConfig, ckpt.config, path)
+    if theirs != model.config:
+        mine = dataclasses.asdict(model.config)
+        diff = {k: (v, mine[k]) for k, v in dataclasses.asdict(theirs).items() if v != mine[k]}
+        raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", path)
+    check_state_dict(model, ckpt.model, path)
+    model.load_state_dict(ckpt.model)
+    log.info("weights from %s (its iteration %d); a fresh optimizer", path, ckpt.iter)
+
+
 # ----------------------------------------------------------------------------- loop
 def room_labels(cfg: AgentTrainConfig) -> RoomLabels | None:
     """The room task's labels (room_weight > 0): every scan's but the dev scans' (model selection
@@ -318,6 +336,8 @@ class AgentTrainer(Trainer):
         self.pretrain_pool = pretrain_pool(cfg, self.encoder, self.train_pool)  # train_pool + data.extra_train_files
         self.q_source = q_source_for(cfg, [self.pretrain_pool, self.dev_pool], device)
         model = NavQModel(cfg.model).to(device)
+        if cfg.init_from:
+            init_weights(model, cfg.init_from)  # before resume(), whose last.pt, when there is one, replaces them
         super().__init__(model, make_optimizer(model, cfg), dist=dist, out_dir=cfg.out_dir,
                          total_iters=cfg.pretrain_iters + cfg.dagger_iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
         self.gen = torch.Generator().manual_seed(cfg.seed + dist.rank)  # DAgger's sampled actions

@@ -131,3 +131,40 @@ def test_bf16_without_native_kernels_warns(tmp_path: Path, monkeypatch: pytest.M
     assert bool(said) == warns, said
     if warns:
         assert "precision=fp32" in said[0]
+
+
+def test_init_from_starts_from_a_checkpoints_weights_and_refuses_another_model(tmp_path: Path) -> None:
+    """init_from: the run's model starts as the checkpoint's (fp16 weights cast back), with a
+    fresh optimizer; a checkpoint of another model config is an error naming the file and field;
+    a resumed run's last.pt wins over it."""
+    from navq_core.checkpoints import AGENT_KIND, half_weights, load_checkpoint, save_checkpoint
+    from navq_core.errors import NavqInputError
+    from navq_core.train.agent_train import AgentTrainer
+
+    first = tmp_path / "first"
+    train_agent(load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=2", "dagger_iters=0", "eval_every=2",
+                                                     "data.max_dev_episodes=4", f"out_dir={first}"]))
+    half = save_checkpoint(tmp_path / "half.pt", half_weights(load_checkpoint(first / "last.pt", AGENT_KIND)))
+    want = load_checkpoint(half, AGENT_KIND).model
+    cfg = load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=0", "dagger_iters=1", f"init_from={half}", f"out_dir={tmp_path / 'tune'}"])
+    trainer = AgentTrainer(cfg)
+    got = trainer.model.state_dict()
+    assert got.keys() == want.keys()
+    assert all(got[k].dtype == torch.float32 or not got[k].is_floating_point() for k in got)
+    assert all(torch.equal(got[k], want[k].to(got[k].dtype)) for k in got)
+    assert not trainer.optimizer.state  # fresh moments
+    fresh = AgentTrainer(load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=0", "dagger_iters=1", f"out_dir={tmp_path / 'fresh'}"]))
+    assert not all(torch.equal(fresh.model.state_dict()[k], got[k]) for k in got)  # the test can fail: a fresh model differs
+
+    other = load_config(AgentTrainConfig, None, [*TINY, "model.hidden=16", f"init_from={half}", f"out_dir={tmp_path / 'other'}"])
+    with pytest.raises(NavqInputError, match="hidden") as err:
+        AgentTrainer(other)
+    assert "half.pt" in str(err.value)
+
+    # --resume with last.pt: the run continues from it, not from init_from
+    resumed = load_config(AgentTrainConfig, None, [*TINY, "pretrain_iters=4", "dagger_iters=0", "eval_every=2", "data.max_dev_episodes=4",
+                                                   f"init_from={half}", f"out_dir={first}"])
+    again = AgentTrainer(resumed, resume=True)
+    assert again.start_iter == 2
+    last = load_checkpoint(first / "last.pt", AGENT_KIND).model
+    assert all(torch.equal(again.model.state_dict()[k], last[k]) for k in last)

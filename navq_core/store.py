@@ -20,6 +20,11 @@ both succeed (the second rename loses and its copy is dropped). A folder that fa
 checks (a missing or truncated file, a manifest from another version) is rebuilt, with
 a warning. To rebuild everything, delete ``<cache dir>/store``.
 
+A new table copies the rows of strings that an existing table of the same kind and encoder
+already holds, and encodes only the rest: a pool that overlaps an earlier one (houses 0-599
+after 200-599) pays for its new strings only. Copied rows are the stored fp16 values, within
+FP16_RTOL of the encoder's like any other row.
+
     store = FeatureStore(encoder)
     sentences, tokens = store.tables(view_and_instruction_texts, instruction_texts)
     sentences.rows(["a bed"])  # (1, dim) float32
@@ -122,8 +127,11 @@ class FeatureStore:
         return h.hexdigest()[:20]
 
     def folder(self, kind: str, texts: Sequence[str]) -> Path:
+        return self.root / f"{self._prefix(kind)}{self.key(kind, texts)}"
+
+    def _prefix(self, kind: str) -> str:
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.encoder.name)
-        return self.root / f"{kind}-{safe}-{self.key(kind, texts)}"
+        return f"{kind}-{safe}-"
 
     def tables(self, sentences: Sequence[str], tokens: Sequence[str] = ()) -> tuple[TextTable, TextTable | None]:
         """The sentence table of ``sentences`` and the tokens table of ``tokens`` (None when
@@ -172,28 +180,72 @@ class FeatureStore:
         return _read(path, kind, texts, self.encoder)
 
     def _encode_into(self, folder: Path, kind: str, texts: list[str], bar: tqdm) -> int:
-        """Encode ``texts`` in chunks into ``folder``'s .npy files; returns the number of rows."""
+        """Fill ``folder``'s .npy files with the rows of ``texts``: copied from the existing
+        tables that hold them (:meth:`_donors`), the rest encoded in chunks; returns the number of rows."""
         dim = self.encoder.dim
+        donors = self._donors(kind, texts, exclude=folder)
+        fresh = [i for i, t in enumerate(texts) if t not in donors]
+        if len(fresh) < len(texts):
+            tables = {id(table) for table, _ in donors.values()}
+            log.info("feature store: %d of %d %s copied from %d existing table(s), %d to encode",
+                     len(texts) - len(fresh), len(texts), kind, len(tables), len(fresh))
+            bar.update(len(texts) - len(fresh))
         if kind == SENTENCES:
             out = np.lib.format.open_memmap(folder / VECTORS, mode="w+", dtype=STORE_DTYPE, shape=(len(texts), dim))
-            for k in range(0, len(texts), ENCODE_CHUNK):
-                chunk = texts[k : k + ENCODE_CHUNK]
-                out[k : k + len(chunk)] = _checked(self.encoder.encode(chunk), len(chunk), dim, self.encoder.name)
-                bar.update(len(chunk))
+            by_table: dict[int, tuple[TextTable, list[int], list[int]]] = {}  # id -> (table, its rows, our rows)
+            for i, t in enumerate(texts):
+                if t in donors:
+                    table, j = donors[t]
+                    entry = by_table.setdefault(id(table), (table, [], []))
+                    entry[1].append(j)
+                    entry[2].append(i)
+            for table, src, dst in by_table.values():
+                out[np.asarray(dst)] = table.vectors[np.asarray(src)]
+            for k in range(0, len(fresh), ENCODE_CHUNK):
+                idx = fresh[k : k + ENCODE_CHUNK]
+                out[np.asarray(idx)] = _checked(self.encoder.encode([texts[i] for i in idx]), len(idx), dim, self.encoder.name)
+                bar.update(len(idx))
             out.flush()
             del out
             return len(texts)
-        parts, lengths = [], []
-        for k in range(0, len(texts), ENCODE_CHUNK):
-            chunk = texts[k : k + ENCODE_CHUNK]
-            for emb in self.encoder.encode_tokens(chunk):
-                parts.append(_checked(emb, None, dim, self.encoder.name))
-                lengths.append(len(emb))
-            bar.update(len(chunk))
+        parts: list[np.ndarray | None] = [None] * len(texts)
+        for i, t in enumerate(texts):
+            if t in donors:
+                table, j = donors[t]
+                parts[i] = np.asarray(table.vectors[int(table.offsets[j]) : int(table.offsets[j + 1])])
+        for k in range(0, len(fresh), ENCODE_CHUNK):
+            idx = fresh[k : k + ENCODE_CHUNK]
+            for i, emb in zip(idx, self.encoder.encode_tokens([texts[i] for i in idx]), strict=True):
+                parts[i] = _checked(emb, None, dim, self.encoder.name)
+            bar.update(len(idx))
         vectors = np.concatenate(parts) if parts else np.zeros((0, dim), STORE_DTYPE)
         np.save(folder / VECTORS, vectors)
-        np.save(folder / OFFSETS, np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64))
+        np.save(folder / OFFSETS, np.concatenate([[0], np.cumsum([len(x) for x in parts])]).astype(np.int64))
         return len(vectors)
+
+    def _donors(self, kind: str, texts: list[str], exclude: Path) -> dict[str, tuple[TextTable, int]]:
+        """text -> (an existing table of this kind and encoder, its row index) for the strings
+        of ``texts`` already stored; a table that fails its checks is skipped (and left for
+        :meth:`_open` to rebuild when it is asked for)."""
+        need, found = set(texts), {}
+        if not self.root.is_dir():
+            return found
+        for path in sorted(self.root.glob(f"{self._prefix(kind)}*")):
+            if not need:
+                break
+            if path == exclude or not path.is_dir():
+                continue
+            try:
+                theirs = json.loads((path / TEXTS).read_text(encoding="utf-8"))
+                table = _read(path, kind, theirs, self.encoder)  # the manifest names this encoder and dim
+            except (OSError, ValueError, KeyError, TypeError) as err:
+                log.debug("feature store %s not reused (%s)", path, err)
+                continue
+            for j, t in enumerate(theirs):
+                if t in need:
+                    found[t] = (table, j)
+                    need.discard(t)
+        return found
 
 
 def _checked(x: np.ndarray, n: int | None, dim: int, name: str) -> np.ndarray:

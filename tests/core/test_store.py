@@ -81,6 +81,39 @@ def test_warm_tables_do_not_encode(tmp_path: Path) -> None:
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "temp folders left behind"
 
 
+def test_a_new_table_copies_the_rows_it_shares_with_existing_ones(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """An overlapping pool encodes its new strings only; copied and encoded rows alike are the
+    encoder's within fp16, in the new table's order; another encoder's tables are never copied."""
+    enc = HashTextEncoder(32)
+    first = CountingEncoder(enc)
+    FeatureStore(first, tmp_path).tables(TEXTS[:3], TEXTS[:3])
+    FeatureStore(HashTextEncoder(64), tmp_path).tables(["only in the 64-d table"])
+    more = [*TEXTS, "a lamp", "a bathtub under a window"]  # 4 + 2 distinct strings, 3 stored
+    second = CountingEncoder(enc)
+    with caplog.at_level("INFO", logger="navq_core.store"):
+        sentences, tokens = FeatureStore(second, tmp_path).tables(more, more)
+    assert (second.encoded, second.tokenized) == (3, 3)
+    assert "3 of 6 sentences copied from 1 existing table(s), 3 to encode" in caplog.text
+    assert len(sentences.texts) == 6
+    np.testing.assert_allclose(sentences.rows(more), enc.encode(more), rtol=0, atol=FP16_RTOL)
+    for text, want in zip(more, enc.encode_tokens(more)):
+        np.testing.assert_allclose(tokens.tokens(text), want, rtol=FP16_RTOL, atol=0)
+    third = CountingEncoder(HashTextEncoder(64))
+    FeatureStore(third, tmp_path).tables(["only in the 64-d table", "a bed"])
+    assert third.encoded == 1  # the 32-d tables hold "a bed", but of another encoder
+
+
+def test_a_damaged_table_is_not_copied_from(tmp_path: Path) -> None:
+    enc = HashTextEncoder(32)
+    sentences, _ = FeatureStore(enc, tmp_path).tables(TEXTS[:3])
+    data = (sentences.path / VECTORS).read_bytes()
+    (sentences.path / VECTORS).write_bytes(data[: len(data) // 2])
+    counting = CountingEncoder(enc)
+    table, _ = FeatureStore(counting, tmp_path).tables(TEXTS)
+    assert counting.encoded == 4
+    np.testing.assert_allclose(table.rows(TEXTS), enc.encode(TEXTS), rtol=0, atol=FP16_RTOL)
+
+
 @pytest.mark.parametrize("damage", ["truncate vectors", "no manifest", "old version", "bad offsets"])
 def test_a_damaged_table_is_rebuilt(tmp_path: Path, damage: str, caplog: pytest.LogCaptureFixture) -> None:
     enc = HashTextEncoder(32)

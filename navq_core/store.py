@@ -15,8 +15,9 @@ Layout, under ``<cache dir>/store/`` (:func:`navq_core.encoders.default_cache_di
 
 ``key`` hashes the kind, the encoder's name and dim and every string, so another encoder
 or other data gives another folder. A table is written in a temp folder and renamed into
-place: a reader sees a whole table or none, and two processes building the same table
-both succeed (the second rename loses and its copy is dropped). A folder that fails its
+place: a reader sees a whole table or none. Builds under one root take turns (an
+exclusive ``flock`` on ``<root>/.build.lock``): a second process that needs the same table
+waits for the first's build and then opens it instead of encoding it again. A folder that fails its
 checks (a missing or truncated file, a manifest from another version) is rebuilt, with
 a warning. To rebuild everything, delete ``<cache dir>/store``.
 
@@ -32,6 +33,8 @@ FP16_RTOL of the encoder's like any other row.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
@@ -59,6 +62,7 @@ FP16_RTOL = 2.0**-11
 ENCODE_CHUNK = 256  # strings per encoder call: below PROGRESS_MIN_TEXTS, so the store's bar is the only one
 SENTENCES, TOKENS = "sentences", "tokens"
 MANIFEST, TEXTS, VECTORS, OFFSETS = "manifest.json", "texts.json", "vectors.npy", "offsets.npy"
+BUILD_LOCK = ".build.lock"  # under the root: one build at a time (a dot name: never taken for a table)
 
 
 @dataclass(frozen=True)
@@ -138,13 +142,32 @@ class FeatureStore:
         empty), built where missing with one progress bar over both."""
         jobs = [(SENTENCES, sorted(set(sentences)))] + ([(TOKENS, sorted(set(tokens)))] if tokens else [])
         found = {kind: self._open(self.folder(kind, texts), kind, texts) for kind, texts in jobs}
-        todo = [(kind, texts) for kind, texts in jobs if found[kind] is None]
-        if todo:
+        if all(table is not None for table in found.values()):
+            return found[SENTENCES], found.get(TOKENS)
+        with self._build_lock():
+            # Again under the lock: another process may have built them while this one waited.
+            found = {kind: found[kind] or self._open(self.folder(kind, texts), kind, texts) for kind, texts in jobs}
+            todo = [(kind, texts) for kind, texts in jobs if found[kind] is None]
             total = sum(len(texts) for _, texts in todo)
             with tqdm(total=total, desc=f"feature store ({self.encoder.name})", unit="text", disable=total < ENCODE_CHUNK) as bar:
                 for kind, texts in todo:
                     found[kind] = self._build(self.folder(kind, texts), kind, texts, bar)
         return found[SENTENCES], found.get(TOKENS)
+
+    @contextlib.contextmanager
+    def _build_lock(self) -> Iterator[None]:
+        """Hold ``<root>/.build.lock`` (flock, exclusive; released when the process ends, however it ends)."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.root / BUILD_LOCK, "a") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                log.info("feature store %s: another process is building tables; waiting for it", self.root)
+                fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
     # ------------------------------------------------------------------ reading
     def _open(self, path: Path, kind: str, texts: list[str]) -> TextTable | None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,7 +19,7 @@ import pytest
 from navq_core.agent.inputs import featurize
 from navq_core.encoders import HashTextEncoder, TextEncoder
 from navq_core.sim import NavEnv
-from navq_core.store import FP16_RTOL, MANIFEST, OFFSETS, SENTENCES, TOKENS, VECTORS, FeatureStore
+from navq_core.store import BUILD_LOCK, FP16_RTOL, MANIFEST, OFFSETS, SENTENCES, TOKENS, VECTORS, FeatureStore
 from navq_core.train.agent_data import synthetic_pool
 
 TEXTS = ["a bed", "a toilet and a sink", "a red sofa next to a window", "stairs going down", "a bed"]
@@ -78,7 +79,7 @@ def test_warm_tables_do_not_encode(tmp_path: Path) -> None:
     warm = CountingEncoder(HashTextEncoder(32))
     FeatureStore(warm, tmp_path).tables(TEXTS, TEXTS)
     assert (warm.encoded, warm.tokenized) == (0, 0)
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "temp folders left behind"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".") and p.name != BUILD_LOCK], "temp folders left behind"
 
 
 def test_a_new_table_copies_the_rows_it_shares_with_existing_ones(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -139,22 +140,38 @@ def test_a_damaged_table_is_rebuilt(tmp_path: Path, damage: str, caplog: pytest.
     np.testing.assert_allclose(tokens.tokens(TEXTS[1]), enc.encode_tokens(TEXTS[1:2])[0], rtol=FP16_RTOL)
 
 
-def _build(root: str) -> None:
-    FeatureStore(HashTextEncoder(32), root).tables([f"text {i}" for i in range(3000)], TEXTS)
+class SlowEncoder(CountingEncoder):
+    """A CountingEncoder that takes a while per call, so that two builds started together overlap."""
+
+    def encode(self, texts: Sequence[str]) -> np.ndarray:
+        time.sleep(0.05)
+        return super().encode(texts)
+
+
+def _build(root: str, count_file: str, start) -> None:
+    counting = SlowEncoder(HashTextEncoder(32))
+    start.wait(60)  # both processes reach the store at once
+    FeatureStore(counting, root).tables([f"text {i}" for i in range(3000)], TEXTS)
+    Path(count_file).write_text(json.dumps([counting.encoded, counting.tokenized]))
 
 
 def test_two_processes_building_one_table(tmp_path: Path) -> None:
+    """Both succeed; the builds take turns, so the strings are encoded once between them."""
     ctx = multiprocessing.get_context("spawn")
-    procs = [ctx.Process(target=_build, args=(str(tmp_path),)) for _ in range(2)]
+    root, counts = tmp_path / "store", [tmp_path / f"count{k}.json" for k in range(2)]
+    start = ctx.Barrier(2)
+    procs = [ctx.Process(target=_build, args=(str(root), str(c), start)) for c in counts]
     for p in procs:
         p.start()
     for p in procs:
         p.join(120)
     assert [p.exitcode for p in procs] == [0, 0]
+    encoded = [json.loads(c.read_text()) for c in counts]
+    assert sorted(encoded) == [[0, 0], [3000, 4]], encoded  # one built both tables, the other opened them
     counting = CountingEncoder(HashTextEncoder(32))
-    sentences, _ = FeatureStore(counting, tmp_path).tables([f"text {i}" for i in range(3000)], TEXTS)
+    sentences, _ = FeatureStore(counting, root).tables([f"text {i}" for i in range(3000)], TEXTS)
     assert counting.encoded == 0 and len(sentences.texts) == 3000
-    assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == [SENTENCES, TOKENS]
+    assert sorted(p.name.split("-")[0] for p in root.iterdir() if p.name != BUILD_LOCK) == [SENTENCES, TOKENS]
 
 
 def test_pools_with_and_without_the_store_agree(tmp_path: Path) -> None:

@@ -164,10 +164,7 @@ class FeatureStore:
             except BlockingIOError:
                 log.info("feature store %s: another process is building tables; waiting for it", self.root)
                 fcntl.flock(f, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(f, fcntl.LOCK_UN)
+            yield  # closing the file releases the lock
 
     # ------------------------------------------------------------------ reading
     def _open(self, path: Path, kind: str, texts: list[str]) -> TextTable | None:
@@ -183,7 +180,7 @@ class FeatureStore:
 
     # ------------------------------------------------------------------ writing
     def _build(self, path: Path, kind: str, texts: list[str], bar: tqdm) -> TextTable:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        """Write the table (under _build_lock, which made the root)."""
         tmp = path.parent / f".tmp-{path.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         tmp.mkdir()
         try:

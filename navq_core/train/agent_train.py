@@ -37,7 +37,7 @@ from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
-from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, check_state_dict, config_from_dict, load_checkpoint
+from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, load_agent, load_checkpoint
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.data.rooms import ROOM_CLASSES, RoomLabels, training_room_labels
 from navq_core.encoders import default_cache_dir, make_text_encoder
@@ -293,18 +293,16 @@ def evaluate(agent: NavQAgent, pool: EpisodePool, q_source: QSource | None, enco
     return score_results(triples, pool.graphs()).metrics
 
 
-def init_weights(model: NavQModel, path: str | Path) -> None:
-    """Load an agent checkpoint's weights into ``model`` (fp16 weights are cast to the model's
-    dtype); NavqInputError naming the file when its model config or tensors differ."""
-    ckpt = load_checkpoint(path, AGENT_KIND)
-    theirs = config_from_dict(NavQConfig, ckpt.config, path)
-    if theirs != model.config:
-        mine = dataclasses.asdict(model.config)
-        diff = {k: (v, mine[k]) for k, v in dataclasses.asdict(theirs).items() if v != mine[k]}
+def init_weights(config: NavQConfig, path: str | Path) -> dict[str, torch.Tensor]:
+    """The fp32 weights of the agent checkpoint ``path`` (load_agent: fp16 weights cast back) for a
+    model of ``config``; NavqInputError naming the file when its model config differs."""
+    theirs = load_agent(path).model
+    if theirs.config != config:
+        mine = dataclasses.asdict(config)
+        diff = {k: (v, mine[k]) for k, v in dataclasses.asdict(theirs.config).items() if v != mine[k]}
         raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", path)
-    check_state_dict(model, ckpt.model, path)
-    model.load_state_dict(ckpt.model)
-    log.info("weights from %s (its iteration %d); a fresh optimizer", path, ckpt.iter)
+    log.info("weights from %s; a fresh optimizer", path)
+    return theirs.state_dict()
 
 
 # ----------------------------------------------------------------------------- loop
@@ -329,6 +327,7 @@ class AgentTrainer(Trainer):
         self.cfg = cfg
         self.device = device = distributed.device_for(dist, cfg.device)
         warn_if_slow(cfg.precision, device)
+        init = init_weights(cfg.model, cfg.init_from) if cfg.init_from else None  # checked before the pools are built
         torch.manual_seed(cfg.seed + dist.rank)
         self.rng = np.random.default_rng([cfg.seed, dist.rank])
         self.encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
@@ -336,8 +335,8 @@ class AgentTrainer(Trainer):
         self.pretrain_pool = pretrain_pool(cfg, self.encoder, self.train_pool)  # train_pool + data.extra_train_files
         self.q_source = q_source_for(cfg, [self.pretrain_pool, self.dev_pool], device)
         model = NavQModel(cfg.model).to(device)
-        if cfg.init_from:
-            init_weights(model, cfg.init_from)  # before resume(), whose last.pt, when there is one, replaces them
+        if init is not None:
+            model.load_state_dict(init)  # before resume(), whose last.pt, when there is one, replaces them
         super().__init__(model, make_optimizer(model, cfg), dist=dist, out_dir=cfg.out_dir,
                          total_iters=cfg.pretrain_iters + cfg.dagger_iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
         self.gen = torch.Generator().manual_seed(cfg.seed + dist.rank)  # DAgger's sampled actions

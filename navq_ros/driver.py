@@ -143,13 +143,16 @@ class EpisodeDriver(Node):
         and the executor may say so (ExternalShutdownException) before Python raises
         KeyboardInterrupt: both are the same interrupt to whoever drives the episodes. So is a
         RuntimeError from a take that the shutdown cut short (pybind11's "Unable to convert call
-        argument", as spin_node knows it) once the context is down."""
+        argument", as spin_node knows it) once the context goes down: the KeyboardInterrupt can land
+        inside that take before rclpy's deferred thread has shut the context down, so the context is
+        given :func:`~navq_ros.shutdown.settle`'s moment to go down before the error counts as one
+        (CI saw the take fail with the context still up for a few milliseconds)."""
         try:
             self._executor.spin_once(timeout_sec=timeout_s)
         except ExternalShutdownException as err:
             raise KeyboardInterrupt from err
         except RuntimeError as err:
-            if self.context.ok():
+            if not settle(self.context):
                 raise
             raise KeyboardInterrupt from err
 

@@ -82,11 +82,13 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except RuntimeError:
-        if rclpy.ok():
+        # Ctrl-C while the executor was taking a message: rclpy's take can then fail inside pybind11
+        # ("Unable to convert call argument"), sometimes a few milliseconds before rclpy's deferred
+        # thread shuts the context down: a context that goes down within settle()'s wait was
+        # interrupted, and the node is stopping anyway.
+        if not settle():
             code = EXIT_FAILED  # leaving with a traceback (and so exits a teardown watchdog that fires)
             raise
-        # Ctrl-C shut the context down while the executor was taking a message, and rclpy's take
-        # can then fail inside pybind11 ("Unable to convert call argument"): the node is stopping anyway.
         interrupted = True
     except (NavqInputError, ParameterException, OSError) as err:
         rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")

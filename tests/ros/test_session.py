@@ -3,6 +3,8 @@ ends; the driver calls a take that Ctrl-C cut short an interrupt."""
 
 from __future__ import annotations
 
+import threading
+
 import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
@@ -38,21 +40,25 @@ def test_an_error_inside_still_cleans_up_and_propagates(ros_env) -> None:
         assert rclpy.ok()
 
 
-def _failing_take(driver, shut_down: bool) -> None:
+def _failing_take(driver, shut_down_after: float | None) -> None:
+    """The executor's take fails as a Ctrl-C-cut take does; the context goes down ``shut_down_after``
+    seconds later (what rclpy's deferred SIGINT thread does), or never (None)."""
     def spin_once(timeout_sec: float) -> None:
-        if shut_down:
-            driver.context.shutdown()  # what rclpy's SIGINT thread does while the take is under way
+        if shut_down_after is not None:
+            threading.Timer(shut_down_after, driver.context.shutdown).start()
         raise RuntimeError("Unable to convert call argument '0' to Python object")
     driver._executor.spin_once = spin_once
 
 
-def test_a_take_cut_short_by_ctrl_c_is_an_interrupt_and_any_other_failure_is_not(ros_env) -> None:
+@pytest.mark.parametrize("shut_down_after", [0.0, 0.05], ids=["context-already-down", "context-down-just-after"])
+def test_a_take_cut_short_by_ctrl_c_is_an_interrupt_and_any_other_failure_is_not(ros_env, shut_down_after) -> None:
     with ros_session() as own:
         driver = own(EpisodeDriver("session_test_driver"))
-        _failing_take(driver, shut_down=False)
-        with pytest.raises(RuntimeError, match="Unable to convert"):  # the context is up: a real error
+        _failing_take(driver, shut_down_after=None)
+        with pytest.raises(RuntimeError, match="Unable to convert"):  # the context stays up: a real error
             driver.spin_for(0.1)
-        _failing_take(driver, shut_down=True)
+        # CI saw the second: the KeyboardInterrupt lands in the take before the context is down.
+        _failing_take(driver, shut_down_after=shut_down_after)
         with pytest.raises(KeyboardInterrupt):  # demo / robot-demo then exit 130 with what ended
             driver.spin_for(0.1)
     assert _destroyed(driver) and not rclpy.ok()

@@ -144,24 +144,36 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     interrupted = False
     with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
-        try:
-            with ros_session() as own, Bringup(specs, sink=_sink(verbose)) as bringup:
-                check = bringup.check
-                driver = own(EpisodeDriver("navq_demo_driver"))
-                print(f"navq demo: starting {', '.join(nodes)} ({ckpt}) ...", flush=True)
-                driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                for k in range(episodes):
-                    trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
-                    r = trace.result
-                    hist = sum(1 for s in trace.steps if s.decision is not None and s.decision.history_only)
-                    print(f"episode {k + 1}/{episodes} {r.instr_id}: {r.outcome}, success {int(r.success)}, "
-                          f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
-                          + (f", {hist} history-only steps" if hist else ""), flush=True)
-                    traces.append(trace)
-        except KeyboardInterrupt:  # Ctrl-C (the driver says so however rclpy saw it): what ended is still reported below
-            interrupted = True
-    if interrupted and not traces:
-        raise KeyboardInterrupt
+        with ros_session() as own:
+            try:
+                with Bringup(specs, sink=_sink(verbose)) as bringup:
+                    check = bringup.check
+                    driver = own(EpisodeDriver("navq_demo_driver"))
+                    print(f"navq demo: starting {', '.join(nodes)} ({ckpt}) ...", flush=True)
+                    driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                    for k in range(episodes):
+                        trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
+                        r = trace.result
+                        hist = sum(1 for s in trace.steps if s.decision is not None and s.decision.history_only)
+                        print(f"episode {k + 1}/{episodes} {r.instr_id}: {r.outcome}, success {int(r.success)}, "
+                              f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
+                              + (f", {hist} history-only steps" if hist else ""), flush=True)
+                        traces.append(trace)
+            except KeyboardInterrupt:  # Ctrl-C (the driver says so however rclpy saw it): what ended is still reported
+                interrupted = True
+            # The nodes have stopped. Report before this process's own ROS teardown, which can hang in
+            # the middleware (TeardownWatchdog then ends the process, and nothing after it would run).
+            if interrupted and not traces:
+                raise KeyboardInterrupt
+            summary = _report(traces, source, ckpt, split, rrd, metrics)
+            if interrupted:
+                print(f"interrupted after {len(traces)} of {episodes} episodes", flush=True)
+                raise KeyboardInterrupt  # ros_session leaves as after Ctrl-C; navq exits 130
+    return summary
+
+
+def _report(traces: list[EpisodeTrace], source: EpisodeSource, ckpt: Path, split: str, rrd: Path | None, metrics: Path | None) -> dict:
+    """Print the metrics of the ended episodes; write the recording and the metrics file."""
     report = summarize([scored(t, source) for t in traces])
     print(f"\nNavQ agent ({ckpt}) on {len(traces)} {split} synthetic episodes, through ROS 2\n{format_metrics(report)}")
     latencies = sorted(s.latency_ms for t in traces for s in t.steps if s.latency_ms is not None)
@@ -182,9 +194,6 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     if metrics is not None:
         metrics.parent.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps(summary, indent=1))
-    if interrupted:
-        print(f"interrupted after {len(traces)} of {episodes} episodes", flush=True)
-        raise KeyboardInterrupt  # navq exits 130
     return summary
 
 

@@ -111,48 +111,51 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
     sim_traces: list[_Done] = []
     with tempfile.TemporaryDirectory(prefix="navq-robot-demo-") as tmp:
         tmp = Path(tmp)
-        with ros_session() as own, Bringup(launch_specs(params, str(ckpt), agents, tmp), sink=_sink(verbose)) as agent_side:
-            driver = own(RobotDriver())
-            print(f"navq robot-demo: {', '.join(agents)} ({ckpt}), {mode} mode ...", flush=True)
-            for seed in seeds:
-                house = generate_house(seed)
-                todo = [e for e in runs if e.scan == house.name]
-                if not todo:
-                    continue
-                map_path = save_house_map(house, tmp / f"{house.name}.geojson")
-                overrides = {
-                    "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners,
-                                        "match_z": True, **(bridge or {})},  # two-floor houses: stairs stack waypoints
-                    "fake_robot_node": {"map": str(map_path), "house_seed": seed, "speed_mps": speed_mps,
-                                        "labels": True, "camera": mode == "clip", **(robot or {})},
-                }
-                specs = launch_specs(params, str(ckpt), ["fake_robot_node", "map_bridge_node"], tmp / house.name, overrides)
-                with Bringup(specs, sink=_sink(verbose)) as robot_side:
-                    check = _checker(agent_side, robot_side)
-                    driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                    for episode in todo:
-                        driver.place(house.graph.position(episode.start), episode.heading)
-                        trace = driver.run_episode(instr_id=episode.instr_id, text=episode.instruction,
-                                                   timeout=EPISODE_TIMEOUT_S, check=check)
-                        if trace.result.trajectory[:1] != [episode.start]:
-                            raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
-                                                 f"not at {episode.start}")
-                        robot_traces.append(_Done(trace, episode, score_trace(trace, episode, house.graph)))
-                        _report("robot", len(robot_traces), episodes, robot_traces[-1])
-            if compare_sim:
-                sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
-                       "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
-                       "min_listeners": listeners}
-                specs = launch_specs(params, str(ckpt), ["sim_node"], tmp / "sim", {"sim_node": sim})
-                with Bringup(specs, sink=_sink(verbose)) as sim_side:
-                    check = _checker(agent_side, sim_side)
-                    driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                    for k, episode in enumerate(runs):
-                        trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
-                        sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
-                        _report("sim", k + 1, episodes, sim_traces[-1])
-        goals = driver.goals
-    return _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, goals)
+        with ros_session() as own:
+            with Bringup(launch_specs(params, str(ckpt), agents, tmp), sink=_sink(verbose)) as agent_side:
+                driver = own(RobotDriver())
+                print(f"navq robot-demo: {', '.join(agents)} ({ckpt}), {mode} mode ...", flush=True)
+                for seed in seeds:
+                    house = generate_house(seed)
+                    todo = [e for e in runs if e.scan == house.name]
+                    if not todo:
+                        continue
+                    map_path = save_house_map(house, tmp / f"{house.name}.geojson")
+                    overrides = {
+                        "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners,
+                                            "match_z": True, **(bridge or {})},  # two-floor houses: stairs stack waypoints
+                        "fake_robot_node": {"map": str(map_path), "house_seed": seed, "speed_mps": speed_mps,
+                                            "labels": True, "camera": mode == "clip", **(robot or {})},
+                    }
+                    specs = launch_specs(params, str(ckpt), ["fake_robot_node", "map_bridge_node"], tmp / house.name, overrides)
+                    with Bringup(specs, sink=_sink(verbose)) as robot_side:
+                        check = _checker(agent_side, robot_side)
+                        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                        for episode in todo:
+                            driver.place(house.graph.position(episode.start), episode.heading)
+                            trace = driver.run_episode(instr_id=episode.instr_id, text=episode.instruction,
+                                                       timeout=EPISODE_TIMEOUT_S, check=check)
+                            if trace.result.trajectory[:1] != [episode.start]:
+                                raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
+                                                     f"not at {episode.start}")
+                            robot_traces.append(_Done(trace, episode, score_trace(trace, episode, house.graph)))
+                            _report("robot", len(robot_traces), episodes, robot_traces[-1])
+                if compare_sim:
+                    sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
+                           "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
+                           "min_listeners": listeners}
+                    specs = launch_specs(params, str(ckpt), ["sim_node"], tmp / "sim", {"sim_node": sim})
+                    with Bringup(specs, sink=_sink(verbose)) as sim_side:
+                        check = _checker(agent_side, sim_side)
+                        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                        for k, episode in enumerate(runs):
+                            trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
+                            sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
+                            _report("sim", k + 1, episodes, sim_traces[-1])
+            # The nodes have stopped. Report before this process's own ROS teardown, which can hang in
+            # the middleware (TeardownWatchdog then ends the process, and nothing after it would run).
+            summary = _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, driver.goals)
+    return summary
 
 
 def _checker(*bringups: Bringup):

@@ -93,6 +93,31 @@ def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_p
     assert {"/world/graph/nodes", "/text/decisions", "/text/summary"} <= paths  # the episodes that ended, whole
 
 
+@pytest.mark.slow
+def test_demo_writes_its_outputs_before_its_own_ros_teardown(ros_env, checkpoints, monkeypatch: pytest.MonkeyPatch,
+                                                              tmp_path: Path) -> None:
+    """The teardown can hang in the middleware, and its watchdog then ends the process: the metrics
+    and the recording must exist by the time the session starts tearing down."""
+    from contextlib import contextmanager
+
+    from navq_ros import demo
+
+    rrd, metrics = tmp_path / "demo.rrd", tmp_path / "demo.json"
+    seen: list[tuple[bool, bool]] = []
+    real = demo.ros_session
+
+    @contextmanager
+    def watched_session():
+        with real() as own:
+            yield own
+            seen.append((metrics.is_file(), rrd.is_file()))  # the body is done; the teardown has not begun
+
+    monkeypatch.setattr(demo, "ros_session", watched_session)
+    summary = demo.run_demo(1, checkpoints.navq, rrd, metrics)
+    assert seen == [(True, True)]
+    assert json.loads(metrics.read_text()) == summary and summary["episodes"] == 1
+
+
 def test_demo_with_a_missing_checkpoint_says_how_to_train(env, tmp_path: Path) -> None:
     proc = _navq(["demo", "--episodes", "1", "--checkpoint", "runs/agent/best.pt"], env, cwd=tmp_path)  # relative to the cwd
     assert proc.returncode == 2

@@ -161,8 +161,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                         traces.append(trace)
             except KeyboardInterrupt:  # Ctrl-C (the driver says so however rclpy saw it): what ended is still reported
                 interrupted = True
-            # The nodes have stopped. Report before this process's own ROS teardown, which can hang in
-            # the middleware (TeardownWatchdog then ends the process, and nothing after it would run).
+            # The nodes have stopped: report before the session's teardown (see ros_session).
             if interrupted and not traces:
                 raise KeyboardInterrupt
             summary = _report(traces, source, ckpt, split, rrd, metrics)

@@ -31,7 +31,7 @@ from navq_msgs.srv import StartEpisode
 from navq_core.cli import EXIT_INTERRUPTED
 
 from navq_ros import qos, topics
-from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, settle, take_cut_short, try_shutdown
 
 SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
 RETRY_S = 0.5  # between refused start_episode calls
@@ -60,7 +60,8 @@ def ros_session() -> Iterator[Callable[[N], N]]:
     it, so that the child processes stop before this process leaves the graph. The teardown
     is bounded as the nodes' is (:class:`~navq_ros.shutdown.TeardownWatchdog`): hung in the
     middleware, the process leaves after 5 s with ``EXIT_INTERRUPTED`` after Ctrl-C and
-    ``EXIT_TEARDOWN_HUNG`` otherwise.
+    ``EXIT_TEARDOWN_HUNG`` otherwise, and nothing after the ``with`` runs: write a command's
+    outputs inside it, once the Bringup has ended.
     """
     rclpy.init()
     nodes: list[Node] = []
@@ -142,17 +143,13 @@ class EpisodeDriver(Node):
         """One executor turn. Ctrl-C reaches rclpy's SIGINT handler, which shuts the context down,
         and the executor may say so (ExternalShutdownException) before Python raises
         KeyboardInterrupt: both are the same interrupt to whoever drives the episodes. So is a
-        RuntimeError from a take that the shutdown cut short (pybind11's "Unable to convert call
-        argument", as spin_node knows it) once the context goes down: the KeyboardInterrupt can land
-        inside that take before rclpy's deferred thread has shut the context down, so the context is
-        given :func:`~navq_ros.shutdown.settle`'s moment to go down before the error counts as one
-        (CI saw the take fail with the context still up for a few milliseconds)."""
+        RuntimeError from a take that Ctrl-C cut short (:func:`~navq_ros.shutdown.take_cut_short`)."""
         try:
             self._executor.spin_once(timeout_sec=timeout_s)
         except ExternalShutdownException as err:
             raise KeyboardInterrupt from err
         except RuntimeError as err:
-            if not settle(self.context):
+            if not take_cut_short(self.context):
                 raise
             raise KeyboardInterrupt from err
 

@@ -152,8 +152,7 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
                             trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
                             sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
                             _report("sim", k + 1, episodes, sim_traces[-1])
-            # The nodes have stopped. Report before this process's own ROS teardown, which can hang in
-            # the middleware (TeardownWatchdog then ends the process, and nothing after it would run).
+            # The nodes have stopped: report before the session's teardown (see ros_session).
             summary = _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, driver.goals)
     return summary
 

@@ -63,6 +63,18 @@ def settle(context: Context | None = None, timeout: float = SIGNAL_SHUTDOWN_WAIT
     return True
 
 
+def take_cut_short(context: Context | None = None) -> bool:
+    """After a RuntimeError from an executor's take: whether Ctrl-C cut that take short.
+
+    Ctrl-C's KeyboardInterrupt can land inside rclpy's ``take_message``, which pybind11 then
+    reports as ``RuntimeError: Unable to convert call argument``, sometimes a few milliseconds
+    before rclpy's deferred thread has shut the context down (CI saw the context still up). So the
+    error is an interrupt when the context goes down within :func:`settle`'s wait, and a real
+    failure otherwise.
+    """
+    return settle(context)
+
+
 def try_shutdown() -> None:
     """``rclpy.try_shutdown()``, tolerating rclpy's SIGINT handler shutting the context down first.
 

@@ -128,8 +128,7 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
                     bar.set_postfix({n.removesuffix("_node"): f"{v[-1]:.0f}MB" for n, v in rss.items()} | {"lost": lost})
                 elapsed = time.monotonic() - t0
                 driver.spin_for(LATE_S)  # a duplicate result would come now
-            # The nodes have stopped. Report before this process's own ROS teardown, which can hang in
-            # the middleware (TeardownWatchdog then ends the process, and nothing after it would run).
+            # The nodes have stopped: report before the session's teardown (see ros_session).
             lost = refused + sum(1 for eid in started if results[eid] != 1)
             ours = set(started)
             summary: dict = {

@@ -25,7 +25,7 @@ from navq_core.exit_bound import bound_exit
 from navq_core.process import STACKS_SIGNAL
 from navq_core.types import Candidate
 from navq_ros.params import Param, TypedParams, help_text
-from navq_ros.shutdown import TeardownWatchdog, settle, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, settle, take_cut_short, try_shutdown
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -82,11 +82,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except RuntimeError:
-        # Ctrl-C while the executor was taking a message: rclpy's take can then fail inside pybind11
-        # ("Unable to convert call argument"), sometimes a few milliseconds before rclpy's deferred
-        # thread shuts the context down: a context that goes down within settle()'s wait was
-        # interrupted, and the node is stopping anyway.
-        if not settle():
+        if not take_cut_short():  # else Ctrl-C cut a take short: the node is stopping anyway
             code = EXIT_FAILED  # leaving with a traceback (and so exits a teardown watchdog that fires)
             raise
         interrupted = True

@@ -44,7 +44,9 @@ def _failing_take(driver, shut_down_after: float | None) -> None:
     """The executor's take fails as a Ctrl-C-cut take does; the context goes down ``shut_down_after``
     seconds later (what rclpy's deferred SIGINT thread does), or never (None)."""
     def spin_once(timeout_sec: float) -> None:
-        if shut_down_after is not None:
+        if shut_down_after == 0.0:
+            driver.context.shutdown()  # rclpy's SIGINT thread got there first
+        elif shut_down_after is not None:
             threading.Timer(shut_down_after, driver.context.shutdown).start()
         raise RuntimeError("Unable to convert call argument '0' to Python object")
     driver._executor.spin_once = spin_once

@@ -171,7 +171,8 @@ class ReverieDataset:
     def __init__(self, data_dir: str | Path) -> None:
         self.root = Path(data_dir)
         if not self.root.is_dir():
-            raise NavqInputError("REVERIE data folder not found", self.root)
+            where = "" if self.root.is_absolute() else f" (a relative path: resolved against the current directory, {Path.cwd()})"
+            raise NavqInputError(f"REVERIE data folder not found{where}", self.root)
         self._graphs: dict[str, NavGraph] = {}
         self._scenes: dict[str, Scene] = {}
         self._boxes: dict[str, _ScanBoxes] = {}

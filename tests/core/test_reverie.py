@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import h5py
@@ -149,8 +150,8 @@ def test_bad_split_items(tiny: Path, item, match: str) -> None:
 
 
 def test_bad_files(tiny: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
-    with pytest.raises(NavqInputError, match="not found"):
-        ReverieDataset(tiny / "absent")
+    with pytest.raises(NavqInputError, match="not found$"):
+        ReverieDataset(tiny / "absent")  # an absolute path: no note on the current directory
     with pytest.raises(NavqInputError, match=r"no split 'nope' \(available: test, val\)"):
         ReverieDataset(tiny).episodes("nope")
     path = write_split(tiny, "broken", [])
@@ -165,6 +166,12 @@ def test_bad_files(tiny: Path, tmp_path_factory: pytest.TempPathFactory) -> None
         ds.scene("scanA").observation("v0")
     empty = tmp_path_factory.mktemp("empty")
     assert ReverieDataset(empty).splits() == []
+
+
+def test_a_relative_data_folder_names_the_directory_it_was_looked_for_in(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # as a user who runs a repository config (data_dir: ../shared/data/reverie) from their own folder
+    with pytest.raises(NavqInputError, match=rf"^\.\./shared/data/reverie: .*current directory, {re.escape(str(tmp_path))}\)$"):
+        ReverieDataset("../shared/data/reverie")
 
 
 # --------------------------------------------------------------------------- the real data

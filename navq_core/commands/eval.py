@@ -44,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes-per-house", type=int, default=2, help="synthetic: episodes per house (default 2)")
     p.add_argument("--max-episodes", type=int, default=0, help="a seeded subset of this many episodes (0 = all)")
     who = p.add_mutually_exclusive_group(required=True)
-    who.add_argument("--checkpoint", type=Path, help="an agent checkpoint (navq.pt or baseline.pt)")
+    who.add_argument("--checkpoint", help="an agent checkpoint (navq.pt or baseline.pt): a path or a package:// URI "
+                     "(kept a string: a Path would fold its \"//\" in the echoed summary)")
     who.add_argument("--agent", choices=sorted(REFERENCE_AGENTS), help="a reference agent instead of a checkpoint: the zero-shot "
                      "text-similarity frontier search or a random walk (seed 0)")
     p.add_argument("--encoder", default="minilm", help="--agent text-frontier: text encoder spec (default minilm)")

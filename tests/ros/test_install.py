@@ -10,6 +10,7 @@ before pytest starts (``AMENT_PREFIX_PATH`` and ``PYTHONPATH`` from its setup sc
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -118,5 +119,9 @@ def test_the_installed_cli_finds_the_shipped_configs_and_checkpoints_from_any_di
               "checkpoints/synthetic/baseline.pt", "--out", "p.json")
     assert ev.returncode == 0, ev.stderr[-2000:]
     assert f"using the installed {share / 'checkpoints' / 'synthetic' / 'baseline.pt'}" in ev.stderr
+    uri = "package://navq_ros/checkpoints/synthetic/baseline.pt"
+    by_uri = navq("eval", "--synthetic", "test_unseen", "--houses", "1", "--episodes-per-house", "1", "--checkpoint", uri, "--out", "p.json")
+    assert by_uri.returncode == 0, by_uri.stderr[-2000:]
+    assert json.loads(by_uri.stdout.strip().splitlines()[-1])["checkpoint"] == uri  # echoed as typed, "//" kept
     missing = navq("eval", "--synthetic", "test_unseen", "--checkpoint", "checkpoints/synthetic/nothing.pt", "--out", "p.json")
     assert missing.returncode != 0 and "checkpoints/synthetic/nothing.pt: checkpoint file not found" in missing.stderr

@@ -30,7 +30,7 @@ import torch
 
 from navq_core.constants import MOVE_ANGLE_DIM, NUM_HEADINGS
 from navq_core.features import SceneFeatures
-from navq_core.graph.geometry import angle_features
+from navq_core.graph.geometry import angle_features, view_index
 from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QBatch, collate, pool_headings
 from navq_core.qgt.shortest_path import q_features
@@ -51,6 +51,7 @@ class SceneQData:
     nbr_ptr: np.ndarray  # (N + 1,) int64: out-edges of node i are rows nbr_ptr[i]:nbr_ptr[i + 1]
     edge_dst: np.ndarray  # (E,) int64 destination node of each directed edge
     edge_angles: np.ndarray  # (E, 4) float32 angle features of each edge's move
+    edge_column: np.ndarray  # (E,) int64 heading column (0-11) of the source's views that looks along the edge
     edge_q: np.ndarray  # (E, Dq) float32 ground-truth Q-feature of each edge
 
     @property
@@ -73,6 +74,7 @@ class QTrainBatch:
     inputs: QBatch
     target: torch.Tensor  # (B, C, Dq) ground-truth Q-features (0 where padded)
     cand_descriptor: torch.Tensor  # (B, C, Dq) R(A) of each candidate node (a baseline)
+    cand_observed: torch.Tensor  # (B, C, in_dim) the last node's pooled view column toward each candidate (a baseline)
 
 
 def scene_arrays(graph: NavGraph, features: SceneFeatures, gamma: float) -> SceneQData:
@@ -83,8 +85,11 @@ def scene_arrays(graph: NavGraph, features: SceneFeatures, gamma: float) -> Scen
     descriptors = features.descriptors.astype(np.float32)
     edge_q = q_features(graph, descriptors, gamma).q
     angles = np.zeros((len(edges.src), MOVE_ANGLE_DIM), dtype=np.float32)
+    columns = np.zeros(len(edges.src), dtype=np.int64)
     for k, (s, d) in enumerate(zip(edges.src, edges.dst)):
-        angles[k] = angle_features(*graph.heading_elevation(graph.ids[s], graph.ids[d]))
+        heading, elevation = graph.heading_elevation(graph.ids[s], graph.ids[d])
+        angles[k] = angle_features(heading, elevation)
+        columns[k] = view_index(heading, elevation) % NUM_HEADINGS
     pooled = pool_headings(torch.from_numpy(np.ascontiguousarray(features.views, dtype=np.float32))).numpy()
     return SceneQData(
         scan=graph.name,
@@ -94,6 +99,7 @@ def scene_arrays(graph: NavGraph, features: SceneFeatures, gamma: float) -> Scen
         nbr_ptr=np.searchsorted(edges.src, np.arange(len(graph) + 1)).astype(np.int64),
         edge_dst=edges.dst.astype(np.int64),
         edge_angles=angles,
+        edge_column=columns,
         edge_q=edge_q,
     )
 
@@ -187,10 +193,12 @@ class QModelDataset:
         B, C = inputs.cand_mask.shape
         target = torch.zeros(B, C, self.q_dim)
         cand_r = torch.zeros(B, C, self.q_dim)
+        seen = torch.zeros(B, C, inputs.views.shape[-1])
         for b, (sc, s) in enumerate(zip(scenes, samples)):
             target[b, :len(s.cands)] = torch.from_numpy(sc.edge_q[s.cands])
             cand_r[b, :len(s.cands)] = torch.from_numpy(sc.descriptors[sc.edge_dst[s.cands]])
-        return QTrainBatch(inputs, target.to(device), cand_r.to(device))
+            seen[b, :len(s.cands)] = torch.from_numpy(sc.pooled[s.nodes[-1], sc.edge_column[s.cands]])
+        return QTrainBatch(inputs, target.to(device), cand_r.to(device), seen.to(device))
 
     def batch(self, batch_size: int, rng: np.random.Generator, device: torch.device,
               mae_ratio: float = 0.0) -> QTrainBatch:

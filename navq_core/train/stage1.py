@@ -184,17 +184,32 @@ class MetricsRecord:
     # NaN in metrics files written before these columns.
     seen_mse: float = math.nan
     seen_baseline_mean_q_mse: float = math.nan
+    # Candidate discrimination (QScore.match / centered_cosine) of the model and of two
+    # baselines: R(A) (what the candidate node itself would show; the model never sees it)
+    # and the observed view (the last node's pooled view column toward the candidate: what
+    # an agent without foresight has). NaN in metrics files written before these columns.
+    val_match: float = math.nan
+    val_centered_cosine: float = math.nan
+    baseline_ra_match: float = math.nan
+    baseline_observed_mse: float = math.nan
+    baseline_observed_match: float = math.nan
+    chance_match: float = math.nan
 
 
 @dataclass(frozen=True)
 class QScore:
     mse: float
     cosine: float
+    # Candidate discrimination (walks with >= 2 candidates): the agent compares candidates, and
+    # the features of one node's candidates share most of their direction (mean-Q cosine ~0.95),
+    # which MSE and cosine mostly measure. Centre each walk's predictions and targets over its
+    # candidates, then: the mean cosine of centred pairs, and the share of candidates whose
+    # centred prediction is nearest (cosine) to its own centred target (chance: mean 1 / C).
+    centered_cosine: float = math.nan
+    match: float = math.nan
+    chance_match: float = math.nan
 
 
-# Training losses sum the squared error over feature dims (mean over candidates / tokens):
-# per-element means of unit-norm text features are ~1e-3, and gradients that small reach
-# Adam's eps and slow learning. Reported metrics (val_mse) are per-element means.
 def q_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
     """Squared L2 error per real candidate, averaged: q, target (B, C, Dq), cand_mask (B, C)."""
     return (q - target).pow(2).sum(dim=-1)[cand_mask].mean()
@@ -208,15 +223,36 @@ def recon_loss(recon: torch.Tensor, views: torch.Tensor, mae_mask: torch.Tensor,
 
 
 def score(preds: Iterable[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]) -> QScore:
-    """Pooled MSE and mean cosine over (pred (B, C, Dq), target, cand_mask (B, C)) triples."""
+    """Pooled MSE, mean cosine and candidate discrimination (see QScore) over
+    (pred (B, C, Dq) or broadcastable, target (B, C, Dq), cand_mask (B, C)) triples."""
     sq_err, n_elem, cos_sum, n_cand = 0.0, 0, 0.0, 0
+    ccos_sum, hits, chance, n_multi = 0.0, 0.0, 0.0, 0
     for pred, target, mask in preds:
-        pred, target = pred.expand_as(target)[mask], target[mask]  # (n, Dq)
-        sq_err += float((pred - target).pow(2).sum())
-        n_elem += target.numel()
-        cos_sum += float(F.cosine_similarity(pred, target, dim=-1).sum())
-        n_cand += target.shape[0]
-    return QScore(sq_err / max(n_elem, 1), cos_sum / max(n_cand, 1))
+        pred = pred.expand_as(target).float()
+        target = target.float()
+        p, t = pred[mask], target[mask]  # (n, Dq)
+        sq_err += float((p - t).pow(2).sum())
+        n_elem += t.numel()
+        cos_sum += float(F.cosine_similarity(p, t, dim=-1).sum())
+        n_cand += t.shape[0]
+        counts = mask.sum(dim=1)  # (B,)
+        multi = counts >= 2
+        if not bool(multi.any()):
+            continue
+        pred, target, m, counts = pred[multi], target[multi], mask[multi], counts[multi]
+        w = m[..., None].float()  # (b, C, 1)
+        pc = (pred - (pred * w).sum(1, keepdim=True) / counts[:, None, None]) * w  # centred over real candidates
+        tc = (target - (target * w).sum(1, keepdim=True) / counts[:, None, None]) * w
+        ccos_sum += float(F.cosine_similarity(pc, tc, dim=-1)[m].sum())
+        sim = F.normalize(pc, dim=-1) @ F.normalize(tc, dim=-1).transpose(1, 2)  # (b, C, C): pred i vs target j
+        sim = sim.masked_fill(~m[:, None, :], -math.inf)
+        own = torch.arange(sim.shape[1], device=sim.device)
+        hits += float((sim.argmax(dim=2) == own)[m].sum())
+        chance += len(counts)  # a walk's C candidates add C * (1 / C)
+        n_multi += int(counts.sum())
+    return QScore(sq_err / max(n_elem, 1), cos_sum / max(n_cand, 1),
+                  ccos_sum / n_multi if n_multi else math.nan, hits / n_multi if n_multi else math.nan,
+                  chance / n_multi if n_multi else math.nan)
 
 
 def read_metrics(path: str | Path) -> list[MetricsRecord]:
@@ -224,17 +260,19 @@ def read_metrics(path: str | Path) -> list[MetricsRecord]:
 
 
 def plot_metrics(records: Sequence[MetricsRecord], path: str | Path) -> None:
-    """Training loss and validation MSE (with both baselines) to a PNG; pyplot's backend is untouched."""
+    """Training loss, validation MSE (with both baselines) and, where recorded, candidate match
+    (with the observed-view, R(A) and chance baselines) to a PNG; pyplot's backend is untouched."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(10, 4))
+    q_recs = [r for r in records if r.phase == PHASE_Q]
+    with_match = bool(q_recs) and not math.isnan(q_recs[-1].val_match)
+    fig = Figure(figsize=(15 if with_match else 10, 4))
     FigureCanvasAgg(fig)
-    ax_train, ax_val = fig.subplots(1, 2)
+    ax_train, ax_val, *ax_match = fig.subplots(1, 3 if with_match else 2)
     for phase, label in ((PHASE_MAE, "MAE reconstruction"), (PHASE_Q, "Q regression")):
         recs = [r for r in records if r.phase == phase]
         ax_train.plot([r.iter for r in recs], [r.loss for r in recs], marker=".", label=label)
-    q_recs = [r for r in records if r.phase == PHASE_Q]
     if q_recs:
         ax_val.plot([r.iter for r in q_recs], [r.val_mse for r in q_recs], marker="o", label="Q-model")
         if not math.isnan(q_recs[-1].seen_mse):
@@ -242,9 +280,15 @@ def plot_metrics(records: Sequence[MetricsRecord], path: str | Path) -> None:
                         label="Q-model, training scenes' walks")
         ax_val.axhline(q_recs[-1].baseline_mean_q_mse, color="gray", linestyle="--", label="mean Q")
         ax_val.axhline(q_recs[-1].baseline_ra_mse, color="gray", linestyle=":", label="R(A) (candidate's own R)")
+    for ax in ax_match:
+        ax.plot([r.iter for r in q_recs], [r.val_match for r in q_recs], marker="o", label="Q-model")
+        for value, style, label in ((q_recs[-1].baseline_ra_match, ":", "R(A)"), (q_recs[-1].baseline_observed_match, "-.", "observed view"),
+                                    (q_recs[-1].chance_match, "--", "chance")):
+            ax.axhline(value, color="gray", linestyle=style, label=label)
+        ax.set(xlabel="iteration", ylabel="share of candidates", title="held-out candidate match (centred)")
     ax_train.set(xlabel="iteration", ylabel="squared L2 error", yscale="log", title="training loss")
     ax_val.set(xlabel="iteration", ylabel="per-element MSE", title="held-out Q MSE")
-    for ax in (ax_train, ax_val):
+    for ax in (ax_train, ax_val, *ax_match):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize="small")
     fig.tight_layout()
@@ -326,9 +370,14 @@ class Stage1Trainer(Trainer):
         phase, loss = self.phase(done - 1), float(np.mean(losses))
         rec = MetricsRecord(done, phase, loss, q.mse, q.cosine, recon, self.base_mean.mse, self.base_mean.cosine,
                             self.base_ra.mse, self.base_ra.cosine, lr_at(done - 1, self.cfg), **timing,
-                            seen_mse=seen.mse, seen_baseline_mean_q_mse=self.seen_base_mean.mse)
-        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f; training scenes' walks %.4g (mean-Q %.4g)",
-                    done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine, seen.mse, self.seen_base_mean.mse)
+                            seen_mse=seen.mse, seen_baseline_mean_q_mse=self.seen_base_mean.mse,
+                            val_match=q.match, val_centered_cosine=q.centered_cosine, baseline_ra_match=self.base_ra.match,
+                            baseline_observed_mse=self.base_observed.mse, baseline_observed_match=self.base_observed.match,
+                            chance_match=q.chance_match)
+        logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f, candidate match %.3f "
+                    "(observed view %.3f, R(A) %.3f, chance %.3f); training scenes' walks %.4g (mean-Q %.4g)",
+                    done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine, q.match,
+                    self.base_observed.match, self.base_ra.match, q.chance_match, seen.mse, self.seen_base_mean.mse)
         return asdict(rec), -q.mse if phase == PHASE_Q else None
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
@@ -365,7 +414,10 @@ class Stage1Trainer(Trainer):
         self.base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.val_batches)
         self.seen_base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.seen_batches)
         self.base_ra = score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in self.val_batches)
-        logger.info("baselines on %d held-out walks: mean Q %s, R(A) %s", cfg.data.val_samples, self.base_mean, self.base_ra)
+        self.base_observed = (score((b.cand_observed, b.target, b.inputs.cand_mask) for b in self.val_batches)
+                              if cfg.model.in_dim == cfg.model.q_dim else QScore(math.nan, math.nan))  # views and Q in one space
+        logger.info("baselines on %d held-out walks: mean Q %s, R(A) %s, observed view %s", cfg.data.val_samples,
+                    self.base_mean, self.base_ra, self.base_observed)
 
     @torch.no_grad()
     def _score(self, batches: Sequence[QTrainBatch]) -> QScore:

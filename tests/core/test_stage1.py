@@ -18,7 +18,7 @@ import torch
 from navq_core.encoders import make_text_encoder
 from navq_core.errors import NavqInputError
 from navq_core.features import SceneFeatures, encode_scene
-from navq_core.graph.geometry import angle_features
+from navq_core.graph.geometry import angle_features, view_index
 from navq_core.graph.navgraph import NavGraph
 from navq_core.qgt.shortest_path import q_features
 from navq_core.synth import generate_house
@@ -31,6 +31,7 @@ from navq_core.train.stage1 import (
     load_config,
     plot_metrics,
     read_metrics,
+    score,
     train_qmodel,
 )
 from navq_core.train.trainer import METRICS_FILE
@@ -92,6 +93,55 @@ def test_targets_are_the_ground_truth_q_of_the_last_edge(scenes):
             np.testing.assert_allclose(batch.cand_descriptor[b, j].numpy(), feats.descriptor(cand), atol=1e-6)
         assert int(batch.inputs.node_mask[b].sum()) == len(s.nodes)
         np.testing.assert_allclose(batch.inputs.views[b, 0].numpy(), feats.view(graph.ids[s.nodes[0]]).reshape(3, 12, -1).mean(0), atol=1e-6)
+
+
+def test_the_observed_baseline_is_the_pooled_view_column_toward_each_candidate(scenes):
+    data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=5)
+    rng = np.random.default_rng(2)
+    samples = [data.sample(rng) for _ in range(6)]
+    batch = data.collate(samples, CPU)
+    for b, s in enumerate(samples):
+        graph, feats = scenes[s.scene]
+        last = graph.ids[s.nodes[-1]]
+        pooled = feats.view(last).reshape(3, 12, -1).mean(0)  # (12, D)
+        for j, row in enumerate(s.cands):
+            cand = graph.ids[data.scenes[s.scene].edge_dst[row]]
+            column = view_index(*graph.heading_elevation(last, cand)) % 12
+            np.testing.assert_allclose(batch.cand_observed[b, j].numpy(), pooled[column], atol=1e-6)
+        assert not batch.cand_observed[b, len(s.cands):].any(), "padded candidates stay zero"
+
+
+def _brute_force_match(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> tuple[float, float, float]:
+    """QScore's candidate discrimination, one walk and one candidate at a time."""
+    cos, hits, chance = [], [], []
+    for b in range(target.shape[0]):
+        idx = [j for j in range(target.shape[1]) if mask[b, j]]
+        if len(idx) < 2:
+            continue
+        p = pred[b, idx].double() - pred[b, idx].double().mean(0)
+        t = target[b, idx].double() - target[b, idx].double().mean(0)
+        for i in range(len(idx)):
+            sims = [float(torch.nn.functional.cosine_similarity(p[i], t[j], dim=0)) for j in range(len(idx))]
+            cos.append(sims[i])
+            hits.append(float(int(np.argmax(sims)) == i))
+            chance.append(1.0 / len(idx))
+    return float(np.mean(cos)), float(np.mean(hits)), float(np.mean(chance))
+
+
+def test_candidate_match_agrees_with_a_brute_force_count():
+    rng = torch.Generator().manual_seed(0)
+    target = torch.randn(40, 6, 8, generator=rng)
+    mask = torch.rand(40, 6, generator=rng) < 0.6
+    mask[:, 0] = True  # every walk has a candidate; some have only one (left out of the match)
+    for noise in (0.0, 0.5, 3.0):
+        pred = target + noise * torch.randn(target.shape, generator=rng)
+        pred[~mask] = 99.0  # padding must not count
+        got = score([(pred[:25], target[:25], mask[:25]), (pred[25:], target[25:], mask[25:])])
+        want = _brute_force_match(pred, target, mask)
+        assert got.centered_cosine == pytest.approx(want[0], abs=1e-5)
+        assert got.match == pytest.approx(want[1], abs=1e-9) and got.chance_match == pytest.approx(want[2], abs=1e-9)
+    assert score([(target, target, mask)]).match == 1.0
+    assert score([(-target, target, mask)]).match == 0.0  # every centred prediction points away from its own target
 
 
 def test_walks_stop_when_every_neighbour_is_visited():
@@ -190,6 +240,9 @@ def test_training_beats_the_mean_q_baseline(tmp_path):
     # the training scenes' own walks: scored every evaluation, beaten too (they were trained on)
     assert all(math.isfinite(r.seen_mse) and r.seen_baseline_mean_q_mse > 0 for r in records)
     assert final.seen_mse < final.seen_baseline_mean_q_mse, records
+    # candidate discrimination: each walk's candidates told apart better than chance
+    assert final.chance_match < final.val_match <= 1.0 and 0.0 < final.baseline_observed_match <= 1.0, final
+    assert final.baseline_ra_match > final.chance_match and math.isfinite(final.baseline_observed_mse)
     assert (Path(cfg.out_dir) / PLOT_FILE).stat().st_size > 0
     assert best.name == "best.pt" and (Path(cfg.out_dir) / "last.pt").is_file()
     ckpt = load_checkpoint(best, "qmodel")
@@ -204,6 +257,7 @@ def test_metrics_written_before_the_training_scene_columns_still_read(tmp_path):
     (tmp_path / METRICS_FILE).write_text(json.dumps(row) + "\n")
     (rec,) = read_metrics(tmp_path / METRICS_FILE)
     assert rec.val_mse == 1e-3 and math.isnan(rec.seen_mse) and math.isnan(rec.seen_baseline_mean_q_mse)
+    assert math.isnan(rec.val_match) and math.isnan(rec.baseline_observed_match)
     plot_metrics([rec], tmp_path / PLOT_FILE)  # the plot leaves the missing line out
     assert (tmp_path / PLOT_FILE).stat().st_size > 0
 

@@ -78,7 +78,7 @@ def test_random_walks_follow_the_paper(scenes):
     assert len(lengths) > 4, "lengths are drawn at random"
 
 
-def test_targets_are_the_ground_truth_q_of_the_last_edge(scenes):
+def test_targets_and_baselines_are_those_of_the_last_edge(scenes):
     data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=5)
     rng = np.random.default_rng(1)
     samples = [data.sample(rng) for _ in range(6)]
@@ -91,24 +91,11 @@ def test_targets_are_the_ground_truth_q_of_the_last_edge(scenes):
             cand = graph.ids[data.scenes[s.scene].edge_dst[row]]
             np.testing.assert_allclose(batch.target[b, j].numpy(), gt[(last, cand)], atol=1e-6)
             np.testing.assert_allclose(batch.cand_descriptor[b, j].numpy(), feats.descriptor(cand), atol=1e-6)
+            column = view_index(*graph.heading_elevation(last, cand)) % 12  # the observed baseline: the view toward it
+            np.testing.assert_allclose(batch.cand_observed[b, j].numpy(), feats.view(last).reshape(3, 12, -1).mean(0)[column], atol=1e-6)
+        assert not batch.cand_observed[b, len(s.cands):].any(), "padded candidates stay zero"
         assert int(batch.inputs.node_mask[b].sum()) == len(s.nodes)
         np.testing.assert_allclose(batch.inputs.views[b, 0].numpy(), feats.view(graph.ids[s.nodes[0]]).reshape(3, 12, -1).mean(0), atol=1e-6)
-
-
-def test_the_observed_baseline_is_the_pooled_view_column_toward_each_candidate(scenes):
-    data = QModelDataset(build_scene_data(scenes, GAMMA), max_len=5)
-    rng = np.random.default_rng(2)
-    samples = [data.sample(rng) for _ in range(6)]
-    batch = data.collate(samples, CPU)
-    for b, s in enumerate(samples):
-        graph, feats = scenes[s.scene]
-        last = graph.ids[s.nodes[-1]]
-        pooled = feats.view(last).reshape(3, 12, -1).mean(0)  # (12, D)
-        for j, row in enumerate(s.cands):
-            cand = graph.ids[data.scenes[s.scene].edge_dst[row]]
-            column = view_index(*graph.heading_elevation(last, cand)) % 12
-            np.testing.assert_allclose(batch.cand_observed[b, j].numpy(), pooled[column], atol=1e-6)
-        assert not batch.cand_observed[b, len(s.cands):].any(), "padded candidates stay zero"
 
 
 def _brute_force_match(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> tuple[float, float, float]:

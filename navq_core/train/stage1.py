@@ -210,6 +210,9 @@ class QScore:
     chance_match: float = math.nan
 
 
+# Training losses sum the squared error over feature dims (mean over candidates / tokens):
+# per-element means of unit-norm text features are ~1e-3, and gradients that small reach
+# Adam's eps and slow learning. Reported metrics (val_mse) are per-element means.
 def q_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
     """Squared L2 error per real candidate, averaged: q, target (B, C, Dq), cand_mask (B, C)."""
     return (q - target).pow(2).sum(dim=-1)[cand_mask].mean()

@@ -43,7 +43,7 @@ from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
 from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
-from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint
+from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, load_qmodel
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
 from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
@@ -408,11 +408,11 @@ class Stage1Trainer(Trainer):
     # ------------------------------------------------------------------------- stage 1's own
     def _prepare_eval(self) -> None:
         cfg = self.cfg
-        self.val_batches = self.val_data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, self.device)
+        self.val_batches = held_out_batches(self.val_data, cfg, self.device)
         mask_rng = np.random.default_rng(cfg.seed + VAL_SEED_OFFSET)
         self.val_mae_masks = [torch.from_numpy(mask_rng.random(tuple(b.inputs.views.shape[:3])) < cfg.model.mask_ratio).to(self.device)
                               for b in self.val_batches]
-        self.seen_batches = self.train_data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, self.device)
+        self.seen_batches = held_out_batches(self.train_data, cfg, self.device)
         mean_q = torch.from_numpy(self.train_data.mean_q()).to(self.device)
         self.base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.val_batches)
         self.seen_base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.seen_batches)
@@ -450,6 +450,33 @@ class Stage1Trainer(Trainer):
             self._pool = self.train_data.length_buckets(self.cfg.data.bucket, self.cfg.batch_size // self.dist.world_size, rng)
             self._pool_id = pool_id
         return self._pool[k]
+
+
+def held_out_batches(data: QModelDataset, cfg: Stage1Config, device: torch.device) -> list[QTrainBatch]:
+    """The fixed walks every evaluation scores: data.val_samples of them, from their own seed stream."""
+    return data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, device)
+
+
+@torch.no_grad()
+def score_checkpoints(cfg: Stage1Config, paths: Sequence[str | Path]) -> dict[str, QScore]:
+    """Saved Q-models scored as a run of ``cfg`` scores its own on the held-out walks (same
+    walks, same targets: the config's gamma), with the baselines: mean training Q, R(A) and
+    the observed view. Keys: "mean Q", "R(A)", "observed view", then each path as given."""
+    device = torch.device(cfg.device)
+    train, val = (QModelDataset(build_scene_data(scenes, cfg.gamma, cfg.data.workers), cfg.data.max_len) for scenes in load_scenes(cfg))
+    batches = held_out_batches(val, cfg, device)
+    mean_q = torch.from_numpy(train.mean_q()).to(device)
+    out = {"mean Q": score((mean_q, b.target, b.inputs.cand_mask) for b in batches),
+           "R(A)": score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in batches)}
+    if cfg.model.in_dim == cfg.model.q_dim:
+        out["observed view"] = score((b.cand_observed, b.target, b.inputs.cand_mask) for b in batches)
+    for path in paths:
+        model = load_qmodel(path, device)
+        if (model.config.in_dim, model.config.q_dim) != (cfg.model.in_dim, cfg.model.q_dim):
+            raise NavqInputError(f"Q-model takes {model.config.in_dim}-d views and gives {model.config.q_dim}-d Q-features, "
+                                 f"the config's data {cfg.model.in_dim} / {cfg.model.q_dim}", path)
+        out[str(path)] = score((model(b.inputs).q, b.target, b.inputs.cand_mask) for b in batches)
+    return out
 
 
 def load_datasets(cfg: Stage1Config, dist: DistContext) -> tuple[QModelDataset, QModelDataset]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import logging
 import math
@@ -50,12 +51,16 @@ def scenes() -> list[tuple[NavGraph, SceneFeatures]]:
 
 def _tiny(tmp_path: Path, *overrides: str) -> Stage1Config:
     """A config that trains in seconds on a few houses with the hash encoder."""
-    return load_config(None, [
+    return load_config(None, _tiny_overrides(tmp_path, *overrides))
+
+
+def _tiny_overrides(tmp_path: Path, *overrides: str) -> list[str]:
+    return [
         f"encoder=hash:{HASH_DIM}", f"model.in_dim={HASH_DIM}", f"model.q_dim={HASH_DIM}", "model.d_model=32",
         "model.n_head=2", "model.n_layer=2", "model.dropout=0.0", "data.train_seeds=(0, 4)",
         "data.val_seeds=(100000, 100002)", "data.max_len=6", "data.val_samples=64", "batch_size=16",
         "mae_iters=4", "iters=8", "eval_every=4", "warmup_iters=2", "lr=3e-3", f"out_dir={tmp_path / 'run'}",
-        f"cache_dir={tmp_path / 'cache'}", *overrides])
+        f"cache_dir={tmp_path / 'cache'}", *overrides]
 
 
 # ----------------------------------------------------------------------------- data
@@ -214,10 +219,11 @@ def test_unknown_yaml_key_names_the_file(tmp_path):
 
 # ----------------------------------------------------------------------------- training
 @pytest.mark.slow
-def test_training_beats_the_mean_q_baseline(tmp_path):
+def test_training_beats_the_mean_q_baseline(tmp_path, capsys):
     """Must be able to fail: a model that ignores its input scores the mean-Q baseline at best."""
-    cfg = _tiny(tmp_path, "model.d_model=64", "data.train_seeds=(0, 20)", "data.val_seeds=(100000, 100003)", "data.val_samples=128",
-                "mae_iters=10", "iters=500", "eval_every=100", "warmup_iters=10")
+    overrides = _tiny_overrides(tmp_path, "model.d_model=64", "data.train_seeds=(0, 20)", "data.val_seeds=(100000, 100003)",
+                                "data.val_samples=128", "mae_iters=10", "iters=500", "eval_every=100", "warmup_iters=10")
+    cfg = load_config(None, overrides)
     best = train_qmodel(cfg)
     records = read_metrics(Path(cfg.out_dir) / METRICS_FILE)
     final = records[-1]
@@ -235,6 +241,18 @@ def test_training_beats_the_mean_q_baseline(tmp_path):
     ckpt = load_checkpoint(best, "qmodel")
     assert ckpt.train_config["encoder"] == cfg.encoder and ckpt.config == dataclasses.asdict(cfg.model)
     assert load_qmodel(best).config == cfg.model
+    # scripts/score_qmodel.py rescores a saved model as the run did: the final weights, the final row
+    last = Path(cfg.out_dir) / "last.pt"
+    spec = importlib.util.spec_from_file_location("score_qmodel", REPO / "scripts" / "score_qmodel.py")  # scripts/: no package
+    score_qmodel = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(score_qmodel)
+    assert score_qmodel.main(["--set", *overrides, "--", str(last)]) == 0
+    rows = {r["model"]: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
+    assert set(rows) == {"mean Q", "R(A)", "observed view", str(last)}
+    assert rows[str(last)]["mse"] == pytest.approx(final.val_mse, rel=1e-4) and rows[str(last)]["match"] == pytest.approx(final.val_match, rel=1e-5)
+    assert rows["R(A)"]["match"] == pytest.approx(final.baseline_ra_match, rel=1e-5)
+    assert rows["observed view"]["match"] == pytest.approx(final.baseline_observed_match, rel=1e-5)
+    assert rows["mean Q"]["mse"] == pytest.approx(final.baseline_mean_q_mse, rel=1e-4)
 
 
 def test_metrics_written_before_the_training_scene_columns_still_read(tmp_path):

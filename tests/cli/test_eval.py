@@ -90,7 +90,7 @@ def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "--checkpoint" in proc.stderr
 
 
-@pytest.mark.parametrize("folder, embedded", [("synthetic", "qmodel.pt"), ("reverie_text", "qmodel_gamma0p3.pt")])
+@pytest.mark.parametrize("folder, embedded", [("synthetic", "qmodel_gamma0p3.pt"), ("reverie_text", "qmodel_gamma0p3.pt")])
 def test_shipped_checkpoints_load_and_match_their_manifest(folder: str, embedded: str) -> None:
     """Each shipped folder holds qmodel.pt, navq.pt (embedding the Q-model ``embedded``, as its
     MANIFEST says) and baseline.pt."""

@@ -51,8 +51,8 @@ def test_ament_layout(prefix: Path) -> None:
     assert "<name>navq_ros</name>" in (share / "package.xml").read_text()
     assert "agent_node:" in (share / "config" / "navq.yaml").read_text()
     assert (share / "launch" / "navq.launch.py").is_file() and (share / "launch" / "robot.launch.py").is_file()
-    # {navq, baseline, qmodel}.pt and MANIFEST.md of synthetic/ and reverie_text/, + reverie_text/qmodel_gamma0p3.pt
-    assert len(SHIPPED) == 9, SHIPPED
+    # {navq, baseline, qmodel, qmodel_gamma0p3}.pt and MANIFEST.md of synthetic/ and reverie_text/
+    assert len(SHIPPED) == 10, SHIPPED
     for name in SHIPPED:  # the shipped models are package data
         assert (share / name).is_file() and (share / name).stat().st_size == (REPO / name).stat().st_size, name
     for name in NODES:

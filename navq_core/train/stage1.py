@@ -414,11 +414,10 @@ class Stage1Trainer(Trainer):
                               for b in self.val_batches]
         self.seen_batches = held_out_batches(self.train_data, cfg, self.device)
         mean_q = torch.from_numpy(self.train_data.mean_q()).to(self.device)
-        self.base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.val_batches)
+        base = baseline_scores(self.val_batches, mean_q, cfg)
+        self.base_mean, self.base_ra = base[BASE_MEAN_Q], base[BASE_RA]
+        self.base_observed = base.get(BASE_OBSERVED, QScore(math.nan, math.nan))
         self.seen_base_mean = score((mean_q, b.target, b.inputs.cand_mask) for b in self.seen_batches)
-        self.base_ra = score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in self.val_batches)
-        self.base_observed = (score((b.cand_observed, b.target, b.inputs.cand_mask) for b in self.val_batches)
-                              if cfg.model.in_dim == cfg.model.q_dim else QScore(math.nan, math.nan))  # views and Q in one space
         logger.info("baselines on %d held-out walks: mean Q %s, R(A) %s, observed view %s", cfg.data.val_samples,
                     self.base_mean, self.base_ra, self.base_observed)
 
@@ -457,6 +456,19 @@ def held_out_batches(data: QModelDataset, cfg: Stage1Config, device: torch.devic
     return data.fixed_batches(cfg.data.val_samples, cfg.batch_size, cfg.seed + VAL_SEED_OFFSET, device)
 
 
+BASE_MEAN_Q, BASE_RA, BASE_OBSERVED = "mean Q", "R(A)", "observed view"  # baseline_scores' keys
+
+
+def baseline_scores(batches: Sequence[QTrainBatch], mean_q: torch.Tensor, cfg: Stage1Config) -> dict[str, QScore]:
+    """The baselines' scores on ``batches``: the mean training Q, R(A) and, where views and
+    Q-features share one space (in_dim == q_dim), the observed view toward each candidate."""
+    out = {BASE_MEAN_Q: score((mean_q, b.target, b.inputs.cand_mask) for b in batches),
+           BASE_RA: score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in batches)}
+    if cfg.model.in_dim == cfg.model.q_dim:
+        out[BASE_OBSERVED] = score((b.cand_observed, b.target, b.inputs.cand_mask) for b in batches)
+    return out
+
+
 @torch.no_grad()
 def score_checkpoints(cfg: Stage1Config, paths: Sequence[str | Path]) -> dict[str, QScore]:
     """Saved Q-models scored as a run of ``cfg`` scores its own on the held-out walks (same
@@ -465,11 +477,7 @@ def score_checkpoints(cfg: Stage1Config, paths: Sequence[str | Path]) -> dict[st
     device = torch.device(cfg.device)
     train, val = (QModelDataset(build_scene_data(scenes, cfg.gamma, cfg.data.workers), cfg.data.max_len) for scenes in load_scenes(cfg))
     batches = held_out_batches(val, cfg, device)
-    mean_q = torch.from_numpy(train.mean_q()).to(device)
-    out = {"mean Q": score((mean_q, b.target, b.inputs.cand_mask) for b in batches),
-           "R(A)": score((b.cand_descriptor, b.target, b.inputs.cand_mask) for b in batches)}
-    if cfg.model.in_dim == cfg.model.q_dim:
-        out["observed view"] = score((b.cand_observed, b.target, b.inputs.cand_mask) for b in batches)
+    out = baseline_scores(batches, torch.from_numpy(train.mean_q()).to(device), cfg)
     for path in paths:
         model = load_qmodel(path, device)
         if (model.config.in_dim, model.config.q_dim) != (cfg.model.in_dim, cfg.model.q_dim):

@@ -53,6 +53,7 @@ from navq_core.train.trainer import Trainer, adamw, read_rows
 logger = logging.getLogger(__name__)
 
 SOURCES = ("synthetic", "reverie")
+SELECT_BY = ("mse", "match")
 PHASE_MAE, PHASE_Q = "mae", "q"
 VAL_SEED_OFFSET = 1_000_003  # the validation walks use their own stream, apart from training's
 STREAM_STEP, STREAM_WALKS = 0, 1  # random streams: per-iteration (MAE masks, dropout), per-pool walks
@@ -106,6 +107,13 @@ class Stage1Config:
     precision: str = "fp32"  # fp32 | bf16: training steps under bfloat16 autocast (native on AVX512-BF16 / AMX / CUDA); evaluation stays fp32
     threads: int = 0  # torch intra-op threads; 0 = torch's default (every core)
     resume: bool = False  # continue from out_dir/last.pt when it exists
+    init_from: str = ""  # a Q-model checkpoint whose weights start this run (same model config); a fresh optimizer
+    # Candidate ranking (0 = off): rank_weight x an InfoNCE term over each walk's candidates, on
+    # features centred over them (see rank_loss): the agent compares candidates, which MSE barely
+    # weighs (one node's candidates share most of their Q-feature).
+    rank_weight: float = 0.0
+    rank_temperature: float = 0.1  # of the centred-cosine logits
+    select: str = "mse"  # best.pt by the held-out 'mse' (lower) or candidate 'match' (higher)
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.eval_every < 1 or self.mae_iters < 0 or self.iters < 0:
@@ -117,6 +125,10 @@ class Stage1Config:
         check_precision(self.precision)
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
+        if self.rank_weight < 0 or self.rank_temperature <= 0:
+            raise ValueError(f"need rank_weight >= 0 and rank_temperature > 0; got {self.rank_weight}, {self.rank_temperature}")
+        if self.select not in SELECT_BY:
+            raise ValueError(f"select must be one of {SELECT_BY}, got {self.select!r}")
 
 
 def load_config(path: str | Path | None, overrides: Sequence[str] = ()) -> Stage1Config:
@@ -218,6 +230,29 @@ def q_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor) -> to
     return (q - target).pow(2).sum(dim=-1)[cand_mask].mean()
 
 
+def centre(x: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
+    """x (B, C, D) minus its mean over each row's real candidates; padded candidates are zero."""
+    w = cand_mask[..., None].to(x.dtype)  # (B, C, 1)
+    mean = (x * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1)
+    return (x - mean) * w
+
+
+def rank_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor, temperature: float) -> torch.Tensor:
+    """InfoNCE over a walk's candidates: each centred prediction should be nearest (cosine) its
+    own centred target among the walk's. Mean over the candidates of walks with >= 2; q, target
+    (B, C, Dq), cand_mask (B, C). What QScore.match counts, made differentiable."""
+    multi = cand_mask.sum(dim=1) >= 2
+    if not bool(multi.any()):
+        return q.sum() * 0.0
+    q, target, m = q[multi], target[multi], cand_mask[multi]
+    pc = F.normalize(centre(q.float(), m), dim=-1)
+    tc = F.normalize(centre(target.float(), m), dim=-1)
+    logits = (pc @ tc.transpose(1, 2)) / temperature  # (b, C, C): prediction i vs target j
+    logits = logits.masked_fill(~m[:, None, :], -math.inf)
+    own = torch.arange(logits.shape[1], device=logits.device).expand(logits.shape[0], -1)  # (b, C)
+    return F.cross_entropy(logits[m], own[m])
+
+
 def recon_loss(recon: torch.Tensor, views: torch.Tensor, mae_mask: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
     """Squared L2 error at the masked real view tokens, averaged: recon, views (B, Tn, 12, D)."""
     masked = mae_mask & node_mask[..., None]  # (B, Tn, 12)
@@ -243,9 +278,7 @@ def score(preds: Iterable[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]) -> Q
         if not bool(multi.any()):
             continue
         pred, target, m, counts = pred[multi], target[multi], mask[multi], counts[multi]
-        w = m[..., None].float()  # (b, C, 1)
-        pc = (pred - (pred * w).sum(1, keepdim=True) / counts[:, None, None]) * w  # centred over real candidates
-        tc = (target - (target * w).sum(1, keepdim=True) / counts[:, None, None]) * w
+        pc, tc = centre(pred, m), centre(target, m)  # centred over real candidates
         ccos_sum += float(F.cosine_similarity(pc, tc, dim=-1)[m].sum())
         sim = F.normalize(pc, dim=-1) @ F.normalize(tc, dim=-1).transpose(1, 2)  # (b, C, C): pred i vs target j
         sim = sim.masked_fill(~m[:, None, :], -math.inf)
@@ -336,6 +369,8 @@ class Stage1Trainer(Trainer):
         with torch.no_grad():  # the Q head starts out predicting the mean target: training learns the residual
             model.q_head.weight.zero_()
             model.q_head.bias.copy_(torch.from_numpy(self.train_data.mean_q()))
+        if cfg.init_from:
+            self._init_weights(cfg.init_from)
         if cfg.resume:
             self.resume()
         if dist.is_main:
@@ -363,6 +398,8 @@ class Stage1Trainer(Trainer):
             loss = recon_loss(out.recon, batch.inputs.views, batch.inputs.mae_mask, batch.inputs.node_mask)
         else:
             loss = q_loss(out.q, batch.target, batch.inputs.cand_mask)
+            if cfg.rank_weight:
+                loss = loss + cfg.rank_weight * rank_loss(out.q, batch.target, batch.inputs.cand_mask, cfg.rank_temperature)
         self.optimize(loss)
         return float(loss.detach()), {"samples": cfg.batch_size}  # batch_size is global
 
@@ -381,14 +418,22 @@ class Stage1Trainer(Trainer):
                     "(observed view %.3f, R(A) %.3f, chance %.3f); training scenes' walks %.4g (mean-Q %.4g)",
                     done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine, q.match,
                     self.base_observed.match, self.base_ra.match, q.chance_match, seen.mse, self.seen_base_mean.mse)
-        return asdict(rec), -q.mse if phase == PHASE_Q else None
+        if phase != PHASE_Q:
+            return asdict(rec), None
+        return asdict(rec), q.match if self.cfg.select == "match" else -q.mse
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         return Checkpoint(kind=QMODEL_KIND, config=asdict(self.cfg.model), model=self.model.state_dict(),
                           train_config=asdict(self.cfg), iter=done,
                           optimizer=self.optimizer.state_dict() if full else None,
                           rng_state=torch.get_rng_state() if full else None,
-                          best_val=None if self.best_score is None else -self.best_score)  # the best val MSE
+                          best_val=self._best_val())
+
+    def _best_val(self) -> float | None:
+        """The best score as stored: the val MSE (select 'mse') or the candidate match."""
+        if self.best_score is None:
+            return None
+        return self.best_score if self.cfg.select == "match" else -self.best_score
 
     def restore(self, path: Path) -> tuple[int, float | None]:
         ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
@@ -400,7 +445,20 @@ class Stage1Trainer(Trainer):
             self.optimizer.load_state_dict(ckpt.optimizer)
         if ckpt.rng_state is not None:
             torch.set_rng_state(ckpt.rng_state.cpu())
-        return ckpt.iter, None if ckpt.best_val is None else -ckpt.best_val
+        if ckpt.best_val is None:
+            return ckpt.iter, None
+        return ckpt.iter, ckpt.best_val if self.cfg.select == "match" else -ckpt.best_val
+
+    def _init_weights(self, path: str) -> None:
+        """The weights of the Q-model checkpoint ``path`` (before resume(), whose last.pt replaces them)."""
+        ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
+        if ckpt.config != asdict(self.cfg.model):
+            mine = asdict(self.cfg.model)
+            diff = {k: (v, mine.get(k)) for k, v in ckpt.config.items() if v != mine.get(k)}
+            raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", path)
+        check_state_dict(self.model, ckpt.model, path)
+        self.model.load_state_dict({k: v.float() for k, v in ckpt.model.items()})
+        logger.info("weights from %s (iteration %d); a fresh optimizer", path, ckpt.iter)
 
     def plot(self, metrics: Path, png: Path) -> None:
         plot_metrics(read_metrics(metrics), png)

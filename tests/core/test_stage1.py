@@ -31,6 +31,7 @@ from navq_core.train.stage1 import (
     Stage1Trainer,
     load_config,
     plot_metrics,
+    rank_loss,
     read_metrics,
     score,
     train_qmodel,
@@ -136,6 +137,41 @@ def test_candidate_match_agrees_with_a_brute_force_count():
     assert score([(-target, target, mask)]).match == 0.0  # every centred prediction points away from its own target
 
 
+def _brute_force_rank_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, temperature: float) -> float:
+    """rank_loss one walk and one candidate at a time: -log softmax of its own centred target."""
+    terms = []
+    for b in range(target.shape[0]):
+        idx = [j for j in range(target.shape[1]) if mask[b, j]]
+        if len(idx) < 2:
+            continue
+        p = pred[b, idx].double() - pred[b, idx].double().mean(0)
+        t = target[b, idx].double() - target[b, idx].double().mean(0)
+        for i in range(len(idx)):
+            logits = torch.stack([torch.nn.functional.cosine_similarity(p[i], t[j], dim=0) for j in range(len(idx))]) / temperature
+            terms.append(float(-torch.log_softmax(logits, dim=0)[i]))
+    return float(np.mean(terms))
+
+
+def test_rank_loss_agrees_with_a_brute_force_infonce():
+    rng = torch.Generator().manual_seed(1)
+    target = torch.randn(30, 5, 8, generator=rng)
+    mask = torch.rand(30, 5, generator=rng) < 0.6
+    mask[:, 0] = True  # some walks have one candidate: they add no term
+    for noise, temperature in ((0.3, 0.1), (2.0, 0.5)):
+        pred = target + noise * torch.randn(target.shape, generator=rng)
+        pred[~mask] = 99.0  # padding must not count
+        got = float(rank_loss(pred, target, mask, temperature))
+        assert got == pytest.approx(_brute_force_rank_loss(pred, target, mask, temperature), rel=1e-5)
+    # exact predictions at a low temperature: every candidate picks its own target
+    assert float(rank_loss(target, target, mask, 0.01)) < 1e-3
+    lone = torch.zeros(2, 3, dtype=torch.bool)
+    lone[:, 0] = True
+    pred = torch.randn(2, 3, 8, requires_grad=True)
+    loss = rank_loss(pred, torch.randn(2, 3, 8), lone, 0.1)  # no walk with two candidates: zero, still differentiable
+    loss.backward()
+    assert float(loss.detach()) == 0.0 and pred.grad is not None
+
+
 def test_walks_stop_when_every_neighbour_is_visited():
     graph = NavGraph(["a", "b", "c"], np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]]), [("a", "b"), ("b", "c")])
     feats = SceneFeatures("line", graph.ids, np.ones((3, 36, 4), np.float32))
@@ -204,6 +240,9 @@ def test_overrides():
     ("model.n_head=5", "multiple of n_head"),
     ("precision=fp16", "precision must be one of"),
     ("threads=-1", "threads must be >= 0"),
+    ("rank_weight=-1", "rank_weight >= 0"),
+    ("rank_temperature=0", "rank_temperature > 0"),
+    ("select=loss", "select must be one of"),
 ])
 def test_bad_overrides(override: str, match: str):
     with pytest.raises(ValueError, match=match):
@@ -289,6 +328,33 @@ def test_resume_with_another_model_config_is_an_error(tmp_path):
     other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=64), resume=True)
     with pytest.raises(NavqInputError, match=r"last\.pt.*model config"):
         train_qmodel(other)
+
+
+def test_init_from_starts_from_the_checkpoints_weights(tmp_path):
+    first = _tiny(tmp_path / "a", "mae_iters=0", "iters=4", "eval_every=2")
+    train_qmodel(first)
+    start = load_checkpoint(Path(first.out_dir) / "best.pt", "qmodel")
+    more = _tiny(tmp_path / "b", "mae_iters=0", "iters=2", "eval_every=2", f"init_from={Path(first.out_dir) / 'best.pt'}")
+    trainer = Stage1Trainer(more)
+    for k, v in trainer.model.state_dict().items():  # the checkpoint's, not a fresh init (nor the mean-Q head)
+        torch.testing.assert_close(v, start.model[k], atol=0, rtol=0, msg=k)
+    trainer.run()
+    assert load_checkpoint(Path(more.out_dir) / "last.pt", "qmodel").iter == 2
+    other = _tiny(tmp_path / "c", "mae_iters=0", "iters=2", "model.d_model=64", f"init_from={Path(first.out_dir) / 'best.pt'}")
+    with pytest.raises(NavqInputError, match=r"best\.pt.*init_from.*d_model"):
+        Stage1Trainer(other)
+
+
+def test_ranking_run_selects_by_candidate_match_and_resumes(tmp_path):
+    cfg = _tiny(tmp_path, "mae_iters=0", "iters=6", "eval_every=2", "rank_weight=0.5", "select=match")
+    train_qmodel(cfg)
+    records = read_metrics(Path(cfg.out_dir) / METRICS_FILE)
+    best = load_checkpoint(Path(cfg.out_dir) / "best.pt", "qmodel")
+    assert best.best_val == pytest.approx(max(r.val_match for r in records))  # the stored best is the match, not an MSE
+    assert best.iter == max(records, key=lambda r: r.val_match).iter  # the first of ties
+    more = dataclasses.replace(cfg, iters=8, resume=True)
+    trainer = Stage1Trainer(more)
+    assert trainer.best_score == pytest.approx(best.best_val)  # resume restores the match as the score to beat
 
 
 def test_bf16_training_step_tracks_fp32(tmp_path, monkeypatch, caplog):

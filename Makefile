@@ -55,11 +55,18 @@ $(STAMPS)/package: $(STAMPS)/msgs $(PKG_SOURCES)
 	rm -rf $(BUILD)/lib $(BUILD)/bdist.* navq.egg-info
 	@touch $@
 
+# The suite in TEST_WORKERS processes (pytest-xdist), a test file per worker at a time
+# (--dist loadfile: a module's fixtures, e.g. a colcon build or a bring-up, are made once).
+# Many tests wait on ROS processes or subprocesses, so two workers pay off even on two cores;
+# every worker's ROS tests claim their own DDS domain (tests/ros/conftest.py). TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 2
+PYTEST := $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
 test: setup
-	$(PY) -m pytest -q --durations=30
+	$(PYTEST) --durations=30
 
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 demo: setup
 	$(VENV)/bin/navq demo

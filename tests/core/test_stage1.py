@@ -104,20 +104,24 @@ def test_targets_and_baselines_are_those_of_the_last_edge(scenes):
         np.testing.assert_allclose(batch.inputs.views[b, 0].numpy(), feats.view(graph.ids[s.nodes[0]]).reshape(3, 12, -1).mean(0), atol=1e-6)
 
 
+def _centred_walks(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
+    """(pred, target) of each walk with >= 2 real candidates, centred over them, in float64."""
+    for b in range(target.shape[0]):
+        idx = [j for j in range(target.shape[1]) if mask[b, j]]
+        if len(idx) >= 2:
+            p, t = pred[b, idx].double(), target[b, idx].double()
+            yield p - p.mean(0), t - t.mean(0)
+
+
 def _brute_force_match(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> tuple[float, float, float]:
     """QScore's candidate discrimination, one walk and one candidate at a time."""
     cos, hits, chance = [], [], []
-    for b in range(target.shape[0]):
-        idx = [j for j in range(target.shape[1]) if mask[b, j]]
-        if len(idx) < 2:
-            continue
-        p = pred[b, idx].double() - pred[b, idx].double().mean(0)
-        t = target[b, idx].double() - target[b, idx].double().mean(0)
-        for i in range(len(idx)):
-            sims = [float(torch.nn.functional.cosine_similarity(p[i], t[j], dim=0)) for j in range(len(idx))]
+    for p, t in _centred_walks(pred, target, mask):
+        for i in range(len(p)):
+            sims = [float(torch.nn.functional.cosine_similarity(p[i], t[j], dim=0)) for j in range(len(p))]
             cos.append(sims[i])
             hits.append(float(int(np.argmax(sims)) == i))
-            chance.append(1.0 / len(idx))
+            chance.append(1.0 / len(p))
     return float(np.mean(cos)), float(np.mean(hits)), float(np.mean(chance))
 
 
@@ -140,14 +144,9 @@ def test_candidate_match_agrees_with_a_brute_force_count():
 def _brute_force_rank_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, temperature: float) -> float:
     """rank_loss one walk and one candidate at a time: -log softmax of its own centred target."""
     terms = []
-    for b in range(target.shape[0]):
-        idx = [j for j in range(target.shape[1]) if mask[b, j]]
-        if len(idx) < 2:
-            continue
-        p = pred[b, idx].double() - pred[b, idx].double().mean(0)
-        t = target[b, idx].double() - target[b, idx].double().mean(0)
-        for i in range(len(idx)):
-            logits = torch.stack([torch.nn.functional.cosine_similarity(p[i], t[j], dim=0) for j in range(len(idx))]) / temperature
+    for p, t in _centred_walks(pred, target, mask):
+        for i in range(len(p)):
+            logits = torch.stack([torch.nn.functional.cosine_similarity(p[i], t[j], dim=0) for j in range(len(p))]) / temperature
             terms.append(float(-torch.log_softmax(logits, dim=0)[i]))
     return float(np.mean(terms))
 

@@ -404,7 +404,8 @@ class Stage1Trainer(Trainer):
         return float(loss.detach()), {"samples": cfg.batch_size}  # batch_size is global
 
     def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
-        """The metrics row; the score is minus the held-out MSE, in the Q phase only."""
+        """The metrics row; the score (Q phase only) is minus the held-out MSE, or the candidate
+        match with ``select=match``."""
         q, recon = self.validate()
         seen = self._score(self.seen_batches)
         phase, loss = self.phase(done - 1), float(np.mean(losses))
@@ -420,7 +421,9 @@ class Stage1Trainer(Trainer):
                     self.base_observed.match, self.base_ra.match, q.chance_match, seen.mse, self.seen_base_mean.mse)
         if phase != PHASE_Q:
             return asdict(rec), None
-        return asdict(rec), q.match if self.cfg.select == "match" else -q.mse
+        if self.cfg.select == "match":  # NaN when no held-out walk has two candidates: nothing to select by
+            return asdict(rec), None if math.isnan(q.match) else q.match
+        return asdict(rec), -q.mse
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         return Checkpoint(kind=QMODEL_KIND, config=asdict(self.cfg.model), model=self.model.state_dict(),

@@ -357,6 +357,7 @@ class Stage1Trainer(Trainer):
             torch.set_num_threads(cfg.threads)
         self.device = device_for(dist, cfg.device)
         warn_if_slow(cfg.precision, self.device)
+        init = init_checkpoint(cfg) if cfg.init_from else None  # checked before the (slow) data precompute
         self.train_data, self.val_data = load_datasets(cfg, dist)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank and every run
         model = QModel(cfg.model).to(self.device)
@@ -370,7 +371,7 @@ class Stage1Trainer(Trainer):
             model.q_head.weight.zero_()
             model.q_head.bias.copy_(torch.from_numpy(self.train_data.mean_q()))
         if cfg.init_from:
-            self._init_weights(cfg.init_from)
+            self._init_weights(cfg.init_from, init)
         if cfg.resume:
             self.resume()
         if dist.is_main:
@@ -452,13 +453,8 @@ class Stage1Trainer(Trainer):
             return ckpt.iter, None
         return ckpt.iter, ckpt.best_val if self.cfg.select == "match" else -ckpt.best_val
 
-    def _init_weights(self, path: str) -> None:
-        """The weights of the Q-model checkpoint ``path`` (before resume(), whose last.pt replaces them)."""
-        ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
-        if ckpt.config != asdict(self.cfg.model):
-            mine = asdict(self.cfg.model)
-            diff = {k: (v, mine.get(k)) for k, v in ckpt.config.items() if v != mine.get(k)}
-            raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", path)
+    def _init_weights(self, path: str, ckpt: Checkpoint) -> None:
+        """The weights of init_checkpoint's ``ckpt`` (before resume(), whose last.pt replaces them)."""
         check_state_dict(self.model, ckpt.model, path)
         self.model.load_state_dict({k: v.float() for k, v in ckpt.model.items()})
         logger.info("weights from %s (iteration %d); a fresh optimizer", path, ckpt.iter)
@@ -510,6 +506,17 @@ class Stage1Trainer(Trainer):
             self._pool = self.train_data.length_buckets(self.cfg.data.bucket, self.cfg.batch_size // self.dist.world_size, rng)
             self._pool_id = pool_id
         return self._pool[k]
+
+
+def init_checkpoint(cfg: Stage1Config) -> Checkpoint:
+    """The Q-model checkpoint ``cfg.init_from``; NavqInputError naming the file when it is
+    missing, of another kind, or its model config differs from the run's (the fields listed)."""
+    ckpt = load_checkpoint(cfg.init_from, QMODEL_KIND)
+    mine = asdict(cfg.model)
+    if ckpt.config != mine:
+        diff = {k: (v, mine.get(k)) for k, v in ckpt.config.items() if v != mine.get(k)}
+        raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", cfg.init_from)
+    return ckpt
 
 
 def held_out_batches(data: QModelDataset, cfg: Stage1Config, device: torch.device) -> list[QTrainBatch]:

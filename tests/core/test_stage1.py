@@ -329,7 +329,7 @@ def test_resume_with_another_model_config_is_an_error(tmp_path):
         train_qmodel(other)
 
 
-def test_init_from_starts_from_the_checkpoints_weights(tmp_path):
+def test_init_from_starts_from_the_checkpoints_weights(tmp_path, monkeypatch):
     first = _tiny(tmp_path / "a", "mae_iters=0", "iters=4", "eval_every=2")
     train_qmodel(first)
     start = load_checkpoint(Path(first.out_dir) / "best.pt", "qmodel")
@@ -340,8 +340,10 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path):
     trainer.run()
     assert load_checkpoint(Path(more.out_dir) / "last.pt", "qmodel").iter == 2
     other = _tiny(tmp_path / "c", "mae_iters=0", "iters=2", "model.d_model=64", f"init_from={Path(first.out_dir) / 'best.pt'}")
-    with pytest.raises(NavqInputError, match=r"best\.pt.*init_from.*d_model"):
-        Stage1Trainer(other)
+    with monkeypatch.context() as mp:  # the file is checked before the data's (slow) precompute
+        mp.setattr("navq_core.train.stage1.load_datasets", lambda *a: pytest.fail("the data was loaded first"))
+        with pytest.raises(NavqInputError, match=r"best\.pt.*init_from.*d_model"):
+            Stage1Trainer(other)
 
 
 def test_ranking_run_selects_by_candidate_match_and_resumes(tmp_path):

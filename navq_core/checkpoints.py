@@ -73,6 +73,11 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     return path
 
 
+def config_diff(theirs: dict[str, Any], mine: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """The model-config fields where a checkpoint's (``theirs``) and a run's differ: {field: (file, run)}."""
+    return {k: (theirs.get(k), mine.get(k)) for k in dict.fromkeys([*theirs, *mine]) if theirs.get(k) != mine.get(k)}
+
+
 def half_weights(ckpt: Checkpoint) -> Checkpoint:
     """A copy for shipping: the model's fp32 weights stored as fp16, no optimizer or RNG state;
     loading casts them back into the fp32 modules. An embedded Q-model stays as it is: it must
@@ -228,5 +233,5 @@ def load_q_model(path: str | Path, device: torch.device | str = "cpu") -> QModel
     raise NavqInputError(f"a {kind!r} checkpoint holds no Q-model", path)
 
 
-__all__ = ["AGENT_KIND", "QMODEL_KIND", "AgentBundle", "Checkpoint", "agent_checkpoint", "check_state_dict", "checkpoint_kind",
+__all__ = ["AGENT_KIND", "QMODEL_KIND", "AgentBundle", "Checkpoint", "agent_checkpoint", "check_state_dict", "checkpoint_kind", "config_diff",
            "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_qmodel", "save_agent", "save_checkpoint"]

@@ -37,7 +37,7 @@ from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
-from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, load_agent, load_checkpoint
+from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, config_diff, load_agent, load_checkpoint
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.data.rooms import ROOM_CLASSES, RoomLabels, training_room_labels
 from navq_core.encoders import default_cache_dir, make_text_encoder
@@ -298,8 +298,7 @@ def init_weights(config: NavQConfig, path: str | Path) -> dict[str, torch.Tensor
     model of ``config``; NavqInputError naming the file when its model config differs."""
     theirs = load_agent(path).model
     if theirs.config != config:
-        mine = dataclasses.asdict(config)
-        diff = {k: (v, mine[k]) for k, v in dataclasses.asdict(theirs.config).items() if v != mine[k]}
+        diff = config_diff(dataclasses.asdict(theirs.config), dataclasses.asdict(config))
         raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", path)
     log.info("weights from %s; a fresh optimizer", path)
     return theirs.state_dict()

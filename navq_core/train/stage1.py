@@ -43,7 +43,7 @@ from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
 from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
-from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, load_checkpoint, load_qmodel
+from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, config_diff, load_checkpoint, load_qmodel
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
 from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
@@ -431,13 +431,11 @@ class Stage1Trainer(Trainer):
                           train_config=asdict(self.cfg), iter=done,
                           optimizer=self.optimizer.state_dict() if full else None,
                           rng_state=torch.get_rng_state() if full else None,
-                          best_val=self._best_val())
+                          best_val=self._flip(self.best_score))
 
-    def _best_val(self) -> float | None:
-        """The best score as stored: the val MSE (select 'mse') or the candidate match."""
-        if self.best_score is None:
-            return None
-        return self.best_score if self.cfg.select == "match" else -self.best_score
+    def _flip(self, value: float | None) -> float | None:
+        """Score (higher = better) <-> best_val as stored (the val MSE, or the candidate match): its own inverse."""
+        return None if value is None else (value if self.cfg.select == "match" else -value)
 
     def restore(self, path: Path) -> tuple[int, float | None]:
         ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
@@ -449,9 +447,7 @@ class Stage1Trainer(Trainer):
             self.optimizer.load_state_dict(ckpt.optimizer)
         if ckpt.rng_state is not None:
             torch.set_rng_state(ckpt.rng_state.cpu())
-        if ckpt.best_val is None:
-            return ckpt.iter, None
-        return ckpt.iter, ckpt.best_val if self.cfg.select == "match" else -ckpt.best_val
+        return ckpt.iter, self._flip(ckpt.best_val)
 
     def _init_weights(self, path: str, ckpt: Checkpoint) -> None:
         """The weights of init_checkpoint's ``ckpt`` (before resume(), whose last.pt replaces them)."""
@@ -512,9 +508,8 @@ def init_checkpoint(cfg: Stage1Config) -> Checkpoint:
     """The Q-model checkpoint ``cfg.init_from``; NavqInputError naming the file when it is
     missing, of another kind, or its model config differs from the run's (the fields listed)."""
     ckpt = load_checkpoint(cfg.init_from, QMODEL_KIND)
-    mine = asdict(cfg.model)
-    if ckpt.config != mine:
-        diff = {k: (v, mine.get(k)) for k, v in ckpt.config.items() if v != mine.get(k)}
+    if ckpt.config != asdict(cfg.model):
+        diff = config_diff(ckpt.config, asdict(cfg.model))
         raise NavqInputError(f"init_from: its model config differs from this run's (field: file vs run) {diff}", cfg.init_from)
     return ckpt
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,7 @@ DAGGER_BATCH = 32  # bench train: episodes per fast DAgger iteration
 REVERIE_SCANS = 2  # bench train: REVERIE train scans trained on (a subset: the store and the pools stay small)
 REVERIE_CONFIG = "config/agent_reverie.yaml"  # the REVERIE agent's sizes; its Q-model is the shipped one
 REVERIE_QMODEL = "checkpoints/reverie_text/qmodel.pt"
+LATENCY_AGENT = "checkpoints/reverie_text/navq.pt"  # bench latency: the architecture timed by default (the shipped REVERIE NavQ)
 
 
 def default_reverie_dir() -> Path | None:
@@ -235,10 +237,37 @@ def qgt_graphs(connectivity_dir: Path | None, synthetic: int) -> tuple[str, dict
     return f"synthetic:{synthetic}", {h.graph.name: h.graph for h in houses}
 
 
-def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: Sequence[int] = (), q_into_ge: bool = False) -> dict:
+def latency_configs(agent: str | Path | None):
+    """The (NavQConfig, QModelConfig) ``bench latency`` times: a NavQ checkpoint's model and
+    embedded Q-model configs (its weights are not used), or, for ``agent`` None, the defaults.
+
+    Raises NavqInputError naming the file when it is no NavQ checkpoint with an embedded Q-model.
+    """
+    from navq_core.checkpoints import AGENT_KIND, config_from_dict, load_checkpoint
+    from navq_core.errors import NavqInputError
+    from navq_core.models.navq import NavQConfig
+    from navq_core.models.qmodel import QModelConfig
+    from navq_core.paths import resolve
+
+    if agent is None:
+        return NavQConfig(), QModelConfig()
+    path = resolve(agent)
+    ckpt = load_checkpoint(path, AGENT_KIND)
+    cfg = config_from_dict(NavQConfig, ckpt.config, path)
+    q = (ckpt.extra or {}).get("qmodel")
+    if not cfg.future or not q:
+        raise NavqInputError("bench latency times a NavQ agent against its history-only twin: this checkpoint has "
+                             f"{'no FE' if not cfg.future else 'no embedded Q-model'}", path)
+    return cfg, config_from_dict(QModelConfig, q["config"], path)
+
+
+def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: Sequence[int] = (), q_into_ge: bool = False,
+                  agent: str | Path | None = LATENCY_AGENT) -> dict:
     """Per-decision latency at batch 1 on CPU: NavQ (Q-model + FE) vs the history-only agent.
 
-    The same small-config models (random weights: latency does not depend on them), the same
+    The architecture of ``agent`` (a NavQ checkpoint: by default the shipped REVERIE NavQ;
+    None: NavQConfig's defaults, a 4-layer FE) and its history-only twin (the same config,
+    ``future=False``), with random weights (latency does not depend on them), the same
     episodes, interleaved so that machine noise hits both alike; medians over all decisions.
     Every agent walks the expert's path (teacher forcing: it decides, the expert's move is
     taken), so all of them decide on the same states and maps: agents with random weights
@@ -264,21 +293,23 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     from navq_core.agent.navq_agent import NavQAgent
     from navq_core.agent.qsource import ModelQSource
     from navq_core.encoders import HashTextEncoder
-    from navq_core.models.navq import NavQConfig, NavQModel
-    from navq_core.models.qmodel import QModel, QModelConfig
+    from navq_core.models.navq import NavQModel
+    from navq_core.models.qmodel import QModel
     from navq_core.synth import split_seeds
     from navq_core.train.agent_data import synthetic_pool
 
+    cfg, q_cfg = latency_configs(agent)
+    timed_arch = "defaults" if agent is None else str(agent)
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    encoder = HashTextEncoder()
-    default_layers = NavQConfig().fe_layers
+    encoder = HashTextEncoder(cfg.text_dim)
+    default_layers = cfg.fe_layers
     layers = [default_layers, *(n for n in dict.fromkeys(fe_layers) if n != default_layers)]
-    pool = synthetic_pool(split_seeds("val_unseen")[:episodes], 1, 2, encoder, NavQConfig().max_text_len)
-    qsource = TimedQSource(ModelQSource(QModel(QModelConfig()).eval()))
-    navqs = {n: TimedFuture(NavQAgent(NavQModel(NavQConfig(fe_layers=n)).eval())) for n in layers}  # default depth first
-    base = NavQAgent(NavQModel(NavQConfig(future=False)).eval())
-    qge = [(QGE_RUN, NavQAgent(NavQModel(NavQConfig(future=False, q_into_ge=True)).eval()), qsource)] if q_into_ge else []
+    pool = synthetic_pool(split_seeds("val_unseen")[:episodes], 1, 2, encoder, cfg.max_text_len)
+    qsource = TimedQSource(ModelQSource(QModel(q_cfg).eval()))
+    navqs = {n: TimedFuture(NavQAgent(NavQModel(replace(cfg, fe_layers=n)).eval())) for n in layers}  # its depth first
+    base = NavQAgent(NavQModel(replace(cfg, future=False)).eval())
+    qge = [(QGE_RUN, NavQAgent(NavQModel(replace(cfg, future=False, q_into_ge=True)).eval()), qsource)] if q_into_ge else []
     runs = [*((f"navq_fe{n}", t.agent, qsource) for n, t in navqs.items()), *qge, ("baseline", base, None)]
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     q_times: dict[str, list[float]] = {name: [] for name, *_ in runs}
@@ -308,7 +339,7 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
 
     variants = [variant(n, t) for n, t in navqs.items()]
     first = variants[0]
-    out = {"navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
+    out = {"agent": timed_arch, "navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
            "qmodel_ms": round(1000 * float(np.median(q_times[f"navq_fe{default_layers}"])), 3), "fe_ms": first["fe_ms"],
            "ratio_qmodel_off": first["ratio_qmodel_off"], "ratio_overlapped": first["ratio_overlapped"],
            "fe_layers": first["fe_layers"],

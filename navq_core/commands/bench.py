@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction, plugins: Mapping[str, Bench], miss
     p.add_argument("--q-into-ge", action="store_true",
                    help="latency: also time the 'QM without FE' agent (model.q_into_ge: Q-features into GE, no FE) in the same run (key q_into_ge)")
     p.add_argument("--fe-layers", type=int, nargs="+", default=[], metavar="N", help="latency: also time NavQ agents with these FE depths, in the same run (rows of `variants`)")
+    p.add_argument("--latency-agent", default=None, metavar="CKPT",
+                   help="latency: the NavQ checkpoint whose architecture is timed (random weights), against its history-only twin "
+                        "(default checkpoints/reverie_text/navq.pt: the shipped REVERIE NavQ; 'defaults': NavQConfig's, a 4-layer FE)")
     for plugin in plugins.values():
         plugin.add_arguments(p)
     p.add_argument("--train-iters", type=int, default=3, help="train: iterations timed per stage and path (default 3)")
@@ -75,7 +78,8 @@ def run(args: argparse.Namespace, *, plugins: Mapping[str, Bench], missing: Mapp
             raise NavqInputError(f"--fe-layers must be >= 1, got {args.fe_layers}", "navq bench latency")
         if args.latency_episodes < 1:
             raise NavqInputError(f"must be >= 1, got {args.latency_episodes}", "--latency-episodes")
-        out["latency"] = bench.bench_latency(episodes=args.latency_episodes, fe_layers=args.fe_layers, q_into_ge=args.q_into_ge)
+        agent = {None: bench.LATENCY_AGENT, "defaults": None}.get(args.latency_agent, args.latency_agent)
+        out["latency"] = bench.bench_latency(episodes=args.latency_episodes, fe_layers=args.fe_layers, q_into_ge=args.q_into_ge, agent=agent)
     for name, plugin in plugins.items():
         if name in which:
             out[name] = plugin.run(args)

@@ -132,8 +132,11 @@ def test_bench_latency_reports_navq_vs_baseline() -> None:
     assert lat["navq_ms"] > 0 and lat["baseline_ms"] > 0 and 0 < lat["qmodel_ms"] < lat["navq_ms"]
     assert 0 < lat["fe_ms"] < lat["navq_ms"] and lat["ratio_qmodel_off"] < lat["ratio"]
     assert lat["ratio"] == pytest.approx(lat["navq_ms"] / lat["baseline_ms"], rel=0.01)
-    # the default FE depth first (the top-level keys), then the other depths asked for, once each
-    assert [v["fe_layers"] for v in lat["variants"]] == [4, 1] and lat["variants"][0]["navq_ms"] == lat["navq_ms"]
+    # the shipped REVERIE NavQ's architecture by default: its FE depth first (the top-level keys),
+    # then the other depths asked for, once each
+    shipped = torch.load(REPO / "checkpoints" / "reverie_text" / "navq.pt", map_location="cpu", weights_only=True)["config"]
+    assert lat["agent"] == "checkpoints/reverie_text/navq.pt" and lat["fe_layers"] == shipped["fe_layers"] not in (1, 4)
+    assert [v["fe_layers"] for v in lat["variants"]] == [shipped["fe_layers"], 1, 4] and lat["variants"][0]["navq_ms"] == lat["navq_ms"]
     # QM without FE: the Q-model's time is in its decision, so taking it out lowers the ratio
     qge = lat["q_into_ge"]
     assert qge["navq_ms"] > 0 and 0 < qge["ratio_qmodel_off"] < qge["ratio"] == pytest.approx(qge["navq_ms"] / lat["baseline_ms"], rel=0.01)
@@ -142,6 +145,15 @@ def test_bench_latency_reports_navq_vs_baseline() -> None:
         assert row["ratio_qmodel_off"] <= row["ratio_overlapped"] <= row["ratio"], row
     assert navq("bench", "latency", "--fe-layers", "0").returncode == 2
     assert navq("bench", "latency", "--latency-episodes", "0").returncode == 2
+
+
+def test_bench_latency_times_the_named_architecture() -> None:
+    """--latency-agent defaults: NavQConfig's defaults (a 4-layer FE); a history-only checkpoint
+    has no FE to time, and the error names the file."""
+    lat = last_json(navq("bench", "latency", "--latency-agent", "defaults", "--latency-episodes", "1"))["latency"]
+    assert lat["agent"] == "defaults" and lat["fe_layers"] == 4 and "variants" not in lat
+    proc = navq("bench", "latency", "--latency-agent", "checkpoints/reverie_text/baseline.pt", "--latency-episodes", "1")
+    assert proc.returncode == 2 and "checkpoints/reverie_text/baseline.pt" in proc.stderr and "no FE" in proc.stderr
 
 
 @pytest.mark.slow

@@ -282,7 +282,9 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     decision as max(observe, the Q-model's predict) + act over history-only: the Q-model in
     its own process on another core, running while ``observe`` does, as agent_node and
     qmodel_node do; exact for the "QM without FE" agent, whose GE waits in ``act`` for the
-    Q-features, where ``ratio_qmodel_off`` is a lower bound). ``fe_layers`` adds NavQ agents
+    Q-features, where ``ratio_qmodel_off`` is a lower bound), ``ratio_fe_beside`` (each
+    decision as max(observe, Q-model + FE) + the rest of act: FE too on the Q-model's core,
+    a placement the nodes do not have; what it would give, measured before it is built). ``fe_layers`` adds NavQ agents
     with other FE depths to the same interleaved run (``variants``, one row each): what a
     lighter FE would cost, before one is trained. ``q_into_ge`` adds the "QM without FE"
     agent (``model.q_into_ge``: the Q-features into GE, no FE) to the same run (key ``q_into_ge``).
@@ -314,17 +316,23 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     q_times: dict[str, list[float]] = {name: [] for name, *_ in runs}
     overlapped: dict[str, list[float]] = {name: [] for name, *_ in runs}  # max(observe, Q-model) + act
+    fe_timers = {f"navq_fe{n}": t for n, t in navqs.items()}
+    fe_beside: dict[str, list[float]] = {name: [] for name in fe_timers}  # max(observe, Q-model + FE) + act - FE
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
                 for name, agent, q in runs:
                     timed = TimedAgent(agent)
                     qsource.seconds = []
+                    fe_from = len(fe_timers[name].seconds) if name in fe_timers else 0
                     run_batch(timed, [spec], q, encoder, mode=RolloutMode.TEACHER)  # every agent decides on the same states
                     q_s = qsource.seconds if q is not None else [0.0] * len(timed.act_s)
                     times[name] += [a + b for a, b in zip(timed.step_s, q_s, strict=True)]
                     q_times[name] += q_s
                     overlapped[name] += [max(o, q) + a for o, q, a in zip(timed.observe_s, q_s, timed.act_s, strict=True)]
+                    if name in fe_timers:  # one FE call per act
+                        fe_s = fe_timers[name].seconds[fe_from:]
+                        fe_beside[name] += [max(o, q + f) + a - f for o, q, a, f in zip(timed.observe_s, q_s, timed.act_s, fe_s, strict=True)]
     med = {name: 1000 * float(np.median(t)) for name, t in times.items()}
     base_ms = med["baseline"]
 
@@ -335,14 +343,15 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
                 "ratio_overlapped": round(1000 * float(np.median(overlapped[name])) / base_ms, 3)}
 
     def variant(n: int, fe_timer: TimedFuture) -> dict:
-        return {"fe_layers": n, **timing(f"navq_fe{n}"), "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3)}
+        return {"fe_layers": n, **timing(f"navq_fe{n}"), "fe_ms": round(1000 * float(np.median(fe_timer.seconds)), 3),
+                "ratio_fe_beside": round(1000 * float(np.median(fe_beside[f"navq_fe{n}"])) / base_ms, 3)}
 
     variants = [variant(n, t) for n, t in navqs.items()]
     first = variants[0]
     out = {"agent": timed_arch, "navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
            "qmodel_ms": round(1000 * float(np.median(q_times[f"navq_fe{default_layers}"])), 3), "fe_ms": first["fe_ms"],
            "ratio_qmodel_off": first["ratio_qmodel_off"], "ratio_overlapped": first["ratio_overlapped"],
-           "fe_layers": first["fe_layers"],
+           "ratio_fe_beside": first["ratio_fe_beside"], "fe_layers": first["fe_layers"],
            "decisions": sum(len(t) for t in times.values())}
     if len(variants) > 1:
         out["variants"] = variants

@@ -143,6 +143,10 @@ def test_bench_latency_reports_navq_vs_baseline() -> None:
     # the Q-model beside observe: per decision between "Q-model off" and "in series", so are the medians
     for row in (lat, qge, *lat["variants"]):
         assert row["ratio_qmodel_off"] <= row["ratio_overlapped"] <= row["ratio"], row
+    # FE too beside observe, on the Q-model's core: per decision never slower than FE in act
+    for row in (lat, *lat["variants"]):
+        assert 0 < row["ratio_fe_beside"] <= row["ratio_overlapped"], row
+    assert "ratio_fe_beside" not in qge  # no FE
     assert navq("bench", "latency", "--fe-layers", "0").returncode == 2
     assert navq("bench", "latency", "--latency-episodes", "0").returncode == 2
 

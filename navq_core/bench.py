@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -14,6 +15,10 @@ from tqdm import tqdm
 from navq_core.constants import DEFAULT_GAMMA
 from navq_core.graph import NavGraph, load_connectivity_dir
 from navq_core.qgt import q_features, q_features_reference
+
+if TYPE_CHECKING:  # the model modules import torch, deferred at run time (``navq --help`` does not pay for it)
+    from navq_core.models.navq import NavQConfig
+    from navq_core.models.qmodel import QModelConfig
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +242,7 @@ def qgt_graphs(connectivity_dir: Path | None, synthetic: int) -> tuple[str, dict
     return f"synthetic:{synthetic}", {h.graph.name: h.graph for h in houses}
 
 
-def latency_configs(agent: str | Path | None):
+def latency_configs(agent: str | Path | None) -> tuple[NavQConfig, QModelConfig]:
     """The (NavQConfig, QModelConfig) ``bench latency`` times: a NavQ checkpoint's model and
     embedded Q-model configs (its weights are not used), or, for ``agent`` None, the defaults.
 
@@ -284,10 +289,11 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     qmodel_node do; exact for the "QM without FE" agent, whose GE waits in ``act`` for the
     Q-features, where ``ratio_qmodel_off`` is a lower bound), ``ratio_fe_beside`` (each
     decision as max(observe, Q-model + FE) + the rest of act: FE too on the Q-model's core,
-    a placement the nodes do not have; what it would give, measured before it is built). ``fe_layers`` adds NavQ agents
-    with other FE depths to the same interleaved run (``variants``, one row each): what a
-    lighter FE would cost, before one is trained. ``q_into_ge`` adds the "QM without FE"
-    agent (``model.q_into_ge``: the Q-features into GE, no FE) to the same run (key ``q_into_ge``).
+    a placement the nodes do not have; what it would give, measured before it is built).
+    ``fe_layers`` adds NavQ agents with other FE depths to the same interleaved run
+    (``variants``, one row each): what a lighter FE would cost, before one is trained.
+    ``q_into_ge`` adds the "QM without FE" agent (``model.q_into_ge``: the Q-features into GE,
+    no FE) to the same run (key ``q_into_ge``).
     """
     import torch  # deferred, as every heavy import of this module: ``navq --help`` does not pay for it
 
@@ -301,7 +307,6 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     from navq_core.train.agent_data import synthetic_pool
 
     cfg, q_cfg = latency_configs(agent)
-    timed_arch = "defaults" if agent is None else str(agent)
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     encoder = HashTextEncoder(cfg.text_dim)
@@ -321,8 +326,8 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     with torch.no_grad():
         for _ in range(repeat):
             for spec in pool.specs():
-                for name, agent, q in runs:
-                    timed = TimedAgent(agent)
+                for name, runner, q in runs:
+                    timed = TimedAgent(runner)
                     qsource.seconds = []
                     fe_from = len(fe_timers[name].seconds) if name in fe_timers else 0
                     run_batch(timed, [spec], q, encoder, mode=RolloutMode.TEACHER)  # every agent decides on the same states
@@ -348,7 +353,7 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
 
     variants = [variant(n, t) for n, t in navqs.items()]
     first = variants[0]
-    out = {"agent": timed_arch, "navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
+    out = {"agent": "defaults" if agent is None else str(agent), "navq_ms": first["navq_ms"], "baseline_ms": round(base_ms, 3), "ratio": first["ratio"],
            "qmodel_ms": round(1000 * float(np.median(q_times[f"navq_fe{default_layers}"])), 3), "fe_ms": first["fe_ms"],
            "ratio_qmodel_off": first["ratio_qmodel_off"], "ratio_overlapped": first["ratio_overlapped"],
            "ratio_fe_beside": first["ratio_fe_beside"], "fe_layers": first["fe_layers"],

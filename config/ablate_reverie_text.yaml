@@ -26,6 +26,7 @@ agent_overrides:
   - model.room_classes=29
   - model.floor_emb=True
   - "data.extra_train_files=['runs/augment/reverie_aug.json']"
+  - model.fe_layers=4   # the depth the tables in docs/ablation_reverie_text were measured at (agent_reverie.yaml now says 2)
 qmodel: checkpoints/reverie_text/qmodel.pt   # gamma 0.5 (checkpoints/reverie_text/MANIFEST.md)
 base_gamma: 0.5
 qmodel_config: config/qmodel_reverie.yaml

@@ -8,7 +8,8 @@
 # by noise. For the paper's comparison raise it, e.g. --set "agent_overrides=['pretrain_iters=250','dagger_iters=150',
 # 'eval_every=100','data.max_dev_episodes=90']" out_dir=runs/ablate_long (~40 min per row here).
 agent_config: config/agent_synthetic.yaml
-agent_overrides: [pretrain_iters=60, dagger_iters=40, eval_every=50, data.max_dev_episodes=40]
+# model.fe_layers=4: the depth docs/ablation_synthetic was measured at (agent_synthetic.yaml now says 2)
+agent_overrides: [pretrain_iters=60, dagger_iters=40, eval_every=50, data.max_dev_episodes=40, model.fe_layers=4]
 qmodel: checkpoints/synthetic/qmodel.pt   # gamma 0.5 (checkpoints/synthetic/MANIFEST.md)
 base_gamma: 0.5
 # The gamma table's Q-models: the recipe of checkpoints/synthetic/qmodel.pt with another gamma.

@@ -11,7 +11,7 @@ model:
   pano_layers: 2
   ge_layers: 4
   le_layers: 4
-  fe_layers: 4
+  fe_layers: 2   # the shipped agents' FE depth: as good as 4 layers on REVERIE dev-unseen, 2.7 vs 4.7 ms (docs/ablation_reverie_text, "FE depth")
   dropout: 0.1
   max_steps: 32
   max_text_len: 64

@@ -20,6 +20,10 @@ LAUNDRY = "laundry room"
 GARAGE = "garage"
 STAIRCASE = "staircase"
 ROOM_TYPES = (KITCHEN, DINING, LIVING, BEDROOM, BATHROOM, HALLWAY, OFFICE, LAUNDRY, GARAGE, STAIRCASE)
+# Each room type's Matterport3D region code (rooms/viewpoint_rooms.json's "labels"), so the agent's
+# room-type head (navq_core.data.rooms.ROOM_CLASSES) has one set of classes for both data sources.
+MP3D_REGION = {KITCHEN: "k", DINING: "d", LIVING: "l", BEDROOM: "b", BATHROOM: "a", HALLWAY: "h", OFFICE: "o",
+               LAUNDRY: "j", GARAGE: "g", STAIRCASE: "s"}
 
 COLOURS = ("white", "black", "grey", "red", "blue", "green", "yellow", "brown", "beige")
 WOODS = ("wooden", "oak", "pine", "walnut")

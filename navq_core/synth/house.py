@@ -151,6 +151,10 @@ class House:
     def object(self, obj_id: str) -> HouseObject:
         return self.objects[int(obj_id)]  # ids are the objects' positions in ``objects``
 
+    def region_codes(self) -> dict[str, str]:
+        """viewpoint id -> the Matterport3D region code of its room type (the room head's labels)."""
+        return {node: cat.MP3D_REGION[self.room_of(node).room_type] for node in self.node_room}
+
     def room_links(self) -> set[frozenset[str]]:
         """Pairs of room ids joined by a graph edge (through a door or the stairs)."""
         links = set()

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
@@ -113,8 +114,9 @@ class AgentTrainConfig:
     og_weight: float = 1.0
     progress_weight: float = 1.0  # 0 = the "without progress losses" ablation
     # Auxiliary room-type task (issue #13): GE's node outputs predict each map node's room
-    # (rooms/viewpoint_rooms.json of the training scans, never the dev scans'). Offline
-    # batches only (the sampler gives the room targets); needs model.room_classes.
+    # (REVERIE: rooms/viewpoint_rooms.json of the training scans, never the dev scans';
+    # synthetic: the training houses' room types). Offline batches only (the sampler gives
+    # the room targets); needs model.room_classes.
     room_weight: float = 0.0
     max_steps: int = REVERIE_MAX_STEPS
     eval_every: int = 200
@@ -144,8 +146,6 @@ class AgentTrainConfig:
         if self.room_weight < 0:
             raise ValueError(f"room_weight {self.room_weight} must be >= 0")
         if self.room_weight > 0:
-            if self.data.source != "reverie":
-                raise ValueError(f"room_weight > 0 needs REVERIE room labels (data.source=reverie), got data.source={self.data.source!r}")
             if self.model.room_classes != len(ROOM_CLASSES):
                 raise ValueError(f"room_weight > 0 needs model.room_classes={len(ROOM_CLASSES)} (navq_core.data.rooms.ROOM_CLASSES), "
                                  f"got {self.model.room_classes}")
@@ -310,6 +310,15 @@ def room_labels(cfg: AgentTrainConfig) -> RoomLabels | None:
     never sees them, and nothing at test time reads room labels)."""
     if cfg.room_weight <= 0:
         return None
+    if cfg.data.source == "synthetic":
+        from navq_core.synth import generate_house
+
+        train, dev = range(*cfg.data.train_seeds), range(*cfg.data.dev_seeds)
+        if max(train.start, dev.start) < min(train.stop, dev.stop):
+            raise ValueError(f"room_weight > 0: data.train_seeds {cfg.data.train_seeds} overlap data.dev_seeds "
+                             f"{cfg.data.dev_seeds}: the room task would read dev houses' rooms")
+        houses = (generate_house(seed) for seed in tqdm(train, desc="room labels", unit="house", disable=None))
+        return RoomLabels({h.name: h.region_codes() for h in houses})
     rooms = training_room_labels(cfg.data.data_dir, exclude_scans=cfg.data.dev_scans)
     assert not rooms.scans & set(cfg.data.dev_scans), "room labels of a dev scan"
     return rooms

@@ -51,10 +51,30 @@ def test_room_task_config_errors(reverie_dir: Path) -> None:
         AgentTrainConfig(data=data, pretrain_mode="offline", room_weight=0.5)
     with pytest.raises(ValueError, match="pretrain_mode=offline"):
         AgentTrainConfig(data=data, room_weight=0.5, model=NavQConfig(room_classes=len(ROOM_CLASSES)))
-    with pytest.raises(ValueError, match="data.source=reverie"):
-        AgentTrainConfig(pretrain_mode="offline", room_weight=0.5, model=NavQConfig(room_classes=len(ROOM_CLASSES)))
+    synthetic = AgentTrainConfig(pretrain_mode="offline", room_weight=0.5, model=NavQConfig(room_classes=len(ROOM_CLASSES)),
+                                 data=AgentDataConfig(train_seeds=(0, 5), dev_seeds=(3, 8)))
+    with pytest.raises(ValueError, match=r"train_seeds \(0, 5\) overlap data.dev_seeds \(3, 8\)"):
+        room_labels(synthetic)
     with pytest.raises(ValueError, match="room_classes"):
         NavQConfig(room_classes=-1)
+
+
+def test_synthetic_room_labels_are_the_training_houses_room_types() -> None:
+    """source=synthetic: one label per viewpoint of each training house (its room type's Matterport3D
+    code, a class of the same head), and no dev house among them."""
+    from navq_core.synth import catalog, generate_house
+
+    cfg = AgentTrainConfig(pretrain_mode="offline", room_weight=0.5, model=NavQConfig(room_classes=len(ROOM_CLASSES)),
+                           data=AgentDataConfig(train_seeds=(0, 3), dev_seeds=(100_000, 100_002)))
+    rooms = room_labels(cfg)
+    houses = [generate_house(seed) for seed in range(3)]
+    assert rooms.scans == {h.name for h in houses}
+    assert set(catalog.MP3D_REGION) == set(catalog.ROOM_TYPES) and set(catalog.MP3D_REGION.values()) <= set(ROOM_CLASSES)
+    for house in houses:
+        nodes = sorted(house.graph.ids)
+        want = [ROOM_CLASSES.index(catalog.MP3D_REGION[house.room_of(n).room_type]) for n in nodes]
+        assert rooms.targets(house.name, ["", *nodes]).tolist() == [IGNORE_INDEX, *want]
+    assert (rooms.targets(generate_house(100_000).name, ["x"]) == IGNORE_INDEX).all()
 
 
 def test_the_sampler_gives_each_map_nodes_room_and_the_loss_is_the_mean_ce() -> None:
@@ -135,3 +155,18 @@ def test_the_reverie_configs_train_on_no_dev_scan(reverie_dir: Path, tmp_path: P
     assert {e.scan for e in pre.episodes} == all_scans - set(DEV_SCANS) and len(pre.episodes) > len(train.episodes)
     assert {e.scan for e in dev.episodes} == set(DEV_SCANS)
     assert not room_labels(cfg).scans & set(DEV_SCANS)
+
+
+def test_a_synthetic_training_run_with_the_room_task_and_floor_cue(tmp_path: Path) -> None:
+    """``navq train agent`` on two synthetic houses with room_weight and the floor cue: best.pt has both."""
+    from navq_core.checkpoints import load_agent
+    from navq_core.cli import main
+
+    overrides = ["data.train_seeds=(0,2)", "data.dev_seeds=(100000,100001)", "data.max_dev_episodes=2", "encoder=hash",
+                 "q_source=none", "qmodel=", "model.future=False", "model.hidden=32", "model.n_head=2", "model.text_layers=1",
+                 "model.pano_layers=1", "model.ge_layers=1", "model.le_layers=1", f"model.room_classes={len(ROOM_CLASSES)}",
+                 "model.floor_emb=True", "room_weight=0.5", "pretrain_mode=offline", "offline_batch_size=16", "pretrain_iters=3",
+                 "dagger_iters=0", "eval_every=3", "batch_size=2", f"out_dir={tmp_path}"]
+    assert main(["train", "agent", "--set", *overrides]) == 0
+    agent = load_agent(tmp_path / "best.pt")
+    assert agent.model.heads.room is not None and agent.model.config.floor_emb

@@ -19,6 +19,10 @@ PATH_LENGTH_RTOL = 1e-9
 # that tolerance, and so the shortest-path DAG ill-defined: reject them at load time.
 MIN_EDGE_LENGTH = 1e-4
 
+# One storey in height (the agent's floor cue, the scorer's same-floor / other-floor slices):
+# Matterport3D storeys are ~2.5-3.5 m apart, the synthetic houses' exactly 3 m.
+STOREY_M = 3.0
+
 # REVERIE / SOON scoring facts.
 SOON_SUCCESS_RADIUS_M = 3.0  # SOON / R2R: success when the final node is within 3 m
 REVERIE_MAX_STEPS = 15  # the agent's decision budget on REVERIE

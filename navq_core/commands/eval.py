@@ -51,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoder", default="minilm", help="--agent text-frontier: text encoder spec (default minilm)")
     p.add_argument("--out", type=Path, required=True, help="predictions JSON (REVERIE submission format)")
     p.add_argument("--per-episode", type=Path, default=None, help="also write each episode's metrics (JSON, as navq score --per-episode) here")
+    p.add_argument("--by-floor", action="store_true", help="also the metrics of the same-floor and other-floor episodes (as navq score --by-floor)")
     p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH, help=f"episodes run side by side (default {DEFAULT_BATCH})")
     p.add_argument("--max-steps", type=int, default=REVERIE_MAX_STEPS, help=f"decision budget (default {REVERIE_MAX_STEPS})")
     p.add_argument("--q-source", choices=["checkpoint", "gt", "observed"], default="checkpoint", help="override where Q-features come from (gt = the upper bound)")
@@ -87,7 +88,7 @@ def run(args: argparse.Namespace) -> dict:
 
     from navq_core.checkpoints import load_agent
     from navq_core.encoders import default_cache_dir, make_text_encoder
-    from navq_core.eval.metrics import format_metrics, score_results, write_episode_results, write_predictions
+    from navq_core.eval.metrics import by_floor, format_floor_slices, format_metrics, score_results, write_episode_results, write_predictions
     from navq_core.store import FeatureStore
     from navq_core.train.agent_data import reverie_pool, synthetic_pool
 
@@ -134,6 +135,10 @@ def run(args: argparse.Namespace) -> dict:
         report = score_results(triples, graphs)
         print(format_metrics(report.metrics))
         summary.update(report.metrics.as_dict())
+        if args.by_floor:
+            slices = by_floor(report.episodes)
+            print(format_floor_slices(slices))
+            summary["by_floor"] = {name: m.as_dict() for name, m in slices.items()}
         if args.per_episode is not None:
             args.per_episode.parent.mkdir(parents=True, exist_ok=True)
             write_episode_results(args.per_episode, report.episodes)

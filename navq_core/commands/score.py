@@ -3,7 +3,7 @@
 Example::
 
     navq score --data-dir ../shared/data/reverie --split val_seen --preds preds.json \
-        --per-episode /tmp/per_episode.json
+        --per-episode /tmp/per_episode.json --by-floor
 """
 
 from __future__ import annotations
@@ -28,12 +28,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preds", type=Path, required=True, help="predictions in the submission format")
     p.add_argument("--per-episode", type=Path, default=None, help="also write per-episode metrics (JSON) here")
     p.add_argument("--allow-missing", action="store_true", help="score only the predicted episodes instead of failing")
+    p.add_argument("--by-floor", action="store_true", help="also the metrics of the episodes whose goal is on the start's floor "
+                   "and of those whose goal is on another (from the viewpoints' heights; JSON key by_floor)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> dict:
     from navq_core.data.reverie import ReverieDataset
-    from navq_core.eval.metrics import format_metrics, read_predictions, score_predictions, write_episode_results
+    from navq_core.eval.metrics import by_floor, format_floor_slices, format_metrics, read_predictions, score_predictions, write_episode_results
 
     dataset = ReverieDataset(args.data_dir)
     predictions = read_predictions(args.preds)
@@ -49,4 +51,9 @@ def run(args: argparse.Namespace) -> dict:
         args.per_episode.parent.mkdir(parents=True, exist_ok=True)
         write_episode_results(args.per_episode, report.episodes)
         log.info("wrote %d per-episode results to %s", len(report.episodes), args.per_episode)
-    return {"command": "score", "split": args.split, **report.metrics.as_dict()}
+    summary = {"command": "score", "split": args.split, **report.metrics.as_dict()}
+    if args.by_floor:
+        slices = by_floor(report.episodes)
+        print(format_floor_slices(slices))
+        summary["by_floor"] = {name: m.as_dict() for name, m in slices.items()}
+    return summary

@@ -7,6 +7,8 @@ Per episode, the trajectory is every viewpoint walked through, start included:
 - TL: the sum of the edge lengths walked. L*: shortest distance start -> path end.
 - SPL = SR * L* / max(TL, L*). RGS: SR and the predicted object id is the target's.
   RGSPL = RGS * L* / max(TL, L*). NE: shortest distance final -> path end.
+- goal floor: the path end's storey relative to the start, height difference / STOREY_M
+  rounded (0 = within half a storey); :func:`by_floor` summarises the same-floor and other-floor episodes apart.
 
 An *invalid* trajectory (empty, not starting at the episode start, naming a viewpoint
 outside the scan, or jumping between non-adjacent viewpoints) fails every metric and is
@@ -34,6 +36,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from navq_core.constants import STOREY_M
 from navq_core.errors import NavqInputError
 from navq_core.graph.loaders import read_json
 from navq_core.graph.navgraph import NavGraph
@@ -158,6 +161,7 @@ class EpisodeResult:
     ne: float | None  # metres from the final node to the path end; None when invalid
     shortest: float  # L*: metres from the start to the path end
     steps: int  # moves between distinct consecutive viewpoints
+    goal_floor: int = 0  # the path end's storey relative to the start's (0 = the same floor)
 
 
 @dataclass(frozen=True)
@@ -234,6 +238,13 @@ def _path_weight(shortest: float, tl: float) -> float:
     return 1.0 if longest == 0.0 else shortest / longest
 
 
+def goal_floor(episode: Episode, graph: NavGraph) -> int:
+    """The storey of the episode's path end relative to its start: dz / STOREY_M rounded, halves away
+    from zero (so 0 means within half a storey)."""
+    dz = float(graph.position(episode.path[-1])[2] - graph.position(episode.start)[2])
+    return int(math.copysign(math.floor(abs(dz) / STOREY_M + 0.5), dz))
+
+
 def score_episode(episode: Episode, graph: NavGraph, trajectory: Sequence[str], pred_obj_id: ObjId = None) -> EpisodeResult:
     """The metrics of one episode for the viewpoints walked and the grounded object id."""
     shortest = _check_ground_truth(episode, graph)
@@ -242,6 +253,7 @@ def score_episode(episode: Episode, graph: NavGraph, trajectory: Sequence[str], 
         return EpisodeResult(
             instr_id=episode.instr_id, scan=episode.scan, valid=False, invalid_reason=reason, success=False,
             oracle_success=False, spl=0.0, rgs=False, rgspl=0.0, tl=None, ne=None, shortest=shortest, steps=0,
+            goal_floor=goal_floor(episode, graph),
         )
     moves = [(a, b) for a, b in zip(trajectory[:-1], trajectory[1:]) if a != b]
     tl = sum(graph.edge_length(a, b) for a, b in moves)
@@ -265,6 +277,7 @@ def score_episode(episode: Episode, graph: NavGraph, trajectory: Sequence[str], 
         ne=graph.distance(final, episode.path[-1]),
         shortest=shortest,
         steps=len(moves),
+        goal_floor=goal_floor(episode, graph),
     )
 
 
@@ -290,6 +303,21 @@ def summarize(results: Sequence[EpisodeResult], missing: int = 0) -> Metrics:
         invalid=n - len(valid),
         missing=missing,
     )
+
+
+SAME_FLOOR, OTHER_FLOOR = "same floor", "other floor"  # by_floor's slices
+
+
+def by_floor(results: Sequence[EpisodeResult]) -> dict[str, Metrics]:
+    """The summary of the episodes whose goal is on the start's floor and of those whose goal is
+    on another (goal_floor != 0); a slice without episodes is left out."""
+    slices = {SAME_FLOOR: [r for r in results if r.goal_floor == 0], OTHER_FLOOR: [r for r in results if r.goal_floor != 0]}
+    return {name: summarize(rs) for name, rs in slices.items() if rs}
+
+
+def format_floor_slices(slices: Mapping[str, Metrics]) -> str:
+    """format_metrics of each slice under its name."""
+    return "\n".join(f"{name}:\n{format_metrics(m)}" for name, m in slices.items())
 
 
 def score_results(

@@ -46,7 +46,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from navq_core.constants import ANGLE_DIM, DIST_SCALE_M, NUM_VIEWS, POS_DIM, POS_EUCLIDEAN, POS_SIN_ELEVATION, STOP_SLOT
+from navq_core.constants import ANGLE_DIM, DIST_SCALE_M, NUM_VIEWS, POS_DIM, POS_EUCLIDEAN, POS_SIN_ELEVATION, STOP_SLOT, STOREY_M
 from navq_core.models.batch import (
     PROGRESS_BINS,
     GraphBatch,
@@ -65,7 +65,6 @@ OBJ_MATCH_SCALE_INIT = 10.0  # obj_match_logit: a 0.1 higher cosine is +1 logit 
 TOKEN_VIEW, TOKEN_CANDIDATE, TOKEN_OBJECT = 0, 1, 2
 NUM_TOKEN_TYPES = 3
 NUM_BRANCHES = 3  # fusion weights are over (GE, LE, FE)
-STOREY_M = 3.0  # floor_emb: Matterport storeys are ~2.5-3.5 m apart
 MAX_FLOOR_DELTA = 2  # floor_emb: floors further than this from the start share the last embedding
 
 

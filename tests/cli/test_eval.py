@@ -46,15 +46,18 @@ def test_eval_on_synthetic_houses(tmp_path: Path, checkpoint: Path) -> None:
 def test_eval_metrics_agree_with_navq_score(tmp_path: Path, checkpoint: Path, reverie_dir: Path) -> None:
     out = tmp_path / "p.json"
     proc = navq("eval", "--data-dir", str(reverie_dir), "--split", "val_seen", "--scans", "1pXnuDYAj8r", "--max-episodes", "12",
-                "--checkpoint", str(checkpoint), "--out", str(out))
+                "--checkpoint", str(checkpoint), "--out", str(out), "--by-floor")
     assert proc.returncode == 0, proc.stderr[-3000:]
     ev = json.loads(proc.stdout.strip().splitlines()[-1])
-    sc = navq("score", "--data-dir", str(reverie_dir), "--split", "val_seen", "--preds", str(out), "--allow-missing")
+    sc = navq("score", "--data-dir", str(reverie_dir), "--split", "val_seen", "--preds", str(out), "--allow-missing", "--by-floor")
     assert sc.returncode == 0, sc.stderr[-2000:]
     score = json.loads(sc.stdout.strip().splitlines()[-1])
     assert ev["n"] == score["n"] == 12
     for key in ("sr", "osr", "spl", "rgs", "rgspl", "tl", "invalid"):
         assert ev[key] == pytest.approx(score[key]), key
+    assert ev["by_floor"].keys() == score["by_floor"].keys() and sum(m["n"] for m in ev["by_floor"].values()) == 12
+    for name, m in ev["by_floor"].items():
+        assert {k: m[k] for k in ("sr", "spl", "n")} == pytest.approx({k: score["by_floor"][name][k] for k in ("sr", "spl", "n")}), name
 
 
 def test_mismatched_checkpoint_is_a_one_line_error(tmp_path: Path, checkpoint: Path) -> None:

@@ -98,7 +98,7 @@ class OfficialStyleScorer:
         for i, item in enumerate(data):
             if not item["included"]:
                 continue
-            g.add_node(item["image_id"])
+            g.add_node(item["image_id"], z=item["pose"][11])
             for j, conn in enumerate(item["unobstructed"]):
                 if conn and data[j]["included"]:
                     p, q = item["pose"], data[j]["pose"]
@@ -112,7 +112,7 @@ class OfficialStyleScorer:
         return self._from[(scan, b)][a]
 
     def score(self, preds: list[dict]) -> tuple[dict, dict[str, bool]]:
-        assert {p["instr_id"] for p in preds} == set(self.gt)
+        assert {p["instr_id"] for p in preds} <= set(self.gt)
         sums = defaultdict(float)
         valid_flags = {}
         tls, nes = [], []
@@ -225,6 +225,31 @@ def test_matches_independent_scorer(official: OfficialStyleScorer, navq, tmp_pat
         assert 0 < got["invalid"] < got["n"]
 
 
+@needs_reverie
+def test_by_floor_matches_the_independent_scorer_on_each_slice(official: OfficialStyleScorer, navq, tmp_path: Path) -> None:
+    """--by-floor: each slice's metrics are the independent scorer's over the episodes whose path end is
+    within half a storey (1.5 m) of the start, or not (heights from the connectivity poses)."""
+    preds = make_predictions(official, "mixed")
+    path = tmp_path / "mixed.json"
+    path.write_text(json.dumps(preds))
+    code, out, err = navq("--data-dir", str(REVERIE), "--split", SPLIT, "--preds", str(path), "--by-floor")
+    assert code == 0, err
+    got = summary(out)["by_floor"]
+
+    def storeys_apart(pred: dict) -> bool:
+        item = official.gt[pred["instr_id"]]
+        g = official.graphs[item["scan"]]
+        return abs(g.nodes[item["path"][-1]]["z"] - g.nodes[item["path"][0]]["z"]) >= 1.5
+
+    slices = {"same floor": [p for p in preds if not storeys_apart(p)], "other floor": [p for p in preds if storeys_apart(p)]}
+    assert all(slices.values()) and set(got) == set(slices)
+    for name, subset in slices.items():
+        want, _ = official.score(subset)
+        for key in METRIC_KEYS:
+            assert got[name][key] == pytest.approx(want[key], rel=1e-9, abs=1e-9), (name, key)
+    assert "other floor:" in out
+
+
 # --------------------------------------------------------------------------- bad input
 @pytest.fixture()
 def tiny(tmp_path: Path) -> Path:
@@ -311,7 +336,7 @@ def test_bad_split_or_folder_exit_2(tiny: Path, navq, split: str, data, match: s
 
 def test_run_raises_input_error(tiny: Path) -> None:
     score = score_module()
-    args = argparse.Namespace(data_dir=tiny, split="val", preds=tiny / "absent.json", per_episode=None, allow_missing=False)
+    args = argparse.Namespace(data_dir=tiny, split="val", preds=tiny / "absent.json", per_episode=None, allow_missing=False, by_floor=False)
     with pytest.raises(NavqInputError, match="absent.json: file not found"):
         score.run(args)
     args.preds = _preds(tiny, GOOD)

@@ -12,10 +12,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from navq_core.errors import NavqInputError
+from navq_core.constants import STOREY_M
 from navq_core.eval.metrics import (
+    OTHER_FLOOR,
+    SAME_FLOOR,
     Prediction,
     TrajectoryStep,
+    by_floor,
     format_metrics,
+    goal_floor,
     read_predictions,
     score_episode,
     score_predictions,
@@ -216,3 +221,36 @@ def test_matching_predictions_to_episodes(tmp_path: Path) -> None:
     write_episode_results(out, report.episodes)
     rows = json.loads(out.read_text())
     assert [r["instr_id"] for r in rows] == ["1_7_0", "1_7_1"] and rows[1]["ne"] == pytest.approx(4.0)
+
+
+# Two storeys: L0 - L1 on the ground, stairs S half-way up, U0 - U1 one storey up.
+FLOORS_POS = {"L0": (0, 0, 0), "L1": (3, 0, 0.2), "S": (3, 2, 1.4), "U0": (3, 4, 3.1), "U1": (6, 4, 2.9)}
+FLOORS = NavGraph(list(FLOORS_POS), np.array(list(FLOORS_POS.values()), float),
+                  [("L0", "L1"), ("L1", "S"), ("S", "U0"), ("U0", "U1")], name="floors")
+
+
+def test_goal_floor_is_the_path_ends_storey_relative_to_the_start() -> None:
+    ep = lambda start, path: Episode("1_1_0", "floors", start, 0.0, "go", tuple(path), frozenset({path[-1]}), "1", None)  # noqa: E731
+    assert goal_floor(ep("L0", ["L0", "L1"]), FLOORS) == 0  # 0.2 m: the same floor
+    assert goal_floor(ep("L0", ["L0", "L1", "S"]), FLOORS) == 0  # 1.4 m: under half a storey
+    assert goal_floor(ep("L0", ["L0", "L1", "S", "U0", "U1"]), FLOORS) == 1
+    assert goal_floor(ep("U1", ["U1", "U0", "S", "L1", "L0"]), FLOORS) == -1
+    assert STOREY_M == 3.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(sorted(FLOORS_POS)), st.sampled_from(sorted(FLOORS_POS)), st.integers(1, 5)),
+                min_size=1, max_size=12))
+def test_by_floor_summarises_each_slice_as_summarize_does(specs) -> None:
+    """by_floor == summarize over the episodes whose path end is / is not within half a storey of
+    the start (brute force from the heights), for random episodes and walks."""
+    results, same, other = [], [], []
+    for k, (start, end, walk_len) in enumerate(specs):
+        path = FLOORS.shortest_path(start, end)
+        ep = Episode(f"{k}_1_0", "floors", start, 0.0, "go", tuple(path), frozenset({end}), "1", None)
+        walk = path[:walk_len] if walk_len < len(path) else path
+        r = score_episode(ep, FLOORS, walk, 1)
+        results.append(r)
+        (same if abs(FLOORS_POS[end][2] - FLOORS_POS[start][2]) < STOREY_M / 2 else other).append(r)
+    want = {name: summarize(rs) for name, rs in ((SAME_FLOOR, same), (OTHER_FLOOR, other)) if rs}
+    assert by_floor(results) == want

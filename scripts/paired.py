@@ -1,0 +1,89 @@
+"""Paired differences of two agents over the same episodes, from their per-episode files.
+
+    PYTHONPATH=. python scripts/paired.py A_pe.json B_pe.json [--by-floor]
+
+A and B are ``navq eval --per-episode`` / ``navq score --per-episode`` files. For SR, SPL and
+RGS it prints A, B and A - B (x 100) as mean +- standard error twice: with the episodes taken
+as independent (what the MANIFESTs and ``navq ablate`` tables report), and clustered by
+instruction item. A REVERIE item (``instr_id`` = ``<path>_<object>_<k>``) gives three
+instructions of one start and goal, whose outcomes go together, so the clustered error is the
+honest one (about 1.5x the other on REVERIE dev-unseen). ``--by-floor`` repeats it for the
+same-floor and other-floor episodes (``goal_floor``, written since ``navq score --by-floor``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+METRICS = {"SR": "success", "SPL": "spl", "RGS": "rgs"}
+
+
+def item_of(instr_id: str) -> str:
+    """The instruction item an episode belongs to: its ``instr_id`` without the instruction index."""
+    return instr_id.rsplit("_", 1)[0]
+
+
+def mean_se(values: dict[str, float], cluster: Callable[[str], str] | None = None) -> tuple[float, float]:
+    """Mean of ``values`` (episode id -> value) and its standard error: the sample one, or with
+    ``cluster`` the cluster-robust one, sqrt(G / (G - 1) * sum_g (sum_i in g (x_i - mean))^2) / n."""
+    n = len(values)
+    mean = sum(values.values()) / n
+    if n < 2:
+        return mean, 0.0
+    if cluster is None:
+        return mean, math.sqrt(sum((x - mean) ** 2 for x in values.values()) / (n - 1) / n)
+    sums: dict[str, float] = defaultdict(float)
+    for key, x in values.items():
+        sums[cluster(key)] += x - mean
+    groups = len(sums)
+    return mean, (math.sqrt(groups / (groups - 1) * sum(s * s for s in sums.values())) / n if groups > 1 else 0.0)
+
+
+def load(path: Path) -> dict[str, dict]:
+    rows = json.loads(path.read_text())
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "instr_id" in r for r in rows):
+        raise SystemExit(f"{path}: expected a navq --per-episode file (a list of objects with instr_id)")
+    return {r["instr_id"]: r for r in rows}
+
+
+def report(a: dict[str, dict], b: dict[str, dict], ids: Sequence[str], name: str) -> str:
+    items = {item_of(i) for i in ids}
+    lines = [f"{name}: {len(ids)} episodes, {len(items)} items"]
+    for label, field in METRICS.items():
+        diff = {i: 100.0 * (float(a[i][field]) - float(b[i][field])) for i in ids}
+        mean, se = mean_se(diff)
+        _, clustered = mean_se(diff, item_of)
+        rate_a = 100.0 * sum(float(a[i][field]) for i in ids) / len(ids)
+        rate_b = 100.0 * sum(float(b[i][field]) for i in ids) / len(ids)
+        lines.append(f"  {label:<3} {rate_a:5.1f} vs {rate_b:5.1f}: {mean:+6.2f} +- {se:.2f} (episodes), +- {clustered:.2f} (items)")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("a", type=Path, help="per-episode file of agent A")
+    parser.add_argument("b", type=Path, help="per-episode file of agent B (the reference)")
+    parser.add_argument("--by-floor", action="store_true", help="also the same-floor and other-floor episodes apart")
+    args = parser.parse_args(argv)
+    a, b = load(args.a), load(args.b)
+    ids = sorted(a.keys() & b.keys())
+    if not ids:
+        raise SystemExit(f"{args.a} and {args.b} share no episode")
+    print(report(a, b, ids, "all shared episodes"))
+    if args.by_floor:
+        if not all("goal_floor" in a[i] for i in ids):
+            raise SystemExit(f"{args.a}: no goal_floor field (write it with navq score --per-episode of this version)")
+        for name, keep in (("same floor", True), ("other floor", False)):
+            part = [i for i in ids if (a[i]["goal_floor"] == 0) == keep]
+            if part:
+                print(report(a, b, part, name))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -73,3 +73,39 @@ def test_the_shipped_reverie_text_agents_score_their_manifest_on_40_dev_unseen_e
     assert got["n"] == REVERIE_SLICE and got["invalid"] == 0 and got["missing"] == 0
     for key, value in expected.items():
         assert got[key] == pytest.approx(value, abs=REVERIE_TOLERANCE), (key, got[key], value)
+
+
+# Train-config keys in which a history-only twin differs from its NavQ by construction: the future
+# branch and what feeds it (out_dir only names the run).
+ARM_KEYS = frozenset({"model.future", "model.fe_layers", "model.q_into_ge", "q_source", "qmodel", "gamma", "out_dir"})
+# Recipe differences a shipped pair still has, each stated in its MANIFEST ({key: (NavQ's, history-only's)}).
+KNOWN_RECIPE_GAPS = {
+    "synthetic": {},
+    # baseline.pt (2026-12-21) ran 60 DAgger iterations after its 700 offline ones (its selection kept iteration
+    # 700, before DAgger); navq.pt (2026-12-22) ran none: checkpoints/reverie_text/MANIFEST.md, "Commands".
+    "reverie_text": {"dagger_iters": (0, 60)},
+}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in d.items():
+        out.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return out
+
+
+@pytest.mark.parametrize("folder", sorted(KNOWN_RECIPE_GAPS))
+def test_each_shipped_pair_was_trained_with_one_recipe(folder: str) -> None:
+    """navq.pt and baseline.pt of a folder differ in their training configs only where the history-only twin
+    must (ARM_KEYS) and where the MANIFEST says so, so a NavQ - history-only gap compares like with like."""
+    import dataclasses
+
+    from navq_core.checkpoints import AGENT_KIND, load_checkpoint
+    from navq_core.train.agent_train import AgentTrainConfig
+
+    defaults = _flat(dataclasses.asdict(AgentTrainConfig()))  # a key an older file lacks had its default
+    navq, base = (defaults | _flat(load_checkpoint(REPO / "checkpoints" / folder / f, AGENT_KIND).train_config)
+                  for f in ("navq.pt", "baseline.pt"))
+    assert navq["model.future"] and not base["model.future"] and base["q_source"] == "none"
+    diff = {k: (navq.get(k), base.get(k)) for k in navq.keys() | base.keys() if k not in ARM_KEYS and navq.get(k) != base.get(k)}
+    assert diff == KNOWN_RECIPE_GAPS[folder]

@@ -8,7 +8,8 @@ Per episode, the trajectory is every viewpoint walked through, start included:
 - SPL = SR * L* / max(TL, L*). RGS: SR and the predicted object id is the target's.
   RGSPL = RGS * L* / max(TL, L*). NE: shortest distance final -> path end.
 - goal floor: the path end's storey relative to the start, height difference / STOREY_M
-  rounded (0 = within half a storey); :func:`by_floor` summarises the same-floor and other-floor episodes apart.
+  rounded (0 = within half a storey); :func:`by_floor` summarises the same-floor and the
+  other-floor episodes apart.
 
 An *invalid* trajectory (empty, not starting at the episode start, naming a viewpoint
 outside the scan, or jumping between non-adjacent viewpoints) fails every metric and is

@@ -3,7 +3,8 @@
 checkpoints/synthetic: NavQ on 20 test_unseen episodes; checkpoints/reverie_text: NavQ and
 history-only on 40 dev-unseen episodes (a featurization or model regression shows here). In
 process (``navq eval``, no ROS), with the MANIFEST's command. A different torch or BLAS may
-flip an episode, so each rate may move by one episode of the slice.
+flip an episode, so each rate may move by one episode of the slice. And each folder's two
+agents were trained with one recipe, but for what a MANIFEST states.
 """
 
 from __future__ import annotations

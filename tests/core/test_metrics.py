@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navq_core.errors import NavqInputError
 from navq_core.constants import STOREY_M
+from navq_core.errors import NavqInputError
 from navq_core.eval.metrics import (
     OTHER_FLOOR,
     SAME_FLOOR,

@@ -81,6 +81,10 @@ class NavQConfig:
     le_layers: int = 4
     fe_layers: int = 4
     dropout: float = 0.1
+    # Dropout on the raw view and object features before PE's projections (DUET's
+    # `feat_dropout`, 0.4 there): the agent cannot lean on any one feature of the training
+    # scans' observations. Their instruction-match cues are not dropped. 0 = off.
+    feat_dropout: float = 0.0
     max_steps: int = 32  # step embedding table: 0 = unvisited / stop, 1.. = step first visited
     max_text_len: int = 200  # learned text positions (DUET's REVERIE max_instr_len)
     future: bool = True  # False = the history-only DUET baseline: no FE, DUET's sigmoid gate
@@ -102,7 +106,7 @@ class NavQConfig:
     floor_emb: bool = False
 
     # Fields newer than the shipped checkpoints; their defaults are those checkpoints' behaviour.
-    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit", "room_classes", "floor_emb")
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit", "room_classes", "floor_emb", "feat_dropout")
 
     def __post_init__(self) -> None:
         if self.hidden % self.n_head:
@@ -111,6 +115,8 @@ class NavQConfig:
             raise ValueError("NavQConfig: q_into_ge replaces FE: use it with future=False")
         if self.room_classes < 0:
             raise ValueError(f"NavQConfig: room_classes {self.room_classes} must be >= 0 (0 = no room head)")
+        if not 0.0 <= self.feat_dropout < 1.0:
+            raise ValueError(f"NavQConfig: feat_dropout {self.feat_dropout} must lie in [0, 1)")
 
     @classmethod
     def paper(cls, **overrides: object) -> NavQConfig:
@@ -309,6 +315,7 @@ class PanoramaEncoder(nn.Module):
         self.angle_proj = nn.Sequential(nn.Linear(ANGLE_DIM, H), nn.LayerNorm(H))
         self.type_emb = nn.Embedding(NUM_TOKEN_TYPES, H)
         self.match_emb = MatchEmbedding(H)
+        self.feat_drop = nn.Dropout(config.feat_dropout)
         self.drop = nn.Dropout(config.dropout)
         self.layers = nn.ModuleList(Block(config) for _ in range(config.pano_layers))
         self.ln_f = nn.LayerNorm(config.hidden)
@@ -316,13 +323,14 @@ class PanoramaEncoder(nn.Module):
     def forward(self, pano: PanoramaBatch) -> PanoramaTokens:
         B, C = pano.cand_views.shape
         O = pano.obj_feats.shape[1]
+        view_feats = self.feat_drop(pano.view_feats)  # (B, 36, Dv)
         # A candidate's input feature is the view looking at it, with its own exact direction.
-        index = pano.cand_views[..., None].expand(B, C, pano.view_feats.shape[2])
-        cand_feats = pano.view_feats.gather(1, index)  # (B, C, Dv)
+        index = pano.cand_views[..., None].expand(B, C, view_feats.shape[2])
+        cand_feats = view_feats.gather(1, index)  # (B, C, Dv)
         types = self.type_emb.weight  # (NUM_TOKEN_TYPES, H)
         cands = self.view_proj(cand_feats) + self.angle_proj(pano.cand_angles) + types[TOKEN_CANDIDATE]
-        views = self.view_proj(pano.view_feats) + self.angle_proj(pano.view_angles) + types[TOKEN_VIEW]
-        objs = self.obj_proj(pano.obj_feats) + self.angle_proj(pano.obj_angles) + types[TOKEN_OBJECT]
+        views = self.view_proj(view_feats) + self.angle_proj(pano.view_angles) + types[TOKEN_VIEW]
+        objs = self.obj_proj(self.feat_drop(pano.obj_feats)) + self.angle_proj(pano.obj_angles) + types[TOKEN_OBJECT]
         cands = cands + self.match_emb(pano.cand_match, cands)
         views = views + self.match_emb(pano.view_match, views)
         objs = objs + self.match_emb(pano.obj_match, objs)

@@ -424,6 +424,30 @@ def test_obj_match_logit_adds_the_scaled_match() -> None:
     assert make_model().heads.obj_match_scale is None
 
 
+def test_feat_dropout_drops_observation_features_only_in_training() -> None:
+    """feat_dropout zeroes raw view / object features in training; in eval mode the model is
+    the same function as without it; the instruction-match cues are never dropped."""
+    plain, dropped = make_model(), make_model(feat_dropout=0.4)
+    batch = collate([make_sample(plain.config, *s, seed=i) for i, s in enumerate(SIZES)])
+    torch.testing.assert_close(run(dropped, batch).fused, run(plain, batch).fused)
+
+    pano = batch[1]
+    dropped.pano_encoder.feat_drop.train()
+    torch.manual_seed(0)
+    kept = dropped.pano_encoder.feat_drop(pano.view_feats) != 0
+    share = 1.0 - kept.float().mean().item()
+    assert 0.3 < share < 0.5, share  # ~0.4 of the entries (B x 36 x 384 draws)
+    seen: list[torch.Tensor] = []
+    hook = dropped.pano_encoder.view_proj.register_forward_hook(lambda m, inp, out: seen.append(inp[0]))
+    dropped.train()
+    run(dropped, batch)
+    hook.remove()
+    assert any(bool((x == 0).float().mean() > 0.3) for x in seen)  # the projection saw dropped features
+    assert not bool((pano.view_feats == 0).any())  # the batch itself is untouched
+    with pytest.raises(ValueError, match="feat_dropout"):
+        NavQConfig(**{**TINY, "feat_dropout": 1.0})
+
+
 def test_checkpoints_from_before_a_field_was_added_still_load(tmp_path) -> None:
     """A config key listed in NavQConfig.ADDED_LATER may be missing (its default is the old
     behaviour); any other missing key is still a clear error."""

@@ -4,8 +4,8 @@
 
 A and B are ``navq eval --per-episode`` / ``navq score --per-episode`` files. For SR, SPL and
 RGS it prints A, B and A - B (x 100) as mean +- standard error twice: with the episodes taken
-as independent (what the MANIFESTs and ``navq ablate`` tables report), and clustered by
-instruction item. A REVERIE item (``instr_id`` = ``<path>_<object>_<k>``) gives three
+as independent (what the MANIFESTs report), and clustered by instruction item
+(navq_core/eval/stats.py; ``navq ablate`` tables give both). A REVERIE item (``instr_id`` = ``<path>_<object>_<k>``) gives three
 instructions of one start and goal, whose outcomes go together, so the clustered error is the
 honest one (about 1.5x the other on REVERIE dev-unseen). ``--by-floor`` repeats it for the
 same-floor and other-floor episodes (``goal_floor``, written since ``navq score --by-floor``).
@@ -15,33 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
+from navq_core.eval.stats import item_of, mean_se
+
 METRICS = {"SR": "success", "SPL": "spl", "RGS": "rgs"}
-
-
-def item_of(instr_id: str) -> str:
-    """The instruction item an episode belongs to: its ``instr_id`` without the instruction index."""
-    return instr_id.rsplit("_", 1)[0]
-
-
-def mean_se(values: dict[str, float], cluster: Callable[[str], str] | None = None) -> tuple[float, float]:
-    """Mean of ``values`` (episode id -> value) and its standard error: the sample one, or with
-    ``cluster`` the cluster-robust one, sqrt(G / (G - 1) * sum_g (sum_i in g (x_i - mean))^2) / n."""
-    n = len(values)
-    mean = sum(values.values()) / n
-    if n < 2:
-        return mean, 0.0
-    if cluster is None:
-        return mean, math.sqrt(sum((x - mean) ** 2 for x in values.values()) / (n - 1) / n)
-    sums: dict[str, float] = defaultdict(float)
-    for key, x in values.items():
-        sums[cluster(key)] += x - mean
-    groups = len(sums)
-    return mean, (math.sqrt(groups / (groups - 1) * sum(s * s for s in sums.values())) / n if groups > 1 else 0.0)
 
 
 def load(path: Path) -> dict[str, dict]:

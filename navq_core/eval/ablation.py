@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import logging
-import statistics
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -26,6 +25,7 @@ from pathlib import Path
 from navq_core import config
 from navq_core.constants import DEFAULT_GAMMA
 from navq_core.errors import NavqInputError
+from navq_core.eval.stats import item_of, mean_se
 
 log = logging.getLogger(__name__)
 
@@ -224,25 +224,21 @@ def _episodes(folder: Path) -> dict[str, dict] | None:
     return {e["instr_id"]: e for e in json.loads(path.read_text())}
 
 
-def _mean_se(values: Sequence[float]) -> tuple[float, float]:
-    """Mean and its standard error (sample standard deviation / sqrt(n))."""
-    n = len(values)
-    return statistics.fmean(values), (statistics.stdev(values) / n**0.5 if n > 1 else 0.0)
-
-
 def standard_errors(episodes: dict[str, dict] | None, reference: dict[str, dict] | None) -> dict | None:
     """Per metric (x 100): the row's standard error and, over the episodes both rows ran,
-    the paired difference to the reference row with its standard error."""
+    the paired difference to the reference row with its standard error, over episodes
+    (``_diff_se``) and clustered by instruction item (``_diff_se_items``, the honest one on
+    REVERIE: an item's three instructions share a start and a goal)."""
     if not episodes:
         return None
     out: dict = {}
     shared = sorted(set(episodes) & set(reference)) if reference else []
     for key, field in EPISODE_METRICS.items():
-        _, se = _mean_se([100.0 * float(e[field]) for e in episodes.values()])
-        out[f"{key}_se"] = se
+        _, out[f"{key}_se"] = mean_se({i: 100.0 * float(e[field]) for i, e in episodes.items()})
         if shared:
-            diff, diff_se = _mean_se([100.0 * (float(episodes[i][field]) - float(reference[i][field])) for i in shared])
-            out[f"{key}_diff"], out[f"{key}_diff_se"] = diff, diff_se
+            diff = {i: 100.0 * (float(episodes[i][field]) - float(reference[i][field])) for i in shared}
+            out[f"{key}_diff"], out[f"{key}_diff_se"] = mean_se(diff)
+            out[f"{key}_diff_se_items"] = mean_se(diff, item_of)[1]
     out["paired_n"] = len(shared)
     return out
 
@@ -262,7 +258,11 @@ def _fmt_se(se: dict | None) -> list[str]:
         return ["–"] * 4
     cols = [f"{se['spl_se']:.1f}"]
     for key in EPISODE_METRICS:
-        cols.append(f"{se[key + '_diff']:+.1f} ± {se[key + '_diff_se']:.1f}" if key + "_diff" in se else "–")
+        if key + "_diff" not in se:
+            cols.append("–")
+            continue
+        by_item = se.get(key + "_diff_se_items")  # absent in results.json of before it was added
+        cols.append(f"{se[key + '_diff']:+.1f} ± {se[key + '_diff_se']:.1f}" + (f" ({by_item:.1f})" if by_item is not None else ""))
     return cols
 
 
@@ -329,7 +329,8 @@ def write_tables(cfg: AblationConfig, previous: str | Path | None = None) -> dic
     ref = res["reference"]
     head = ["", *[k.upper() for k in METRIC_KEYS], "n", "SE(SPL)", *[f"Δ{k.upper()} vs {ref}" for k in EPISODE_METRICS]]
     note = (f"SE: standard error over episodes; Δ: the paired difference to the `{ref}` row over the same episodes "
-            "(mean ± standard error). Dashes: not run, or no per-episode file.")
+            "(mean ± standard error over episodes, and in brackets clustered by instruction item). "
+            "Dashes: not run, or no per-episode file.")
     if previous is not None:
         note += f" Rows marked * come from an earlier run ({previous})."
 

@@ -1,46 +1,17 @@
-"""scripts/paired.py: paired differences with episode and item-clustered standard errors."""
+"""scripts/paired.py: paired differences of two per-episode files, by floor."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
-import math
-import statistics
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 REPO = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location("paired", REPO / "scripts" / "paired.py")  # scripts/: no package
 paired = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(paired)
-
-
-@settings(max_examples=50, deadline=None)
-@given(st.lists(st.floats(-100, 100), min_size=2, max_size=30))
-def test_singleton_clusters_give_the_sample_standard_error(xs) -> None:
-    values = {f"{k}_1_0": x for k, x in enumerate(xs)}  # one instruction per item
-    mean, se = paired.mean_se(values)
-    _, clustered = paired.mean_se(values, paired.item_of)
-    assert mean == pytest.approx(statistics.fmean(xs), abs=1e-9)
-    assert se == pytest.approx(statistics.stdev(xs) / math.sqrt(len(xs)), abs=1e-9)
-    assert clustered == pytest.approx(se, abs=1e-9)
-
-
-@settings(max_examples=50, deadline=None)
-@given(st.lists(st.floats(-100, 100), min_size=2, max_size=20), st.integers(2, 4))
-def test_copies_within_an_item_widen_only_the_clustered_error(xs, copies) -> None:
-    """k identical instructions per item: the item-clustered SE is the items' own (brute force:
-    cluster sums of deviations), the per-episode one shrinks as if there were k x more data."""
-    values = {f"{k}_7_{j}": x for k, x in enumerate(xs) for j in range(copies)}
-    _, clustered = paired.mean_se(values, paired.item_of)
-    n, m, g = len(values), statistics.fmean(xs), len(xs)
-    brute = math.sqrt(g / (g - 1) * sum((copies * (x - m)) ** 2 for x in xs)) / n
-    assert clustered == pytest.approx(brute, abs=1e-9)
-    if statistics.pstdev(xs) > 1e-6:
-        assert clustered > paired.mean_se(values)[1]
 
 
 def test_the_cli_reports_each_floor_slice(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -52,7 +52,7 @@ def test_only_selects_rows_and_what_they_wait_on(tmp_path: Path) -> None:
 
 def test_standard_errors_match_a_direct_computation() -> None:
     rng = np.random.default_rng(0)
-    ids = [f"e{i}" for i in range(40)]
+    ids = [f"e{i}_0" for i in range(40)]
 
     def episodes(p: float) -> dict[str, dict]:
         return {i: {"instr_id": i, "success": bool(rng.random() < p), "spl": float(rng.random()), "rgs": bool(rng.random() < p / 2)}
@@ -65,6 +65,7 @@ def test_standard_errors_match_a_direct_computation() -> None:
         assert se[f"{key}_se"] == pytest.approx(x.std(ddof=1) / np.sqrt(40))
         d = 100.0 * np.array([float(row[i][field]) - float(ref[i][field]) for i in ids[:30]])
         assert se[f"{key}_diff"] == pytest.approx(d.mean()) and se[f"{key}_diff_se"] == pytest.approx(d.std(ddof=1) / np.sqrt(30))
+        assert se[f"{key}_diff_se_items"] == pytest.approx(se[f"{key}_diff_se"])  # one instruction per item here
     assert se["paired_n"] == 30
     assert ablation.standard_errors(None, ref) is None and "sr_diff" not in ablation.standard_errors(row, None)
 
@@ -117,6 +118,8 @@ def test_previous_results_fill_the_rows_not_run_here(tmp_path: Path) -> None:
     table = (out / "table4.md").read_text()
     assert "| (5) NavQ * | 60.0 | 60.0 | 40.0 |" in table
     assert "(1) history only |" in table and "(8) extra |" in table and str(prev) in table
+    se = extra["se"]
+    assert f"| +50.0 ± {se['sr_diff_se']:.1f} ({se['sr_diff_se_items']:.1f}) |" in table and "clustered by instruction item" in table
     # the rows came from other episodes: an error naming the file, nothing written over
     other = dict(earlier, eval="--synthetic val_unseen")
     prev.write_text(json.dumps(other))

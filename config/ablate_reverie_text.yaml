@@ -44,6 +44,7 @@ rows:
   # not in the paper: a one-layer FE (navq bench latency --fe-layers 1: what it costs per decision)
   - {name: fe_1layer, label: "(5') QM + FE with 1 layer", overrides: [model.fe_layers=1]}
   # #13 item 2, each addition on its own: NavQ without the room head, and without the floor cue
+  # (measured on navq.pt's 2-layer, gamma 0.3 recipe instead: docs/ablation_reverie_text, "Each #13 addition on its own")
   - {name: no_room, label: "(5b) QM + FE, no room head", overrides: [room_weight=0.0, model.room_classes=0]}
   - {name: no_floor, label: "(5c) QM + FE, no floor cue", overrides: [model.floor_emb=False]}
 out_dir: runs/ablate_reverie_text

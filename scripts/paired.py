@@ -5,9 +5,9 @@
 A and B are ``navq eval --per-episode`` / ``navq score --per-episode`` files. For SR, SPL and
 RGS it prints A, B and A - B (x 100) as mean +- standard error twice: with the episodes taken
 as independent (what the MANIFESTs report), and clustered by instruction item
-(navq_core/eval/stats.py; ``navq ablate`` tables give both). A REVERIE item (``instr_id`` = ``<path>_<object>_<k>``) gives three
-instructions of one start and goal, whose outcomes go together, so the clustered error is the
-honest one (about 1.5x the other on REVERIE dev-unseen). ``--by-floor`` repeats it for the
+(navq_core/eval/stats.py; ``navq ablate`` tables give both). A REVERIE item (``instr_id`` =
+``<path>_<object>_<k>``) gives three instructions of one start and goal, whose outcomes go
+together, so the clustered error is the honest one (about 1.5x the other on REVERIE dev-unseen). ``--by-floor`` repeats it for the
 same-floor and other-floor episodes (``goal_floor``, written since ``navq score --by-floor``).
 """
 

@@ -438,10 +438,14 @@ def test_feat_dropout_drops_observation_features_only_in_training() -> None:
     share = 1.0 - kept.float().mean().item()
     assert 0.3 < share < 0.5, share  # ~0.4 of the entries (B x 36 x 384 draws)
     seen: list[torch.Tensor] = []
+    matches: list[torch.Tensor] = []
     hook = dropped.pano_encoder.view_proj.register_forward_hook(lambda m, inp, out: seen.append(inp[0]))
+    match_hook = dropped.pano_encoder.match_emb.register_forward_hook(lambda m, inp, out: matches.append(inp[0]))
     dropped.train()
     run(dropped, batch)
     hook.remove()
+    match_hook.remove()
+    assert [torch.equal(m, x) for m, x in zip(matches, (pano.cand_match, pano.view_match, pano.obj_match))] == [True] * 3
     assert any(bool((x == 0).float().mean() > 0.3) for x in seen)  # the projection saw dropped features
     assert not bool((pano.view_feats == 0).any())  # the batch itself is untouched
     with pytest.raises(ValueError, match="feat_dropout"):

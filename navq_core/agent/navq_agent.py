@@ -8,6 +8,7 @@ agent_node (B = 1) and the benchmarks::
     while episodes run:
         agent.observe(steps, rows)        # PE, the maps, the history branch (GE + LE)
         result = agent.act(q_feats)       # FE over the Q-features (None: history-only), fusion
+                                          # (fe_outs=...: FE computed beside the Q-model, FutureBeside)
         result.actions                    # per row: a waypoint, or stop and an object
     agent.fallback(row)                   # step budget spent: where to end
 
@@ -59,7 +60,7 @@ class StepResult:
     """What one batched step decided (row b = the b-th observed episode)."""
 
     output: StepOutput
-    batch: StepBatch  # the model's input (batch.future None: decided without Q-features)
+    batch: StepBatch  # the model's input (batch.future None: decided without Q-features, or FE's outputs were given)
     history_only: bool  # a future-branch model decided without Q-features
     slots: list[list[str]]  # per row: node id of each global slot (slot 0 = "" for stop)
     actions: list[Action]  # per row: argmax (or sampled) move, or stop with the grounded object
@@ -124,37 +125,49 @@ class NavQAgent:
         tokens = self.model.encode_panorama(pano)
         node_emb = self.model.node_embedding(tokens)  # (B, H)
         for b, (st, s) in enumerate(zip(states, steps)):
-            for a, z in s.blocked:  # a robot's failed moves (map_bridge_node); never in simulation
-                st.map.block(a, z, s.node_id)
-            st.map.visit(s.node_id, s.position, s.step + 1, node_emb[b], s.descriptor)
-            for j, cand in enumerate(s.candidates):
-                st.map.see_candidate(s.node_id, cand.node_id, np.asarray(cand.position), cand.distance, tokens.candidates[b, j])
+            update_map(st.map, s, node_emb[b], tokens.candidates[b])
         graph, slots = graph_batch(states, steps, pano.cand_mask.shape[1], self.model.config.hidden, self.device)
         batch = StepBatch(embeds, mask, tokens, pano, graph)
         self.model.check_inputs(batch)
         ge_out = None if self.model.config.q_into_ge else self.model.global_branch(batch)
         self._observed = _Observed(rows, steps, batch, slots, ge_out, self.model.local_branch(batch))
 
+    @property
+    def observed_slots(self) -> list[list[str]] | None:
+        """Per row of the observed, undecided step: the node id of each global slot (slot 0 = ""
+        for stop); None when no step awaits ``act``. FE outputs computed elsewhere must be over
+        these slots."""
+        return None if self._observed is None else self._observed.slots
+
     def act(self, q_feats: Sequence[np.ndarray] | None = None, sample: bool = False,
-            generator: torch.Generator | None = None) -> StepResult:
+            generator: torch.Generator | None = None, fe_outs: Sequence[np.ndarray] | None = None) -> StepResult:
         """Decide the observed step: FE over each row's (C, Dq) candidate Q-features, then the
         fusion. ``q_feats`` None (or a model without a future branch): GE + LE alone, through
         the history gate. ``sample`` draws from the fused distribution instead of the argmax.
+        ``fe_outs``: each row's FE outputs (G_b, H) over ``observed_slots``, computed beside the
+        Q-model (:class:`navq_core.agent.future_beside.FutureBeside`, from the same ``q_feats``):
+        FE is then not run here; the Q-features still go onto the maps.
 
         Raises:
-            ValueError: a Q-feature matrix does not fit its step's candidates.
+            ValueError: a Q-feature matrix does not fit its step's candidates, or an FE output its map.
         """
         obs, self._observed = self._observed, None
         assert obs is not None, "act() without an observe() before it"
         states = [self.states[i] for i in obs.rows]
-        future = None
+        future, fe_out = None, None
         if self.uses_future and q_feats is not None:
-            future = self._add_q(obs, states, q_feats)
+            self._add_q(obs, states, q_feats)
+            if fe_outs is not None and self.model.fe is not None:
+                fe_out = self._fe_outputs(obs, fe_outs)
+            else:
+                future = future_batch(states, obs.batch.graph.node_mask.shape[1], self.model.config.q_dim, self.device)
         batch = replace(obs.batch, future=future)
         ge_out = obs.ge_out if obs.ge_out is not None else self.model.global_branch(batch)
-        out = self.model.predict(batch, ge_out, obs.le_out, self.model.future_branch(batch))
+        if fe_out is None:
+            fe_out = self.model.future_branch(batch)
+        out = self.model.predict(batch, ge_out, obs.le_out, fe_out)
         actions = self._decide(out, obs, states, sample, generator)
-        return StepResult(out, batch, self.uses_future and future is None, obs.slots, actions)
+        return StepResult(out, batch, self.uses_future and future is None and fe_out is None, obs.slots, actions)
 
     def fallback(self, row: int = 0) -> Action:
         """Budget spent: go to the visited node with the highest stop probability (DESIGN.md)."""
@@ -164,16 +177,21 @@ class NavQAgent:
         node = max(scores, key=lambda n: scores[n][0])
         return Action(node, scores[node][1])
 
-    def _add_q(self, obs: _Observed, states: list[EpisodeState], q_feats: Sequence[np.ndarray]) -> FutureBatch:
-        """Add each step's candidate Q-features to its map and batch the maps' Q-features."""
-        q_dim = self.model.config.q_dim
+    def _add_q(self, obs: _Observed, states: list[EpisodeState], q_feats: Sequence[np.ndarray]) -> None:
+        """Add each step's candidate Q-features to its map."""
         for st, s, q in zip(states, obs.steps, q_feats, strict=True):
-            if q.shape != (len(s.candidates), q_dim):
-                raise ValueError(f"step {s.step}: Q-features {q.shape} for {len(s.candidates)} candidates of {q_dim}-d")
-            for j, cand in enumerate(s.candidates):
-                if not st.map.is_visited(cand.node_id):
-                    st.map.add_q(cand.node_id, q[j])
-        return future_batch(states, obs.batch.graph.node_mask.shape[1], q_dim, self.device)
+            add_q(st.map, s, q, self.model.config.q_dim)
+
+    def _fe_outputs(self, obs: _Observed, fe_outs: Sequence[np.ndarray]) -> torch.Tensor:
+        """(B, G, H) FE outputs from each row's (G_b, H) matrix over its map's slots (padding 0:
+        the fusion masks padded slots)."""
+        g, hidden = obs.batch.graph.node_mask.shape[1], self.model.config.hidden
+        out = torch.zeros(len(obs.rows), g, hidden, device=self.device)
+        for b, (slots, fe) in enumerate(zip(obs.slots, fe_outs, strict=True)):
+            if fe.shape != (len(slots), hidden):
+                raise ValueError(f"step {obs.steps[b].step}: FE outputs {fe.shape} for a map of {len(slots)} slots of {hidden}-d")
+            out[b, : len(slots)] = torch.as_tensor(fe, dtype=torch.float32, device=self.device)
+        return out
 
     @staticmethod
     def _decide(out: StepOutput, obs: _Observed, states: list[EpisodeState], sample: bool,
@@ -191,6 +209,30 @@ class NavQAgent:
             slot = int(torch.multinomial(probs[b], 1, generator=generator)) if sample else int(fused[b].argmax())
             actions.append(Action(None, obj) if slot == STOP_SLOT else Action(obs.slots[b][slot]))
         return actions
+
+
+def update_map(topo: TopoMap, s: StepInput, node_embed: torch.Tensor, cand_tokens: torch.Tensor) -> None:
+    """Grow an episode's map by one observed step: the robot's failed moves, the visit (with the
+    node's (H,) embedding), each candidate (with its (C, H) token row). The one map update of
+    NavQAgent and FutureBeside: their maps and slots agree when they saw the same steps."""
+    for a, z in s.blocked:  # a robot's failed moves (map_bridge_node); never in simulation
+        topo.block(a, z, s.node_id)
+    topo.visit(s.node_id, s.position, s.step + 1, node_embed, s.descriptor)
+    for j, cand in enumerate(s.candidates):
+        topo.see_candidate(s.node_id, cand.node_id, np.asarray(cand.position), cand.distance, cand_tokens[j])
+
+
+def add_q(topo: TopoMap, s: StepInput, q: np.ndarray, q_dim: int) -> None:
+    """Add a step's (C, Dq) candidate Q-features to its map (visited candidates keep R(N)).
+
+    Raises:
+        ValueError: the matrix does not fit the step's candidates.
+    """
+    if q.shape != (len(s.candidates), q_dim):
+        raise ValueError(f"step {s.step}: Q-features {q.shape} for {len(s.candidates)} candidates of {q_dim}-d")
+    for j, cand in enumerate(s.candidates):
+        if not topo.is_visited(cand.node_id):
+            topo.add_q(cand.node_id, q[j])
 
 
 def text_batch(tokens: list[np.ndarray], device: torch.device) -> TextBatch:

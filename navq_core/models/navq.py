@@ -30,6 +30,9 @@ agent runs the history branch while the Q-features are still being computed):
 
 ``history_branch`` is ``global_branch`` (GE) and ``local_branch`` (LE); the "QM into GE"
 model's GE reads the Q-features, its LE does not, so the agent runs LE before they arrive.
+``future_branch`` is ``encode_future`` on the batch's Q-features, graph and text: FE needs
+nothing else of the step, so it can also run in another process, beside the Q-model
+(navq_core.agent.future_beside), and its outputs go to ``predict``.
 
 ``batch.future`` None says "no Q-features" (history-only); there is no other flag.
 
@@ -49,6 +52,7 @@ import torch.nn.functional as F
 from navq_core.constants import ANGLE_DIM, DIST_SCALE_M, NUM_VIEWS, POS_DIM, POS_EUCLIDEAN, POS_SIN_ELEVATION, STOP_SLOT, STOREY_M
 from navq_core.models.batch import (
     PROGRESS_BINS,
+    FutureBatch,
     GraphBatch,
     PanoramaBatch,
     PanoramaTokens,
@@ -595,8 +599,15 @@ class NavQModel(nn.Module):
         """FE outputs (B, G, H) over the map's Q-features; None without FE or without Q-features."""
         if self.fe is None or batch.future is None:
             return None
-        text_bias = padding_bias(batch.text_mask, batch.text_embeds.dtype)
-        return self.fe(batch.future.node_feats, batch.graph, batch.text_embeds, text_bias, batch.future.match)
+        return self.encode_future(batch.future, batch.graph, batch.text_embeds, batch.text_mask)
+
+    def encode_future(self, future: FutureBatch, graph: GraphBatch, text_embeds: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
+        """FE over the map's Q-features, (B, G, H): ``future_branch`` without the rest of a step's
+        batch (FE reads no panorama and no node embedding), so that it can run apart from the
+        agent, beside the Q-model (navq_core.agent.future_beside)."""
+        assert self.fe is not None, "this model has no future branch (FE)"
+        text_bias = padding_bias(text_mask, text_embeds.dtype)  # (B, 1, 1, T)
+        return self.fe(future.node_feats, graph, text_embeds, text_bias, future.match)
 
     def predict(
         self, batch: StepBatch, ge_out: torch.Tensor, le_out: torch.Tensor, fe_out: torch.Tensor | None

@@ -27,6 +27,7 @@ qmodel_node:
     checkpoint: package://navq_ros/checkpoints/synthetic/navq.pt   # agent checkpoint (embedded Q-model) or qmodel.pt
     device: cpu
     threads: 1
+    future_beside: true              # also run the agent's FE here (agent checkpoint with FE): agent_node only fuses
     max_sessions: 8                  # episodes whose Q-model state is kept
     executor: single                 # single | multi (inference group on a MultiThreadedExecutor; see qmodel_node --help)
     autostart: true                  # configure + activate at start-up (false: lifecycle transitions)

@@ -289,7 +289,7 @@ def bench_latency(episodes: int = 6, repeat: int = 2, seed: int = 0, fe_layers: 
     qmodel_node do; exact for the "QM without FE" agent, whose GE waits in ``act`` for the
     Q-features, where ``ratio_qmodel_off`` is a lower bound), ``ratio_fe_beside`` (each
     decision as max(observe, Q-model + FE) + the rest of act: FE too on the Q-model's core,
-    a placement the nodes do not have; what it would give, measured before it is built).
+    as qmodel_node runs it with ``future_beside``, navq_core.agent.future_beside).
     ``fe_layers`` adds NavQ agents with other FE depths to the same interleaved run
     (``variants``, one row each): what a lighter FE would cost, before one is trained.
     ``q_into_ge`` adds the "QM without FE" agent (``model.q_into_ge``: the Q-features into GE,

@@ -14,7 +14,10 @@ of each run is a warm-up and not counted. Reports medians (``ros_ms``, ``inproce
 step minus the same step in process) and whether both runs walked the same trajectories;
 then the history-only agent (``baseline.pt`` beside the checkpoint) through sim_node +
 agent_node: ``baseline_ros_ms`` and ``ros_ratio``, what the future branch costs a decision
-in the ROS system."""
+in the ROS system. qmodel_node runs FE beside the Q-model (its ``future_beside``, the
+default: ``fe_beside_steps`` counts the decisions fused from its FE outputs); a third run with
+``future_beside`` false, FE in agent_node, gives ``fe_here_ros_ms`` and ``ros_ratio_fe_here``
+(the placement before FE beside existed), in the same call."""
 
 from __future__ import annotations
 
@@ -75,15 +78,16 @@ def _p90(xs: list[float]) -> float:
 
 
 def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path,
-            between: Callable[[int], None] | None = None) -> list:
-    """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and idle."""
+            between: Callable[[int], None] | None = None, qmodel: dict | None = None) -> list:
+    """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and
+    idle; ``qmodel``: qmodel_node parameter overrides."""
     from navq_ros.driver import EpisodeDriver, ros_session
     from navq_core.process import Bringup
     from navq_ros.launcher import launch_specs
 
     nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
     overrides = {"sim_node": {**source_args, "min_listeners": len(nodes) - 1},  # agent (+ Q-model); the driver skips them
-                 "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}}
+                 "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}, "qmodel_node": dict(qmodel or {})}
     specs = launch_specs(params, str(ckpt), nodes, tmp, overrides)
     traces = []
     with ros_session() as own, Bringup(specs, sink=None) as bringup:
@@ -181,6 +185,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
         base = ckpt.with_name("baseline.pt") if checkpoint is not None else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
         base_traces = ros_run(base, source_args, total, False, params, Path(tmp)) if with_q and base.is_file() else []
+        # NavQ again, FE in agent_node (qmodel_node sends Q-features only): what FE beside saves.
+        here_traces = ros_run(ckpt, source_args, total, True, params, Path(tmp), qmodel={"future_beside": False}) if with_q else []
     ros = [ms for t in traces[1:] for ms in t.result.round_trip_ms]
     observer = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
     inproc = [ms for ep in times[1:] for ms in ep]
@@ -193,6 +199,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
               for r, ms in zip(t.result.round_trip_ms, ep)]
     ros_ms, in_ms = _median(ros), _median(inproc)
     base_ros = _median([ms for t in base_traces[1:] for ms in t.result.round_trip_ms]) if base_traces else None
+    here_ros = _median([ms for t in here_traces[1:] for ms in t.result.round_trip_ms]) if here_traces else None
+    beside_steps = sum(bool(s.decision and s.decision.future_beside) for t in traces[1:] for s in t.steps)
     return {
         "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
         "episodes": episodes,
@@ -213,6 +221,11 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "baseline_checkpoint": str(base) if base_traces else None,
         "baseline_ros_ms": base_ros,
         "ros_ratio": round(ros_ms / base_ros, 3) if base_ros else None,
+        "fe_beside_steps": beside_steps,  # decisions fused from qmodel_node's FE outputs (of "steps")
+        # NavQ with FE in agent_node (qmodel_node's future_beside false)
+        "fe_here_ros_ms": here_ros,
+        "ros_ratio_fe_here": round(here_ros / base_ros, 3) if here_ros and base_ros else None,
+        "fe_here_same_trajectories": [tuple(t.result.trajectory) for t in here_traces] == walks if here_traces else None,
     }
 
 

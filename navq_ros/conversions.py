@@ -16,6 +16,7 @@ from __future__ import annotations
 import array
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -31,6 +32,9 @@ from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
 from navq_core.robot.labels import Detection
 from navq_core.types import Action, Candidate
+
+if TYPE_CHECKING:  # (imports torch: the nodes' --help answers without it)
+    from navq_core.agent.future_beside import FutureOutputs
 
 NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
 IMAGE_ENCODINGS = {"rgb8": False, "bgr8": True}  # supported sensor_msgs/Image encodings -> reverse channels
@@ -204,11 +208,31 @@ def detections_from_msg(msg: ViewDetections, min_score: float = 0.0, source: str
 
 # ----------------------------------------------------------------------------- Q-features
 def q_to_msg(episode_id: str, step: int, candidate_ids: Sequence[str], q: np.ndarray, *, history_nodes: int,
-             inference_ms: float, stamp: Time | None = None, frame_id: str = "map") -> QFeatures:
+             inference_ms: float, stamp: Time | None = None, frame_id: str = "map",
+             fe: FutureOutputs | None = None, fe_model: str = "", fe_ms: float = 0.0) -> QFeatures:
+    """A QFeatures message; with ``fe`` (FutureBeside's outputs) also FE's outputs over the map."""
     q = np.asarray(q, dtype=np.float32).reshape(len(candidate_ids), -1)
-    return QFeatures(header=Header(stamp=stamp or Time(), frame_id=frame_id), episode_id=episode_id, step=int(step),
-                     candidate_ids=list(candidate_ids), dim=int(q.shape[1]), data=floats(q),
-                     history_nodes=int(history_nodes), inference_ms=float(inference_ms))
+    msg = QFeatures(header=Header(stamp=stamp or Time(), frame_id=frame_id), episode_id=episode_id, step=int(step),
+                    candidate_ids=list(candidate_ids), dim=int(q.shape[1]), data=floats(q),
+                    history_nodes=int(history_nodes), inference_ms=float(inference_ms))
+    if fe is not None:
+        msg.fe_model, msg.map_node_ids, msg.fe_dim = fe_model, list(fe.slots), int(fe.fe_out.shape[1])
+        msg.fe_data, msg.fe_ms = floats(fe.fe_out), float(fe_ms)
+    return msg
+
+
+def fe_from_msg(msg: QFeatures, slot_ids: Sequence[str], expected_dim: int, source: str = "q_features") -> np.ndarray:
+    """(G, H) FE outputs over the agent's map (``slot_ids``, slot 0 = "").
+
+    Raises NavqInputError for a wrong dimension, NaN, or a map whose slots are not ``slot_ids``
+    (qmodel_node saw another trajectory, e.g. it joined the episode late).
+    """
+    where = f"{source} (episode {msg.episode_id!r}, step {msg.step})"
+    if msg.fe_dim != expected_dim:
+        raise NavqInputError(f"wrong dimension: FE outputs are {msg.fe_dim}-d, the model's hidden size is {expected_dim}", where)
+    if list(msg.map_node_ids) != list(slot_ids):
+        raise NavqInputError(f"FE ran over another map ({len(msg.map_node_ids)} slots, this agent's has {len(slot_ids)})", where)
+    return matrix(msg.fe_data, len(msg.map_node_ids), msg.fe_dim, "FE outputs", where)
 
 
 def q_from_msg(msg: QFeatures, candidate_ids: Sequence[str], expected_dim: int, source: str = "q_features") -> np.ndarray:

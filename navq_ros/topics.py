@@ -7,7 +7,7 @@ resolves under it; remap one (``-r goal_pose:=/goal_pose``) to plug into Nav2.
 
 from __future__ import annotations
 
-INSTRUCTION = "instruction"  # navq_msgs/Instruction, LATCHED (sim_node -> agent_node)
+INSTRUCTION = "instruction"  # navq_msgs/Instruction, LATCHED (sim_node -> agent_node, and qmodel_node for FE beside)
 OBSERVATION = "observation"  # navq_msgs/Observation, STEP (sim_node -> qmodel_node, agent_node)
 Q_FEATURES = "q_features"  # navq_msgs/QFeatures, STEP (qmodel_node -> agent_node)
 DECISION = "decision"  # navq_msgs/Decision, STEP (agent_node -> sim_node)

@@ -8,6 +8,7 @@ string object_id             # the grounded object when stopping ("" = none)
 string fallback_waypoint_id  # if the step budget ends after this move: the visited node to end at ("" = stay)
 string fallback_object_id    # ... and the object to ground there ("" = none)
 bool history_only            # decided without Q-features (Q-model down or late): GE + LE only
+bool future_beside           # FE's outputs came with the Q-features (qmodel_node ran FE beside the Q-model); false: FE ran here
 string[] slot_ids            # the global action slots: slot 0 = "" (stop), then every node of the agent's map
 float32[] fused_scores       # per slot: fused logits (-inf where not allowed)
 float32[] global_scores      # per slot: GE logits (gated), -inf where not allowed

@@ -18,6 +18,12 @@ messages are rejected with a logged reason; the node keeps going. The waiting, t
 deadline and degraded mode are :class:`navq_core.agent.qjoin.QJoin`'s; this node converts
 messages, runs the agent and publishes.
 
+FE beside the Q-model: when the ``q_features`` carry FE's outputs (qmodel_node's
+``future_beside``) over this node's map, from this node's own model (the fingerprint of its
+TE and FE weights), the node only fuses: FE ran in qmodel_node while the history branch ran
+here (``Decision.future_beside``). Otherwise (another checkpoint there, a map that differs
+because qmodel_node joined late, no FE outputs) it runs FE itself on the Q-features.
+
 With ``publish_goal_pose`` it also sends each chosen waypoint as a
 ``geometry_msgs/PoseStamped`` on ``goal_pose`` (Nav2's goal input on a robot).
 
@@ -50,7 +56,7 @@ from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
 from navq_ros import diagnostics, qos, share, topics
-from navq_ros.conversions import local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
+from navq_ros.conversions import fe_from_msg, local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param
 
@@ -118,6 +124,8 @@ class AgentNode(ModelLifecycleNode):
         self._max_text_len = 0
         self._q_dim = 0
         self._view_dim = 0
+        self._hidden = 0
+        self._fingerprint = ""  # of this model's TE + FE (FE outputs from qmodel_node must carry it)
         self._active = False
         self._join: QJoin[_Step, QFeatures] = QJoin(self.params.current.q_deadline_ms / 1e3)
         self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
@@ -125,6 +133,8 @@ class AgentNode(ModelLifecycleNode):
         self._early_obs: OrderedDict[str, Observation] = OrderedDict()  # before their instruction
         self._stats = {k: diagnostics.Stats() for k in ("decision", "inference", "q_wait")}
         self._history_only = 0
+        self._future_beside = 0  # decisions fused from FE outputs computed in qmodel_node
+        self._fe_here = 0  # decisions with FE run here, on Q-features
         self._rejected = 0
         # Every episode callback one at a time, also when the node is composed into a multi-threaded executor.
         self._group = MutuallyExclusiveCallbackGroup()
@@ -158,11 +168,15 @@ class AgentNode(ModelLifecycleNode):
         self._agent = NavQAgent(bundle.model, p.device)
         self._space = bundle.observation_space
         cfg = bundle.model.config
-        self._max_text_len, self._q_dim, self._view_dim = cfg.max_text_len, cfg.q_dim, cfg.view_dim
+        self._max_text_len, self._q_dim, self._view_dim, self._hidden = cfg.max_text_len, cfg.q_dim, cfg.view_dim, cfg.hidden
+        if bundle.model.fe is not None:
+            from navq_core.agent.future_beside import future_fingerprint
+
+            self._fingerprint = future_fingerprint(bundle.model)
         self._warm_up()
         self._decision_pub = self.create_lifecycle_publisher(Decision, topics.DECISION, qos.STEP)
         self._goal_pub = self.create_lifecycle_publisher(PoseStamped, topics.GOAL_POSE, qos.VIEW)
-        kind = "NavQ (future branch)" if self._agent.uses_future else "history-only"
+        kind = f"NavQ (future branch, model {self._fingerprint})" if self._fingerprint else "NavQ" if self._agent.uses_future else "history-only"
         self.get_logger().info(f"loaded {kind} agent from {path}; text encoder {self._encoder.name}")
         return super().on_configure(state)
 
@@ -172,10 +186,13 @@ class AgentNode(ModelLifecycleNode):
         step = warm_up_step(self._view_dim)
         agent = self._agent
         with _torch().no_grad():
-            for q in ([np.zeros((len(step.candidates), self._q_dim), np.float32)], None) if agent.uses_future else (None,):
+            q = [np.zeros((len(step.candidates), self._q_dim), np.float32)]
+            for q_feats, fe in ((q, None), (q, True), (None, None)) if agent.uses_future else ((None, None),):
                 agent.reset([encode_instruction(self._encoder, "warm up", self._max_text_len)])
                 agent.observe([step])
-                agent.act(q)  # with Q-features, then the history-only fallback
+                if fe:  # FE's outputs from qmodel_node: the fusion alone
+                    fe = [np.zeros((len(agent.observed_slots[0]), self._hidden), np.float32)]
+                agent.act(q_feats, fe_outs=fe)  # with Q-features (FE here, then FE beside), then the history-only fallback
         self.get_logger().debug(f"warmed up in {1e3 * (time.perf_counter() - t0):.0f} ms")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -282,14 +299,14 @@ class AgentNode(ModelLifecycleNode):
             return
         key = StepKey(msg.episode_id, msg.step)
         early = join.take_early(key)
-        q = self._match(early, step) if early is not None else None
-        if q is not None:
-            self._decide(item, q)
+        matched = self._match(early, step) if early is not None else None
+        if matched is not None:
+            self._decide(item, *matched)
             return
         join.deadline_s = self.params.current.q_deadline_ms / 1e3
         why = join.wait(key, item, time.perf_counter())
         if why:
-            self._decide(item, None, why)
+            self._decide(item, None, why_history_only=why)
             return
         # The Q-features usually arrived while the history branch ran: take them now rather than
         # through another turn of the executor (a wait-set rebuild, ~1 ms of the decision here).
@@ -309,8 +326,8 @@ class AgentNode(ModelLifecycleNode):
         key = StepKey(msg.episode_id, msg.step)
         arrival = self._join.arrival(key)
         if arrival is Arrival.JOINED:
-            q = self._match(msg, self._join.pending_item.step)
-            if q is None:
+            matched = self._match(msg, self._join.pending_item.step)
+            if matched is None:
                 return  # rejected: keep waiting until the deadline
         else:  # not for the waiting step: check what can be checked without its observation
             try:
@@ -322,7 +339,7 @@ class AgentNode(ModelLifecycleNode):
             self.get_logger().info("Q-features are back: deciding with foresight again")
         if arrival is Arrival.JOINED:
             self._deadline_timer.cancel()
-            self._decide(self._join.joined(), q)
+            self._decide(self._join.joined(), *matched)
         elif arrival is Arrival.LATE:
             now = self.get_clock().now().nanoseconds
             sent = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -332,18 +349,39 @@ class AgentNode(ModelLifecycleNode):
         else:
             self._join.keep(key, msg)
 
-    def _match(self, msg: QFeatures, step: StepInput) -> np.ndarray | None:
+    def _match(self, msg: QFeatures, step: StepInput) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The message's (C, Dq) Q-features for ``step`` and, when usable here, FE's (G, H)
+        outputs over this node's map; None (logged) when the Q-features do not fit."""
         try:
-            return q_from_msg(msg, [c.node_id for c in step.candidates], self._q_dim)
+            q = q_from_msg(msg, [c.node_id for c in step.candidates], self._q_dim)
         except NavqInputError as err:
             self._reject("q_features", str(err))
+            return None
+        return q, self._fe_outputs(msg)
+
+    def _fe_outputs(self, msg: QFeatures) -> np.ndarray | None:
+        """FE's outputs computed in qmodel_node, if they are this model's over this map (else FE runs here)."""
+        if not msg.fe_model or not self._fingerprint:
+            return None
+        if msg.fe_model != self._fingerprint:
+            self.get_logger().warning(f"FE outputs from another model ({msg.fe_model}, this agent is {self._fingerprint}: qmodel_node "
+                                      "loaded another checkpoint): running FE here", throttle_duration_sec=WARN_THROTTLE_S)
+            return None
+        slots = self._agent.observed_slots[0]
+        if list(msg.map_node_ids) != slots:  # e.g. qmodel_node joined the episode late: its map is not this one
+            self.get_logger().debug(f"episode {msg.episode_id} step {msg.step}: FE beside the Q-model ran over another map; running FE here")
+            return None
+        try:
+            return fe_from_msg(msg, slots, self._hidden)
+        except NavqInputError as err:
+            self._reject("q_features", f"{err} (its Q-features are used: FE runs here)")
             return None
 
     def _on_deadline(self) -> None:
         self._deadline_timer.cancel()
         item = self._join.expire()
         if item is not None:
-            self._decide(item, None, f"no Q-features within q_deadline_ms = {self.params.current.q_deadline_ms:g}")
+            self._decide(item, None, why_history_only=f"no Q-features within q_deadline_ms = {self.params.current.q_deadline_ms:g}")
 
     def _cancel_wait(self) -> None:
         self._join.cancel()
@@ -363,12 +401,12 @@ class AgentNode(ModelLifecycleNode):
         item.compute_s = item.observed_at - item.received
         return True
 
-    def _decide(self, item: _Step, q: np.ndarray | None, why_history_only: str = "") -> None:
+    def _decide(self, item: _Step, q: np.ndarray | None, fe: np.ndarray | None = None, why_history_only: str = "") -> None:
         step = item.step
         t0 = time.perf_counter()
         try:
             with _torch().no_grad():
-                result = self._agent.act(None if q is None else [q])
+                result = self._agent.act(None if q is None else [q], fe_outs=None if fe is None else [fe])
                 fallback = self._agent.fallback(0)
         except STEP_ERRORS as err:
             self.get_logger().error(f"episode {self._episode_id} step {step.step}: cannot decide: {err}")
@@ -378,8 +416,13 @@ class AgentNode(ModelLifecycleNode):
         if result.history_only:
             self._history_only += 1
             self.get_logger().warning(f"deciding history-only: {why_history_only}", throttle_duration_sec=WARN_THROTTLE_S)
+        elif fe is not None:
+            self._future_beside += 1
+        elif q is not None:
+            self._fe_here += 1
         action = result.actions[0]
         msg = self._decision_msg(item, result, fallback)
+        msg.future_beside = fe is not None and not result.history_only
         msg.q_wait_ms = 1e3 * (t0 - item.observed_at)
         msg.inference_ms = 1e3 * (item.compute_s + t1 - t0)
         msg.latency_ms = 1e3 * (time.perf_counter() - item.received)
@@ -431,6 +474,7 @@ class AgentNode(ModelLifecycleNode):
         else:
             level, message = diagnostics.OK, "active"
         values = {"episode": self._episode_id or "", "history_only_decisions": str(self._history_only),
+                  "future_beside_decisions": str(self._future_beside), "fe_here_decisions": str(self._fe_here),
                   "rejected_messages": str(self._rejected), "degraded": str(degraded).lower()}
         for name, stats in self._stats.items():
             values.update(stats.values(name))

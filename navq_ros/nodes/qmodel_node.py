@@ -2,7 +2,16 @@
 
 For each ``observation`` it appends the viewpoint to that episode's Q-model session
 (:class:`navq_core.agent.qsource.ModelQSource`, an incremental K/V cache) and publishes
-the predicted Q-feature of every candidate on ``q_features``. Inference runs in its own
+the predicted Q-feature of every candidate on ``q_features``.
+
+With ``future_beside`` (default) and an agent checkpoint with a future branch (navq.pt), it
+also runs the agent's FE on them, beside the Q-model
+(:class:`navq_core.agent.future_beside.FutureBeside`: TE on each episode's ``instruction``,
+the agent's map grown from the same observations), and sends FE's outputs in the same
+message: agent_node then only fuses, and FE's time leaves the decision's critical path while
+the agent's history branch runs. Episodes it joined late (or whose first observations came
+before their instruction and are no longer held) get Q-features only; agent_node runs FE for
+them. Inference runs in its own
 MutuallyExclusiveCallbackGroup; with ``executor: multi`` a MultiThreadedExecutor keeps
 parameter services and diagnostics responsive while the model runs (the default is one
 thread: see :func:`make_executor`).
@@ -29,8 +38,10 @@ from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from diagnostic_msgs.msg import DiagnosticArray
-from navq_msgs.msg import EpisodeResult, Observation, QFeatures
+from navq_msgs.msg import EpisodeResult, Instruction, Observation, QFeatures
 
+from navq_core.agent.inputs import StepInput
+from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, share, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
@@ -38,6 +49,10 @@ from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, warm
 from navq_ros.params import Param
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
+REPLAY_KEPT = 16  # steps held per episode whose instruction has not come yet (FE beside replays them then)
+# Errors FE beside may raise on a step (the core's input checks, torch, a map inconsistency):
+# that episode goes on with Q-features only.
+FE_ERRORS = (ValueError, RuntimeError, IndexError, KeyError)
 EXECUTORS = ("single", "multi")
 
 PARAMS = (
@@ -46,6 +61,9 @@ PARAMS = (
           "working directory", read_only=True),
     Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
     Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
+    Param("future_beside", True, "also run the agent's future encoder (FE) here, after the Q-model, and send its outputs with the "
+          "Q-features, so that agent_node only fuses (needs an agent checkpoint with FE, e.g. navq.pt; false, or a Q-model "
+          "checkpoint: agent_node runs FE)", read_only=True),
     Param("max_sessions", 8, "episodes whose Q-model state is kept (the oldest is dropped first)", low=1, high=100_000),
     Param("executor", "single", "single: one thread; multi: a MultiThreadedExecutor, inference in its own callback group "
           "(parameter services and diagnostics answer during inference; on rclpy 7.1 it stalls now and then, see make_executor)",
@@ -61,6 +79,7 @@ class QModelParams:
     checkpoint: str
     device: str
     threads: int
+    future_beside: bool
     max_sessions: int
     executor: str
     autostart: bool
@@ -89,6 +108,13 @@ class QModelNode(ModelLifecycleNode):
         super().__init__("qmodel_node", PARAMS, QModelParams, **kwargs)
         self._source = None  # ModelQSource once configured
         self._in_dim = 0
+        self._beside = None  # FutureBeside once configured with future_beside and an agent checkpoint with FE
+        self._beside_off = "not configured"  # why FE does not run here ("" when it does)
+        self._encoder = None  # the agent's text encoder (FE beside's TE input)
+        self._space = ""  # the agent checkpoint's observation space
+        self._max_text_len = 0
+        self._replay: OrderedDict[str, list[tuple[StepInput, object]]] = OrderedDict()  # episode -> steps before its instruction
+        self._fe_stats = diagnostics.Stats()
         self._active = False
         self._last_step: OrderedDict[str, int] = OrderedDict()  # episode -> last step served (LRU)
         self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
@@ -118,16 +144,45 @@ class QModelNode(ModelLifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._source = ModelQSource(model)
         self._in_dim = model.config.in_dim
+        self._beside_off = self._load_beside(path) if p.future_beside else "future_beside is false"
         self._warm_up()
         self._q_pub = self.create_lifecycle_publisher(QFeatures, topics.Q_FEATURES, qos.STEP)
         self.get_logger().info(f"loaded Q-model from {path} ({model.config.in_dim}-d views -> {model.config.q_dim}-d Q-features)")
+        self.get_logger().info("FE beside the Q-model: " + (f"on (model {self._beside.fingerprint})" if self._beside else f"off ({self._beside_off})"))
         return super().on_configure(state)
 
+    def _load_beside(self, path) -> str:
+        """The agent's TE + FE and text encoder, for FE beside the Q-model; why not, if it cannot run."""
+        from navq_core.agent.future_beside import FutureBeside
+        from navq_core.checkpoints import AGENT_KIND, checkpoint_kind, load_agent
+        from navq_core.encoders import default_cache_dir, make_text_encoder
+
+        if checkpoint_kind(path) != AGENT_KIND:
+            return "a Q-model checkpoint holds no FE: agent_node runs it"
+        bundle = load_agent(path, self.params.current.device)
+        if bundle.model.fe is None:
+            return "this agent has no future encoder"
+        try:
+            self._encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
+        except (NavqInputError, OSError, RuntimeError) as err:
+            self.get_logger().warning(f"FE beside the Q-model is off: cannot load the agent's text encoder: {err}")
+            return f"no text encoder: {err}"
+        self._beside = FutureBeside(bundle.model, self.params.current.device)
+        self._space, self._max_text_len = bundle.observation_space, bundle.model.config.max_text_len
+        return ""
+
     def _warm_up(self) -> None:
-        """Two dummy steps, so the first real one does not pay torch's first-call costs."""
+        """Two dummy steps (and FE beside on them), so the first real one does not pay torch's first-call costs."""
+        from navq_core.agent.inputs import encode_instruction
+
         self._source.reset("warm-up")
+        if self._beside is not None:
+            self._beside.reset("warm-up", encode_instruction(self._encoder, "warm up", self._max_text_len))
         for k in range(2):  # the first node, then one with a move into it
-            self._source.predict("warm-up", warm_up_step(self._in_dim, k))
+            step = warm_up_step(self._in_dim, k)
+            q = self._source.predict("warm-up", step)
+            if self._beside is not None:
+                self._beside.step("warm-up", step, q)
         self._drop("warm-up")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -135,6 +190,9 @@ class QModelNode(ModelLifecycleNode):
             self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP, callback_group=self._inference),
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=self._inference),
         ]
+        if self._beside is not None:  # (created first would not make it come first: sim_node sends it first)
+            self._subs.append(self.create_subscription(Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED,
+                                                       callback_group=self._inference))
         self._active = True
         self.get_logger().info("active")
         return super().on_activate(state)
@@ -149,8 +207,10 @@ class QModelNode(ModelLifecycleNode):
         if self._q_pub is not None:
             self.destroy_lifecycle_publisher(self._q_pub)
             self._q_pub = None
-        self._source = None
+        self._source = self._beside = self._encoder = None
+        self._beside_off = "not configured"
         self._last_step.clear()
+        self._replay.clear()
 
     # ------------------------------------------------------------------ episodes
     def _reject(self, reason: str) -> None:
@@ -163,13 +223,65 @@ class QModelNode(ModelLifecycleNode):
             self.get_logger().info(f"joining episode {episode_id} at step {step}: Q-features from the trajectory seen from here on")
         self._source.reset(episode_id)
         self._last_step[episode_id] = -1
+        if self._beside is not None:
+            if step > 0:  # FE beside needs the agent's whole map: agent_node runs FE for this episode
+                self._beside.release(episode_id)
+            elif episode_id not in self._beside:  # the observation came before its instruction: hold the steps
+                self._replay[episode_id] = []
         while len(self._last_step) > self.params.current.max_sessions:
             self._drop(next(iter(self._last_step)))
 
     def _drop(self, episode_id: str) -> None:
         self._last_step.pop(episode_id, None)
+        self._replay.pop(episode_id, None)
         if self._source is not None:
             self._source.release(episode_id)
+        if self._beside is not None:
+            self._beside.release(episode_id)
+
+    def _on_instruction(self, msg: Instruction) -> None:
+        """TE for FE beside the Q-model; then the steps that came before it, if any were held."""
+        from navq_core.agent.inputs import encode_instruction
+
+        beside = self._beside
+        if beside is None or msg.episode_id in self._ended or msg.episode_id in beside:
+            return
+        if msg.feature_space and not same_space(msg.feature_space, self._space):
+            return  # agent_node refuses this episode (and says why); its Q-features go out anyway
+        if msg.episode_id in self._last_step and msg.episode_id not in self._replay:
+            return  # joined late, or more steps came before the instruction than were held: no FE here
+        try:
+            beside.reset(msg.episode_id, encode_instruction(self._encoder, msg.text, self._max_text_len))
+            for step, q in self._replay.pop(msg.episode_id, []):
+                beside.step(msg.episode_id, step, q)
+        except FE_ERRORS as err:
+            beside.release(msg.episode_id)
+            self.get_logger().warning(f"episode {msg.episode_id}: no FE beside the Q-model: {err}")
+        while len(beside) > self.params.current.max_sessions:
+            beside.release(beside.oldest())
+
+    def _future(self, episode_id: str, step: StepInput, q):
+        """FE beside the Q-model on this step: (FutureOutputs, ms), or (None, 0) when it does not run."""
+        beside = self._beside
+        if beside is None:
+            return None, 0.0
+        if episode_id not in beside:
+            held = self._replay.get(episode_id)
+            if held is not None:
+                held.append((step, q))
+                if len(held) > REPLAY_KEPT:
+                    self._replay.pop(episode_id)
+            return None, 0.0
+        t0 = time.perf_counter()
+        try:
+            out = beside.step(episode_id, step, q)
+        except FE_ERRORS as err:
+            beside.release(episode_id)
+            self.get_logger().error(f"episode {episode_id} step {step.step}: FE beside the Q-model failed, agent_node runs it: {err}")
+            return None, 0.0
+        ms = 1e3 * (time.perf_counter() - t0)
+        self._fe_stats.add(ms)
+        return out, ms
 
     def _on_result(self, msg: EpisodeResult) -> None:
         self._ended.append(msg.episode_id)
@@ -202,10 +314,12 @@ class QModelNode(ModelLifecycleNode):
         ms = 1e3 * (time.perf_counter() - t0)
         self._last_step[msg.episode_id] = msg.step
         self._stats.add(ms)
+        fe, fe_ms = self._future(msg.episode_id, step, q)
         session = self._source.sessions[msg.episode_id]
         self._q_pub.publish(q_to_msg(
             msg.episode_id, msg.step, [c.node_id for c in step.candidates], q, history_nodes=session.num_nodes,
-            inference_ms=ms, stamp=self.get_clock().now().to_msg(), frame_id=msg.header.frame_id))
+            inference_ms=ms, stamp=self.get_clock().now().to_msg(), frame_id=msg.header.frame_id,
+            fe=fe, fe_model=self._beside.fingerprint if fe is not None else "", fe_ms=fe_ms))
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
@@ -213,7 +327,8 @@ class QModelNode(ModelLifecycleNode):
         level = diagnostics.OK if configured and self._active else diagnostics.WARN
         message = "active" if self._active else ("configured, inactive" if configured else "unconfigured")
         values = {"sessions": str(len(self._last_step)), "rejected_observations": str(self._rejected),
-                  "late_joins": str(self._late_joins), **self._stats.values("inference")}
+                  "late_joins": str(self._late_joins), "future_beside": "on" if self._beside else f"off: {self._beside_off}",
+                  **self._stats.values("inference"), **self._fe_stats.values("fe")}
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: Q-model", "navq", level, message, values)
         self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [status]))
 

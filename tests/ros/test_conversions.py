@@ -93,6 +93,28 @@ def test_q_features_follow_the_observation_order_and_are_checked(step) -> None:
         cv.q_from_msg(_wire(cv.q_to_msg("e", 2, ids, bad, history_nodes=1, inference_ms=0)), ids, 4)
 
 
+def test_fe_outputs_travel_exactly_and_are_checked(step) -> None:
+    from navq_core.agent.future_beside import FutureOutputs
+
+    s, _ = step
+    ids = [c.node_id for c in s.candidates]
+    slots = ["", s.node_id, *ids]
+    fe = FutureOutputs(slots, np.random.default_rng(0).standard_normal((len(slots), 8)).astype(np.float32))
+    q = np.zeros((len(ids), 4), np.float32)
+    msg = _wire(cv.q_to_msg("ep#1", 2, ids, q, history_nodes=3, inference_ms=1.0, fe=fe, fe_model="abc", fe_ms=0.5))
+    assert msg.fe_model == "abc" and msg.fe_ms == pytest.approx(0.5) and list(msg.map_node_ids) == slots
+    np.testing.assert_array_equal(cv.fe_from_msg(msg, slots, 8), fe.fe_out)  # bit for bit
+    with pytest.raises(NavqInputError, match="FE outputs are 8-d, the model's hidden size is 16"):
+        cv.fe_from_msg(msg, slots, 16)
+    with pytest.raises(NavqInputError, match="FE ran over another map"):
+        cv.fe_from_msg(msg, slots[:-1], 8)
+    msg.fe_data[3] = math.nan
+    with pytest.raises(NavqInputError, match="FE outputs contains NaN"):
+        cv.fe_from_msg(msg, slots, 8)
+    plain = _wire(cv.q_to_msg("ep#1", 2, ids, q, history_nodes=3, inference_ms=1.0))
+    assert not plain.fe_model and not plain.map_node_ids and not plain.fe_data  # no FE beside: nothing of it
+
+
 def test_decision_checks_and_slot_scores() -> None:
     with pytest.raises(NavqInputError, match="neither stop nor a waypoint"):
         cv.check_decision(Decision(episode_id="e", step=0))

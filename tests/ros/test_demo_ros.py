@@ -148,3 +148,6 @@ def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
     assert ros["inprocess_qmodel_ms"] > 0 and ros["qmodel_inference_ms"] > 0
     assert ros["same_trajectories"] is True
     assert ros["baseline_ros_ms"] > 0 and ros["ros_ratio"] == pytest.approx(ros["ros_ms"] / ros["baseline_ros_ms"], rel=0.01)
+    assert ros["fe_beside_steps"] >= ros["steps"] - 1  # FE ran in qmodel_node (step 0 of an episode may not)
+    assert ros["fe_here_ros_ms"] > 0 and ros["fe_here_same_trajectories"] is True  # FE in agent_node: the same walks
+    assert ros["ros_ratio_fe_here"] == pytest.approx(ros["fe_here_ros_ms"] / ros["baseline_ros_ms"], rel=0.01)

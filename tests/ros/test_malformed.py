@@ -132,10 +132,22 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     assert _logged(pair, "agent_node", "Q-features contains NaN")
     assert not got.decisions  # still waiting for usable Q-features
 
-    pubs.q.publish(real_q)
+    # qmodel_node ran FE beside the Q-model (it got the instruction first): over the agent's map of step 0.
+    assert real_q.fe_model and real_q.fe_dim > 0 and list(real_q.map_node_ids) == ["", episode.step.node_id, *real_q.candidate_ids]
+    assert len(real_q.fe_data) == len(real_q.map_node_ids) * real_q.fe_dim
+    forged = q_to_msg(eid, 0, real_q.candidate_ids, q, history_nodes=1, inference_ms=0.0)
+    forged.fe_model, forged.map_node_ids, forged.fe_dim = real_q.fe_model, real_q.map_node_ids, real_q.fe_dim
+    forged.fe_data = array.array("f", real_q.fe_data)
+    forged.fe_data[5] = float("nan")
+    pubs.q.publish(forged)  # good Q-features, broken FE outputs: FE runs in agent_node on the Q-features
     assert node.spin_until(lambda: len(got.decisions) == 1, WAIT_S), "agent_node did not decide"
+    assert _logged(pair, "agent_node", "FE outputs contains NaN")
     d = got.decisions[0]
-    assert d.episode_id == eid and d.step == 0 and not d.history_only
+    assert d.episode_id == eid and d.step == 0 and not d.history_only and not d.future_beside
+
+    pubs.q.publish(real_q)  # its step is decided: nothing happens
+    node.spin_for(0.5)
+    assert len(got.decisions) == 1
 
     pubs.observation.publish(_obs(episode, eid, step=0))  # the same step again
     assert _logged(pair, "agent_node", "stale step 0")
@@ -166,4 +178,20 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     assert got.decisions[1].episode_id == eid2 and got.decisions[1].history_only
     assert [q.history_nodes for q in got.q if q.episode_id == eid2] == [1]
     assert _logged(pair, "agent_node", "deciding history-only")
+
+    # An observation before its instruction: qmodel_node sends its Q-features without FE and holds
+    # the step; the instruction then replays it into FE beside's map, so the next step has FE outputs.
+    eid3 = "test-episode#3"
+    pubs.observation.publish(_obs(episode, eid3))
+    assert node.spin_until(lambda: any(q.episode_id == eid3 for q in got.q), WAIT_S)
+    pubs.instruction.publish(Instruction(episode_id=eid3, instr_id="test", scan=episode.episode.scan,
+                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15))
+    assert _logged(pair, "agent_node", f"episode {eid3}:")
+    node.spin_for(0.5)  # (qmodel_node gets the latched instruction too)
+    pubs.observation.publish(_obs(episode, eid3, step=1))  # the same viewpoint again
+    assert node.spin_until(lambda: len([q for q in got.q if q.episode_id == eid3]) == 2, WAIT_S)
+    first, second = [q for q in got.q if q.episode_id == eid3]
+    assert not first.fe_model and not first.fe_data
+    assert second.step == 1 and second.fe_model == real_q.fe_model
+    assert list(second.map_node_ids) == list(real_q.map_node_ids)  # the map of steps 0 and 1: one node and its candidates
     assert pair.bringup.failed() is None

@@ -106,6 +106,10 @@ def test_nodes_match_the_inprocess_evaluator(system, reference) -> None:
         assert all(d is not None for d in decisions) and len(decisions) == r.step
         assert len(r.round_trip_ms) == r.step and 0 < min(r.round_trip_ms)  # sim_node timed each decision it applied
         assert not any(d.history_only for d in decisions), "a decision went without Q-features"
+        # FE ran beside the Q-model, in qmodel_node (step 0 may come there before its instruction:
+        # it is then held and replayed, or FE runs in agent_node for that step).
+        assert all(d.future_beside for d in decisions[1:]), [d.future_beside for d in decisions]
+        assert all(s.q_features.fe_model and len(s.q_features.map_node_ids) == len(s.decision.slot_ids) for s in trace.steps[1:])
         for d in decisions:  # every slot has a score of every branch, the weights are a softmax
             assert len(d.fused_scores) == len(d.global_scores) == len(d.local_scores) == len(d.future_scores) == len(d.slot_ids)
             assert sum(d.fusion_weights) == pytest.approx(1.0, abs=1e-4)

@@ -33,6 +33,7 @@ import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 
+import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
@@ -113,7 +114,7 @@ class QModelNode(ModelLifecycleNode):
         self._encoder = None  # the agent's text encoder (FE beside's TE input)
         self._space = ""  # the agent checkpoint's observation space
         self._max_text_len = 0
-        self._replay: OrderedDict[str, list[tuple[StepInput, object]]] = OrderedDict()  # episode -> steps before its instruction
+        self._replay: OrderedDict[str, list[tuple[StepInput, np.ndarray]]] = OrderedDict()  # episode -> steps before its instruction
         self._fe_stats = diagnostics.Stats()
         self._active = False
         self._last_step: OrderedDict[str, int] = OrderedDict()  # episode -> last step served (LRU)
@@ -148,7 +149,8 @@ class QModelNode(ModelLifecycleNode):
         self._warm_up()
         self._q_pub = self.create_lifecycle_publisher(QFeatures, topics.Q_FEATURES, qos.STEP)
         self.get_logger().info(f"loaded Q-model from {path} ({model.config.in_dim}-d views -> {model.config.q_dim}-d Q-features)")
-        self.get_logger().info("FE beside the Q-model: " + (f"on (model {self._beside.fingerprint})" if self._beside else f"off ({self._beside_off})"))
+        beside = f"on (model {self._beside.fingerprint})" if self._beside else f"off ({self._beside_off})"
+        self.get_logger().info(f"FE beside the Q-model: {beside}")
         return super().on_configure(state)
 
     def _load_beside(self, path) -> str:
@@ -190,7 +192,7 @@ class QModelNode(ModelLifecycleNode):
             self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP, callback_group=self._inference),
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=self._inference),
         ]
-        if self._beside is not None:  # (created first would not make it come first: sim_node sends it first)
+        if self._beside is not None:  # the latched instruction: TE for FE beside (it comes before the episode's first observation)
             self._subs.append(self.create_subscription(Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED,
                                                        callback_group=self._inference))
         self._active = True
@@ -260,7 +262,7 @@ class QModelNode(ModelLifecycleNode):
         while len(beside) > self.params.current.max_sessions:
             beside.release(beside.oldest())
 
-    def _future(self, episode_id: str, step: StepInput, q):
+    def _future(self, episode_id: str, step: StepInput, q: np.ndarray):
         """FE beside the Q-model on this step: (FutureOutputs, ms), or (None, 0) when it does not run."""
         beside = self._beside
         if beside is None:

@@ -43,12 +43,16 @@ def feature_key(scan: str, viewpoint: str) -> str:
 
 
 class _H5Store:
-    """A lazily opened, read-only HDF5 file (opened on first access, closed by close())."""
+    """A lazily opened, read-only HDF5 file of feature rows (opened on first access, closed by
+    close()); ``feat_dim`` keeps the first columns of each row (None: all of them)."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, feat_dim: int | None = None) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise NavqInputError("feature file not found", self.path)
+        if feat_dim is not None and feat_dim <= 0:
+            raise ValueError(f"feat_dim must be positive, got {feat_dim}")
+        self.feat_dim = feat_dim
         self._file: h5py.File | None = None
 
     def _h5(self) -> h5py.File:
@@ -100,12 +104,6 @@ class ViewFeatureStore(_H5Store):
         feat_dim: keep the first ``feat_dim`` columns (None: all of them).
     """
 
-    def __init__(self, path: str | Path, feat_dim: int | None = None) -> None:
-        super().__init__(path)
-        if feat_dim is not None and feat_dim <= 0:
-            raise ValueError(f"feat_dim must be positive, got {feat_dim}")
-        self.feat_dim = feat_dim
-
     def get(self, scan: str, viewpoint: str) -> np.ndarray:
         """The (36, feat_dim) float32 view features of a viewpoint."""
         key = feature_key(scan, viewpoint)
@@ -155,12 +153,6 @@ class ObjectFeatureStore(_H5Store):
         path: the HDF5 file.
         feat_dim: keep the first ``feat_dim`` columns (None: all of them).
     """
-
-    def __init__(self, path: str | Path, feat_dim: int | None = None) -> None:
-        super().__init__(path)
-        if feat_dim is not None and feat_dim <= 0:
-            raise ValueError(f"feat_dim must be positive, got {feat_dim}")
-        self.feat_dim = feat_dim
 
     def get(self, scan: str, viewpoint: str) -> ObjectFeatures:
         """The objects at a viewpoint (none when the file has no key for it, as in DUET)."""

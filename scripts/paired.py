@@ -30,16 +30,19 @@ def load(path: Path) -> dict[str, dict]:
     return {r["instr_id"]: r for r in rows}
 
 
+def rate(rows: dict[str, dict], ids: Sequence[str], field: str) -> float:
+    """A metric over ``ids`` (x 100)."""
+    return 100.0 * sum(float(rows[i][field]) for i in ids) / len(ids)
+
+
 def report(a: dict[str, dict], b: dict[str, dict], ids: Sequence[str], name: str) -> str:
     items = {item_of(i) for i in ids}
     lines = [f"{name}: {len(ids)} episodes, {len(items)} items"]
     for label, field in METRICS.items():
         diff = {i: 100.0 * (float(a[i][field]) - float(b[i][field])) for i in ids}
-        mean, se = mean_se(diff)
-        _, clustered = mean_se(diff, item_of)
-        rate_a = 100.0 * sum(float(a[i][field]) for i in ids) / len(ids)
-        rate_b = 100.0 * sum(float(b[i][field]) for i in ids) / len(ids)
-        lines.append(f"  {label:<3} {rate_a:5.1f} vs {rate_b:5.1f}: {mean:+6.2f} +- {se:.2f} (episodes), +- {clustered:.2f} (items)")
+        (mean, se), (_, clustered) = mean_se(diff), mean_se(diff, item_of)
+        lines.append(f"  {label:<3} {rate(a, ids, field):5.1f} vs {rate(b, ids, field):5.1f}: "
+                     f"{mean:+6.2f} +- {se:.2f} (episodes), +- {clustered:.2f} (items)")
     return "\n".join(lines)
 
 

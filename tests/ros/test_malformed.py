@@ -180,18 +180,45 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     assert _logged(pair, "agent_node", "deciding history-only")
 
     # An observation before its instruction: qmodel_node sends its Q-features without FE and holds
-    # the step; the instruction then replays it into FE beside's map, so the next step has FE outputs.
+    # the step; the instruction then replays it into FE beside's map, so later steps have FE outputs
+    # over the agent's map. Here this test hands qmodel_node's messages on to the agent.
+    future = client.call_async(SetParameters.Request(parameters=[Parameter("q_deadline_ms", value=30_000.0).to_parameter_msg()]))
+    assert node.spin_until(future.done, WAIT_S) and future.result().results[0].successful
     eid3 = "test-episode#3"
+
+    def from_qmodel(k: int) -> QFeatures:
+        assert node.spin_until(lambda: len([q for q in got.q if q.episode_id == eid3]) > k, WAIT_S), f"no Q-features for step {k}"
+        return [q for q in got.q if q.episode_id == eid3][k]
+
+    def decided(k: int) -> Decision:
+        assert node.spin_until(lambda: any(d.episode_id == eid3 and d.step == k for d in got.decisions), WAIT_S), f"step {k} undecided"
+        return next(d for d in got.decisions if d.episode_id == eid3 and d.step == k)
+
     pubs.observation.publish(_obs(episode, eid3))
-    assert node.spin_until(lambda: any(q.episode_id == eid3 for q in got.q), WAIT_S)
+    first = from_qmodel(0)
+    assert not first.fe_model and not first.fe_data  # no instruction yet: no FE beside
     pubs.instruction.publish(Instruction(episode_id=eid3, instr_id="test", scan=episode.episode.scan,
                                          text=episode.episode.instruction, feature_space="hash-384", max_steps=15))
     assert _logged(pair, "agent_node", f"episode {eid3}:")
-    node.spin_for(0.5)  # (qmodel_node gets the latched instruction too)
+    pubs.q.publish(first)
+    d0 = decided(0)
+    assert not d0.history_only and not d0.future_beside  # FE ran in agent_node
+
     pubs.observation.publish(_obs(episode, eid3, step=1))  # the same viewpoint again
-    assert node.spin_until(lambda: len([q for q in got.q if q.episode_id == eid3]) == 2, WAIT_S)
-    first, second = [q for q in got.q if q.episode_id == eid3]
-    assert not first.fe_model and not first.fe_data
-    assert second.step == 1 and second.fe_model == real_q.fe_model
-    assert list(second.map_node_ids) == list(real_q.map_node_ids)  # the map of steps 0 and 1: one node and its candidates
+    second = from_qmodel(1)
+    assert second.fe_model == real_q.fe_model and list(second.map_node_ids) == list(d0.slot_ids)
+    other_model = QFeatures()
+    for field in QFeatures.get_fields_and_field_types():
+        setattr(other_model, field, getattr(second, field))
+    other_model.fe_model = "0" * len(second.fe_model)  # FE outputs of another checkpoint: not used
+    pubs.q.publish(other_model)
+    d1 = decided(1)
+    assert not d1.history_only and not d1.future_beside
+    assert _logged(pair, "agent_node", "FE outputs from another model")
+
+    pubs.observation.publish(_obs(episode, eid3, step=2))
+    third = from_qmodel(2)
+    pubs.q.publish(third)
+    d2 = decided(2)
+    assert d2.future_beside and not d2.history_only  # the replayed map is the agent's: FE beside is used
     assert pair.bringup.failed() is None

@@ -176,8 +176,9 @@ class AgentNode(ModelLifecycleNode):
         self._warm_up()
         self._decision_pub = self.create_lifecycle_publisher(Decision, topics.DECISION, qos.STEP)
         self._goal_pub = self.create_lifecycle_publisher(PoseStamped, topics.GOAL_POSE, qos.VIEW)
-        kind = f"NavQ (future branch, model {self._fingerprint})" if self._fingerprint else "NavQ" if self._agent.uses_future else "history-only"
-        self.get_logger().info(f"loaded {kind} agent from {path}; text encoder {self._encoder.name}")
+        kind = "NavQ (future branch)" if self._agent.uses_future else "history-only"
+        model = f"; model {self._fingerprint} (FE beside the Q-model needs the same there)" if self._fingerprint else ""
+        self.get_logger().info(f"loaded {kind} agent from {path}; text encoder {self._encoder.name}{model}")
         return super().on_configure(state)
 
     def _warm_up(self) -> None:

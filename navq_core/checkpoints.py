@@ -18,7 +18,7 @@ Kinds: ``"qmodel"`` (stage 1, :func:`load_qmodel`) and ``"navq"`` (an agent: its
 plus everything ``navq eval`` and agent_node need to run it alone: its config, the
 text-encoder spec of the observation space it was trained in, where its Q-features come
 from, and the Q-model weights embedded; :func:`load_agent`). :func:`load_q_model` reads
-the Q-model out of either kind (what qmodel_node serves).
+the Q-model out of either kind (what qmodel_node serves; :func:`load_q_source` also hands over the agent, for FE beside the Q-model).
 """
 
 from __future__ import annotations
@@ -220,18 +220,25 @@ def checkpoint_kind(path: str | Path) -> str | None:
 
 def load_q_model(path: str | Path, device: torch.device | str = "cpu") -> QModel:
     """The Q-model of a 'qmodel' checkpoint or embedded in a 'navq' agent checkpoint (qmodel_node's input)."""
+    return load_q_source(path, device)[0]
+
+
+def load_q_source(path: str | Path, device: torch.device | str = "cpu") -> tuple[QModel, AgentBundle | None]:
+    """``load_q_model`` and, for a 'navq' agent checkpoint, the whole agent it came from (None
+    for a 'qmodel' checkpoint): qmodel_node's one read of its checkpoint."""
     kind = checkpoint_kind(path)
     if kind == AGENT_KIND:
         bundle = load_agent(path, device)
         if bundle.qmodel is None:
             raise NavqInputError("this agent checkpoint embeds no Q-model (a history-only agent, or q_source is not "
                                  "'model'): run it without qmodel_node", path)
-        return bundle.qmodel
+        return bundle.qmodel, bundle
     if kind == QMODEL_KIND:
-        return load_qmodel(path, torch.device(device))
+        return load_qmodel(path, torch.device(device)), None
     load_checkpoint(path, QMODEL_KIND)  # raises the precise NavqInputError
     raise NavqInputError(f"a {kind!r} checkpoint holds no Q-model", path)
 
 
 __all__ = ["AGENT_KIND", "QMODEL_KIND", "AgentBundle", "Checkpoint", "agent_checkpoint", "check_state_dict", "checkpoint_kind", "config_diff",
-           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_qmodel", "save_agent", "save_checkpoint"]
+           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_q_source", "load_qmodel", "save_agent",
+           "save_checkpoint"]

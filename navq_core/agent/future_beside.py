@@ -38,6 +38,12 @@ FINGERPRINT_HEX = 16  # digits of the SHA-256 kept: enough to tell two checkpoin
 
 
 @dataclass(frozen=True)
+class _Episode:
+    state: EpisodeState  # the instruction's goal embedding and the map
+    text: TextBatch  # (1, T, H) TE outputs and their mask
+
+
+@dataclass(frozen=True)
 class FutureOutputs:
     """FE's outputs for one step of one episode."""
 
@@ -70,15 +76,14 @@ class FutureBeside:
         self.model = model
         self.device = torch.device(device)
         self.fingerprint = future_fingerprint(model)
-        self._states: dict[str, EpisodeState] = {}
-        self._text: dict[str, TextBatch] = {}  # (1, T, H) TE outputs and their mask, per episode
+        self._episodes: dict[str, _Episode] = {}  # in reset order
         self._no_embed = torch.zeros(model.config.hidden, device=self.device)  # FE reads no node embedding
 
     def __contains__(self, key: str) -> bool:
-        return key in self._states
+        return key in self._episodes
 
     def __len__(self) -> int:
-        return len(self._states)
+        return len(self._episodes)
 
     def oldest(self) -> str:
         """The episode reset longest ago (the first to drop when sessions are bounded).
@@ -86,7 +91,7 @@ class FutureBeside:
         Raises:
             StopIteration: there is none.
         """
-        return next(iter(self._states))
+        return next(iter(self._episodes))
 
     @torch.no_grad()
     def reset(self, key: str, instruction: InstructionInput) -> None:
@@ -99,13 +104,11 @@ class FutureBeside:
             raise ValueError(f"the instruction of episode {key!r} has no tokens (shape {instruction.tokens.shape})")
         text = text_batch([instruction.tokens], self.device)
         self.release(key)  # a restarted episode goes to the back of the order
-        self._text[key] = TextBatch(self.model.encode_text(text), text.mask)
-        self._states[key] = EpisodeState(instruction.goal)
+        self._episodes[key] = _Episode(EpisodeState(instruction.goal), TextBatch(self.model.encode_text(text), text.mask))
 
     def release(self, key: str) -> None:
         """Forget episode ``key`` (nothing happens for an unknown one)."""
-        self._states.pop(key, None)
-        self._text.pop(key, None)
+        self._episodes.pop(key, None)
 
     @torch.no_grad()
     def step(self, key: str, step: StepInput, q: np.ndarray) -> FutureOutputs:
@@ -115,7 +118,8 @@ class FutureBeside:
             KeyError: ``key`` was never ``reset`` (or was released).
             ValueError: ``q`` does not fit the step's candidates.
         """
-        st, text = self._states[key], self._text[key]
+        episode = self._episodes[key]
+        st, text = episode.state, episode.text
         cfg = self.model.config
         cands = torch.zeros(max(1, len(step.candidates)), cfg.hidden, device=self.device)
         update_map(st.map, step, self._no_embed, cands)
@@ -123,4 +127,4 @@ class FutureBeside:
         graph, slots = graph_batch([st], [step], cands.shape[0], cfg.hidden, self.device)
         future = future_batch([st], graph.node_mask.shape[1], cfg.q_dim, self.device)
         fe_out = self.model.encode_future(future, graph, text.tokens, text.mask)  # (1, G, H)
-        return FutureOutputs(slots[0], fe_out[0].detach().to("cpu", torch.float32).numpy())
+        return FutureOutputs(slots[0], fe_out[0].to("cpu", torch.float32).numpy())

@@ -188,12 +188,12 @@ class AgentNode(ModelLifecycleNode):
         agent = self._agent
         with _torch().no_grad():
             q = [np.zeros((len(step.candidates), self._q_dim), np.float32)]
-            for q_feats, fe in ((q, None), (q, True), (None, None)) if agent.uses_future else ((None, None),):
+            # With Q-features (FE here, then FE's outputs from qmodel_node: the fusion alone), then the history-only fallback.
+            for q_feats, beside in ((q, False), (q, True), (None, False)) if agent.uses_future else ((None, False),):
                 agent.reset([encode_instruction(self._encoder, "warm up", self._max_text_len)])
                 agent.observe([step])
-                if fe:  # FE's outputs from qmodel_node: the fusion alone
-                    fe = [np.zeros((len(agent.observed_slots[0]), self._hidden), np.float32)]
-                agent.act(q_feats, fe_outs=fe)  # with Q-features (FE here, then FE beside), then the history-only fallback
+                fe = [np.zeros((len(agent.observed_slots[0]), self._hidden), np.float32)] if beside else None
+                agent.act(q_feats, fe_outs=fe)
         self.get_logger().debug(f"warmed up in {1e3 * (time.perf_counter() - t0):.0f} ms")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -41,7 +41,7 @@ from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from diagnostic_msgs.msg import DiagnosticArray
 from navq_msgs.msg import EpisodeResult, Instruction, Observation, QFeatures
 
-from navq_core.agent.inputs import StepInput
+from navq_core.agent.inputs import StepInput, encode_instruction
 from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
 from navq_ros import diagnostics, qos, share, topics
@@ -133,19 +133,19 @@ class QModelNode(ModelLifecycleNode):
         import torch  # deferred with the model code: ``qmodel_node --help`` answers without loading torch
 
         from navq_core.agent.qsource import ModelQSource
-        from navq_core.checkpoints import load_q_model
+        from navq_core.checkpoints import load_q_source
 
         p = self.params.current
         torch.set_num_threads(p.threads)
         try:
             path = share.resolve(p.checkpoint)
-            model = load_q_model(path, p.device)
+            model, agent = load_q_source(path, p.device)
         except (NavqInputError, OSError, RuntimeError) as err:
             self.get_logger().error(f"cannot load the Q-model: {err}")
             return TransitionCallbackReturn.FAILURE
         self._source = ModelQSource(model)
         self._in_dim = model.config.in_dim
-        self._beside_off = self._load_beside(path) if p.future_beside else "future_beside is false"
+        self._beside_off = self._load_beside(agent) if p.future_beside else "future_beside is false"
         self._warm_up()
         self._q_pub = self.create_lifecycle_publisher(QFeatures, topics.Q_FEATURES, qos.STEP)
         self.get_logger().info(f"loaded Q-model from {path} ({model.config.in_dim}-d views -> {model.config.q_dim}-d Q-features)")
@@ -153,15 +153,13 @@ class QModelNode(ModelLifecycleNode):
         self.get_logger().info(f"FE beside the Q-model: {beside}")
         return super().on_configure(state)
 
-    def _load_beside(self, path) -> str:
+    def _load_beside(self, bundle) -> str:
         """The agent's TE + FE and text encoder, for FE beside the Q-model; why not, if it cannot run."""
         from navq_core.agent.future_beside import FutureBeside
-        from navq_core.checkpoints import AGENT_KIND, checkpoint_kind, load_agent
         from navq_core.encoders import default_cache_dir, make_text_encoder
 
-        if checkpoint_kind(path) != AGENT_KIND:
+        if bundle is None:
             return "a Q-model checkpoint holds no FE: agent_node runs it"
-        bundle = load_agent(path, self.params.current.device)
         if bundle.model.fe is None:
             return "this agent has no future encoder"
         try:
@@ -175,8 +173,6 @@ class QModelNode(ModelLifecycleNode):
 
     def _warm_up(self) -> None:
         """Two dummy steps (and FE beside on them), so the first real one does not pay torch's first-call costs."""
-        from navq_core.agent.inputs import encode_instruction
-
         self._source.reset("warm-up")
         if self._beside is not None:
             self._beside.reset("warm-up", encode_instruction(self._encoder, "warm up", self._max_text_len))
@@ -243,8 +239,6 @@ class QModelNode(ModelLifecycleNode):
 
     def _on_instruction(self, msg: Instruction) -> None:
         """TE for FE beside the Q-model; then the steps that came before it, if any were held."""
-        from navq_core.agent.inputs import encode_instruction
-
         beside = self._beside
         if beside is None or msg.episode_id in self._ended or msg.episode_id in beside:
             return

@@ -149,7 +149,7 @@ class QModelNode(ModelLifecycleNode):
         self._warm_up()
         self._q_pub = self.create_lifecycle_publisher(QFeatures, topics.Q_FEATURES, qos.STEP)
         self.get_logger().info(f"loaded Q-model from {path} ({model.config.in_dim}-d views -> {model.config.q_dim}-d Q-features)")
-        beside = f"on (model {self._beside.fingerprint})" if self._beside else f"off ({self._beside_off})"
+        beside = f"on (model {self._beside.fingerprint})" if self._beside is not None else f"off ({self._beside_off})"
         self.get_logger().info(f"FE beside the Q-model: {beside}")
         return super().on_configure(state)
 
@@ -323,7 +323,7 @@ class QModelNode(ModelLifecycleNode):
         level = diagnostics.OK if configured and self._active else diagnostics.WARN
         message = "active" if self._active else ("configured, inactive" if configured else "unconfigured")
         values = {"sessions": str(len(self._last_step)), "rejected_observations": str(self._rejected),
-                  "late_joins": str(self._late_joins), "future_beside": "on" if self._beside else f"off: {self._beside_off}",
+                  "late_joins": str(self._late_joins), "future_beside": "on" if self._beside is not None else f"off: {self._beside_off}",
                   **self._stats.values("inference"), **self._fe_stats.values("fe")}
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: Q-model", "navq", level, message, values)
         self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [status]))

@@ -187,6 +187,8 @@ def test_diagnostics_report_every_node(system) -> None:
     by_node = {name.split(":")[0]: values for name, values in seen.items()}
     assert float(by_node["/agent_node"]["inference_ms_median"]) > 0 and "decision_rate_hz" in by_node["/agent_node"]
     assert float(by_node["/qmodel_node"]["inference_ms_median"]) > 0
+    assert by_node["/qmodel_node"]["future_beside"] == "on" and float(by_node["/qmodel_node"]["fe_ms_median"]) > 0
+    assert int(by_node["/agent_node"]["future_beside_decisions"]) > 0
     assert int(by_node["/sim_node"]["episodes_run"]) >= 1 and "round_trip_ms_median" in by_node["/sim_node"]
 
 

@@ -53,7 +53,7 @@ from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, sy
 from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
 from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import RATE_DIGITS, Trainer, adamw, read_rows
+from navq_core.train.trainer import RATE_DIGITS, Trainer, adamw, check_ema_decay, read_rows
 
 if TYPE_CHECKING:
     from navq_core.types import Episode
@@ -127,10 +127,14 @@ class AgentTrainConfig:
     precision: str = "fp32"  # fp32 | bf16: forward/backward under bfloat16 autocast (AMX); weights and optimizer stay fp32
     warmup_iters: int = 0  # linear lr warm-up over the first iterations
     min_lr_ratio: float = 1.0  # cosine decay from lr to lr * min_lr_ratio over the run; 1.0 = a constant lr
+    # Weight averaging: dev evaluation and best.pt use an exponential moving average of the
+    # weights with this decay (0.99: ~the last 100 iterations); training is unchanged (train/trainer.py). 0 = off.
+    ema_decay: float = 0.0
     # Fields newer than the first checkpoints: absent from an old train_config, their
     # defaults are the old behaviour (fp32, constant lr).
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio", "pretrain_mode", "offline_batch_size",
-                                              "offline_off_path", "dagger_teacher", "room_weight", "offline_cache_walks", "init_from")
+                                              "offline_off_path", "dagger_teacher", "room_weight", "offline_cache_walks", "init_from",
+                                              "ema_decay")
 
     def __post_init__(self) -> None:
         check_precision(self.precision)
@@ -145,6 +149,7 @@ class AgentTrainConfig:
             raise ValueError(f"need threads >= 0, warmup_iters >= 0 and 0 <= min_lr_ratio <= 1, got {self.threads}, {self.warmup_iters}, {self.min_lr_ratio}")
         if self.room_weight < 0:
             raise ValueError(f"room_weight {self.room_weight} must be >= 0")
+        check_ema_decay(self.ema_decay)
         if self.room_weight > 0:
             if self.model.room_classes != len(ROOM_CLASSES):
                 raise ValueError(f"room_weight > 0 needs model.room_classes={len(ROOM_CLASSES)} (navq_core.data.rooms.ROOM_CLASSES), "
@@ -346,7 +351,8 @@ class AgentTrainer(Trainer):
         if init is not None:
             model.load_state_dict(init)  # before resume(), whose last.pt, when there is one, replaces them
         super().__init__(model, make_optimizer(model, cfg), dist=dist, out_dir=cfg.out_dir,
-                         total_iters=cfg.pretrain_iters + cfg.dagger_iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
+                         total_iters=cfg.pretrain_iters + cfg.dagger_iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip,
+                         ema_decay=cfg.ema_decay)
         self.gen = torch.Generator().manual_seed(cfg.seed + dist.rank)  # DAgger's sampled actions
         if resume:
             self.resume()  # before the sampler takes self.rng, which restore() may replace

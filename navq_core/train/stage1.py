@@ -48,7 +48,7 @@ from navq_core.train.distributed import DistContext, device_for, init_distribute
 from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
 from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import Trainer, adamw, read_rows
+from navq_core.train.trainer import Trainer, adamw, check_ema_decay, read_rows
 
 logger = logging.getLogger(__name__)
 
@@ -114,6 +114,7 @@ class Stage1Config:
     rank_weight: float = 0.0
     rank_temperature: float = 0.1  # of the centred-cosine logits
     select: str = "mse"  # best.pt by the held-out 'mse' (lower) or candidate 'match' (higher)
+    ema_decay: float = 0.0  # weight averaging: evaluation and best.pt on an EMA of the weights (train/trainer.py); 0 = off
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.eval_every < 1 or self.mae_iters < 0 or self.iters < 0:
@@ -129,6 +130,7 @@ class Stage1Config:
             raise ValueError(f"need rank_weight >= 0 and rank_temperature > 0; got {self.rank_weight}, {self.rank_temperature}")
         if self.select not in SELECT_BY:
             raise ValueError(f"select must be one of {SELECT_BY}, got {self.select!r}")
+        check_ema_decay(self.ema_decay)
 
 
 def load_config(path: str | Path | None, overrides: Sequence[str] = ()) -> Stage1Config:
@@ -365,7 +367,7 @@ class Stage1Trainer(Trainer):
         net = DistributedDataParallel(model, find_unused_parameters=True) if dist.world_size > 1 else None
         optimizer = adamw(model, cfg.lr, cfg.weight_decay, betas=STAGE1_BETAS, decay_embeddings=True)
         super().__init__(model, optimizer, dist=dist, out_dir=cfg.out_dir, total_iters=cfg.mae_iters + cfg.iters,
-                         eval_every=cfg.eval_every, grad_clip=cfg.grad_clip, net=net)
+                         eval_every=cfg.eval_every, grad_clip=cfg.grad_clip, net=net, ema_decay=cfg.ema_decay)
         self._pool_id, self._pool = -1, []  # the current pool of length-bucketed batches (see _walks)
         with torch.no_grad():  # the Q head starts out predicting the mean target: training learns the residual
             model.q_head.weight.zero_()

@@ -41,16 +41,24 @@ this run started), a ``<name>_per_s`` rate for each count ``train_step`` returns
 training time since the previous evaluation point, evaluations excluded) and
 ``peak_rss_mb``. A fresh run (nothing resumed) starts a fresh ``metrics.jsonl`` and removes a
 stale ``best.pt``. ``run(stop_after=n)`` stops, resumably, after iteration ``n``.
+
+Weight averaging (``ema_decay`` > 0): after every optimizer step an exponential moving
+average of the weights is updated (``torch.optim.swa_utils.AveragedModel``, fp32).
+``evaluate`` and ``best.pt`` see the averaged weights; training, and ``last.pt``'s
+``model``, keep the raw ones, and ``last.pt`` carries the average (``extra["ema"]``), which
+a resumed run continues. The average never feeds back into training: a run's raw weights
+are those of the same run without it.
 """
 
 from __future__ import annotations
 
 import abc
+import contextlib
 import json
 import logging
 import resource
 import time
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -59,7 +67,8 @@ import torch
 import torch.nn as nn
 from tqdm import tqdm
 
-from navq_core.checkpoints import Checkpoint, save_checkpoint
+from navq_core.checkpoints import Checkpoint, checkpoint_kind, load_checkpoint, save_checkpoint
+from navq_core.errors import NavqInputError
 from navq_core.train import distributed
 from navq_core.train.distributed import DistContext
 
@@ -71,6 +80,7 @@ KIB_PER_MIB = 1024  # ru_maxrss is in KiB on Linux
 MIN_SECONDS = 1e-9  # a rate's floor on elapsed time: no division by zero on a coarse clock
 SECONDS_DIGITS, RATE_DIGITS, RSS_DIGITS = 1, 3, 1  # rounding in the metrics row: noise beyond these
 TORCH_BETAS = (0.9, 0.999)  # AdamW's own defaults (the agent trainer's)
+EMA_KEY = "ema"  # last.pt's extra: the averaged weights (AveragedModel.state_dict())
 
 Row = dict[str, Any]  # one line of metrics.jsonl
 
@@ -85,6 +95,12 @@ def adamw(model: nn.Module, lr: float, weight_decay: float, betas: tuple[float, 
     rest = [p for p in params if p.dim() < 2 or id(p) in embeddings]
     groups = [{"params": decay, "weight_decay": weight_decay}, {"params": rest, "weight_decay": 0.0}]
     return torch.optim.AdamW(groups, lr=lr, betas=betas)
+
+
+def check_ema_decay(decay: float) -> None:
+    """0 (off) or a decay in (0, 1)."""
+    if not (decay == 0.0 or 0.0 < decay < 1.0):
+        raise ValueError(f"ema_decay must be 0 (off) or lie in (0, 1), got {decay}")
 
 
 def peak_rss_mb() -> float:
@@ -123,15 +139,22 @@ class Trainer(abc.ABC):
     plot_file: ClassVar[str] = "curves.png"  # the curves PNG in out_dir
 
     def __init__(self, model: nn.Module, optimizer: torch.optim.Optimizer, *, dist: DistContext, out_dir: str | Path,
-                 total_iters: int, eval_every: int, grad_clip: float, net: nn.Module | None = None) -> None:
+                 total_iters: int, eval_every: int, grad_clip: float, net: nn.Module | None = None,
+                 ema_decay: float = 0.0) -> None:
         """``model``: what checkpoints hold and clipping sees; ``net``: what ``train_step`` calls when it
-        is not ``model`` (a DistributedDataParallel wrapper, which all-reduces gradients in backward)."""
+        is not ``model`` (a DistributedDataParallel wrapper, which all-reduces gradients in backward);
+        ``ema_decay``: weight averaging (see the module docstring), 0 = off."""
         self.model, self.optimizer = model, optimizer
         self.net = model if net is None else net
         self.dist, self.out_dir = dist, Path(out_dir)
         self.total_iters, self.eval_every, self.grad_clip = total_iters, eval_every, grad_clip
         self.start_iter = 0  # iterations done before this run (resume() sets it)
         self.best_score: float | None = None  # the best evaluate() score so far (higher = better)
+        check_ema_decay(ema_decay)
+        self.ema: torch.optim.swa_utils.AveragedModel | None = None
+        if ema_decay > 0:
+            self.ema = torch.optim.swa_utils.AveragedModel(
+                model, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(ema_decay), use_buffers=True)
 
     # ------------------------------------------------------------------------- hooks
     @abc.abstractmethod
@@ -176,7 +199,31 @@ class Trainer(abc.ABC):
             logger.info("resume: no %s yet, starting from scratch", path)
             return
         self.start_iter, self.best_score = self.restore(path)
+        if self.ema is not None:
+            self._restore_ema(path)
         logger.info("resumed from %s at iteration %d", path, self.start_iter)
+
+    def _restore_ema(self, path: Path) -> None:
+        """The averaged weights of last.pt (a file written without averaging has none: an error)."""
+        ckpt = load_checkpoint(path, checkpoint_kind(path) or "", map_location=next(self.model.parameters()).device)
+        state = (ckpt.extra or {}).get(EMA_KEY)
+        if state is None:
+            raise NavqInputError(f"has no averaged weights (extra['{EMA_KEY}']): it was written with ema_decay=0; "
+                                 "resume it with ema_decay=0 or start a fresh run", path)
+        self.ema.load_state_dict(state)
+
+    @contextlib.contextmanager
+    def averaged_weights(self) -> Iterator[None]:
+        """Inside, ``model`` holds the averaged weights (nothing changes when averaging is off)."""
+        if self.ema is None:
+            yield
+            return
+        raw = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        self.model.load_state_dict(self.ema.module.state_dict())  # in place: the optimizer keeps its tensors
+        try:
+            yield
+        finally:
+            self.model.load_state_dict(raw)
 
     def optimize(self, loss: torch.Tensor) -> None:
         """zero_grad, backward, average the gradients over the ranks, clip (grad_clip > 0), step."""
@@ -187,6 +234,8 @@ class Trainer(abc.ABC):
         if self.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
         self.optimizer.step()
+        if self.ema is not None:
+            self.ema.update_parameters(self.model)
 
     def run(self, stop_after: int | None = None) -> Path:
         """Train to total_iters (or stop, resumably, after ``stop_after``); returns best.pt, else last.pt."""
@@ -222,13 +271,18 @@ class Trainer(abc.ABC):
         return best if best.is_file() else self.out_dir / LAST_CKPT
 
     def _record(self, done: int, losses: list[float], timing: dict[str, float]) -> None:
-        """Rank 0: evaluate, append the row, redraw the plot, save best.pt (on a better score) and last.pt."""
-        row, score = self.evaluate(done, losses, timing)
+        """Rank 0: evaluate, append the row, redraw the plot, save best.pt (on a better score) and last.pt
+        (evaluation and best.pt on the averaged weights when averaging is on)."""
+        with self.averaged_weights():
+            row, score = self.evaluate(done, losses, timing)
+            if score is not None and (self.best_score is None or score > self.best_score):
+                self.best_score = score
+                save_checkpoint(self.out_dir / BEST_CKPT, self.checkpoint(done, full=False))
         metrics = self.out_dir / METRICS_FILE
         with open(metrics, "a", encoding="utf-8") as f:
             f.write(json.dumps(row) + "\n")
         self.plot(metrics, self.out_dir / self.plot_file)
-        if score is not None and (self.best_score is None or score > self.best_score):
-            self.best_score = score
-            save_checkpoint(self.out_dir / BEST_CKPT, self.checkpoint(done, full=False))
-        save_checkpoint(self.out_dir / LAST_CKPT, self.checkpoint(done, full=True))
+        last = self.checkpoint(done, full=True)
+        if self.ema is not None:
+            last.extra = {**(last.extra or {}), EMA_KEY: self.ema.state_dict()}
+        save_checkpoint(self.out_dir / LAST_CKPT, last)

@@ -321,6 +321,25 @@ def test_resume_repeats_an_uninterrupted_run(tmp_path):
     assert strip(read_metrics(Path(straight.out_dir) / METRICS_FILE)) == strip(read_metrics(Path(interrupted.out_dir) / METRICS_FILE))
 
 
+def test_weight_averaging_keeps_the_raw_run_and_loads_as_a_q_model(tmp_path):
+    once = ("mae_iters=0", "iters=8", "eval_every=8")  # one evaluation: best.pt is iteration 8's
+    plain, avg = _tiny(tmp_path / "a", *once), _tiny(tmp_path / "b", *once, "ema_decay=0.9")
+    train_qmodel(plain)
+    train_qmodel(avg)
+    a = load_checkpoint(Path(plain.out_dir) / "last.pt", "qmodel")
+    b = load_checkpoint(Path(avg.out_dir) / "last.pt", "qmodel")
+    for k in a.model:  # the average never feeds back into training
+        torch.testing.assert_close(b.model[k], a.model[k], atol=0, rtol=0, msg=k)
+    best = load_checkpoint(Path(avg.out_dir) / "best.pt", "qmodel")
+    averaged = {k.removeprefix("module."): v for k, v in b.extra["ema"].items() if k.startswith("module.")}
+    assert best.iter == b.iter == 8
+    for k in averaged:  # best.pt holds the average it was scored on
+        torch.testing.assert_close(best.model[k], averaged[k], atol=0, rtol=0, msg=k)
+    assert any(not torch.equal(averaged[k], b.model[k]) for k in averaged)
+    load_qmodel(Path(avg.out_dir) / "best.pt")
+    load_qmodel(Path(avg.out_dir) / "last.pt")
+
+
 def test_resume_with_another_model_config_is_an_error(tmp_path):
     cfg = _tiny(tmp_path, "mae_iters=0", "iters=2", "eval_every=2")
     train_qmodel(cfg)

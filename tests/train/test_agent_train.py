@@ -56,6 +56,32 @@ def test_resume_continues_from_last(tmp_path: Path) -> None:
     assert iters == [2, 4, 6]
 
 
+def test_weight_averaging_through_the_agent_trainer(tmp_path: Path) -> None:
+    """ema_decay > 0: best.pt (an agent file like any other) holds the average, last.pt the raw
+    weights and the average, and a resumed run continues it to the same average."""
+    from navq_core.checkpoints import AGENT_KIND, load_checkpoint
+    from navq_core.train.trainer import EMA_KEY
+
+    def averaged(path: Path) -> dict[str, torch.Tensor]:
+        state = load_checkpoint(path, AGENT_KIND).extra[EMA_KEY]
+        return {k.removeprefix("module."): v for k, v in state.items() if k.startswith("module.")}
+
+    base = [*TINY, "pretrain_iters=4", "dagger_iters=0", "eval_every=4", "data.max_dev_episodes=4", "ema_decay=0.9"]
+    train_agent(load_config(AgentTrainConfig, None, [*base, f"out_dir={tmp_path / 'a'}"]))
+    last = load_checkpoint(tmp_path / "a" / "last.pt", AGENT_KIND)
+    ema = averaged(tmp_path / "a" / "last.pt")
+    assert last.iter == 4 and last.train_config["ema_decay"] == 0.9
+    assert ema.keys() == last.model.keys() and any(not torch.equal(ema[k], last.model[k]) for k in ema)
+    best = load_agent(tmp_path / "a" / "best.pt").model.state_dict()  # loads as any agent checkpoint
+    for k in ema:
+        torch.testing.assert_close(best[k], ema[k], atol=0, rtol=0, msg=k)
+    train_agent(load_config(AgentTrainConfig, None, [*base, f"out_dir={tmp_path / 'b'}"]), stop_after=2)
+    train_agent(load_config(AgentTrainConfig, None, [*base, f"out_dir={tmp_path / 'b'}"]), resume=True)
+    resumed = averaged(tmp_path / "b" / "last.pt")
+    for k in ema:
+        torch.testing.assert_close(resumed[k], ema[k], msg=k)
+
+
 def test_unknown_q_source_and_missing_qmodel_are_errors(tmp_path: Path) -> None:
     with pytest.raises(Exception, match="q_source"):
         train_agent(load_config(AgentTrainConfig, None, [*TINY, "q_source=magic", "pretrain_iters=1", "dagger_iters=0", f"out_dir={tmp_path}"]))

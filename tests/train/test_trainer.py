@@ -9,10 +9,12 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from navq_core.checkpoints import Checkpoint, load_checkpoint
+from navq_core.checkpoints import Checkpoint, load_checkpoint, save_checkpoint
+from navq_core.errors import NavqInputError
+from navq_core.train.agent_train import AgentTrainConfig
 from navq_core.train.distributed import DistContext
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import BEST_CKPT, LAST_CKPT, METRICS_FILE, Trainer, adamw, read_rows
+from navq_core.train.trainer import BEST_CKPT, EMA_KEY, LAST_CKPT, METRICS_FILE, Trainer, adamw, read_rows
 
 KIND = "linear"  # the checkpoint kind of the test's model
 DIM, BATCH, SEED = 4, 8, 0
@@ -27,15 +29,17 @@ class LinearTrainer(Trainer):
     desc, plot_file = "linear", "curves.txt"
 
     def __init__(self, out_dir: Path, total_iters: int = 6, eval_every: int = 2, scores: dict[int, float | None] | None = None,
-                 extra_points: tuple[int, ...] = (), resume: bool = False, grad_clip: float = 1.0) -> None:
+                 extra_points: tuple[int, ...] = (), resume: bool = False, grad_clip: float = 1.0, ema_decay: float = 0.0) -> None:
         torch.manual_seed(SEED)
         model = torch.nn.Linear(DIM, 1)
         super().__init__(model, adamw(model, LR, weight_decay=0.01), dist=DistContext(), out_dir=out_dir,
-                         total_iters=total_iters, eval_every=eval_every, grad_clip=grad_clip)
+                         total_iters=total_iters, eval_every=eval_every, grad_clip=grad_clip, ema_decay=ema_decay)
         self.data = torch.Generator().manual_seed(SEED)
         self.true_w = torch.arange(1.0, DIM + 1)
         self.scores, self.extra_points = scores or {}, extra_points
         self.steps: list[int] = []
+        self.raw: list[torch.Tensor] = []  # the weight after each step of this run
+        self.evaluated: dict[int, torch.Tensor] = {}  # the weight evaluate() saw, by iterations done
         if resume:
             self.resume()
 
@@ -50,9 +54,11 @@ class LinearTrainer(Trainer):
         x = torch.randn(BATCH, DIM, generator=self.data)
         loss = F.mse_loss(self.model(x).squeeze(-1), x @ self.true_w)
         self.optimize(loss)
+        self.raw.append(self.model.weight.detach().clone())
         return float(loss.detach()), {"samples": BATCH}
 
     def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
+        self.evaluated[done] = self.model.weight.detach().clone()
         score = self.scores.get(done)
         return {"iter": done, "loss": float(np.mean(losses)), "n_losses": len(losses), "lr": self.lr_at(done - 1), "score": score, **timing}, score
 
@@ -155,3 +161,61 @@ def test_optimize_clips_the_gradient_norm(tmp_path: Path) -> None:
         trainer.optimize(F.mse_loss(trainer.model(x).squeeze(-1), x @ trainer.true_w))
         norm = float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in trainer.model.parameters()])))
         assert (norm <= clip * (1 + 1e-4)) == clipped, (grad_clip, norm)
+
+
+EMA_DECAY = 0.5  # a short average: six steps move it visibly
+
+
+def _ema_weight(ckpt: Checkpoint) -> torch.Tensor:
+    return ckpt.extra[EMA_KEY]["module.weight"]
+
+
+def test_weight_averaging_is_an_ema_of_the_raw_weights_and_leaves_training_alone(tmp_path: Path) -> None:
+    plain = LinearTrainer(tmp_path / "plain")
+    plain.run()
+    avg = LinearTrainer(tmp_path / "ema", scores={2: 0.1, 4: 0.5, 6: 0.3}, ema_decay=EMA_DECAY)
+    avg.run()
+    for a, b in zip(plain.raw, avg.raw, strict=True):
+        torch.testing.assert_close(b, a, atol=0, rtol=0, msg="the average never feeds back into training")
+    expected, ema = {}, None
+    for k, w in enumerate(avg.raw, start=1):  # brute force: the first step's weights, then d * ema + (1 - d) * w
+        ema = w if ema is None else EMA_DECAY * ema + (1 - EMA_DECAY) * w
+        expected[k] = ema
+    for done, seen in avg.evaluated.items():
+        torch.testing.assert_close(seen, expected[done], msg=f"evaluate() at {done} sees the average")
+        assert not torch.equal(seen, avg.raw[done - 1])
+    torch.testing.assert_close(avg.model.weight.detach(), avg.raw[-1], atol=0, rtol=0, msg="the raw weights are back after each evaluation")
+    best, last = load_checkpoint(tmp_path / "ema" / BEST_CKPT, KIND), load_checkpoint(tmp_path / "ema" / LAST_CKPT, KIND)
+    assert best.iter == 4
+    torch.testing.assert_close(best.model["weight"], expected[4], msg="best.pt holds the averaged weights")
+    torch.testing.assert_close(last.model["weight"], avg.raw[-1], atol=0, rtol=0, msg="last.pt's model holds the raw ones")
+    torch.testing.assert_close(_ema_weight(last), expected[6], msg="last.pt carries the average")
+    assert EMA_KEY not in (load_checkpoint(tmp_path / "plain" / LAST_CKPT, KIND).extra or {})
+
+
+def test_resume_continues_the_average(tmp_path: Path) -> None:
+    LinearTrainer(tmp_path / "a", ema_decay=EMA_DECAY).run()
+    LinearTrainer(tmp_path / "b", ema_decay=EMA_DECAY).run(stop_after=3)
+    LinearTrainer(tmp_path / "b", ema_decay=EMA_DECAY, resume=True).run()
+    a, b = (load_checkpoint(tmp_path / d / LAST_CKPT, KIND) for d in "ab")
+    torch.testing.assert_close(_ema_weight(b), _ema_weight(a), atol=0, rtol=0)
+    torch.testing.assert_close(b.model["weight"], a.model["weight"], atol=0, rtol=0)
+
+
+def test_resuming_with_averaging_needs_a_last_pt_with_an_average(tmp_path: Path) -> None:
+    LinearTrainer(tmp_path, ema_decay=0.0).run(stop_after=2)
+    with pytest.raises(NavqInputError, match="ema_decay=0") as err:
+        LinearTrainer(tmp_path, ema_decay=EMA_DECAY, resume=True)
+    assert str(tmp_path / LAST_CKPT) in str(err.value)
+    last = load_checkpoint(tmp_path / LAST_CKPT, KIND)  # and the other way round is fine: the average is ignored
+    last.extra = {EMA_KEY: {"module.weight": last.model["weight"]}}
+    save_checkpoint(tmp_path / LAST_CKPT, last)
+    assert LinearTrainer(tmp_path, resume=True).start_iter == 2
+
+
+@pytest.mark.parametrize("decay", [-0.1, 1.0, 1.5])
+def test_ema_decay_outside_0_1_is_refused(tmp_path: Path, decay: float) -> None:
+    with pytest.raises(ValueError, match="ema_decay"):
+        LinearTrainer(tmp_path, ema_decay=decay)
+    with pytest.raises(ValueError, match="ema_decay"):
+        AgentTrainConfig(ema_decay=decay)

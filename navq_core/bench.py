@@ -79,6 +79,14 @@ REVERIE_QMODEL = "checkpoints/reverie_text/qmodel.pt"
 LATENCY_AGENT = "checkpoints/reverie_text/navq.pt"  # bench latency: the architecture timed by default (the shipped REVERIE NavQ)
 
 
+def reverie_bench_files() -> tuple[Path, Path]:
+    """The shipped config and Q-model that ``bench train`` trains with on REVERIE, as absolute
+    paths: the checkout's, or the installed copies (``navq`` run from any directory)."""
+    from navq_core.paths import resolve
+
+    return resolve(REVERIE_CONFIG).resolve(), resolve(REVERIE_QMODEL).resolve()
+
+
 def default_reverie_dir() -> Path | None:
     """``../shared/data/reverie`` next to a source checkout, when present."""
     conn = default_connectivity_dir()
@@ -156,7 +164,6 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
 
     if iters < 1:
         raise NavqInputError(f"must be >= 1, got {iters}", "--train-iters")
-    repo = Path(__file__).resolve().parents[1]
 
     def train(what: str, out: Path, cache: Path, overrides: list[str], config: Path | None = None) -> list[dict]:
         argv = [sys.executable, "-m", "navq_core.cli", "train", what, *(["--config", str(config)] if config else []),
@@ -215,10 +222,10 @@ def bench_train(iters: int = 3, device: str = "cpu", reverie_dir: Path | None = 
         if reverie_dir is not None:
             from navq_core.data.reverie import ReverieDataset
 
-            config = repo / REVERIE_CONFIG
+            config, qmodel = reverie_bench_files()
             dev = set(load_config(AgentTrainConfig, config, []).data.dev_scans)
             scans = sorted({e.scan for e in ReverieDataset(reverie_dir).episodes("train")} - dev)[:reverie_scans]
-            reverie = [f"data.data_dir={reverie_dir}", f"qmodel={repo / REVERIE_QMODEL}", f"data.train_scans={list(scans)!r}",
+            reverie = [f"data.data_dir={reverie_dir}", f"qmodel={qmodel}", f"data.train_scans={list(scans)!r}",
                        f"data.dev_scans={[sorted(dev)[0]]!r}"]
             out["reverie"] = {"data": f"{reverie_dir}: {len(scans)} of the train scans (a subset), MiniLM", "train_scans": scans,
                               **stages(tmp / "reverie", reverie, config)}

@@ -123,5 +123,9 @@ def test_the_installed_cli_finds_the_shipped_configs_and_checkpoints_from_any_di
     by_uri = navq("eval", "--synthetic", "test_unseen", "--houses", "1", "--episodes-per-house", "1", "--checkpoint", uri, "--out", "p.json")
     assert by_uri.returncode == 0, by_uri.stderr[-2000:]
     assert json.loads(by_uri.stdout.strip().splitlines()[-1])["checkpoint"] == uri  # echoed as typed, "//" kept
+    bench = subprocess.run([sys.executable, "-c", "from navq_core.bench import reverie_bench_files as f; print(*f(), sep='\\n')"],
+                           capture_output=True, text=True, env=installed_env, cwd=tmp_path, timeout=120)  # `navq bench train --reverie-dir`'s
+    assert bench.returncode == 0, bench.stderr[-2000:]
+    assert bench.stdout.split() == [str(share / "config" / "agent_reverie.yaml"), str(share / "checkpoints" / "reverie_text" / "qmodel.pt")]
     missing = navq("eval", "--synthetic", "test_unseen", "--checkpoint", "checkpoints/synthetic/nothing.pt", "--out", "p.json")
     assert missing.returncode != 0 and "checkpoints/synthetic/nothing.pt: checkpoint file not found" in missing.stderr

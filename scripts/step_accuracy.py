@@ -35,7 +35,7 @@ STEP_BUCKETS = ((0, 0), (1, 2), (3, 5), (6, 99))  # decision steps (0 = the star
 
 
 def score(bundle, pool, encoder, states: int, seed: int) -> dict:
-    model = bundle.model.float().eval()
+    model = bundle.model  # load_agent's: fp32 modules in eval mode
     q_source = ModelQSource(bundle.qmodel) if bundle.qmodel is not None else None
     sampler = OfflineSampler(pool, q_source, np.random.default_rng(seed), model, encoder, off_path_prob=0.0, cache_walks=1)
     sums: dict[str, list[float]] = {}
@@ -54,12 +54,14 @@ def score(bundle, pool, encoder, states: int, seed: int) -> dict:
                 sums.setdefault(name, []).append(acc)
                 sums.setdefault(f"{name}_ce", []).append(sap_loss(logits, target).item())  # the loss's cross-entropy
             steps = torch.as_tensor([k for _, k in ob.index])
-            hit = out.fused.argmax(1) == t.expert_slot
+            pred = out.fused.argmax(1)
+            hit = pred == t.expert_slot
             for lo, hi in STEP_BUCKETS:
                 at = (steps >= lo) & (steps <= hi)
                 sums.setdefault(f"fused_at_step_{lo}-{hi}", []).extend(hit[at].float().tolist())
             stop = t.expert_slot == STOP_SLOT
-            sums.setdefault("stop_recall", []).append((out.fused.argmax(1) == STOP_SLOT)[stop].float().mean().item())
+            if stop.any():  # (a batch without a stop state has no recall)
+                sums.setdefault("stop_recall", []).append((pred == STOP_SLOT)[stop].float().mean().item())
     counts = {f"{k}_n": len(v) for k, v in sums.items() if k.startswith("fused_at_step")}
     return {"states": n_batches * BATCH, **{k: round(float(np.mean(v)), 3) for k, v in sums.items()}, **counts}
 

@@ -32,6 +32,7 @@ destruction, made rarer there, not gone).
 from __future__ import annotations
 
 import faulthandler
+import signal
 import time
 
 import rclpy
@@ -111,4 +112,43 @@ class TeardownWatchdog:
         faulthandler.cancel_dump_traceback_later()
 
 
-__all__ = ["SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "TeardownWatchdog", "settle", "try_shutdown"]
+_interrupts = 0  # SIGINTs this process has received since interrupt_once()
+
+
+def _interrupt_once(signum: int, frame) -> None:
+    global _interrupts
+    _interrupts += 1
+    if _interrupts == 1:
+        raise KeyboardInterrupt  # what Python's default handler does: the node stops
+
+
+def interrupt_once() -> None:
+    """Make the first SIGINT stop the node and every later one do nothing. Call before ``rclpy.init``.
+
+    A terminal's Ctrl-C reaches every process of the foreground group, and a launcher
+    (``ros2 launch``, ``navq launch``) forwards another SIGINT to each child a few milliseconds
+    later; an impatient user presses again. rclpy's handler (installed by ``rclpy.init`` over
+    this one) shuts the context down and chains to the handler it found, this one: the first
+    SIGINT raises KeyboardInterrupt as Python's default handler would, the next ones would have
+    raised it again wherever the teardown is (inside ``destroy_node``: a traceback and the
+    status -2) and now do nothing. Once the node is stopping, :func:`ignore_further_interrupts`
+    hands SIGINT to the kernel to discard. SIGTERM keeps its meaning (a launcher's escalation
+    after its timeout), and the teardown stays bounded by :class:`TeardownWatchdog`.
+    """
+    global _interrupts
+    _interrupts = 0
+    signal.signal(signal.SIGINT, _interrupt_once)
+
+
+def ignore_further_interrupts() -> None:
+    """From here on the kernel discards SIGINT: the node is stopping (see :func:`interrupt_once`).
+
+    ``SIG_IGN``, not a Python function: the interpreter's finalization resets every signal
+    with a Python handler to ``SIG_DFL``, and a forwarded SIGINT arriving then (a few ms after
+    a fast teardown) killed the process with status -2. rclpy's own shutdown keeps it: when it
+    finds another handler in place of its own, it puts that one back.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+__all__ = ["SIGNAL_SHUTDOWN_WAIT_S", "TEARDOWN_TIMEOUT_S", "TeardownWatchdog", "ignore_further_interrupts", "interrupt_once", "settle", "try_shutdown"]

@@ -25,7 +25,7 @@ from navq_core.exit_bound import bound_exit
 from navq_core.process import STACKS_SIGNAL
 from navq_core.types import Candidate
 from navq_ros.params import Param, TypedParams, help_text
-from navq_ros.shutdown import TeardownWatchdog, settle, take_cut_short, try_shutdown
+from navq_ros.shutdown import TeardownWatchdog, ignore_further_interrupts, interrupt_once, settle, take_cut_short, try_shutdown
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the node could not start (bad parameter, unreadable checkpoint, ...): see the log
@@ -65,6 +65,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
         return EXIT_OK
     faulthandler.enable()  # a crash in native code (rmw, torch) prints every thread's Python stack to stderr
     faulthandler.register(STACKS_SIGNAL, all_threads=True)  # and so does a hung node that Bringup is about to SIGKILL
+    interrupt_once()  # a terminal's Ctrl-C and the launcher's forwarded SIGINT stop the node once (navq_ros/shutdown.py)
     rclpy.init(args=args)
     node = executor = None
     code = EXIT_OK
@@ -93,6 +94,7 @@ def spin_node(args: Sequence[str] | None, name: str, doc: str, table: Sequence[P
         code = EXIT_FAILED
         raise
     finally:
+        ignore_further_interrupts()  # the teardown is not to be interrupted: it is the stop
         with TeardownWatchdog(code):  # rmw teardown can hang, the GIL held (navq_ros/shutdown.py)
             if interrupted:
                 settle()  # rclpy's signal thread may still be inside rcl_shutdown: let it finish first

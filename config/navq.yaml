@@ -15,6 +15,7 @@ sim_node:
     reverie.split: val_unseen
     # reverie.scans: [8194nk5LbLH]   # only these scans (unset = all)
     reverie.max_episodes: 0          # a seeded subset (0 = all)
+    reverie.observations: bbox       # the agent checkpoint's observation model: bbox | sightline:RANGE (navq launch sets it from --checkpoint)
     encoder: minilm                  # the agent checkpoint's text encoder (navq launch sets it from --checkpoint)
     max_steps: 15                    # decision budget (REVERIE 15, SOON 20)
     decision_timeout_s: 30.0         # end an episode as a failure after this long without a decision (0 = never)
@@ -58,6 +59,7 @@ map_bridge_node:
     panorama_rows: [down, level, up] # rows the sensors cover; clip mode copies them into the missing ones
     panorama_timeout_s: 5.0          # then fill the missing views
     min_score: 0.0                   # labels mode: ignore weaker detections
+    sight_range_m: 0.0               # labels mode: ignore farther detections (m; 0 = all); navq launch --checkpoint sets a sightline checkpoint's range
     pose_topic: amcl_pose            # the robot pose in the map frame ...
     pose_type: amcl                  # ... as amcl (PoseWithCovarianceStamped) | odom (Odometry) | pose (PoseStamped)
     goal_interface: topic            # topic: goal_pose (bt_navigator) | action: NavigateToPose (needs nav2_msgs)

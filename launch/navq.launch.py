@@ -1,9 +1,11 @@
-"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC]
+"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [observations:=MODEL]
 
 sim_node, qmodel_node and agent_node with one params file (the installed
 share/navq_ros/config/navq.yaml by default). ``checkpoint`` overrides agent_node's and
 qmodel_node's checkpoint; ``encoder`` must then be that checkpoint's text encoder
-(``navq launch --checkpoint`` sets it for you). Where ros2 launch is not installed,
+and ``observations`` its observation model on a REVERIE scene source (``bbox``, or
+``sightline:8`` for checkpoints/reverie_sightline; ``navq launch --checkpoint`` sets both
+for you). Where ros2 launch is not installed,
 ``navq launch`` does the same.
 """
 
@@ -22,14 +24,17 @@ def generate_launch_description() -> LaunchDescription:
     params = LaunchConfiguration("params_file")
     checkpoint = LaunchConfiguration("checkpoint")
     encoder = LaunchConfiguration("encoder")
+    observations = LaunchConfiguration("observations")
     return LaunchDescription([
         DeclareLaunchArgument("params_file", default_value=default_params, description="ROS params YAML of the three nodes"),
         DeclareLaunchArgument("checkpoint", default_value="package://navq_ros/checkpoints/synthetic/navq.pt",
                               description="agent checkpoint (package://PKG/PATH, or a path relative to the working directory)"),
         DeclareLaunchArgument("encoder", default_value="minilm", description="the checkpoint's text encoder spec"),
+        DeclareLaunchArgument("observations", default_value="bbox",
+                              description="the checkpoint's observation model on a REVERIE source (bbox, sightline:RANGE)"),
         DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
         Node(package="navq_ros", executable="sim_node", name="sim_node", output="screen",
-             parameters=[params, {"encoder": encoder}]),
+             parameters=[params, {"encoder": encoder, "reverie.observations": observations}]),
         Node(package="navq_ros", executable="qmodel_node", name="qmodel_node", output="screen",
              parameters=[params, {"checkpoint": checkpoint}], condition=IfCondition(LaunchConfiguration("use_qmodel"))),
         Node(package="navq_ros", executable="agent_node", name="agent_node", output="screen",

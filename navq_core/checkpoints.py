@@ -34,8 +34,10 @@ from typing import Any, TypeVar
 import torch
 import torch.nn as nn
 
+from navq_core.agent.spaces import OBSERVATIONS_JOINER
 from navq_core.constants import DEFAULT_GAMMA, Q_SOURCE_KINDS
 from navq_core.errors import NavqInputError
+from navq_core.observations import BBOX, parse_observations
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
 from navq_core.paths import resolve
@@ -145,6 +147,17 @@ def load_qmodel(path: str | Path, device: torch.device | None = None) -> QModel:
     return model.to(device).eval()
 
 
+def qmodel_observations(path: str | Path) -> str:
+    """The observation model a Q-model checkpoint's views came from (``data.observations`` of its
+    training config; checkpoints from before observation models, and synthetic ones: bbox)."""
+    ckpt = load_checkpoint(path, QMODEL_KIND)
+    data = (ckpt.train_config or {}).get("data") or {}
+    try:
+        return parse_observations(data.get("observations", BBOX)).name
+    except NavqInputError as err:
+        raise NavqInputError(f"Q-model checkpoint's data.observations: {err}", path) from None
+
+
 @dataclass
 class AgentBundle:
     """A loaded agent, ready for NavQAgent (models in eval mode)."""
@@ -156,13 +169,14 @@ class AgentBundle:
     q_source: str
     gamma: float  # of the ground-truth Q-features (q_source == "gt")
     source: str  # the checkpoint file
+    observations: str = BBOX  # the observation model of its training views (navq_core.observations); older checkpoints: bbox
 
     @property
     def history_only(self) -> bool:
         return not self.model.config.uses_future_batch
 
 
-def agent_checkpoint(model: NavQModel, *, encoder: str, observation_space: str, q_source: str, qmodel: torch.nn.Module | None = None,
+def agent_checkpoint(model: NavQModel, *, encoder: str, observation_space: str, q_source: str, observations: str = BBOX, qmodel: torch.nn.Module | None = None,
                      gamma: float = DEFAULT_GAMMA, train_config: dict | None = None, iteration: int = 0, optimizer: torch.optim.Optimizer | None = None,
                      best_val: float | None = None) -> Checkpoint:
     """Build an agent checkpoint (the Q-model's config and weights are embedded)."""
@@ -170,7 +184,8 @@ def agent_checkpoint(model: NavQModel, *, encoder: str, observation_space: str, 
         raise ValueError(f"q_source must be one of {Q_SOURCE_KINDS}, got {q_source!r}")
     if q_source == "model" and qmodel is None and model.config.uses_future_batch:
         raise ValueError("q_source='model' needs the Q-model to embed")
-    extra = {"encoder": encoder, "observation_space": observation_space, "q_source": q_source, "gamma": float(gamma), "qmodel": None}
+    extra = {"encoder": encoder, "observation_space": observation_space, "q_source": q_source, "gamma": float(gamma), "qmodel": None,
+             "observations": parse_observations(observations).name}
     if qmodel is not None and q_source == "model":
         extra["qmodel"] = {"config": dataclasses.asdict(qmodel.config), "model": qmodel.state_dict()}
     return Checkpoint(AGENT_KIND, dataclasses.asdict(model.config), model.state_dict(), train_config, iteration,
@@ -204,7 +219,15 @@ def load_agent(path: str | Path, device: torch.device | str = "cpu") -> AgentBun
         if qmodel.config.q_dim != model.config.q_dim:
             raise NavqInputError(f"embedded Q-model gives {qmodel.config.q_dim}-d features, the agent expects {model.config.q_dim}", path)
     logger.info("loaded agent %s (%s, q_source %s)", path, "NavQ" if model.config.uses_future_batch else "history-only", extra["q_source"])
-    return AgentBundle(model.to(device).eval(), qmodel, extra["encoder"], extra["observation_space"], extra["q_source"], float(extra.get("gamma", DEFAULT_GAMMA)), str(path))
+    try:
+        observations = parse_observations(extra.get("observations", BBOX)).name
+    except NavqInputError as err:
+        raise NavqInputError(f"agent checkpoint's 'observations': {err}", path) from None
+    space = str(extra["observation_space"])
+    if observations != BBOX and OBSERVATIONS_JOINER not in space:  # the tag names the observation model too
+        space = f"{space}{OBSERVATIONS_JOINER}{observations}"
+    return AgentBundle(model.to(device).eval(), qmodel, extra["encoder"], space, extra["q_source"],
+                       float(extra.get("gamma", DEFAULT_GAMMA)), str(path), observations)
 
 
 def checkpoint_kind(path: str | Path) -> str | None:
@@ -240,5 +263,5 @@ def load_q_source(path: str | Path, device: torch.device | str = "cpu") -> tuple
 
 
 __all__ = ["AGENT_KIND", "QMODEL_KIND", "AgentBundle", "Checkpoint", "agent_checkpoint", "check_state_dict", "checkpoint_kind", "config_diff",
-           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_q_source", "load_qmodel", "save_agent",
+           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_q_source", "load_qmodel", "qmodel_observations", "save_agent",
            "save_checkpoint"]

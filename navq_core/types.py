@@ -24,6 +24,7 @@ class SceneObject:
     elevation: float
     attributes: tuple[str, ...] = ()
     size: float = 0.0  # normalised 2D box area in its best view (0 when unknown)
+    distance: float = 0.0  # metres from the viewpoint (0 when unknown: REVERIE's bbox views, the synthetic houses)
 
 
 @dataclass(frozen=True)

@@ -45,14 +45,16 @@ from navq_core.encoders.hashing import HashTextEncoder
 from navq_core.errors import NavqInputError
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
-from navq_core.sim.scenes import EpisodeSource, synthetic_source
-from navq_ros import share
+from navq_core.observations import BBOX
+from navq_core.sim.scenes import EpisodeSource, reverie_source, synthetic_source
+from navq_core.paths import resolve
 
 log = logging.getLogger(__name__)
 
 DEFAULT_EPISODES = 6  # plus one warm-up episode
 BENCH_Q_DEADLINE_MS = 60_000.0  # never decide history-only in the benchmark: time the full NavQ step
 STARTUP_TIMEOUT_S = 180.0
+REVERIE_BENCH_SPLIT = "val_seen"  # the REVERIE split a user's clone and ../shared both have, on the train scans
 # A node sleeps between its messages, and a step that starts from sleep runs slower than one
 # right after the last (caches, CPU given away): on a busy machine that alone costs several ms.
 # The in-process run is repeated with this much sleep before each step to show that share.
@@ -146,27 +148,44 @@ class InProcess:
         return InProcessEpisode(steps, q_ms, tuple(run.trajectory))
 
 
+def episode_source(total: int, reverie_dir: Path | None, observations: str, split: str = "val_unseen",
+                   episodes_per_house: int = 2) -> tuple[EpisodeSource, dict]:
+    """The benchmark's episodes and sim_node's parameters for the same ones: ``total`` synthetic
+    unseen episodes, or, with ``reverie_dir``, a seeded ``total`` of REVERIE's val_seen episodes
+    observed through ``observations`` (the checkpoint's: a sightline agent's longer view texts)."""
+    if reverie_dir is None:
+        if observations != BBOX:
+            raise NavqInputError(f"this checkpoint was trained on {observations} observations of Matterport3D scans: "
+                                 "give --reverie-dir (a REVERIE-layout folder)", "--reverie-dir")
+        houses = math.ceil(total / episodes_per_house)
+        source_args = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
+                       "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house}
+        return synthetic_source(split, 0, houses, episodes_per_house), source_args
+    source_args = {"scene_source": "reverie", "reverie.data_dir": str(Path(reverie_dir).resolve()), "reverie.split": REVERIE_BENCH_SPLIT,
+                   "reverie.max_episodes": total, "reverie.observations": observations}
+    return reverie_source(reverie_dir, REVERIE_BENCH_SPLIT, max_episodes=total, observations=observations), source_args
+
+
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
-              split: str = "val_unseen", episodes_per_house: int = 2) -> dict:
+              split: str = "val_unseen", episodes_per_house: int = 2, reverie_dir: Path | None = None) -> dict:
     """The ROS-overhead benchmark (see the module docstring)."""
     from navq_ros.demo import needs_q_model, resolve_checkpoint
+    from navq_ros.launcher import checkpoint_observations
 
     if episodes < 1:
         raise NavqInputError(f"must be >= 1, got {episodes}", "--ros-episodes")
     total = episodes + 1  # the first is a warm-up
-    houses = math.ceil(total / episodes_per_house)
-    source = synthetic_source(split, 0, houses, episodes_per_house)
-    source_args = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
-                   "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house}
     with tempfile.TemporaryDirectory(prefix="navq-bench-ros-") as tmp:
         if checkpoint is None:
             try:
                 checkpoint = resolve_checkpoint(None)  # the shipped agent, where it is installed
             except NavqInputError:
                 pass
-        ckpt = share.resolve(checkpoint) if checkpoint is not None else random_checkpoint(Path(tmp) / "random_navq.pt")
+        ckpt = resolve(checkpoint) if checkpoint is not None else random_checkpoint(Path(tmp) / "random_navq.pt")
         if not ckpt.is_file():
             raise NavqInputError("checkpoint file not found", ckpt)
+        observations = checkpoint_observations(ckpt)[1]
+        source, source_args = episode_source(total, reverie_dir, observations, split, episodes_per_house)
         with_q = needs_q_model(ckpt)
         # Interleaved: each ROS episode is followed by the same episode in process (the nodes idle
         # meanwhile), so both sample the same machine. This machine's speed drifts between two
@@ -204,6 +223,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     return {
         "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
         "episodes": episodes,
+        "scenes": source.name,  # synthetic:val_unseen, or reverie:val_seen
+        "observations": observations,
         "steps": len(ros),
         "ros_ms": ros_ms,
         "inprocess_ms": in_ms,

@@ -188,8 +188,9 @@ def _blocked(msg: Observation, source: str) -> tuple[tuple[str, str], ...]:
 
 
 # ----------------------------------------------------------------------------- detections
-def detections_from_msg(msg: ViewDetections, min_score: float = 0.0, source: str = "detections") -> list[Detection]:
-    """The labelled detections of one view with score >= ``min_score``; NavqInputError when malformed."""
+def detections_from_msg(msg: ViewDetections, min_score: float = 0.0, source: str = "detections", max_distance: float = 0.0) -> list[Detection]:
+    """The labelled detections of one view with score >= ``min_score`` and, when ``max_distance``
+    > 0, a known distance within it (unknown distances, 0, are kept); NavqInputError when malformed."""
     _finite(msg.view_heading, "view_heading", source)
     _finite(msg.view_elevation, "view_elevation", source)
     out = []
@@ -201,7 +202,7 @@ def detections_from_msg(msg: ViewDetections, min_score: float = 0.0, source: str
                   (("score", d.score), ("heading", d.heading), ("elevation", d.elevation), ("distance", d.distance), ("size", d.size))]
         if values[3] < 0.0 or not 0.0 <= values[4] <= 1.0:
             raise NavqInputError(f"{where}: distance must be >= 0 and size in [0, 1], got {values[3]}, {values[4]}", source)
-        if values[0] >= min_score:
+        if values[0] >= min_score and not (max_distance > 0 and values[3] > max_distance):
             out.append(Detection(d.id, d.label.strip(), tuple(d.attributes), *values))
     return out
 

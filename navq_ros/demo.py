@@ -27,7 +27,7 @@ from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
 from navq_core.eval.metrics import format_metrics, score_episode, summarize
 from navq_core.process import Bringup
 from navq_core.sim.scenes import EpisodeSource, synthetic_source
-from navq_ros import share
+from navq_core.paths import resolve
 from navq_ros.driver import EpisodeDriver, EpisodeTrace, ros_session
 from navq_ros.launcher import launch_specs
 
@@ -45,7 +45,7 @@ _NOTEWORTHY = re.compile(r"\[(WARN|ERROR|FATAL)\]|Traceback|Error")
 def resolve_checkpoint(checkpoint: Path | None) -> Path:
     """--checkpoint (relative to the cwd), else the shipped agent; a clear error when it is not there."""
     try:
-        path = share.resolve(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
+        path = resolve(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
     except NavqInputError as err:
         raise NavqInputError(f"no trained agent ({err}); {TRAIN_HINT}") from None
     if not path.is_file():

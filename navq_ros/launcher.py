@@ -25,8 +25,9 @@ from pathlib import Path
 import yaml
 
 from navq_core.errors import NavqInputError
+from navq_core.observations import SIGHTLINE, parse_observations
 from navq_core.process import Bringup, NodeSpec
-from navq_ros import share
+from navq_core.paths import resolve
 from navq_ros.entry_points import BRINGUP, NODES as NODE_MODULES, ROBOT_NODES
 
 NODES = BRINGUP  # navq launch's default bring-up
@@ -36,7 +37,7 @@ DEFAULT_PARAMS = "package://navq_ros/config/navq.yaml"  # share/navq_ros/config/
 
 def default_params_file() -> Path:
     """navq_ros's config/navq.yaml: the installed one (a source checkout's own: see navq_ros.share)."""
-    return share.resolve(DEFAULT_PARAMS)
+    return resolve(DEFAULT_PARAMS)
 
 
 def overlay_params(path: Path, overrides: Mapping[str, Mapping[str, object]]) -> Path:
@@ -72,12 +73,16 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
     """
     extra: dict[str, dict[str, object]] = {name: dict((overrides or {}).get(name, {})) for name in ALL_NODES}
     if checkpoint is not None:
-        extra["agent_node"]["checkpoint"] = str(checkpoint)
-        extra["qmodel_node"]["checkpoint"] = str(checkpoint)
-        encoder = checkpoint_encoder(checkpoint)
+        checkpoint = resolve(checkpoint)  # navq_core.paths' one rule: the nodes get the file it found
+        extra["agent_node"]["checkpoint"] = str(checkpoint.absolute())
+        extra["qmodel_node"]["checkpoint"] = str(checkpoint.absolute())
+        encoder, observations = checkpoint_observations(checkpoint)
         extra["sim_node"].setdefault("encoder", encoder)
+        extra["sim_node"].setdefault("reverie.observations", observations)
         extra["map_bridge_node"].setdefault("encoder", encoder)
-    files = [params or default_params_file()]
+        if observations.startswith(f"{SIGHTLINE}:"):  # a detector's labels then stop at the checkpoint's range
+            extra["map_bridge_node"].setdefault("sight_range_m", parse_observations(observations).sight_range_m)
+    files = [resolve(params) if params is not None else default_params_file()]
     if any(extra.values()):
         files.append(overlay_params(overlay_dir / "navq_overrides.yaml", extra))
     return node_specs(nodes, files)
@@ -85,14 +90,20 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
 
 def checkpoint_encoder(path: str | Path) -> str:
     """The text encoder spec an agent checkpoint was trained with."""
+    return checkpoint_observations(path)[0]
+
+
+def checkpoint_observations(path: str | Path) -> tuple[str, str]:
+    """(text encoder spec, observation model) an agent checkpoint was trained with (older checkpoints: bbox)."""
     from navq_core.checkpoints import AGENT_KIND
     from navq_core.checkpoints import load_checkpoint
+    from navq_core.observations import BBOX
 
-    ckpt = load_checkpoint(share.resolve(path), AGENT_KIND)
+    ckpt = load_checkpoint(resolve(path), AGENT_KIND)
     encoder = (ckpt.extra or {}).get("encoder")
     if not encoder:
         raise NavqInputError("agent checkpoint names no text encoder", path)
-    return str(encoder)
+    return str(encoder), str((ckpt.extra or {}).get("observations", BBOX))
 
 
 def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overlay_dir: Path) -> dict:

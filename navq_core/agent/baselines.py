@@ -10,6 +10,11 @@ from navq_core.types import Action, Episode, Observation
 # Zero-shot stop rule: stop once an object name at the current node is at least this
 # similar (cosine, MiniLM) to the instruction. Chosen on synthetic train houses.
 DEFAULT_STOP_SIMILARITY = 0.45
+# ... and only for an object this close, where its distance is known (sightline views, a
+# detector with depth): 2.0 m is the 95th percentile of the distance between REVERIE's BBox
+# objects and the viewpoints that list them (../shared/DESIGN.md), i.e. "an object of this
+# viewpoint". Objects of unknown distance (0: bbox views, the synthetic houses) always count.
+DEFAULT_STOP_RANGE_M = 2.0
 
 
 class RandomWalkAgent:
@@ -49,12 +54,15 @@ class TextFrontierAgent:
     instruction and the text of the view that looked at it; the agent goes to the best
     frontier node anywhere on its map. It stops where an object name matches the
     instruction well enough, naming that object; at the end of the budget it returns to
-    the visited node with the best object match.
+    the visited node with the best object match. Only objects within ``stop_range_m`` count for
+    stopping where distances are known (far ones still score the frontier through the view texts).
     """
 
-    def __init__(self, encoder: TextEncoder, stop_similarity: float = DEFAULT_STOP_SIMILARITY) -> None:
+    def __init__(self, encoder: TextEncoder, stop_similarity: float = DEFAULT_STOP_SIMILARITY,
+                 stop_range_m: float = DEFAULT_STOP_RANGE_M) -> None:
         self.encoder = encoder
         self.stop_similarity = stop_similarity
+        self.stop_range_m = stop_range_m
         self._goal = np.zeros(encoder.dim, dtype=np.float32)
         self.frontier: dict[str, float] = {}
         self.visited: set[str] = set()
@@ -88,7 +96,7 @@ class TextFrontierAgent:
         return Action(node, self.best_here[node][1])
 
     def _best_object(self, obs: Observation) -> tuple[float, str | None]:
-        objs = obs.view.objects
+        objs = [o for o in obs.view.objects if o.distance <= self.stop_range_m]  # 0: unknown, near enough
         if not objs:
             return -1.0, None
         sims = self.encoder.encode([o.name for o in objs]) @ self._goal

@@ -11,11 +11,18 @@ TEXT_SPACE = "text"  # views and objects are sentence embeddings of their descri
 IMAGE_SPACE = "image"  # views are image embeddings of camera frames (e.g. CLIP), objects their names in the same space
 
 
-def observation_space(kind: str, encoder_name: str) -> str:
-    """The observation-space tag a checkpoint records and an Instruction announces, e.g. "text:minilm-l6-v2"."""
+OBSERVATIONS_JOINER = "+"  # "text:minilm-l6-v2+sightline:8": the encoder's space, then the observation model
+DEFAULT_OBSERVATIONS = "bbox"  # navq_core.observations.BBOX (not imported: this module stays light); left out of the tag
+
+
+def observation_space(kind: str, encoder_name: str, observations: str = DEFAULT_OBSERVATIONS) -> str:
+    """The observation-space tag a checkpoint records and an Instruction announces, e.g.
+    "text:minilm-l6-v2" (REVERIE's bbox views, the synthetic houses, a detector's labels) or
+    "text:minilm-l6-v2+sightline:8" (navq_core.observations: the sightline model, 8 m)."""
     if kind not in (TEXT_SPACE, IMAGE_SPACE):
         raise ValueError(f"observation space kind must be {TEXT_SPACE!r} or {IMAGE_SPACE!r}, got {kind!r}")
-    return f"{kind}:{encoder_name}"
+    tag = f"{kind}:{encoder_name}"
+    return tag if observations in ("", DEFAULT_OBSERVATIONS) else f"{tag}{OBSERVATIONS_JOINER}{observations}"
 
 
 def same_space(announced: str, expected: str) -> bool:

@@ -50,7 +50,8 @@ def register(sub: argparse._SubParsersAction, plugins: Mapping[str, Bench], miss
         plugin.add_arguments(p)
     p.add_argument("--train-iters", type=int, default=3, help="train: iterations timed per stage and path (default 3)")
     p.add_argument("--train-threads", type=int, default=0, help="train: intra-op threads of the fast paths (default 0 = auto; the references run 1)")
-    p.add_argument("--reverie-dir", type=Path, default=None, help="train: REVERIE-layout folder (default: ../shared/data/reverie if present)")
+    p.add_argument("--reverie-dir", type=Path, default=None, help="train: REVERIE-layout folder (default: ../shared/data/reverie if present); "
+                   "ros: time the checkpoint on this folder's val_seen episodes through its observation model (needed for a sightline checkpoint)")
     p.add_argument("--reverie-scans", type=int, default=2, help="train: REVERIE train scans to train on (a subset; default 2)")
     p.add_argument("--device", default="cpu", help="train: torch device (default cpu)")
     p.set_defaults(func=functools.partial(run, plugins=dict(plugins), missing=dict(missing)))

@@ -8,6 +8,11 @@ of a checkpoint.
 
     navq eval --data-dir ../shared/data/reverie --split val_seen --checkpoint checkpoints/reverie_text/navq.pt --out p.json
     navq eval --synthetic test_unseen --houses 40 --agent text-frontier --out tf.json
+    navq eval --data-dir DIR --split val_seen --agent text-frontier --observations checkpoints/reverie_sightline/navq.pt --out tf.json
+
+A REVERIE checkpoint is run on the observations it was trained on (its observation model,
+e.g. ``sightline:8``); ``--observations`` names them for a reference agent, either as a model
+(``bbox``, ``sightline``, ``sightline:RANGE``) or as an agent checkpoint whose model to use.
 """
 
 from __future__ import annotations
@@ -49,6 +54,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     who.add_argument("--agent", choices=sorted(REFERENCE_AGENTS), help="a reference agent instead of a checkpoint: the zero-shot "
                      "text-similarity frontier search or a random walk (seed 0)")
     p.add_argument("--encoder", default="minilm", help="--agent text-frontier: text encoder spec (default minilm)")
+    p.add_argument("--observations", default=None, metavar="MODEL|CKPT",
+                   help="REVERIE: the observation model of the views: bbox (REVERIE's 3 m boxes), sightline or sightline:RANGE "
+                        "(what a camera sees within RANGE m, default 8), or an agent checkpoint whose model to use "
+                        "(default: the checkpoint's own; bbox for --agent); a checkpoint refuses another")
     p.add_argument("--out", type=Path, required=True, help="predictions JSON (REVERIE submission format)")
     p.add_argument("--per-episode", type=Path, default=None, help="also write each episode's metrics (JSON, as navq score --per-episode) here")
     p.add_argument("--by-floor", action="store_true", help="also the metrics of the same-floor and other-floor episodes (as navq score --by-floor)")
@@ -70,6 +79,25 @@ def q_source_for(bundle: AgentBundle, pool: EpisodePool, which: str) -> QSource 
         return make_q_source(kind, qmodel=bundle.qmodel, graphs=pool.graphs(), features=pool.features, episodes=pool.episodes, gamma=bundle.gamma)
     except ValueError as err:
         raise NavqInputError(str(err), bundle.source) from None
+
+
+def observations_for(spec: str | None, bundle: AgentBundle | None) -> str:
+    """The observation model of a REVERIE evaluation: ``--observations`` (a model, or an agent
+    checkpoint whose model to take), else the checkpoint's own, else bbox. A checkpoint run on
+    observations other than its own is refused, naming both."""
+    from navq_core.observations import BBOX, parse_observations
+
+    if spec is not None and (spec.endswith(".pt") or spec.startswith("package://")):
+        from navq_core.checkpoints import load_agent
+
+        spec = load_agent(spec).observations
+    if spec is None:
+        return bundle.observations if bundle is not None else BBOX
+    model = parse_observations(spec).name
+    if bundle is not None and model != bundle.observations:
+        raise NavqInputError(f"--observations {model}: this checkpoint was trained on {bundle.observations} observations "
+                             "(leave --observations out to use them)", bundle.source)
+    return model
 
 
 def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) -> Prediction:
@@ -105,12 +133,17 @@ def run(args: argparse.Namespace) -> dict:
     if args.data_dir is not None:
         from navq_core.data.reverie import ReverieDataset
 
-        ds = ReverieDataset(args.data_dir)
+        observations = observations_for(args.observations, bundle)
+        ds = ReverieDataset(args.data_dir, observations)
         if args.split not in ds.splits():
             raise NavqInputError(f"no split {args.split!r}; available: {ds.splits()}", args.data_dir)
-        pool = reverie_pool(args.data_dir, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store)
+        pool = reverie_pool(args.data_dir, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store,
+                            observations=observations)
         has_gt, split = ds.has_ground_truth(args.split), args.split
     else:
+        if args.observations is not None:
+            raise NavqInputError("--observations applies to REVERIE folders (--data-dir): synthetic houses have their own", "navq eval")
+        observations = None
         from navq_core.synth import split_seeds
         from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 
@@ -130,7 +163,7 @@ def run(args: argparse.Namespace) -> dict:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_predictions(args.out, preds)
     summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint) if bundle else None, "agent": args.agent or "checkpoint",
-                     "out": str(args.out), "episodes": len(preds)}
+                     "out": str(args.out), "episodes": len(preds), "observations": observations}
     if has_gt:
         report = score_results(triples, graphs)
         print(format_metrics(report.metrics))

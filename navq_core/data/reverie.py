@@ -26,11 +26,15 @@ from typing import Any
 
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
-from navq_core.graph.geometry import view_angles
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX, read_json, load_connectivity
 from navq_core.graph.navgraph import NavGraph
+from navq_core.observations import SIGHTLINE, ObservationModel, parse_observations
+from navq_core.observations.bbox import (  # noqa: F401 (re-exported: the REVERIE reader's names)
+    EMPTY_VIEW_TEXT, IMAGE_HEIGHT, IMAGE_WIDTH, VIEW_TEXT_SEPARATOR, object_direction, observation_from_boxes, scene_object, view_texts,
+)
+from navq_core.observations.sightline import SightlineScan, read_sight_lines
 from navq_core.scene import Scene
-from navq_core.types import Episode, NodeObservation, SceneObject
+from navq_core.types import Episode, NodeObservation
 
 logger = logging.getLogger(__name__)
 
@@ -39,10 +43,8 @@ SPLITS_DIR = Path("tasks/REVERIE/data_v2")
 BBOX_DIR = Path("tasks/REVERIE/data/BBox")
 SPLIT_PREFIX, SPLIT_SUFFIX = "REVERIE_", ".json"
 
-EMPTY_VIEW_TEXT = "nothing"  # the text of a view in which no annotated object is visible
-VIEW_TEXT_SEPARATOR = ", "  # joins the object names visible in one view
 NAME_WORD_JOINER = "#"  # REVERIE writes multi-word names as "dining#chair"
-IMAGE_WIDTH, IMAGE_HEIGHT = 640, 480  # MP3D view resolution the bbox2d boxes are given in
+
 BOX_LEN = 4  # bbox2d entries are [x, y, w, h]
 
 
@@ -114,62 +116,18 @@ def read_bbox_file(path: str | Path) -> dict[str, tuple[BoxedObject, ...]]:
     return {str(vp): _parse_objects(objs, path, str(vp)) for vp, objs in _read_bbox_raw(path).items()}
 
 
-def view_texts(objects: tuple[BoxedObject, ...]) -> tuple[str, ...]:
-    """The 36 view texts of a viewpoint: the names visible in each view (deduplicated,
-    first-seen order), or :data:`EMPTY_VIEW_TEXT` for a view that shows no object."""
-    names: list[list[str]] = [[] for _ in range(NUM_VIEWS)]
-    for obj in objects:
-        for k in obj.view_indices:
-            if obj.name not in names[k]:
-                names[k].append(obj.name)
-    return tuple(VIEW_TEXT_SEPARATOR.join(n) if n else EMPTY_VIEW_TEXT for n in names)
-
-
-def object_direction(view_indices: tuple[int, ...]) -> tuple[float, float]:
-    """Direction of an object seen in some views: the circular mean of their centre
-    headings (in [0, 2pi)) and the mean of their centre elevations."""
-    assert view_indices, "an object needs at least one visible view"
-    angles = [view_angles(k) for k in view_indices]
-    heading = math.atan2(sum(math.sin(h) for h, _ in angles), sum(math.cos(h) for h, _ in angles)) % (2.0 * math.pi)
-    elevation = sum(e for _, e in angles) / len(angles)
-    return heading, elevation
-
-
-def scene_object(obj: BoxedObject) -> SceneObject:
-    """A visible BBox object as a SceneObject (size: area of its largest box / image area)."""
-    heading, elevation = object_direction(obj.view_indices)
-    largest = max((w * h for _, _, w, h in obj.boxes), default=0.0)
-    return SceneObject(
-        obj_id=obj.obj_id,
-        name=obj.name,
-        view_indices=obj.view_indices,
-        heading=heading,
-        elevation=elevation,
-        size=largest / (IMAGE_WIDTH * IMAGE_HEIGHT),
-    )
-
-
-def observation_from_boxes(node_id: str, objects: tuple[BoxedObject, ...]) -> NodeObservation:
-    """The text observation of a viewpoint from its BBox objects (invisible ones dropped)."""
-    visible = tuple(o for o in objects if o.view_indices)
-    unique_names = list(dict.fromkeys(o.name for o in visible))
-    return NodeObservation(
-        node_id=node_id,
-        view_texts=view_texts(visible),
-        objects=tuple(scene_object(o) for o in visible),
-        description=VIEW_TEXT_SEPARATOR.join(unique_names),
-    )
-
-
 class ReverieDataset:
     """A REVERIE-layout folder: splits, episodes, graphs, goal viewpoints and scenes.
 
     Args:
         data_dir: the folder (see the module docstring for its layout).
+        observations: the observation model of :meth:`observation` and :meth:`scene`
+            (:mod:`navq_core.observations`: ``bbox``, the default, or ``sightline[:RANGE]``).
     """
 
-    def __init__(self, data_dir: str | Path) -> None:
+    def __init__(self, data_dir: str | Path, observations: str | ObservationModel | None = None) -> None:
         self.root = Path(data_dir)
+        self.observations = parse_observations(observations)
         if not self.root.is_dir():
             where = "" if self.root.is_absolute() else f" (a relative path: resolved against the current directory, {Path.cwd()})"
             raise NavqInputError(f"REVERIE data folder not found{where}", self.root)
@@ -178,9 +136,10 @@ class ReverieDataset:
         self._boxes: dict[str, _ScanBoxes] = {}
         self._bbox_files: dict[str, list[Path]] | None = None
         self._episodes: dict[str, list[Episode]] = {}
+        self._sightlines: dict[str, SightlineScan] = {}
 
     def __repr__(self) -> str:
-        return f"ReverieDataset({str(self.root)!r})"
+        return f"ReverieDataset({str(self.root)!r}, observations={self.observations.name!r})"
 
     # ------------------------------------------------------------------ splits
     def splits(self) -> list[str]:
@@ -330,9 +289,24 @@ class ReverieDataset:
         entry = self._scan_boxes(scan).raw.get(viewpoint)
         return () if entry is None else _parse_objects(entry[1], entry[0], viewpoint)
 
+    def scan_bbox_objects(self, scan: str) -> dict[str, tuple[BoxedObject, ...]]:
+        """Every BBox viewpoint of a scan with its objects (parsed and validated)."""
+        return {vp: _parse_objects(objs, path, vp) for vp, (path, objs) in self._scan_boxes(scan).raw.items()}
+
+    def sightline(self, scan: str) -> SightlineScan:
+        """The scan's sightline model at this dataset's sight range (objects placed once, cached)."""
+        model = self._sightlines.get(scan)
+        if model is None:
+            cameras, sees = read_sight_lines(self.connectivity_path(scan))
+            model = self._sightlines[scan] = SightlineScan(cameras, sees, self.scan_bbox_objects(scan), self.observations.sight_range_m)
+        return model
+
     # ------------------------------------------------------------------ scenes
     def observation(self, scan: str, viewpoint: str) -> NodeObservation:
-        """The text observation at a viewpoint (see :func:`observation_from_boxes`)."""
+        """The text observation at a viewpoint under this dataset's observation model
+        (``bbox``: :func:`observation_from_boxes`; ``sightline``: :class:`SightlineScan`)."""
+        if self.observations.kind == SIGHTLINE:
+            return self.sightline(scan).observation(viewpoint)
         return observation_from_boxes(viewpoint, self.bbox_objects(scan, viewpoint))
 
     def scene(self, scan: str) -> Scene:

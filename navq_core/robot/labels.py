@@ -78,7 +78,7 @@ def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], f
         views_of = merged[obj_id]
         best = max((d for _, d in views_of), key=lambda d: d.size)  # its direction from the view that shows it best
         objects.append(SceneObject(obj_id, best.label, tuple(k for k, _ in views_of), best.heading, best.elevation,
-                                   best.attributes, max(d.size for _, d in views_of)))
+                                   best.attributes, max(d.size for _, d in views_of), best.distance))
     return NodeObservation(node_id, tuple(texts), tuple(objects), description=description)
 
 

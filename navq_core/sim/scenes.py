@@ -41,6 +41,7 @@ class SourceConfig:
     scans: tuple[str, ...] = ()  # only these scans (empty = all)
     max_episodes: int = 0  # a seeded subset of this many REVERIE episodes (0 = all)
     seed: int = 0
+    observations: str = "bbox"  # REVERIE: the views' observation model (navq_core.observations)
 
 
 class EpisodeSource:
@@ -101,13 +102,15 @@ def synthetic_source(split: str, house_offset: int, num_houses: int, episodes_pe
     return EpisodeSource(f"synthetic:{split}", episodes, {h.scene.scan: h.scene for h in houses})
 
 
-def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = (), max_episodes: int = 0, seed: int = 0) -> EpisodeSource:
-    """A REVERIE-layout folder's split (optionally some scans, a seeded subset like navq eval)."""
+def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = (), max_episodes: int = 0, seed: int = 0,
+                   observations: str = "bbox") -> EpisodeSource:
+    """A REVERIE-layout folder's split (optionally some scans, a seeded subset like navq eval),
+    observed through ``observations`` (:mod:`navq_core.observations`)."""
     from navq_core.data.reverie import ReverieDataset
 
     if not str(data_dir):
         raise NavqInputError("scene_source 'reverie' needs reverie.data_dir", "reverie.data_dir")
-    ds = ReverieDataset(data_dir)
+    ds = ReverieDataset(data_dir, observations)
     if split not in ds.splits():
         raise NavqInputError(f"no split {split!r}; available: {ds.splits()}", data_dir)
     episodes = ds.episodes(split, scans=set(scans) if scans else None)
@@ -121,7 +124,7 @@ def make_source(cfg: SourceConfig) -> EpisodeSource:
     if cfg.kind == "synthetic":
         return synthetic_source(cfg.split, cfg.house_offset, cfg.num_houses, cfg.episodes_per_house)
     if cfg.kind == "reverie":
-        return reverie_source(cfg.data_dir, cfg.reverie_split, cfg.scans, cfg.max_episodes, cfg.seed)
+        return reverie_source(cfg.data_dir, cfg.reverie_split, cfg.scans, cfg.max_episodes, cfg.seed, cfg.observations)
     raise NavqInputError(f"unknown scene source {cfg.kind!r}; choose from {list(SCENE_SOURCES)}", "scene_source")
 
 

@@ -129,11 +129,12 @@ def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: 
 
 
 def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
-                 store: FeatureStore | None = None) -> EpisodePool:
-    """REVERIE episodes of a split (optionally only some scans, a seeded subset)."""
+                 store: FeatureStore | None = None, observations: str = "bbox") -> EpisodePool:
+    """REVERIE episodes of a split (optionally only some scans, a seeded subset), observed
+    through ``observations`` (:mod:`navq_core.observations`)."""
     from navq_core.data.reverie import ReverieDataset
 
-    ds = ReverieDataset(data_dir)
+    ds = ReverieDataset(data_dir, observations)
     episodes = ds.episodes(split, scans=set(scans) if scans is not None else None)
     if max_episodes is not None and len(episodes) > max_episodes:
         pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)

@@ -38,6 +38,7 @@ from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
+from navq_core.observations import BBOX, parse_observations
 from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, config_diff, load_agent, load_checkpoint
 from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
 from navq_core.data.rooms import ROOM_CLASSES, RoomLabels, training_room_labels
@@ -83,7 +84,13 @@ class AgentDataConfig:
     # reverie: REVERIE-format files whose episodes join stage 2's pool, not stage 3's (``navq augment``'s
     # generated instructions: pre-train on real + generated, fine-tune on real); an episode on a dev scan is an error naming its file.
     extra_train_files: tuple[str, ...] = ()
-    ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files",)
+    # reverie: the observation model of every view (navq_core.observations): bbox (REVERIE's 3 m
+    # boxes) or sightline[:RANGE] (what a camera sees, RANGE metres, default 8); the checkpoint records it.
+    observations: str = "bbox"
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files", "observations")
+
+    def __post_init__(self) -> None:
+        self.observations = parse_observations(self.observations).name
 
 
 @dataclass
@@ -222,11 +229,14 @@ def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.
     """The configured Q-feature source (q_source=model loads cfg.qmodel)."""
     qmodel = None
     if cfg.q_source == "model":
-        from navq_core.checkpoints import load_qmodel
+        from navq_core.checkpoints import load_qmodel, qmodel_observations
 
         if not cfg.qmodel:
             raise ValueError("q_source=model needs qmodel=<path to a Q-model checkpoint>")
         qmodel = load_qmodel(cfg.qmodel, device)
+        if cfg.data.source == "reverie" and qmodel_observations(cfg.qmodel) != cfg.data.observations:
+            raise NavqInputError(f"the Q-model was trained on {qmodel_observations(cfg.qmodel)} observations, the agent's "
+                                 f"data.observations is {cfg.data.observations} (train a Q-model on the agent's)", cfg.qmodel)
     return make_q_source(cfg.q_source, qmodel=qmodel, graphs={s: g for p in pools for s, g in p.graphs().items()},
                          features={s: f for p in pools for s, f in p.features.items()},
                          episodes=[e for p in pools for e in p.episodes], gamma=cfg.gamma)
@@ -258,8 +268,8 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store)
-        dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store)
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, d.observations)
+        dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store, d.observations)
         return train, dev
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
 
@@ -275,7 +285,7 @@ def pretrain_pool(cfg: AgentTrainConfig, encoder: TextEncoder, train: EpisodePoo
         raise ValueError(f"data.extra_train_files needs data.source=reverie, got {d.source!r}")
     from navq_core.data.reverie import ReverieDataset
 
-    ds = ReverieDataset(d.data_dir)
+    ds = ReverieDataset(d.data_dir, d.observations)
     files = {path: ds.episodes_from_file(path) for path in d.extra_train_files}  # each file read once
     check_extra_train_files(files, set(d.dev_scans))
     extra = [e for episodes in files.values() for e in episodes if e.scan in train.scenes]
@@ -344,6 +354,7 @@ class AgentTrainer(Trainer):
         torch.manual_seed(cfg.seed + dist.rank)
         self.rng = np.random.default_rng([cfg.seed, dist.rank])
         self.encoder = make_text_encoder(cfg.encoder, cache_dir=default_cache_dir())
+        self.observations = cfg.data.observations if cfg.data.source == "reverie" else BBOX  # the views' observation model (navq_core.observations)
         self.train_pool, self.dev_pool = make_pools(cfg, self.encoder)
         self.pretrain_pool = pretrain_pool(cfg, self.encoder, self.train_pool)  # train_pool + data.extra_train_files
         self.q_source = q_source_for(cfg, [self.pretrain_pool, self.dev_pool], device)
@@ -428,8 +439,8 @@ class AgentTrainer(Trainer):
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         cfg = self.cfg
-        ckpt = agent_checkpoint(self.model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, self.encoder.name),
-                                q_source=cfg.q_source, qmodel=self.qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg),
+        ckpt = agent_checkpoint(self.model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, self.encoder.name, self.observations),
+                                observations=self.observations, q_source=cfg.q_source, qmodel=self.qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg),
                                 iteration=done, optimizer=self.optimizer if full else None, best_val=self.best_score)
         if full:
             ckpt.extra["rng"] = rng_states(self.rng, self.gen)

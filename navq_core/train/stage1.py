@@ -39,6 +39,7 @@ from navq_core import config
 from navq_core.constants import DEFAULT_GAMMA
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.errors import NavqInputError
+from navq_core.observations import parse_observations
 from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
 from navq_core.graph.navgraph import NavGraph
@@ -73,6 +74,7 @@ class DataConfig:
     bucket: int = 8  # batches drawn together and grouped by walk length (less padding); 1 = off
     val_samples: int = 512  # fixed held-out walks evaluated at every eval
     workers: int = 1  # processes for the ground-truth Q precompute
+    observations: str = "bbox"  # reverie: the observation model of the views (navq_core.observations: bbox | sightline[:RANGE])
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -83,6 +85,7 @@ class DataConfig:
                 raise ValueError(f"data.{name} must be a non-empty range [start, stop), got {(lo, hi)}")
         if min(self.max_len, self.bucket, self.val_samples, self.workers) < 1:
             raise ValueError("data.max_len, data.bucket, data.val_samples and data.workers must be >= 1")
+        self.observations = parse_observations(self.observations).name
 
 
 @dataclass
@@ -159,7 +162,7 @@ def load_scenes(cfg: Stage1Config) -> tuple[SceneList, SceneList]:
         return houses(tqdm(train, desc="train houses", leave=False)), houses(val)
     from navq_core.data.reverie import CONNECTIVITY_DIR, ReverieDataset
 
-    ds = ReverieDataset(d.reverie_dir)
+    ds = ReverieDataset(d.reverie_dir, d.observations)
     if not d.dev_scans:
         raise NavqInputError("data.dev_scans must name the held-out scans of a 'reverie' source")
     available = sorted(p.name[:-len(CONNECTIVITY_SUFFIX)] for p in (ds.root / CONNECTIVITY_DIR).glob(f"*{CONNECTIVITY_SUFFIX}"))

@@ -22,4 +22,5 @@ def run(args: argparse.Namespace) -> dict:
     require_ros()
     from navq_ros.bench import bench_ros  # rclpy from here on
 
-    return bench_ros(args.checkpoint, args.ros_episodes)
+    reverie_dir = getattr(args, "reverie_dir", None)  # navq bench's --reverie-dir (also train's)
+    return bench_ros(args.checkpoint, args.ros_episodes, reverie_dir=reverie_dir)

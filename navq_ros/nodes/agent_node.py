@@ -55,7 +55,8 @@ from navq_core.agent.qjoin import Arrival, QJoin, StepKey
 from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
-from navq_ros import diagnostics, qos, share, topics
+from navq_core.paths import resolve
+from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import fe_from_msg, local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param
@@ -66,7 +67,8 @@ WARN_THROTTLE_S = 5.0
 
 PARAMS = (
     Param("checkpoint", "package://navq_ros/checkpoints/synthetic/navq.pt", "the agent checkpoint (navq.pt, or the history-only "
-          "baseline.pt): package://PKG/PATH in PKG's share directory, any other path relative to the working directory", read_only=True),
+          "baseline.pt): package://PKG/PATH in PKG's share directory, any other path relative to the working directory (a checkout path "
+          "such as checkpoints/reverie_text/navq.pt missing there: the installed copy)", read_only=True),
     Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
     Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
     Param("q_deadline_ms", 500.0, "how long to wait for an observation's Q-features (after its history branch) before deciding history-only "
@@ -159,7 +161,7 @@ class AgentNode(ModelLifecycleNode):
         p = self.params.current
         _torch().set_num_threads(p.threads)
         try:
-            path = share.resolve(p.checkpoint)
+            path = resolve(p.checkpoint)  # navq_core.paths: the user's file, else the installed copy of a checkout path
             bundle = load_agent(path, p.device)
             self._encoder = make_text_encoder(bundle.encoder, cache_dir=default_cache_dir())
         except (NavqInputError, OSError, RuntimeError) as err:

@@ -49,6 +49,7 @@ from visualization_msgs.msg import MarkerArray
 
 from navq_core.agent.inputs import StepInput
 from navq_core.agent.spaces import IMAGE_SPACE, TEXT_SPACE, observation_space
+from navq_core.observations import BBOX, MAX_SIGHT_RANGE_M, SIGHTLINE, ObservationModel
 from navq_core.constants import NUM_HEADINGS, REVERIE_MAX_STEPS
 from navq_core.episode import EpisodeLedger, Outcome
 from navq_core.errors import NavqInputError
@@ -108,6 +109,9 @@ PARAMS = (
     Param("panorama_timeout_s", 5.0, "give up waiting for a complete panorama after this long (missing views: empty in labels "
           "mode, copied in clip mode)", low=0.1, high=3600.0),
     Param("min_score", 0.0, "labels mode: ignore detections with a lower score", low=0.0, high=1.0),
+    Param("sight_range_m", 0.0, "labels mode: ignore detections farther than this (metres; unknown distances are kept); "
+          "> 0 announces the sightline observation model of that range, as checkpoints/reverie_sightline expects "
+          "(navq launch --checkpoint sets it); 0 = keep all (the synthetic agents)", read_only=True, low=0.0, high=MAX_SIGHT_RANGE_M),
     Param("pose_topic", "amcl_pose", "the robot's pose in the map frame (relative names resolve in the node's namespace)",
           read_only=True),
     Param("pose_type", "amcl", "type of pose_topic: amcl (PoseWithCovarianceStamped), odom (nav_msgs/Odometry), pose (PoseStamped)",
@@ -142,6 +146,7 @@ class BridgeParams:
     panorama_rows: tuple[str, ...]
     panorama_timeout_s: float
     min_score: float
+    sight_range_m: float
     pose_topic: str
     pose_type: str
     goal_interface: str
@@ -183,7 +188,8 @@ class MapBridgeNode(Node):
         self.graph: NavGraph = load_graph(p.map)
         self.frame = p.frame_id or self.graph.frame
         self.encoder = self._make_encoder(p)
-        self.space = observation_space(TEXT_SPACE if p.mode == "labels" else IMAGE_SPACE, self.encoder.name)
+        sightline = ObservationModel(SIGHTLINE, p.sight_range_m).name if p.mode == "labels" and p.sight_range_m > 0 else BBOX
+        self.space = observation_space(TEXT_SPACE if p.mode == "labels" else IMAGE_SPACE, self.encoder.name, sightline)
         self.rows = sorted({ROWS[r] for r in p.panorama_rows})
         self.ledger = EpisodeLedger()
         self._run: _Run | None = None  # set exactly while the ledger has an episode running
@@ -322,7 +328,7 @@ class MapBridgeNode(Node):
         if run is None:
             return
         try:
-            dets = detections_from_msg(msg, self.params.current.min_score)
+            dets = detections_from_msg(msg, self.params.current.min_score, max_distance=self.params.current.sight_range_m)
         except NavqInputError as err:
             self._bad_sensor += 1
             self.get_logger().warning(f"rejected: {err}", throttle_duration_sec=1.0)

@@ -44,7 +44,8 @@ from navq_msgs.msg import EpisodeResult, Instruction, Observation, QFeatures
 from navq_core.agent.inputs import StepInput, encode_instruction
 from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
-from navq_ros import diagnostics, qos, share, topics
+from navq_core.paths import resolve
+from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, warm_up_step
 from navq_ros.params import Param
@@ -138,7 +139,7 @@ class QModelNode(ModelLifecycleNode):
         p = self.params.current
         torch.set_num_threads(p.threads)
         try:
-            path = share.resolve(p.checkpoint)
+            path = resolve(p.checkpoint)  # navq_core.paths: the user's file, else the installed copy of a checkout path
             model, agent = load_q_source(path, p.device)
         except (NavqInputError, OSError, RuntimeError) as err:
             self.get_logger().error(f"cannot load the Q-model: {err}")

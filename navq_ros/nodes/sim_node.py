@@ -31,6 +31,7 @@ from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.episode import EpisodeLedger, Outcome
 from navq_core.errors import NavqInputError
 from navq_core.features import SceneFeatures
+from navq_core.observations import BBOX, parse_observations
 from navq_core.scene import Scene
 from navq_core.sim.env import NavEnv
 from navq_core.sim.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, make_source
@@ -51,6 +52,14 @@ def _encoder_spec(spec: str) -> str:
     return "" if kind in ENCODER_KINDS else f"encoder must be a text encoder spec ({', '.join(ENCODER_KINDS)}[:...]), got {spec!r}"
 
 
+def _observations_spec(spec: str) -> str:
+    try:
+        parse_observations(spec)
+    except NavqInputError as err:
+        return str(err)
+    return ""
+
+
 PARAMS = (
     Param("scene_source", "synthetic", "where episodes come from: synthetic houses or a REVERIE-layout folder",
           read_only=True, choices=SCENE_SOURCES),
@@ -63,6 +72,9 @@ PARAMS = (
     Param("reverie.split", "val_unseen", "REVERIE split name, e.g. val_seen", read_only=True),
     Param("reverie.scans", (), "only these scans (unset = all)", read_only=True),
     Param("reverie.max_episodes", 0, "a seeded subset of this many episodes (0 = all)", read_only=True, low=0, high=10_000_000),
+    Param("reverie.observations", "bbox", "the views' observation model: bbox (REVERIE's 3 m boxes), sightline or sightline:RANGE "
+          "(what a camera sees within RANGE m): the agent checkpoint's (navq launch --checkpoint sets it)", read_only=True,
+          check=_observations_spec),
     Param("encoder", "minilm", "text encoder spec of the view and object features: the agent checkpoint's "
           "(minilm, hash, hash:<dim>, clip:<model>:<weights>)", read_only=True, check=_encoder_spec),
     Param("max_steps", REVERIE_MAX_STEPS, "decision budget per episode (REVERIE 15, SOON 20); applies to the next episode",
@@ -89,6 +101,7 @@ class SimParams:
     reverie_split: str
     reverie_scans: tuple[str, ...]
     reverie_max_episodes: int
+    reverie_observations: str
     encoder: str
     max_steps: int
     decision_timeout_s: float
@@ -100,7 +113,7 @@ class SimParams:
         return SourceConfig(kind=self.scene_source, split=self.synthetic_split, house_offset=self.synthetic_house_offset,
                             num_houses=self.synthetic_num_houses, episodes_per_house=self.synthetic_episodes_per_house,
                             data_dir=self.reverie_data_dir, reverie_split=self.reverie_split, scans=self.reverie_scans,
-                            max_episodes=self.reverie_max_episodes)
+                            max_episodes=self.reverie_max_episodes, observations=self.reverie_observations)
 
 
 @dataclass
@@ -194,10 +207,16 @@ class SimNode(Node):
         self._markers_pub.publish(graph_markers(scene.graph, episode.goal_viewpoints, episode.start, p.frame_id, stamp))
         self._instruction_pub.publish(Instruction(
             header=Header(stamp=stamp, frame_id=p.frame_id), episode_id=run.episode_id, step=0, instr_id=episode.instr_id,
-            scan=episode.scan, text=episode.instruction, feature_space=observation_space(TEXT_SPACE, self.encoder.name),
+            scan=episode.scan, text=episode.instruction, feature_space=self._feature_space(),
             max_steps=env.max_steps))
         self.get_logger().info(f"episode {run.episode_id} (index {index}): {episode.instruction!r}")
         self._publish_observation(obs)
+
+    def _feature_space(self) -> str:
+        """The announced observation space: the encoder's, and the REVERIE observation model (synthetic houses: their own)."""
+        p = self.params.current
+        observations = p.reverie_observations if p.scene_source == "reverie" else BBOX
+        return observation_space(TEXT_SPACE, self.encoder.name, parse_observations(observations).name)
 
     # ------------------------------------------------------------------ steps
     def _publish_observation(self, obs: SimObservation) -> None:

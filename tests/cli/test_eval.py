@@ -88,6 +88,37 @@ def test_reference_agents_on_reverie_agree_with_navq_score(tmp_path: Path, rever
     assert metrics["random-walk"]["invalid"] == metrics["text-frontier"]["invalid"] == 0
 
 
+@pytest.fixture(scope="module")
+def sightline_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "sightline.pt"
+    save_agent(path, NavQModel(NavQConfig(**SMALL, future=False)).eval(), encoder="hash", observation_space="text:hash-384+sightline:6",
+               q_source="none", observations="sightline:6")
+    return path
+
+
+def test_eval_uses_the_checkpoint_s_observation_model(tmp_path: Path, sightline_checkpoint: Path, checkpoint: Path, reverie_dir: Path) -> None:
+    """A checkpoint runs on its own observations; --observations names another only to be refused;
+    a reference agent takes a model or a checkpoint's."""
+    common = ("eval", "--data-dir", str(reverie_dir), "--split", "val_seen", "--scans", "1pXnuDYAj8r", "--max-episodes", "6")
+    proc = navq(*common, "--checkpoint", str(sightline_checkpoint), "--out", str(tmp_path / "p.json"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["observations"] == "sightline:6"
+    proc = navq(*common, "--checkpoint", str(checkpoint), "--out", str(tmp_path / "p.json"))
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["observations"] == "bbox"  # written before observation models: bbox
+    proc = navq(*common, "--checkpoint", str(sightline_checkpoint), "--observations", "bbox", "--out", str(tmp_path / "p.json"))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "--observations bbox: this checkpoint was trained on sightline:6 observations" in proc.stderr and str(sightline_checkpoint) in proc.stderr
+    for spec, want in (("sightline", "sightline:8"), (str(sightline_checkpoint), "sightline:6")):
+        proc = navq(*common, "--agent", "text-frontier", "--encoder", "hash", "--observations", spec, "--out", str(tmp_path / "tf.json"))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert json.loads(proc.stdout.strip().splitlines()[-1])["observations"] == want
+    proc = navq(*common, "--agent", "random-walk", "--observations", "sightline:far", "--out", str(tmp_path / "rw.json"))
+    assert proc.returncode == 2 and "sightline:far" in proc.stderr and "Traceback" not in proc.stderr
+    proc = navq("eval", "--synthetic", "val_unseen", "--houses", "1", "--agent", "random-walk", "--observations", "sightline", "--out", str(tmp_path / "rw.json"))
+    assert proc.returncode == 2 and "REVERIE" in proc.stderr
+
+
 def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
     proc = navq("eval", "--synthetic", "val_unseen", "--out", str(tmp_path / "p.json"))
     assert proc.returncode == 2 and "--checkpoint" in proc.stderr

@@ -82,3 +82,23 @@ def test_text_frontier_beats_random_walk_on_unseen_houses() -> None:
         return score_results([(e, r.trajectory, r.pred_obj_id) for (_, e), r in zip(eps, runs)], graphs).metrics.sr
 
     assert sr(TextFrontierAgent(enc)) > sr(RandomWalkAgent(seed=0)) + 5
+
+
+def test_text_frontier_stops_only_for_a_near_object_when_distances_are_known() -> None:
+    """A far object that matches the instruction scores the frontier but is no reason to stop
+    (sightline views, a detector with depth); unknown distances (0) always count."""
+    from navq_core.types import Candidate, NodeObservation, Observation, SceneObject
+
+    enc = HashTextEncoder()
+    episode = make_episodes(generate_house(7), 1)[0]
+
+    def step(distance: float) -> Action:
+        agent = TextFrontierAgent(enc, stop_similarity=0.9)
+        agent.reset(episode)
+        sink = SceneObject("7", episode.instruction, (12,), 0.0, 0.0, distance=distance)  # the instruction itself: similarity 1
+        view = NodeObservation("a", ("nothing",) * 36, (sink,))
+        obs = Observation(episode.instr_id, 0, "a", (0.0, 0.0, 0.0), 0.0, view, (Candidate("b", (0.0, 2.0, 0.0), 0.0, 0.0, 12, 2.0),))
+        return agent.act(obs)
+
+    assert step(0.0) == Action(None, "7") and step(1.8) == Action(None, "7")
+    assert step(6.0) == Action("b")

@@ -195,6 +195,12 @@ def test_detections_are_validated_and_filtered_by_score() -> None:
             cv.detections_from_msg(ViewDetections(detections=[bad]))
     with pytest.raises(NavqInputError, match="view_heading must be finite"):
         cv.detections_from_msg(ViewDetections(view_heading=math.inf))
+    # sight_range_m: a known distance beyond it is dropped, an unknown one (0) kept
+    far = LabelledDetection(id="5", label="bed", score=0.9, distance=9.5)
+    near = LabelledDetection(id="6", label="lamp", score=0.9, distance=0.0)
+    msg = ViewDetections(detections=[good, far, near])
+    assert [d.obj_id for d in cv.detections_from_msg(msg, max_distance=8.0)] == ["3", "6"]
+    assert [d.obj_id for d in cv.detections_from_msg(msg)] == ["3", "5", "6"]
 
 
 def test_observation_spaces_match_and_legacy_names_are_text() -> None:
@@ -206,3 +212,26 @@ def test_observation_spaces_match_and_legacy_names_are_text() -> None:
     assert not same_space("text:hash-384", text)
     with pytest.raises(ValueError, match="observation space kind"):
         observation_space("audio", "x")
+
+
+def test_a_sightline_checkpoint_sets_the_simulator_and_bridge(tmp_path) -> None:
+    """navq launch --checkpoint hands sim_node the checkpoint's observation model and the bridge its
+    sight range; the spaces they then announce are the one the checkpoint records."""
+    import yaml
+
+    from navq_core.agent.spaces import observation_space, same_space
+    from navq_core.checkpoints import load_agent, save_agent
+    from navq_core.models.navq import NavQConfig, NavQModel
+    from navq_ros.launcher import checkpoint_observations, launch_specs
+
+    space = observation_space("text", "hash-384", "sightline:6")
+    assert space == "text:hash-384+sightline:6" and observation_space("text", "hash-384") == "text:hash-384"
+    path = save_agent(tmp_path / "a.pt", NavQModel(NavQConfig(hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1,
+                                                                fe_layers=1, future=False)),
+                      encoder="hash", observation_space=space, q_source="none", observations="sightline:6")
+    assert load_agent(path).observations == "sightline:6" and checkpoint_observations(path) == ("hash", "sightline:6")
+    launch_specs(None, str(path), ["sim_node", "agent_node"], tmp_path)
+    overlay = yaml.safe_load((tmp_path / "navq_overrides.yaml").read_text())
+    assert overlay["sim_node"]["ros__parameters"]["reverie.observations"] == "sightline:6"
+    assert overlay["map_bridge_node"]["ros__parameters"]["sight_range_m"] == 6.0
+    assert not same_space("text:hash-384", space) and same_space(space, space)

@@ -129,3 +129,45 @@ def test_the_installed_cli_finds_the_shipped_configs_and_checkpoints_from_any_di
     assert bench.stdout.split() == [str(share / "config" / "agent_reverie.yaml"), str(share / "checkpoints" / "reverie_text" / "qmodel.pt")]
     missing = navq("eval", "--synthetic", "test_unseen", "--checkpoint", "checkpoints/synthetic/nothing.pt", "--out", "p.json")
     assert missing.returncode != 0 and "checkpoints/synthetic/nothing.pt: checkpoint file not found" in missing.stderr
+
+
+@pytest.mark.slow
+def test_ros_commands_take_checkout_paths_from_any_directory(prefix: Path, installed_env: dict[str, str], tmp_path: Path) -> None:
+    """navq_core.paths' one rule in every ROS command: a checkout path (config/..., checkpoints/...)
+    that the working directory lacks is the installed copy, the nodes get that file, and the log says so."""
+    import signal
+    import time
+
+    share = prefix / "share" / "navq_ros"
+    navq = str(Path(sys.prefix) / "bin" / "navq")  # the installed entry point, as a user runs it
+    ckpt, params = "checkpoints/synthetic/baseline.pt", "config/navq.yaml"
+    used = (f"using the installed {share / 'checkpoints' / 'synthetic' / 'baseline.pt'}", f"using the installed {share / 'config' / 'navq.yaml'}")
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([navq, *args], capture_output=True, text=True, env=installed_env, cwd=tmp_path, timeout=600)
+
+    for args in (("demo", "--episodes", "1", "--no-rrd", "--checkpoint", ckpt, "--params", params),
+                 ("soak", "--episodes", "2", "--houses", "1", "--warmup", "0", "--checkpoint", ckpt, "--params", params),
+                 ("robot-demo", "--episodes", "1", "--speed", "20", "--checkpoint", ckpt, "--params", params),
+                 ("bench", "ros", "--ros-episodes", "1", "--checkpoint", ckpt)):
+        proc = run(*args)
+        assert proc.returncode == 0, (args, proc.stdout[-2000:], proc.stderr[-3000:])
+        assert used[0] in proc.stderr, (args, proc.stderr[-3000:])
+        if "--params" in args:
+            assert used[1] in proc.stderr, (args, proc.stderr[-3000:])
+    # navq launch hands the nodes the installed file, not the relative path
+    proc = subprocess.Popen([navq, "launch", "--nodes", "agent_node", "--checkpoint", ckpt, "--params", params], env=installed_env,
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out = []
+    reader = __import__("threading").Thread(target=lambda: out.extend(proc.stdout), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 180
+    while not any("]: active" in ln for ln in out):
+        assert proc.poll() is None and time.monotonic() < deadline, ("".join(out)[-3000:], proc.stderr.read() if proc.poll() is not None else "")
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(60)
+    reader.join(5)
+    err = proc.stderr.read()
+    assert used[0] in err and used[1] in err, err[-3000:]
+    assert any(f"agent from {share / 'checkpoints' / 'synthetic' / 'baseline.pt'}" in ln for ln in out), "".join(out)[-3000:]

@@ -127,8 +127,10 @@ def main(argv: Sequence[str] | None = None, plugins: Plugins | None = None) -> i
     except NavqInputError as err:
         print(f"navq {args.command}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:  # CommandInterrupted carries what the command finished
         print(f"navq {args.command}: interrupted", file=sys.stderr)
+        partial = getattr(stop, "summary", None) or {"command": args.command}
+        print(json.dumps({**partial, "interrupted": True}, sort_keys=True))
         return EXIT_INTERRUPTED
     if summary is not None:
         print(json.dumps(summary, sort_keys=True))

@@ -16,3 +16,16 @@ class NavqInputError(ValueError):
     def __init__(self, message: str, source: str | Path | None = None) -> None:
         self.source = None if source is None else str(source)
         super().__init__(f"{self.source}: {message}" if self.source else message)
+
+
+class CommandInterrupted(KeyboardInterrupt):
+    """Ctrl-C ended a long command after it wrote what it had finished.
+
+    ``summary`` is the command's one-line JSON for the work done so far; ``navq`` prints it with
+    ``"interrupted": true`` and exits 130. A KeyboardInterrupt, so that what unwinds on Ctrl-C
+    (a ROS session, a bring-up) unwinds the same way.
+    """
+
+    def __init__(self, summary: dict) -> None:
+        super().__init__()
+        self.summary = summary

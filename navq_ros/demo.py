@@ -20,7 +20,7 @@ import tempfile
 from pathlib import Path
 
 from navq_core.episode import NORMAL_OUTCOMES
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 from navq_core.graph.navgraph import NavGraph
 from navq_core.types import Episode
 from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
@@ -163,11 +163,11 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                 interrupted = True
             # The nodes have stopped: report before the session's teardown (see ros_session).
             if interrupted and not traces:
-                raise KeyboardInterrupt
+                raise CommandInterrupted({"command": "demo", "split": split, "episodes": 0, "checkpoint": str(ckpt)})
             summary = _report(traces, source, ckpt, split, rrd, metrics)
             if interrupted:
                 print(f"interrupted after {len(traces)} of {episodes} episodes", flush=True)
-                raise KeyboardInterrupt  # ros_session leaves as after Ctrl-C; navq exits 130
+                raise CommandInterrupted(summary)  # ros_session leaves as after Ctrl-C; navq prints it and exits 130
     return summary
 
 

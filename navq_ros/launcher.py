@@ -24,7 +24,7 @@ from pathlib import Path
 
 import yaml
 
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 from navq_core.observations import SIGHTLINE, parse_observations
 from navq_core.process import Bringup, NodeSpec
 from navq_core.paths import resolve
@@ -117,13 +117,14 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     dead = None
+    interrupted = False
     try:
         bringup.start()
         print(f"navq launch: {', '.join(s.name for s in specs)} up; Ctrl-C stops them", flush=True)
         try:
             dead = bringup.wait(stop)
         except KeyboardInterrupt:
-            pass
+            interrupted = True
     finally:
         signal.signal(signal.SIGTERM, previous)
         try:
@@ -135,7 +136,10 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
         tail = bringup.tail(name, rc)
         raise NavqInputError(f"{name} exited with status {rc}; stopped the others (last output: {tail})")
     bringup.raise_unclean(codes)  # a node that needed SIGTERM / SIGKILL (or failed on SIGINT) is an error too
-    return {"command": "launch", "nodes": list(bringup.specs), "exit_codes": codes}
+    summary = {"command": "launch", "nodes": list(bringup.specs), "exit_codes": codes}
+    if interrupted:  # Ctrl-C: the usual end of a launch, and navq's one exit story (exit 130, "interrupted": true)
+        raise CommandInterrupted(summary)
+    return summary  # SIGTERM (a service manager's stop)
 
 
 __all__ = ["ALL_NODES", "NODES", "ROBOT_NODES", "checkpoint_encoder", "default_params_file", "launch_specs", "node_specs", "overlay_params", "run"]

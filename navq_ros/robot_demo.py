@@ -23,7 +23,7 @@ from rclpy.qos import QoSProfile
 from geometry_msgs.msg import PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped
 from std_msgs.msg import Header
 
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 from navq_core.eval.metrics import EpisodeResult as ScoredEpisode
 from navq_core.eval.metrics import format_metrics, summarize
 from navq_core.process import Bringup
@@ -109,51 +109,61 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
     listeners = len(agents) + 1  # + this driver
     robot_traces: list[_Done] = []
     sim_traces: list[_Done] = []
+    driver = None
     with tempfile.TemporaryDirectory(prefix="navq-robot-demo-") as tmp:
         tmp = Path(tmp)
         with ros_session() as own:
-            with Bringup(launch_specs(params, str(ckpt), agents, tmp), sink=_sink(verbose)) as agent_side:
-                driver = own(RobotDriver())
-                print(f"navq robot-demo: {', '.join(agents)} ({ckpt}), {mode} mode ...", flush=True)
-                for seed in seeds:
-                    house = generate_house(seed)
-                    todo = [e for e in runs if e.scan == house.name]
-                    if not todo:
-                        continue
-                    map_path = save_house_map(house, tmp / f"{house.name}.geojson")
-                    overrides = {
-                        "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners,
-                                            "match_z": True, **(bridge or {})},  # two-floor houses: stairs stack waypoints
-                        "fake_robot_node": {"map": str(map_path), "house_seed": seed, "speed_mps": speed_mps,
-                                            "labels": True, "camera": mode == "clip", **(robot or {})},
-                    }
-                    specs = launch_specs(params, str(ckpt), ["fake_robot_node", "map_bridge_node"], tmp / house.name, overrides)
-                    with Bringup(specs, sink=_sink(verbose)) as robot_side:
-                        check = _checker(agent_side, robot_side)
-                        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                        for episode in todo:
-                            driver.place(house.graph.position(episode.start), episode.heading)
-                            trace = driver.run_episode(instr_id=episode.instr_id, text=episode.instruction,
-                                                       timeout=EPISODE_TIMEOUT_S, check=check)
-                            if trace.result.trajectory[:1] != [episode.start]:
-                                raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
-                                                     f"not at {episode.start}")
-                            robot_traces.append(_Done(trace, episode, score_trace(trace, episode, house.graph)))
-                            _report("robot", len(robot_traces), episodes, robot_traces[-1])
-                if compare_sim:
-                    sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
-                           "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
-                           "min_listeners": listeners}
-                    specs = launch_specs(params, str(ckpt), ["sim_node"], tmp / "sim", {"sim_node": sim})
-                    with Bringup(specs, sink=_sink(verbose)) as sim_side:
-                        check = _checker(agent_side, sim_side)
-                        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                        for k, episode in enumerate(runs):
-                            trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
-                            sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
-                            _report("sim", k + 1, episodes, sim_traces[-1])
+            interrupted = False
+            try:
+                with Bringup(launch_specs(params, str(ckpt), agents, tmp), sink=_sink(verbose)) as agent_side:
+                    driver = own(RobotDriver())
+                    print(f"navq robot-demo: {', '.join(agents)} ({ckpt}), {mode} mode ...", flush=True)
+                    for seed in seeds:
+                        house = generate_house(seed)
+                        todo = [e for e in runs if e.scan == house.name]
+                        if not todo:
+                            continue
+                        map_path = save_house_map(house, tmp / f"{house.name}.geojson")
+                        overrides = {
+                            "map_bridge_node": {"map": str(map_path), "mode": mode, "min_listeners": listeners,
+                                                "match_z": True, **(bridge or {})},  # two-floor houses: stairs stack waypoints
+                            "fake_robot_node": {"map": str(map_path), "house_seed": seed, "speed_mps": speed_mps,
+                                                "labels": True, "camera": mode == "clip", **(robot or {})},
+                        }
+                        specs = launch_specs(params, str(ckpt), ["fake_robot_node", "map_bridge_node"], tmp / house.name, overrides)
+                        with Bringup(specs, sink=_sink(verbose)) as robot_side:
+                            check = _checker(agent_side, robot_side)
+                            driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                            for episode in todo:
+                                driver.place(house.graph.position(episode.start), episode.heading)
+                                trace = driver.run_episode(instr_id=episode.instr_id, text=episode.instruction,
+                                                           timeout=EPISODE_TIMEOUT_S, check=check)
+                                if trace.result.trajectory[:1] != [episode.start]:
+                                    raise NavqInputError(f"episode {episode.instr_id} started at {trace.result.trajectory[:1]}, "
+                                                         f"not at {episode.start}")
+                                robot_traces.append(_Done(trace, episode, score_trace(trace, episode, house.graph)))
+                                _report("robot", len(robot_traces), episodes, robot_traces[-1])
+                    if compare_sim:
+                        sim = {"scene_source": "synthetic", "synthetic.split": split, "synthetic.house_offset": 0,
+                               "synthetic.num_houses": houses, "synthetic.episodes_per_house": episodes_per_house,
+                               "min_listeners": listeners}
+                        specs = launch_specs(params, str(ckpt), ["sim_node"], tmp / "sim", {"sim_node": sim})
+                        with Bringup(specs, sink=_sink(verbose)) as sim_side:
+                            check = _checker(agent_side, sim_side)
+                            driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                            for k, episode in enumerate(runs):
+                                trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
+                                sim_traces.append(_Done(trace, episode, score_trace(trace, episode, source.graph(episode.scan))))
+                                _report("sim", k + 1, episodes, sim_traces[-1])
+            except KeyboardInterrupt:  # Ctrl-C: the episodes that ended are still reported
+                interrupted = True
             # The nodes have stopped: report before the session's teardown (see ros_session).
+            if interrupted and not robot_traces:
+                raise CommandInterrupted({"command": "robot-demo", "checkpoint": str(ckpt), "mode": mode, "split": split, "episodes": 0})
             summary = _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, driver.goals)
+            if interrupted:
+                print(f"interrupted after {len(robot_traces)} robot and {len(sim_traces)} sim episodes", flush=True)
+                raise CommandInterrupted(summary)  # ros_session leaves as after Ctrl-C; navq prints it and exits 130
     return summary
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from navq_msgs.msg import EpisodeResult
 
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 from navq_core.process import Bringup
 from navq_core.synth import split_seeds
 from navq_ros import qos, topics
@@ -94,55 +94,64 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
     refused = 0  # start_episode calls refused for EPISODE_TIMEOUT_S
     timeouts = 0  # accepted starts with no result within EPISODE_TIMEOUT_S (lost, unless one comes later)
     rss: dict[str, list[float]] = {name: [] for name in nodes}  # MB after each episode
+    done, t0, elapsed, interrupted = 0, None, 0.0, False
     with tempfile.TemporaryDirectory(prefix="navq-soak-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
         with ros_session() as own:
-            with Bringup(specs, sink=_sink(verbose)) as bringup:
-                check = bringup.check
-                driver = own(EpisodeDriver("navq_soak_driver", watch_observations=False))
-                driver.create_subscription(EpisodeResult, topics.EPISODE_RESULT, lambda m: results.update([m.episode_id]), qos.STEP)
-                print(f"navq soak: starting {', '.join(nodes)} ({ckpt}), {episodes} episodes on {houses} {split} houses ...",
-                      file=sys.stderr, flush=True)
-                driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
-                t0 = time.monotonic()
-                bar = tqdm(range(episodes), desc="soak", unit="ep", file=sys.stderr)
-                for k in bar:
-                    try:
-                        response = driver.start_episode(index=k % cycle, timeout=EPISODE_TIMEOUT_S, check=check)
-                    except TimeoutError as err:  # refused all along: a start without a result
-                        refused += 1
-                        log.error("episode %d: %s", k, err)
-                    else:
-                        started.append(response.episode_id)
-                        trace = driver.trace(response.episode_id)
-                        if driver.spin_until(lambda: trace.result is not None, EPISODE_TIMEOUT_S, check):
-                            outcomes[trace.result.outcome] += 1
-                            driver.spin_until(lambda: results[response.episode_id] > 0, LATE_S)  # the counter's copy of it
+            try:
+                with Bringup(specs, sink=_sink(verbose)) as bringup:
+                    check = bringup.check
+                    driver = own(EpisodeDriver("navq_soak_driver", watch_observations=False))
+                    driver.create_subscription(EpisodeResult, topics.EPISODE_RESULT, lambda m: results.update([m.episode_id]), qos.STEP)
+                    print(f"navq soak: starting {', '.join(nodes)} ({ckpt}), {episodes} episodes on {houses} {split} houses ...",
+                          file=sys.stderr, flush=True)
+                    driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+                    t0 = time.monotonic()
+                    bar = tqdm(range(episodes), desc="soak", unit="ep", file=sys.stderr)
+                    for k in bar:
+                        try:
+                            response = driver.start_episode(index=k % cycle, timeout=EPISODE_TIMEOUT_S, check=check)
+                        except TimeoutError as err:  # refused all along: a start without a result
+                            refused += 1
+                            log.error("episode %d: %s", k, err)
                         else:
-                            timeouts += 1
-                            log.error("episode %d (%s) did not end within %g s", k, response.episode_id, EPISODE_TIMEOUT_S)
-                        driver.forget(response.episode_id)  # a thousand traces would grow this process, not the nodes
-                    for name in nodes:
-                        rss[name].append(rss_bytes(bringup.children[name].proc.pid) / 2**20)
-                    lost = refused + sum(results[e] != 1 for e in started)
-                    bar.set_postfix({n.removesuffix("_node"): f"{v[-1]:.0f}MB" for n, v in rss.items()} | {"lost": lost})
-                elapsed = time.monotonic() - t0
-                driver.spin_for(LATE_S)  # a duplicate result would come now
+                            started.append(response.episode_id)
+                            trace = driver.trace(response.episode_id)
+                            if driver.spin_until(lambda: trace.result is not None, EPISODE_TIMEOUT_S, check):
+                                outcomes[trace.result.outcome] += 1
+                                driver.spin_until(lambda: results[response.episode_id] > 0, LATE_S)  # the counter's copy of it
+                            else:
+                                timeouts += 1
+                                log.error("episode %d (%s) did not end within %g s", k, response.episode_id, EPISODE_TIMEOUT_S)
+                            driver.forget(response.episode_id)  # a thousand traces would grow this process, not the nodes
+                        for name in nodes:
+                            rss[name].append(rss_bytes(bringup.children[name].proc.pid) / 2**20)
+                        done = k + 1
+                        lost = refused + sum(results[e] != 1 for e in started)
+                        bar.set_postfix({n.removesuffix("_node"): f"{v[-1]:.0f}MB" for n, v in rss.items()} | {"lost": lost})
+                    elapsed = time.monotonic() - t0
+                    driver.spin_for(LATE_S)  # a duplicate result would come now
+            except KeyboardInterrupt:  # Ctrl-C: the episodes that ended are still reported
+                interrupted = True
+                elapsed = time.monotonic() - t0 if t0 is not None else 0.0
             # The nodes have stopped: report before the session's teardown (see ros_session).
             lost = refused + sum(1 for eid in started if results[eid] != 1)
             ours = set(started)
             summary: dict = {
-                "command": "soak", "checkpoint": str(ckpt), "split": split, "houses": houses, "episodes": episodes, "warmup": warmup,
+                "command": "soak", "checkpoint": str(ckpt), "split": split, "houses": houses, "episodes": done, "warmup": warmup,
                 "lost": lost, "refused": refused, "timeouts": timeouts,
                 "unexpected_results": sum(n for eid, n in results.items() if eid not in ours),  # ids this soak never started
                 "outcomes": dict(sorted(outcomes.items())),
                 "rss_growth_pct": {name: growth_pct(v, warmup) for name, v in rss.items()},
-                "rss_mb": {name: round(v[-1], 1) for name, v in rss.items()},
-                "episodes_per_min": round(60.0 * episodes / elapsed, 2),
+                "rss_mb": {name: round(v[-1], 1) if v else None for name, v in rss.items()},
+                "episodes_per_min": round(60.0 * done / elapsed, 2) if elapsed > 0 else None,
             }
             if metrics is not None:
                 metrics.parent.mkdir(parents=True, exist_ok=True)
                 metrics.write_text(json.dumps({**summary, "rss_samples_mb": {n: [round(x, 2) for x in v] for n, v in rss.items()}}, indent=1))
+            if interrupted:
+                print(f"interrupted after {done} of {episodes} episodes", file=sys.stderr, flush=True)
+                raise CommandInterrupted(summary)  # ros_session leaves as after Ctrl-C; navq prints it and exits 130
     return summary
 
 

@@ -93,7 +93,7 @@ def test_nodes_survive_a_terminal_ctrl_c_under_a_launcher(ros_env, checkpoints, 
 @pytest.mark.slow
 def test_navq_launch_survives_a_terminal_ctrl_c(ros_env, checkpoints, tmp_path: Path) -> None:
     """navq launch in its own process group (a terminal's foreground job): SIGINT to the group,
-    its own forwarded SIGINT, then a third to each node: exit 0 and every node's status 0."""
+    its own forwarded SIGINT to each node: exit 130 (interrupted) and every node's status 0."""
     env = {**os.environ, **ros_env, "PYTHONUNBUFFERED": "1"}
     params = overlay_params(tmp_path / "p.yaml", {"sim_node": sim_overrides(**{"synthetic.num_houses": 1})})
     proc = subprocess.Popen([sys.executable, "-m", "navq_ros.cli", "launch", "--params", str(params), "--checkpoint", str(checkpoints.navq)],
@@ -115,7 +115,7 @@ def test_navq_launch_survives_a_terminal_ctrl_c(ros_env, checkpoints, tmp_path: 
     for r in readers:
         r.join(5)
     text = "".join(lines) + "".join(err)
-    assert code == 0, text[-4000:]
+    assert code == 130, text[-4000:]  # interrupted, navq's exit story
     summary = json.loads(lines[-1])
-    assert summary["exit_codes"] == {"sim_node": 0, "qmodel_node": 0, "agent_node": 0}, text[-4000:]
+    assert summary["exit_codes"] == {"sim_node": 0, "qmodel_node": 0, "agent_node": 0} and summary["interrupted"], text[-4000:]
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-4000:]

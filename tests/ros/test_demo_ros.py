@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -80,6 +81,8 @@ def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_p
     done = sum(ln.startswith("episode ") for ln in lines)
     assert any(ln.startswith(f"interrupted after {done} of 20 episodes") for ln in lines), lines[-20:]
     assert json.loads(metrics.read_text())["episodes"] == done  # the episodes that ended, reported as usual
+    last = json.loads(lines[-1])  # the one-line JSON, as every command ends
+    assert last["interrupted"] is True and last["episodes"] == done and last["command"] == "demo"
 
     home = tmp_path / "home"  # the rerun CLI writes its config under HOME
     home.mkdir()
@@ -151,3 +154,35 @@ def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
     assert ros["fe_beside_steps"] >= ros["steps"] - 1  # FE ran in qmodel_node (step 0 of an episode may not)
     assert ros["fe_here_ros_ms"] > 0 and ros["fe_here_same_trajectories"] is True  # FE in agent_node: the same walks
     assert ros["ros_ratio_fe_here"] == pytest.approx(ros["fe_here_ros_ms"] / ros["baseline_ros_ms"], rel=0.01)
+
+
+@pytest.mark.slow
+def test_soak_ctrl_c_writes_what_it_finished(env, checkpoints, tmp_path: Path) -> None:
+    """navq's one exit story for soak too: --metrics of the episodes that ended, the JSON line
+    with "interrupted": true, exit 130."""
+    metrics = tmp_path / "soak.json"
+    argv = ["soak", "--episodes", "5000", "--houses", "1", "--checkpoint", str(checkpoints.navq), "--metrics", str(metrics)]
+    proc = subprocess.Popen([sys.executable, "-m", "navq_ros.cli", *argv], cwd=tmp_path, env={**env, "PYTHONUNBUFFERED": "1"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=True)
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(iter(lambda: proc.stderr.read(200), "")), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 300
+        while max(map(int, re.findall(r"(\d+)/5000 \[", "".join(err)[-2000:])), default=0) < 3:  # tqdm's bar: three episodes done
+            assert proc.poll() is None and time.monotonic() < deadline, ("".join(err)[-2000:], proc.poll())
+            time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    reader.join(5)
+    out = proc.stdout.read()
+    assert rc == 130, (rc, "".join(err)[-3000:])
+    last = json.loads(out.strip().splitlines()[-1])
+    written = json.loads(metrics.read_text())
+    assert last["interrupted"] is True and last["command"] == "soak" and 3 <= last["episodes"] < 5000
+    assert written["episodes"] == last["episodes"] and len(written["rss_samples_mb"]["agent_node"]) == last["episodes"]
+    assert "Traceback" not in "".join(err)

@@ -38,10 +38,10 @@ def test_navq_launch_ctrl_c_and_node_death(ros_env, checkpoints, tmp_path: Path)
         assert proc.poll() is None and time.monotonic() < deadline, (lines, proc.stderr.read() if proc.poll() is not None else "")
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)  # what Ctrl-C does
-    assert proc.wait(30) == 0
+    assert proc.wait(30) == 130  # navq's exit story: interrupted, with the one-line JSON
     reader.join(5)
     summary = json.loads(lines[-1])
-    assert summary["command"] == "launch" and summary["exit_codes"] == {"sim_node": 0}
+    assert summary["command"] == "launch" and summary["exit_codes"] == {"sim_node": 0} and summary["interrupted"] is True
 
     bad = overlay_params(tmp_path / "bad.yaml", {"agent_node": {"checkpoint": str(tmp_path / "missing.pt")}})
     proc = _navq(["launch", "--params", str(bad), "--nodes", "agent_node"], env)

@@ -73,7 +73,7 @@ def apply_overrides(cfg: T, overrides: Sequence[str]) -> T:
             raise ValueError(f"override {item!r} must look like key=value")
         cls, node, parts = type(cfg), data, key.split(".")
         for depth, part in enumerate(parts):
-            hints = typing.get_type_hints(cls)
+            hints = {k: v for k, v in typing.get_type_hints(cls).items() if typing.get_origin(v) is not typing.ClassVar}
             if part not in hints:
                 raise ValueError(f"unknown config key {'.'.join(parts[:depth + 1])!r}; valid keys: {sorted(hints)}")
             tp = hints[part]

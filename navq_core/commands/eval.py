@@ -137,8 +137,7 @@ def run(args: argparse.Namespace) -> dict:
         ds = ReverieDataset(args.data_dir, observations)
         if args.split not in ds.splits():
             raise NavqInputError(f"no split {args.split!r}; available: {ds.splits()}", args.data_dir)
-        pool = reverie_pool(args.data_dir, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store,
-                            observations=observations)
+        pool = reverie_pool(ds, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store)
         has_gt, split = ds.has_ground_truth(args.split), args.split
     else:
         if args.observations is not None:

@@ -32,6 +32,10 @@ _CLASS_OF = {code: k for k, code in enumerate(ROOM_CLASSES)}
 def load_room_labels(data_dir: str | Path) -> dict[str, dict[str, str]]:
     """``rooms/viewpoint_rooms.json`` of a REVERIE-layout folder: scan -> viewpoint -> region code."""
     path = Path(data_dir) / ROOMS_FILE
+    if not path.is_file():
+        raise NavqInputError("file not found: the per-viewpoint Matterport3D room labels (not part of the REVERIE repository; "
+                             "../shared/data/reverie has them, from LAD's vp2room_label.json); navq augment's room words "
+                             "and the room head's targets need it", path)
     data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("scans"), dict):
         raise NavqInputError("expected {'labels': {...}, 'scans': {scan: {viewpoint: [code, index]}}}", path)

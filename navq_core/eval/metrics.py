@@ -366,7 +366,8 @@ def score_predictions(
     missing = [e.instr_id for e in episodes if e.instr_id not in by_id]
     if missing and not allow_missing:
         raise NavqInputError(
-            f"no predictions for {len(missing)} of {len(episodes)} episodes, e.g. {missing[:MAX_IDS_IN_ERROR]}", source
+            f"no predictions for {len(missing)} of {len(episodes)} episodes, e.g. {missing[:MAX_IDS_IN_ERROR]} "
+            "(--allow-missing scores the episodes it has and counts the rest as missing)", source
         )
     triples = [(e, by_id[e.instr_id].viewpoints, by_id[e.instr_id].pred_obj_id) for e in episodes if e.instr_id in by_id]
     return score_results(triples, graphs, missing=len(missing))

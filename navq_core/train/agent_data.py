@@ -13,6 +13,7 @@ import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -25,6 +26,9 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
 from navq_core.store import FeatureStore, StoredTokens
 from navq_core.types import Episode
+
+if TYPE_CHECKING:
+    from navq_core.data.reverie import ReverieDataset
 
 log = logging.getLogger(__name__)
 
@@ -128,13 +132,14 @@ def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: 
     return build_pool([h.scene for h in houses], episodes, encoder, max_text_len, store)
 
 
-def reverie_pool(data_dir: str | Path, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
+def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
                  store: FeatureStore | None = None, observations: str = "bbox") -> EpisodePool:
     """REVERIE episodes of a split (optionally only some scans, a seeded subset), observed
-    through ``observations`` (:mod:`navq_core.observations`)."""
+    through ``observations`` (:mod:`navq_core.observations`); ``data_dir`` may be a dataset
+    already open (its own observation model then)."""
     from navq_core.data.reverie import ReverieDataset
 
-    ds = ReverieDataset(data_dir, observations)
+    ds = data_dir if isinstance(data_dir, ReverieDataset) else ReverieDataset(data_dir, observations)
     episodes = ds.episodes(split, scans=set(scans) if scans is not None else None)
     if max_episodes is not None and len(episodes) > max_episodes:
         pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)

@@ -134,3 +134,25 @@ def test_an_entry_point_that_does_not_load_is_reported(plugin_env: dict[str, str
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("navq demo: error: this command did not load (ModuleNotFoundError: "
                                    "No module named 'navq_fake_missing_module'): run `make setup`")
+
+
+def test_readme_command_table_names_every_option_of_each_command() -> None:
+    """The README's command table and each command's --help name the same options (checked, not
+    hand-synchronised): every option a parser has is in its row, and every option in a row exists."""
+    import argparse
+
+    from navq_core.cli import build_parser
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    start = text.index("| command | what it does |")
+    rows = text[start:text.index("\n\n", start)].splitlines()[2:]
+    subs = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
+    seen = set()
+    for row in rows:
+        cell = row.split(" | ")[0]
+        name = re.match(r"\| `navq ([a-z-]+)", cell).group(1)
+        seen.add(name)
+        documented = set(re.findall(r"--[a-z][a-z0-9-]*", cell))
+        options = {o for a in subs[name]._actions for o in a.option_strings if o.startswith("--")} - {"--help"}
+        assert options == documented, (name, "not in README:", sorted(options - documented), "not in --help:", sorted(documented - options))
+    assert seen == set(subs), sorted(set(subs) - seen)

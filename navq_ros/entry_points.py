@@ -24,6 +24,7 @@ COMMANDS = {  # navq COMMAND -> its register(subparsers)
     "robot-demo": "navq_ros.commands.robot_demo:register",
     "launch": "navq_ros.commands.launch:register",
     "soak": "navq_ros.commands.soak:register",
+    "start-episode": "navq_ros.commands.start_episode:register",
 }
 BENCH_GROUP = "navq.benches"  # = navq_core.cli.BENCH_GROUP
 BENCHES = {"ros": "navq_ros.commands.bench"}  # navq bench NAME -> module with add_arguments(parser), run(args)

@@ -4,6 +4,7 @@ Examples::
 
     navq synth --seed 3 --describe
     navq synth --seed 3 --episodes 5 --describe --png /tmp/house3.png
+    navq synth --seed 100000 --geojson house.geojson   # a Nav2 route graph for map_bridge_node (README, "Run it on your robot")
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("--describe", action="store_true", help="print rooms, viewpoints, objects, links and episodes")
     parser.add_argument("--png", default=None, metavar="FILE",
                         help="write the floor plan to this PNG (with the first episode, if any)")
+    parser.add_argument("--geojson", default=None, metavar="FILE",
+                        help="write the house's waypoint graph as a Nav2 route-graph GeoJSON (map_bridge_node's map; "
+                             "metadata.class per waypoint: its room type)")
     parser.set_defaults(func=run)
     return parser
 
@@ -41,8 +45,13 @@ def run(args: argparse.Namespace) -> dict:
     if args.describe:
         print(describe_house(house, episodes))
     png = str(draw_house(house, args.png, episodes[0] if episodes else None)) if args.png else None
+    geojson = None
+    if args.geojson:
+        from navq_core.robot.house_map import save_house_map
+
+        geojson = str(save_house_map(house, args.geojson))
     return {
         "seed": args.seed, "scan": house.name, "floors": house.num_floors, "rooms": len(house.rooms),
         "nodes": len(house.graph), "edges": house.graph.nx.number_of_edges() // 2, "objects": len(house.objects),
-        "episodes": len(episodes), "png": png,
+        "episodes": len(episodes), "png": png, "geojson": geojson,
     }

@@ -161,3 +161,32 @@ def test_bad_maps_stop_the_bridge_with_a_clear_error(env, tmp_path: Path, name: 
     out = proc.stdout + proc.stderr
     assert proc.returncode == 1, out
     assert "cannot start" in out and message in out and name in out
+
+
+@pytest.mark.slow
+def test_start_episode_by_text_on_a_house_exported_by_navq_synth(env, checkpoints, tmp_path: Path) -> None:
+    """The bring-up a robot user runs without ros2cli: `navq synth --geojson` writes the map,
+    the nodes come up on it, `navq start-episode --text` starts an episode and prints its result."""
+    from navq_core.graph.loaders import load_graph
+    from navq_core.process import Bringup
+    from navq_core.synth import generate_house
+    from navq_ros.launcher import launch_specs
+
+    seed, house_map = 100_000, tmp_path / "house.geojson"
+    made = _navq(["synth", "--seed", str(seed), "--geojson", str(house_map)], env)
+    assert made.returncode == 0 and json.loads(made.stdout.strip().splitlines()[-1])["geojson"] == str(house_map), made.stderr
+    house = generate_house(seed)
+    graph = load_graph(house_map)
+    assert sorted(graph.ids) == sorted(house.graph.ids)
+    start = house.graph.ids[0]
+    overrides = {"map_bridge_node": {"map": str(house_map), "encoder": "hash", "match_z": True, "min_listeners": 1},
+                 "fake_robot_node": {"map": str(house_map), "house_seed": seed, "start_node": start, "speed_mps": 20.0}}
+    specs = launch_specs(None, str(checkpoints.baseline), ["fake_robot_node", "map_bridge_node", "agent_node"], tmp_path, overrides)
+    with Bringup(specs, sink=None, env=env) as bringup:
+        bringup.wait_for_line("agent_node", r"\]: active$", 180)
+        proc = subprocess.run([sys.executable, "-m", "navq_ros.cli", "start-episode", "--text", "go to the kitchen and find the sink",
+                               "--timeout", "120", "--episode-timeout", "300"], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["command"] == "start-episode" and result["outcome"] in ("stopped", "budget"), result
+    assert result["trajectory"][0] == start and all(graph.has_edge(a, b) or a == b for a, b in zip(result["trajectory"], result["trajectory"][1:]))

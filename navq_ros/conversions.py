@@ -30,7 +30,7 @@ from navq_core.agent.inputs import ObjectInput, StepInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
-from navq_core.robot.labels import Detection
+from navq_core.observations.labels import Detection
 from navq_core.types import Action, Candidate
 
 if TYPE_CHECKING:  # (imports torch: the nodes' --help answers without it)

@@ -20,7 +20,7 @@ from navq_core.constants import ELEVATION_STEP, HEADING_STEP, NUM_HEADINGS, NUM_
 from navq_core.graph.geometry import view_index
 from navq_core.graph.loaders import save_geojson
 from navq_core.graph.navgraph import NavGraph
-from navq_core.robot.labels import Detection
+from navq_core.observations.labels import Detection
 from navq_core.synth.draw import ROOM_COLOURS
 from navq_core.synth.house import House
 

@@ -26,8 +26,8 @@ import numpy as np
 from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
 from navq_core.synth import catalog as cat
-from navq_core.synth.vision import HouseVision
-from navq_core.view_text import object_phrase
+from navq_core.observations.synthetic import HouseVision
+from navq_core.observations.view_text import object_phrase
 
 logger = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ tells the agent (``Observation.blocked``), which drops the edge and replans.
 Modes (the observation space, which must be the agent checkpoint's):
 
 - ``labels``: per-view object labels (``navq_msgs/ViewDetections`` on ``detections``) become
-  the view texts of training (navq_core.robot.labels), encoded with ``encoder``:
+  the view texts of training (navq_core.observations.labels), encoded with ``encoder``:
   space ``text:<encoder>``. The shipped agents are text agents: use this mode.
 - ``clip``: ``sensor_msgs/Image`` frames of the ``cameras`` (yaw offset and pitch each; a
   single camera on a robot that turns in place works too), binned into 12 headings x 3
@@ -57,8 +57,8 @@ from navq_core.graph.geometry import heading_from_yaw
 from navq_core.graph.navgraph import NavGraph
 from navq_core.robot.arrival import ArrivalMonitor
 from navq_core.robot.bridge import BridgeEpisode, Command, Encode, End, Phase, SendGoal, Sense, ShowPath, Warn
-from navq_core.robot.labels import waypoint_inputs
-from navq_core.robot.panorama import Panorama
+from navq_core.observations.labels import waypoint_inputs
+from navq_core.observations.panorama import Panorama
 from navq_core.walk import KnownMapWalk
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import (decision_from_msg, detections_from_msg, image_from_msg, pose_stamped, result_to_msg,

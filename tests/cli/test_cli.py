@@ -74,7 +74,7 @@ def test_help_lists_the_ros_commands_even_when_missing(capsys: pytest.CaptureFix
         main(["--help"], Plugins())
     out = capsys.readouterr().out
     for name in ROS_COMMANDS:
-        assert re.search(rf"^ +{name} +\(not available: comes with navq's ROS 2 package\)$", out, re.MULTILINE), out
+        assert re.search(rf"^ +{name}\s+\(not available: comes with navq's ROS 2 package\)$", out, re.MULTILINE), out  # a long name wraps
     assert ROS_BENCHES == ("ros",)
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from navq_core.constants import NUM_VIEWS, SOON_SUCCESS_RADIUS_M
 from navq_core.data import EMPTY_VIEW_TEXT, ReverieDataset, load_soon, load_soon_episodes
-from navq_core.data.duet_features import ObjectFeatureStore, ViewFeatureStore, attach_view_features
+from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_view_features
 from navq_core.errors import NavqInputError
 
 REVERIE = Path(__file__).resolve().parents[2].parent / "shared/data/reverie"

@@ -15,10 +15,10 @@ from navq_core.graph.geometry import heading_from_yaw, view_angles, yaw_from_hea
 from navq_core.graph.loaders import load_graph
 from navq_core.robot.arrival import ArrivalMonitor, Leg, LegStatus
 from navq_core.robot.house_map import render_view, save_house_map, view_detections
-from navq_core.robot.labels import Detection, floor_cue_of, labels_observation
-from navq_core.robot.panorama import Panorama
+from navq_core.observations.labels import Detection, floor_cue_of, labels_observation
+from navq_core.observations.panorama import Panorama
 from navq_core.synth import generate_house, split_seeds
-from navq_core.view_text import CEILING_CUE, DEFAULT_FLOOR_CUE, WALL_CUE
+from navq_core.observations.view_text import CEILING_CUE, DEFAULT_FLOOR_CUE, WALL_CUE
 
 
 @pytest.fixture(scope="module")

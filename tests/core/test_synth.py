@@ -10,7 +10,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from navq_core.view_text import CEILING_CUE, WALL_CUE
+from navq_core.observations.view_text import CEILING_CUE, WALL_CUE
 from navq_core.commands import synth as synth_cmd
 from navq_core.constants import NUM_HEADINGS, NUM_VIEWS
 from navq_core.errors import NavqInputError
@@ -29,7 +29,7 @@ from navq_core.synth import (
 )
 from navq_core.synth import catalog as cat
 from navq_core.synth.episodes import MIN_GOAL_DISTANCE_M, MIN_GOAL_HOPS
-from navq_core.view_text import MAX_NAMES_PER_VIEW
+from navq_core.observations.view_text import MAX_NAMES_PER_VIEW
 
 STAT_SEEDS = range(200)  # enough houses for the layout statistics, ~2 s to generate
 EPISODE_SEEDS = range(40)
@@ -308,7 +308,7 @@ def test_synth_command(tmp_path, capsys):
     house = generate_house(3)
     assert summary == {"seed": 3, "scan": "synth_0003", "floors": house.num_floors, "rooms": len(house.rooms),
                        "nodes": len(house.graph), "edges": house.graph.nx.number_of_edges() // 2,
-                       "objects": len(house.objects), "episodes": 2, "png": str(png)}
+                       "objects": len(house.objects), "episodes": 2, "png": str(png), "geojson": None}
     assert "synth_0003" in capsys.readouterr().out and png.read_bytes()[:8] == PNG_MAGIC
     with pytest.raises(NavqInputError):
         bad = _synth_parser().parse_args(["synth", "--seed", "-2"])

@@ -25,9 +25,9 @@ import h5py
 import numpy as np
 
 from navq_core.constants import NUM_VIEWS
-from navq_core.data.reverie import IMAGE_HEIGHT, IMAGE_WIDTH
 from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import view_index
+from navq_core.observations.bbox import IMAGE_HEIGHT, IMAGE_WIDTH
 from navq_core.scene import Scene
 from navq_core.types import NodeObservation, SceneObject
 

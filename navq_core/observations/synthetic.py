@@ -16,9 +16,9 @@ import numpy as np
 
 from navq_core.constants import ELEVATION_ROW_OFFSET, ELEVATION_STEP, HEADING_STEP, NUM_ELEVATIONS, NUM_HEADINGS, NUM_VIEWS
 from navq_core.graph.navgraph import NavGraph
+from navq_core.observations.view_text import view_text
 from navq_core.synth import catalog as cat
 from navq_core.types import NodeObservation, SceneObject
-from navq_core.view_text import view_text
 
 if TYPE_CHECKING:
     from navq_core.synth.house import Door, HouseObject, Room

@@ -1,7 +1,7 @@
 """Labels mode: a detector's labelled views -> the text observation the agent was trained on.
 
 Each camera view brings the objects detected in it. A view's text names them nearest first
-(unknown distances after known ones, higher score first) with :func:`navq_core.view_text.view_text`,
+(unknown distances after known ones, higher score first) with :func:`navq_core.observations.view_text.view_text`,
 exactly as the synthetic houses describe their views; a view without detections, or one
 the robot never looked at, shows the floor / a wall / the ceiling. The floor cue comes
 from the map node's ``metadata.floor_cue``, else from its ``metadata.class`` when that is a
@@ -20,9 +20,9 @@ import numpy as np
 from navq_core.agent.inputs import ObjectInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.graph.navgraph import NavGraph
+from navq_core.observations.view_text import DEFAULT_FLOOR_CUE, object_phrase, view_text
 from navq_core.synth.catalog import ROOM_SPECS
 from navq_core.types import NodeObservation, SceneObject
-from navq_core.view_text import DEFAULT_FLOOR_CUE, object_phrase, view_text
 
 
 @dataclass(frozen=True)

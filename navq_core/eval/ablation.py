@@ -243,7 +243,7 @@ def standard_errors(episodes: dict[str, dict] | None, reference: dict[str, dict]
     return out
 
 
-def _table(header: list[str], rows: list[list[str]]) -> str:
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
 
@@ -252,7 +252,7 @@ def _fmt(m: dict | None) -> list[str]:
     return [f"{m[k]:.1f}" for k in METRIC_KEYS] if m else ["–"] * len(METRIC_KEYS)
 
 
-def _fmt_se(se: dict | None) -> list[str]:
+def format_se_columns(se: dict | None) -> list[str]:
     """The SE columns: SPL's standard error, and SR / SPL / RGS minus the reference row's."""
     if not se:
         return ["–"] * 4
@@ -335,14 +335,14 @@ def write_tables(cfg: AblationConfig, previous: str | Path | None = None) -> dic
         note += f" Rows marked * come from an earlier run ({previous})."
 
     def cells(r: dict) -> list[str]:
-        return [*_fmt(r["test"]), str(r["test"]["n"]) if r["test"] else "–", *_fmt_se(r["se"])]
+        return [*_fmt(r["test"]), str(r["test"]["n"]) if r["test"] else "–", *format_se_columns(r["se"])]
 
     def mark(r: dict) -> str:  # a row read back from the earlier run
         return " *" if "from" in r else ""
 
-    t4 = _table(head, [[r["label"] + mark(r), *cells(r)] for r in res["table4"]])
+    t4 = markdown_table(head, [[r["label"] + mark(r), *cells(r)] for r in res["table4"]])
     (out / "table4.md").write_text(f"Table 4 (future branch), `navq eval {res['eval']}`:\n\n{t4}\n{note}\n")
-    gt = _table(["gamma", *head[1:]], [[f"{g['gamma']:g}" + mark(g), *cells(g)] for g in res["gamma"]])
+    gt = markdown_table(["gamma", *head[1:]], [[f"{g['gamma']:g}" + mark(g), *cells(g)] for g in res["gamma"]])
     (out / "gamma.md").write_text(f"Decay ratio gamma (Q-model and agent retrained per gamma), `navq eval {res['eval']}`:\n\n{gt}\n{note}\n")
     (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     _plot(res, out)

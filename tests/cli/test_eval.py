@@ -124,7 +124,8 @@ def test_eval_needs_a_checkpoint_or_an_agent(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "--checkpoint" in proc.stderr
 
 
-@pytest.mark.parametrize("folder, embedded", [("synthetic", "qmodel_gamma0p3.pt"), ("reverie_text", "qmodel_gamma0p3.pt")])
+@pytest.mark.parametrize("folder, embedded", [("synthetic", "qmodel_gamma0p3.pt"), ("reverie_text", "qmodel_gamma0p3.pt"),
+                                              ("reverie_sightline", "qmodel.pt")])
 def test_shipped_checkpoints_load_and_match_their_manifest(folder: str, embedded: str) -> None:
     """Each shipped folder holds qmodel.pt, navq.pt (embedding the Q-model ``embedded``, as its
     MANIFEST says) and baseline.pt."""
@@ -141,6 +142,8 @@ def test_shipped_checkpoints_load_and_match_their_manifest(folder: str, embedded
         assert torch.equal(a, b)
     assert not baseline.model.config.future and baseline.qmodel is None
     assert navq_agent.encoder == baseline.encoder
+    assert navq_agent.observations == baseline.observations == ("sightline:8" if folder == "reverie_sightline" else "bbox")
+    assert navq_agent.observation_space == baseline.observation_space  # what the nodes compare
 
 
 def test_shipped_reverie_agent_on_val_seen_agrees_with_navq_score(tmp_path: Path, reverie_dir: Path) -> None:

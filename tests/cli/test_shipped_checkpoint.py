@@ -1,7 +1,7 @@
 """The shipped agents still score what their MANIFEST says on a fixed slice of episodes.
 
-checkpoints/synthetic: NavQ on 20 test_unseen episodes; checkpoints/reverie_text: NavQ and
-history-only on 40 dev-unseen episodes (a featurization or model regression shows here). In
+checkpoints/synthetic: NavQ on 20 test_unseen episodes; checkpoints/reverie_text and
+checkpoints/reverie_sightline: NavQ and history-only on 40 dev-unseen episodes (a featurization or model regression shows here). In
 process (``navq eval``, no ROS), with the MANIFEST's command. A different torch or BLAS may
 flip an episode, so each rate may move by one episode of the slice. And each folder's two
 agents were trained with one recipe, but for what a MANIFEST states.
@@ -22,7 +22,6 @@ SHIPPED = REPO / "checkpoints" / "synthetic" / "navq.pt"
 MANIFEST = REPO / "checkpoints" / "synthetic" / "MANIFEST.md"
 HOUSES, EPISODES_PER_HOUSE = 10, 2
 TOLERANCE = 100.0 / (HOUSES * EPISODES_PER_HOUSE)  # points: one episode of 20
-REVERIE_MANIFEST = REPO / "checkpoints" / "reverie_text" / "MANIFEST.md"
 REVERIE_SLICE = 40  # dev-unseen episodes of the reverie_text check (navq eval --max-episodes: a seeded subset)
 REVERIE_TOLERANCE = 100.0 / REVERIE_SLICE  # points: one episode of 40
 
@@ -55,18 +54,21 @@ def test_the_shipped_agent_scores_its_manifest_on_20_test_unseen_episodes(tmp_pa
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("folder", ["reverie_text", "reverie_sightline"])
 @pytest.mark.parametrize("agent, file", [("NavQ", "navq.pt"), ("history-only", "baseline.pt")])
-def test_the_shipped_reverie_text_agents_score_their_manifest_on_40_dev_unseen_episodes(
-        tmp_path: Path, reverie_dir: Path, agent: str, file: str) -> None:
-    text = REVERIE_MANIFEST.read_text()
-    expected = manifest_row(f"dev-unseen check, {REVERIE_SLICE} episodes", agent, REVERIE_MANIFEST)
+def test_the_shipped_reverie_agents_score_their_manifest_on_40_dev_unseen_episodes(
+        tmp_path: Path, reverie_dir: Path, folder: str, agent: str, file: str) -> None:
+    """Each REVERIE agent on its own observations (the checkpoint's: bbox, sightline:8)."""
+    manifest = REPO / "checkpoints" / folder / "MANIFEST.md"
+    text = manifest.read_text()
+    expected = manifest_row(f"dev-unseen check, {REVERIE_SLICE} episodes", agent, manifest)
     assert set(expected) == {"sr", "osr", "spl", "rgs", "rgspl"}
     cmd = re.search(r"`(navq eval --data-dir \.\./shared/data/reverie --split train --scans [^`]* --max-episodes [^`]*)`", text).group(1).split()
     scans = cmd[cmd.index("--scans") + 1: cmd.index("--max-episodes")]
     dev_scans = re.search(r"dev_scans: \[([^\]]*)\]", (REPO / "config" / "agent_reverie.yaml").read_text()).group(1)
     assert scans == [s.strip() for s in dev_scans.split(",")]  # the slice is dev-unseen (never trained on)
-    assert cmd[cmd.index("--max-episodes") + 1:] == [str(REVERIE_SLICE), "--checkpoint", "checkpoints/reverie_text/navq.pt", "--out", "PREDS.json"]
-    args = [*cmd[1:cmd.index("--checkpoint")], "--checkpoint", str(REPO / "checkpoints" / "reverie_text" / file), "--out", str(tmp_path / "p.json")]
+    assert cmd[cmd.index("--max-episodes") + 1:] == [str(REVERIE_SLICE), "--checkpoint", f"checkpoints/{folder}/navq.pt", "--out", "PREDS.json"]
+    args = [*cmd[1:cmd.index("--checkpoint")], "--checkpoint", str(REPO / "checkpoints" / folder / file), "--out", str(tmp_path / "p.json")]
     args[args.index("--data-dir") + 1] = str(reverie_dir)
     proc = subprocess.run([sys.executable, "-m", "navq_core.cli", *args], cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -85,6 +87,7 @@ KNOWN_RECIPE_GAPS = {
     # baseline.pt (2026-12-21) ran 60 DAgger iterations after its 700 offline ones (its selection kept iteration
     # 700, before DAgger); navq.pt (2026-12-22) ran none: checkpoints/reverie_text/MANIFEST.md, "Commands".
     "reverie_text": {"dagger_iters": (0, 60)},
+    "reverie_sightline": {},  # one recipe: config/agent_reverie_sightline.yaml
 }
 
 

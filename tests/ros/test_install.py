@@ -24,7 +24,7 @@ from conftest import OUTER_AMENT_PREFIX_PATH, REPO, LineLog  # noqa: E402
 from navq_core.process import Bringup, NodeSpec  # noqa: E402
 
 NODES = ("sim_node", "qmodel_node", "agent_node", "map_bridge_node", "fake_robot_node")
-SHIPPED = sorted(str(p.relative_to(REPO)) for d in ("synthetic", "reverie_text") for p in (REPO / "checkpoints" / d).iterdir()
+SHIPPED = sorted(str(p.relative_to(REPO)) for d in ("synthetic", "reverie_text", "reverie_sightline") for p in (REPO / "checkpoints" / d).iterdir()
                  if p.suffix == ".pt" or p.name == "MANIFEST.md")
 
 
@@ -51,8 +51,9 @@ def test_ament_layout(prefix: Path) -> None:
     assert "<name>navq_ros</name>" in (share / "package.xml").read_text()
     assert "agent_node:" in (share / "config" / "navq.yaml").read_text()
     assert (share / "launch" / "navq.launch.py").is_file() and (share / "launch" / "robot.launch.py").is_file()
-    # {navq, baseline, qmodel, qmodel_gamma0p3}.pt and MANIFEST.md of synthetic/ and reverie_text/
-    assert len(SHIPPED) == 10, SHIPPED
+    # {navq, baseline, qmodel, qmodel_gamma0p3}.pt and MANIFEST.md of synthetic/ and reverie_text/, {navq, baseline, qmodel}.pt
+    # and MANIFEST.md of reverie_sightline/
+    assert len(SHIPPED) == 14, SHIPPED
     for name in SHIPPED:  # the shipped models are package data
         assert (share / name).is_file() and (share / name).stat().st_size == (REPO / name).stat().st_size, name
     for name in NODES:

@@ -11,7 +11,7 @@ DDP (gloo on CPU, nccl on CUDA), the batch size is global and split over the ran
 Resume an interrupted run (same out_dir): add ``--resume`` (or ``--set resume=True``). The
 loop is navq_core.train.trainer's: every evaluation writes ``out_dir/last.pt`` (model,
 optimizer, iteration, RNG state), ``best.pt`` when the validation MSE improves, a line of
-``metrics.jsonl`` and ``loss.png``. Sampling is seeded per (seed, rank, iteration), so a
+``metrics.jsonl`` and ``curves.png``. Sampling is seeded per (seed, rank, iteration), so a
 resumed run repeats an uninterrupted one. Walks are drawn ``data.bucket`` batches at a time
 and grouped by length, which roughly halves the padded tokens.
 
@@ -58,7 +58,7 @@ SELECT_BY = ("mse", "match")
 PHASE_MAE, PHASE_Q = "mae", "q"
 VAL_SEED_OFFSET = 1_000_003  # the validation walks use their own stream, apart from training's
 STREAM_STEP, STREAM_WALKS = 0, 1  # random streams: per-iteration (MAE masks, dropout), per-pool walks
-PLOT_FILE = "loss.png"
+PLOT_FILE = "curves.png"  # the agent trainer's name too (agent_train.PLOT_FILE)
 STAGE1_BETAS = (0.9, 0.95)  # nanoGPT's AdamW betas: a shorter second-moment memory, steadier for transformers
 
 # ----------------------------------------------------------------------------- config
@@ -102,7 +102,7 @@ class Stage1Config:
     weight_decay: float = 0.01
     grad_clip: float = 1.0  # max gradient norm; 0 = off
     mae_iters: int = 500  # MAE warm-up iterations (before the Q regression)
-    iters: int = 3000  # Q regression iterations
+    iters: int = 3000  # Q regression iterations, after mae_iters: the run is mae_iters + iters long
     eval_every: int = 250
     seed: int = 0
     out_dir: str = "out/qmodel"

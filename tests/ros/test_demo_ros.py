@@ -24,6 +24,21 @@ def _navq(args: list[str], env: dict[str, str], cwd: Path = REPO) -> subprocess.
     return subprocess.run([sys.executable, "-m", "navq_ros.cli", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=400)
 
 
+def _ctrl_c_once(proc: subprocess.Popen, ready, context, timeout: float = 300.0) -> int:
+    """Once ``ready()``: Ctrl-C to the command's process group (a terminal's); its exit status.
+    SIGKILL to the group if it did not exit (``context()`` goes into the failure message)."""
+    try:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            assert proc.poll() is None and time.monotonic() < deadline, (context(), proc.poll())
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        return proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
 @pytest.fixture(scope="module")
 def env(ros_env) -> dict[str, str]:
     return {**os.environ, **ros_env}
@@ -61,16 +76,7 @@ def test_demo_ctrl_c_exits_130_with_a_readable_recording(env, checkpoints, tmp_p
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
     reader.start()
-    try:
-        deadline = time.monotonic() + 300
-        while not any(ln.startswith("episode 1/20") for ln in lines):
-            assert proc.poll() is None and time.monotonic() < deadline, (lines[-20:], proc.poll())
-            time.sleep(0.1)
-        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C, mid-run
-        rc = proc.wait(60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    rc = _ctrl_c_once(proc, lambda: any(ln.startswith("episode 1/20") for ln in lines), lambda: lines[-20:])
     reader.join(5)
     err = proc.stderr.read()
     if rc != 130:
@@ -168,16 +174,8 @@ def test_soak_ctrl_c_writes_what_it_finished(env, checkpoints, tmp_path: Path) -
     err: list[str] = []
     reader = threading.Thread(target=lambda: err.extend(iter(lambda: proc.stderr.read(200), "")), daemon=True)
     reader.start()
-    try:
-        deadline = time.monotonic() + 300
-        while max(map(int, re.findall(r"(\d+)/5000 \[", "".join(err)[-2000:])), default=0) < 3:  # tqdm's bar: three episodes done
-            assert proc.poll() is None and time.monotonic() < deadline, ("".join(err)[-2000:], proc.poll())
-            time.sleep(0.2)
-        os.killpg(proc.pid, signal.SIGINT)
-        rc = proc.wait(60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    three_done = lambda: max(map(int, re.findall(r"(\d+)/5000 \[", "".join(err)[-2000:])), default=0) >= 3  # noqa: E731 (tqdm's bar)
+    rc = _ctrl_c_once(proc, three_done, lambda: "".join(err)[-2000:])
     reader.join(5)
     out = proc.stdout.read()
     assert rc == 130, (rc, "".join(err)[-3000:])

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from navq_core.constants import REVERIE_MAX_STEPS
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 
 if TYPE_CHECKING:  # torch and the agent load in run(), so that `navq --help` stays fast
     from navq_core.agent.qsource import QSource
@@ -155,7 +155,17 @@ def run(args: argparse.Namespace) -> dict:
         has_gt, split = True, f"synthetic:{args.synthetic}"
     graphs = pool.graphs()
     preds, triples = [], []
-    runs = _run_checkpoint(bundle, pool, encoder, args) if bundle else _run_reference(args.agent, pool, encoder, args.max_steps)
+    runs: list[tuple] = []
+    interrupted = False
+    try:  # Ctrl-C: the episodes that ended are written and scored as usual, then navq exits 130
+        if bundle:
+            _run_checkpoint(bundle, pool, encoder, args, runs)
+        else:
+            _run_reference(args.agent, pool, encoder, args.max_steps, runs)
+    except KeyboardInterrupt:
+        interrupted = True
+        if not runs:
+            raise CommandInterrupted({"command": "eval", "split": split, "episodes": 0}) from None
     for episode, trajectory, obj in runs:
         preds.append(_prediction(episode, trajectory, obj, graphs[episode.scan]))
         triples.append((episode, trajectory, obj))
@@ -176,11 +186,14 @@ def run(args: argparse.Namespace) -> dict:
             write_episode_results(args.per_episode, report.episodes)
     elif args.per_episode is not None:
         log.warning("split %s has no ground truth: no per-episode metrics written to %s", split, args.per_episode)
+    if interrupted:
+        print(f"interrupted after {len(preds)} of {len(pool.episodes)} episodes (their predictions: {args.out})", flush=True)
+        raise CommandInterrupted(summary)
     return summary
 
 
-def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argparse.Namespace) -> list[tuple]:
-    """(episode, trajectory, object) of every episode, greedy, ``--batch-size`` at a time."""
+def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argparse.Namespace, out: list[tuple]) -> None:
+    """(episode, trajectory, object) of every episode into ``out``, greedy, ``--batch-size`` at a time."""
     import torch
     from tqdm import tqdm
 
@@ -189,25 +202,21 @@ def _run_checkpoint(bundle: AgentBundle, pool: EpisodePool, encoder, args: argpa
 
     agent = NavQAgent(bundle.model, args.device)
     q_source = q_source_for(bundle, pool, args.q_source)
-    out = []
     with torch.no_grad():
         for k in tqdm(range(0, len(pool.episodes), args.batch_size), desc="eval", unit="batch"):
             specs = pool.specs(pool.episodes[k : k + args.batch_size])
             runs, _ = run_batch(agent, specs, q_source, encoder, RolloutMode.GREEDY, args.max_steps)
             out += [(spec.episode, r.trajectory, r.pred_obj_id) for spec, r in zip(specs, runs)]
-    return out
 
 
-def _run_reference(name: str, pool: EpisodePool, encoder, max_steps: int) -> list[tuple]:
-    """The zero-shot reference agents, one episode at a time."""
+def _run_reference(name: str, pool: EpisodePool, encoder, max_steps: int, out: list[tuple]) -> None:
+    """The zero-shot reference agents, one episode at a time, into ``out``."""
     from tqdm import tqdm
 
     from navq_core.agent import RandomWalkAgent, TextFrontierAgent, run_episode
     from navq_core.sim import NavEnv
 
     agent = TextFrontierAgent(encoder) if name == "text-frontier" else RandomWalkAgent(seed=0)
-    out = []
     for episode in tqdm(pool.episodes, desc=name, unit="ep"):
         result = run_episode(agent, NavEnv(pool.scenes[episode.scan], episode, max_steps))
         out.append((episode, result.trajectory, result.pred_obj_id))
-    return out

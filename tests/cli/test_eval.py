@@ -156,3 +156,39 @@ def test_shipped_reverie_agent_on_val_seen_agrees_with_navq_score(tmp_path: Path
     assert ev["n"] == score["n"] == 24 and ev["invalid"] == 0
     for key in ("sr", "osr", "spl", "rgs", "rgspl", "tl"):
         assert ev[key] == pytest.approx(score[key]), key
+
+
+def test_eval_ctrl_c_writes_and_scores_the_episodes_that_ended(tmp_path: Path, checkpoint: Path) -> None:
+    """navq's exit story for eval: the predictions of the finished episodes, their metrics, the JSON
+    line with "interrupted": true, exit 130."""
+    import os
+    import re
+    import signal
+    import threading
+    import time
+
+    out = tmp_path / "p.json"
+    proc = subprocess.Popen([sys.executable, "-m", "navq_core.cli", "eval", "--synthetic", "val_unseen", "--houses", "100",
+                             "--episodes-per-house", "2", "--batch-size", "2", "--checkpoint", str(checkpoint), "--out", str(out)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(iter(lambda: proc.stderr.read(100), "")), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 300
+        while max(map(int, re.findall(r"\| (\d+)/100 \[", "".join(err)[-1000:])), default=0) < 2:  # two batches done
+            assert proc.poll() is None and time.monotonic() < deadline, "".join(err)[-2000:]
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    reader.join(5)
+    stdout = proc.stdout.read()
+    assert rc == 130, (rc, "".join(err)[-2000:])
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    preds = json.loads(out.read_text())
+    assert summary["interrupted"] is True and 4 <= summary["episodes"] == summary["n"] == len(preds) < 200
+    assert "Traceback" not in "".join(err)

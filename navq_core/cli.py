@@ -2,8 +2,7 @@
 
 Examples::
 
-    navq qgt --connectivity-dir ../shared/data/reverie/connectivity --features random:512 \
-        --gamma 0.5 --out /tmp/q.npz
+    navq qgt --connectivity-dir ../shared/data/reverie/connectivity --features random:512 --out /tmp/q.npz
     navq score --data-dir ../shared/data/reverie --split val_seen --preds preds.json
     navq synth --seed 3 --describe --png /tmp/house3.png
     navq bench qgt

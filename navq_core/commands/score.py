@@ -2,7 +2,7 @@
 
 Example::
 
-    navq score --data-dir ../shared/data/reverie --split val_seen --preds preds.json \
+    navq score --data-dir ../shared/data/reverie --split val_seen --preds preds.json \\
         --per-episode /tmp/per_episode.json --by-floor
 """
 

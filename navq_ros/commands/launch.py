@@ -2,7 +2,7 @@
 
 One params file for all of them (``--ros-args --params-file``), their output streamed
 with ``[node]`` prefixes; Ctrl-C stops them cleanly (SIGINT, then SIGTERM after a
-timeout), and so does the death of any node (then the exit status is non-zero). The same
+timeout, then SIGKILL), and so does the death of any node (then the exit status is non-zero). The same
 as ``ros2 launch navq_ros navq.launch.py`` where ros2 launch is installed.
 
 Examples::

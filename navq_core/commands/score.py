@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> dict:
         log.info("wrote %d per-episode results to %s", len(report.episodes), args.per_episode)
     summary = {"command": "score", "split": args.split, **report.metrics.as_dict()}
     if args.by_floor:
-        slices = by_floor(report.episodes)
+        slices = by_floor(report.episodes, report.missing_floors)
         print(format_floor_slices(slices))
         summary["by_floor"] = {name: m.as_dict() for name, m in slices.items()}
     return summary

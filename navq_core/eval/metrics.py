@@ -188,6 +188,7 @@ class Metrics:
 class ScoreReport(NamedTuple):
     metrics: Metrics
     episodes: list[EpisodeResult]
+    missing_floors: tuple[int, ...] = ()  # goal_floor of each episode without a prediction (score_predictions' allow_missing)
 
 
 def _lookup(graphs: GraphLookup) -> Callable[[str], NavGraph]:
@@ -309,11 +310,13 @@ def summarize(results: Sequence[EpisodeResult], missing: int = 0) -> Metrics:
 SAME_FLOOR, OTHER_FLOOR = "same floor", "other floor"  # by_floor's slices
 
 
-def by_floor(results: Sequence[EpisodeResult]) -> dict[str, Metrics]:
+def by_floor(results: Sequence[EpisodeResult], missing_floors: Sequence[int] = ()) -> dict[str, Metrics]:
     """The summary of the episodes whose goal is on the start's floor and of those whose goal is
-    on another (goal_floor != 0); a slice without episodes is left out."""
-    slices = {SAME_FLOOR: [r for r in results if r.goal_floor == 0], OTHER_FLOOR: [r for r in results if r.goal_floor != 0]}
-    return {name: summarize(rs) for name, rs in slices.items() if rs}
+    on another (goal_floor != 0), each counting the episodes of its floor that have no prediction
+    (``missing_floors``: their goal floors); a slice without episodes is left out."""
+    same = lambda floor: floor == 0  # noqa: E731
+    slices = {SAME_FLOOR: (True, [r for r in results if same(r.goal_floor)]), OTHER_FLOOR: (False, [r for r in results if not same(r.goal_floor)])}
+    return {name: summarize(rs, sum(1 for f in missing_floors if same(f) == want)) for name, (want, rs) in slices.items() if rs}
 
 
 def format_floor_slices(slices: Mapping[str, Metrics]) -> str:
@@ -370,7 +373,10 @@ def score_predictions(
             "(--allow-missing scores the episodes it has and counts the rest as missing)", source
         )
     triples = [(e, by_id[e.instr_id].viewpoints, by_id[e.instr_id].pred_obj_id) for e in episodes if e.instr_id in by_id]
-    return score_results(triples, graphs, missing=len(missing))
+    report = score_results(triples, graphs, missing=len(missing))
+    graph_of = _lookup(graphs)
+    floors = tuple(goal_floor(e, graph_of(e.scan)) for e in episodes if e.instr_id not in by_id)
+    return report._replace(missing_floors=floors)
 
 
 def write_episode_results(path: str | Path, results: Iterable[EpisodeResult]) -> None:

@@ -342,3 +342,17 @@ def test_run_raises_input_error(tiny: Path) -> None:
     args.preds = _preds(tiny, GOOD)
     result = score.run(args)
     assert result["command"] == "score" and result["n"] == 2 and result["sr"] == 50.0
+
+
+@needs_reverie
+def test_by_floor_counts_the_missing_episodes_of_each_floor(official: OfficialStyleScorer, navq, tmp_path: Path) -> None:
+    """--allow-missing --by-floor: each slice counts the episodes of its floor that have no prediction,
+    and the slices' missing add up to the top table's."""
+    preds = make_predictions(official, "mixed")
+    path = tmp_path / "part.json"
+    path.write_text(json.dumps(preds[: len(preds) // 2]))
+    code, out, err = navq("--data-dir", str(REVERIE), "--split", SPLIT, "--preds", str(path), "--by-floor", "--allow-missing")
+    assert code == 0, err
+    got = summary(out)
+    assert got["missing"] > 0 and sum(m["missing"] for m in got["by_floor"].values()) == got["missing"]
+    assert all(m["missing"] > 0 for m in got["by_floor"].values())

@@ -216,7 +216,7 @@ def test_matching_predictions_to_episodes(tmp_path: Path) -> None:
         score_predictions(eps, stray, GRAPHS, source=source, allow_missing=True)
     # one code path: in-process results give the same report as predictions
     same = score_results([(eps[0], ["A", "C"], 7), (eps[1], ["A", "B"], 7)], GRAPHS.get, missing=1)  # a callable lookup
-    assert same == report
+    assert same == report._replace(missing_floors=()) and report.missing_floors == (0,)  # and the missing episode's goal floor
     out = tmp_path / "per_episode.json"
     write_episode_results(out, report.episodes)
     rows = json.loads(out.read_text())

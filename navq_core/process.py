@@ -136,11 +136,11 @@ class Bringup:
     def _read(self, name: str, proc: subprocess.Popen, lines: deque) -> None:
         for raw in proc.stdout:
             line = raw.rstrip("\n")
+            if self.sink is not None:  # shown before a waiter hears of it: what it prints next comes after
+                self.sink(name, line)
             with self._cond:
                 lines.append(line)
                 self._cond.notify_all()
-            if self.sink is not None:
-                self.sink(name, line)
         proc.stdout.close()
 
     # ------------------------------------------------------------------ watch

@@ -19,6 +19,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -33,6 +34,15 @@ from navq_ros.entry_points import BRINGUP, NODES as NODE_MODULES, ROBOT_NODES
 NODES = BRINGUP  # navq launch's default bring-up
 ALL_NODES = tuple(NODE_MODULES)
 DEFAULT_PARAMS = "package://navq_ros/config/navq.yaml"  # share/navq_ros/config/navq.yaml (navq_ros.share)
+READY_LINES = {  # what each node logs once it serves: navq launch says "up" after all of them
+    "sim_node": r"\]: ready: ",
+    "map_bridge_node": r"\]: ready: ",
+    "qmodel_node": r"\]: active$",  # with autostart; without, it waits for its lifecycle transitions
+    "agent_node": r"\]: active$",
+    "fake_robot_node": r"\]: in \S+ at ",
+}
+READY_TIMEOUT_S = 180.0  # three processes importing torch and loading models on 2 busy cores
+READY_POLL_S = 0.5
 
 
 def default_params_file() -> Path:
@@ -106,6 +116,23 @@ def checkpoint_observations(path: str | Path) -> tuple[str, str]:
     return str(encoder), str((ckpt.extra or {}).get("observations", BBOX))
 
 
+def wait_until_ready(bringup: Bringup, stop: threading.Event, timeout: float = READY_TIMEOUT_S) -> list[str]:
+    """Wait until every node has logged its READY_LINES line; returns those that did not within
+    ``timeout`` (or before ``stop`` or a node's exit, which Bringup.wait then reports)."""
+    end = time.monotonic() + timeout
+    pending = [name for name in bringup.specs if name in READY_LINES]
+    while pending and not stop.is_set() and time.monotonic() < end:
+        name = pending[0]
+        try:
+            bringup.wait_for_line(name, READY_LINES[name], READY_POLL_S)
+            pending.pop(0)
+        except TimeoutError:
+            continue
+        except RuntimeError:  # it exited: Bringup.wait says so
+            break
+    return pending
+
+
 def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overlay_dir: Path) -> dict:
     """``navq launch``: run the nodes until Ctrl-C or until one dies.
 
@@ -120,8 +147,12 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
     interrupted = False
     try:
         bringup.start()
-        print(f"navq launch: {', '.join(s.name for s in specs)} up; Ctrl-C stops them", flush=True)
         try:
+            starting = wait_until_ready(bringup, stop)
+            names = ", ".join(s.name for s in specs)
+            print(f"navq launch: {names} up; Ctrl-C stops them" if not starting else
+                  f"navq launch: {names} started, {', '.join(starting)} not ready after {READY_TIMEOUT_S:g} s; Ctrl-C stops them",
+                  flush=True)
             dead = bringup.wait(stop)
         except KeyboardInterrupt:
             interrupted = True

@@ -42,6 +42,8 @@ def test_navq_launch_ctrl_c_and_node_death(ros_env, checkpoints, tmp_path: Path)
     reader.join(5)
     summary = json.loads(lines[-1])
     assert summary["command"] == "launch" and summary["exit_codes"] == {"sim_node": 0} and summary["interrupted"] is True
+    up = next(k for k, ln in enumerate(lines) if ln.startswith("navq launch: sim_node up"))
+    assert up > next(k for k, ln in enumerate(lines) if "[sim_node]" in ln and "]: ready: " in ln)  # "up" once the node serves
 
     bad = overlay_params(tmp_path / "bad.yaml", {"agent_node": {"checkpoint": str(tmp_path / "missing.pt")}})
     proc = _navq(["launch", "--params", str(bad), "--nodes", "agent_node"], env)

@@ -57,6 +57,8 @@ import contextlib
 import json
 import logging
 import resource
+import signal
+import threading
 import time
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
@@ -68,7 +70,7 @@ import torch.nn as nn
 from tqdm import tqdm
 
 from navq_core.checkpoints import Checkpoint, checkpoint_kind, load_checkpoint, save_checkpoint
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 from navq_core.train import distributed
 from navq_core.train.distributed import DistContext
 
@@ -250,6 +252,34 @@ class Trainer(abc.ABC):
         window = Window()
         bar = tqdm(range(self.start_iter, end), initial=self.start_iter, total=self.total_iters, desc=self.desc,
                    unit="it", disable=not self.dist.is_main)
+        with self._ctrl_c_ends_the_iteration() as stop:
+            self._loop(bar, eval_points, t0, window, stop)
+        best = self.out_dir / BEST_CKPT
+        return best if best.is_file() else self.out_dir / LAST_CKPT
+
+    @contextlib.contextmanager
+    def _ctrl_c_ends_the_iteration(self) -> Iterator[list[bool]]:
+        """Ctrl-C (one process, in the main thread) ends the run after the iteration under way: its
+        ``last.pt`` is saved and ``CommandInterrupted`` raised (``--resume`` continues it); a second
+        Ctrl-C interrupts at once. Elsewhere (DDP ranks would disagree on where to stop) Ctrl-C is
+        Python's KeyboardInterrupt, and ``last.pt`` is the last evaluation's."""
+        stop = [False]
+        if self.dist.world_size > 1 or threading.current_thread() is not threading.main_thread():
+            yield stop
+            return
+
+        def on_sigint(signum: int, frame) -> None:
+            if stop[0]:
+                raise KeyboardInterrupt
+            stop[0] = True
+
+        previous = signal.signal(signal.SIGINT, on_sigint)
+        try:
+            yield stop
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    def _loop(self, bar, eval_points: set[int], t0: float, window: Window, stop: list[bool]) -> None:
         for it in bar:
             t_step = time.perf_counter()
             lr = self.lr_at(it)
@@ -267,8 +297,11 @@ class Trainer(abc.ABC):
                     self._record(done, window.losses, timing)
                 window = Window()
                 self.dist.barrier()
-        best = self.out_dir / BEST_CKPT
-        return best if best.is_file() else self.out_dir / LAST_CKPT
+            if stop[0]:
+                bar.close()
+                self._save_last(done)
+                raise CommandInterrupted({"command": "train", "what": self.desc, "iter": done, "total_iters": self.total_iters,
+                                          "last": str(self.out_dir / LAST_CKPT), "out_dir": str(self.out_dir)})
 
     def _record(self, done: int, losses: list[float], timing: dict[str, float]) -> None:
         """Rank 0: evaluate, append the row, redraw the plot, save best.pt (on a better score) and last.pt
@@ -282,6 +315,10 @@ class Trainer(abc.ABC):
         with open(metrics, "a", encoding="utf-8") as f:
             f.write(json.dumps(row) + "\n")
         self.plot(metrics, self.out_dir / self.plot_file)
+        self._save_last(done)
+
+    def _save_last(self, done: int) -> None:
+        """last.pt after ``done`` iterations: weights, optimizer, RNG state and the average, to resume from."""
         last = self.checkpoint(done, full=True)
         if self.ema is not None:
             last.extra = {**(last.extra or {}), EMA_KEY: self.ema.state_dict()}

@@ -219,3 +219,32 @@ def test_ema_decay_outside_0_1_is_refused(tmp_path: Path, decay: float) -> None:
         LinearTrainer(tmp_path, ema_decay=decay)
     with pytest.raises(ValueError, match="ema_decay"):
         AgentTrainConfig(ema_decay=decay)
+
+
+def test_ctrl_c_ends_the_iteration_saves_last_and_resumes_like_an_uninterrupted_run(tmp_path: Path) -> None:
+    """Ctrl-C during iteration 2: the iteration finishes, last.pt holds iteration 3, CommandInterrupted
+    says so; --resume then ends with the same weights as a run never interrupted."""
+    import os
+    import signal
+
+    from navq_core.errors import CommandInterrupted
+
+    class CtrlC(LinearTrainer):
+        def train_step(self, it: int) -> tuple[float, dict[str, float]]:
+            if it == 2:
+                os.kill(os.getpid(), signal.SIGINT)  # a terminal's Ctrl-C, mid-step
+            return super().train_step(it)
+
+    scores = {2: 0.1, 4: 0.2, 6: 0.3}
+    LinearTrainer(tmp_path / "a", scores=scores).run()
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(CommandInterrupted) as stop:
+        CtrlC(tmp_path / "b", scores=scores).run()
+    assert stop.value.summary["iter"] == 3 and load_checkpoint(tmp_path / "b" / LAST_CKPT, KIND).iter == 3
+    assert signal.getsignal(signal.SIGINT) is before  # the run's handler is gone
+    resumed = LinearTrainer(tmp_path / "b", scores=scores, resume=True)
+    assert resumed.start_iter == 3
+    resumed.run()
+    a, b = (load_checkpoint(tmp_path / d / LAST_CKPT, KIND) for d in "ab")
+    for k in a.model:
+        torch.testing.assert_close(b.model[k], a.model[k], atol=0, rtol=0, msg=k)

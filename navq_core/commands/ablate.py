@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from navq_core.errors import NavqInputError
+from navq_core.errors import CommandInterrupted, NavqInputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,11 +52,18 @@ def run(args: argparse.Namespace) -> dict:
         for job in jobs:
             print(f"{'done' if job.done else 'todo'}  {job.name:24s} {job.command()}")
         return {"command": "ablate", "jobs": len(jobs), "todo": sum(not j.done for j in jobs)}
+    interrupted = False
     if not args.tables_only:
         todo = [j for j in jobs if not j.done]
-        with tqdm(total=len(todo), desc="ablation jobs", unit="job") as bar:
-            ablation.run_jobs(jobs, cfg.jobs, progress=lambda job: bar.update(1))
+        try:  # Ctrl-C: the tables of the rows that finished, then exit 130 (a rerun continues the rest)
+            with tqdm(total=len(todo), desc="ablation jobs", unit="job") as bar:
+                ablation.run_jobs(jobs, cfg.jobs, progress=lambda job: bar.update(1))
+        except KeyboardInterrupt:
+            interrupted = True
     res = ablation.write_tables(cfg, previous=args.previous)
     print((Path(cfg.out_dir) / "table4.md").read_text())
     print((Path(cfg.out_dir) / "gamma.md").read_text())
-    return {"command": "ablate", "out_dir": cfg.out_dir, "rows": len(res["table4"]), "gammas": len(res["gamma"])}
+    summary = {"command": "ablate", "out_dir": cfg.out_dir, "rows": len(res["table4"]), "gammas": len(res["gamma"])}
+    if interrupted:
+        raise CommandInterrupted(summary)
+    return summary

@@ -34,7 +34,6 @@ from typing import Any, TypeVar
 import torch
 import torch.nn as nn
 
-from navq_core.agent.spaces import OBSERVATIONS_JOINER
 from navq_core.constants import DEFAULT_GAMMA, Q_SOURCE_KINDS
 from navq_core.errors import NavqInputError
 from navq_core.observations import BBOX, parse_observations
@@ -147,15 +146,23 @@ def load_qmodel(path: str | Path, device: torch.device | None = None) -> QModel:
     return model.to(device).eval()
 
 
+def _observations_of(extra: dict, path: str | Path, what: str) -> str:
+    try:
+        return parse_observations(extra.get("observations", BBOX)).name
+    except NavqInputError as err:
+        raise NavqInputError(f"{what}'s 'observations': {err}", path) from None
+
+
+def agent_observations(path: str | Path) -> str:
+    """The observation model an agent checkpoint was trained on (older checkpoints: bbox), without building its model."""
+    return _observations_of(load_checkpoint(path, AGENT_KIND).extra or {}, path, "agent checkpoint")
+
+
 def qmodel_observations(path: str | Path) -> str:
     """The observation model a Q-model checkpoint's views came from (``data.observations`` of its
     training config; checkpoints from before observation models, and synthetic ones: bbox)."""
-    ckpt = load_checkpoint(path, QMODEL_KIND)
-    data = (ckpt.train_config or {}).get("data") or {}
-    try:
-        return parse_observations(data.get("observations", BBOX)).name
-    except NavqInputError as err:
-        raise NavqInputError(f"Q-model checkpoint's data.observations: {err}", path) from None
+    data = (load_checkpoint(path, QMODEL_KIND).train_config or {}).get("data") or {}
+    return _observations_of(data, path, "Q-model checkpoint's data")
 
 
 @dataclass
@@ -219,14 +226,8 @@ def load_agent(path: str | Path, device: torch.device | str = "cpu") -> AgentBun
         if qmodel.config.q_dim != model.config.q_dim:
             raise NavqInputError(f"embedded Q-model gives {qmodel.config.q_dim}-d features, the agent expects {model.config.q_dim}", path)
     logger.info("loaded agent %s (%s, q_source %s)", path, "NavQ" if model.config.uses_future_batch else "history-only", extra["q_source"])
-    try:
-        observations = parse_observations(extra.get("observations", BBOX)).name
-    except NavqInputError as err:
-        raise NavqInputError(f"agent checkpoint's 'observations': {err}", path) from None
-    space = str(extra["observation_space"])
-    if observations != BBOX and OBSERVATIONS_JOINER not in space:  # the tag names the observation model too
-        space = f"{space}{OBSERVATIONS_JOINER}{observations}"
-    return AgentBundle(model.to(device).eval(), qmodel, extra["encoder"], space, extra["q_source"],
+    observations = _observations_of(extra, path, "agent checkpoint")
+    return AgentBundle(model.to(device).eval(), qmodel, extra["encoder"], extra["observation_space"], extra["q_source"],
                        float(extra.get("gamma", DEFAULT_GAMMA)), str(path), observations)
 
 
@@ -263,5 +264,5 @@ def load_q_source(path: str | Path, device: torch.device | str = "cpu") -> tuple
 
 
 __all__ = ["AGENT_KIND", "QMODEL_KIND", "AgentBundle", "Checkpoint", "agent_checkpoint", "check_state_dict", "checkpoint_kind", "config_diff",
-           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_q_source", "load_qmodel", "qmodel_observations", "save_agent",
+           "config_from_dict", "half_weights", "load_agent", "load_checkpoint", "load_q_model", "load_q_source", "load_qmodel", "qmodel_observations", "agent_observations", "save_agent",
            "save_checkpoint"]

@@ -105,15 +105,12 @@ def checkpoint_encoder(path: str | Path) -> str:
 
 def checkpoint_observations(path: str | Path) -> tuple[str, str]:
     """(text encoder spec, observation model) an agent checkpoint was trained with (older checkpoints: bbox)."""
-    from navq_core.checkpoints import AGENT_KIND
-    from navq_core.checkpoints import load_checkpoint
-    from navq_core.observations import BBOX
+    from navq_core.checkpoints import AGENT_KIND, load_checkpoint
 
-    ckpt = load_checkpoint(resolve(path), AGENT_KIND)
-    encoder = (ckpt.extra or {}).get("encoder")
-    if not encoder:
+    extra = load_checkpoint(path, AGENT_KIND).extra or {}  # load_checkpoint applies navq_core.paths' rule
+    if not extra.get("encoder"):
         raise NavqInputError("agent checkpoint names no text encoder", path)
-    return str(encoder), str((ckpt.extra or {}).get("observations", BBOX))
+    return str(extra["encoder"]), parse_observations(extra.get("observations")).name
 
 
 def wait_until_ready(bringup: Bringup, stop: threading.Event, timeout: float = READY_TIMEOUT_S) -> list[str]:

@@ -88,9 +88,9 @@ def observations_for(spec: str | None, bundle: AgentBundle | None) -> str:
     from navq_core.observations import BBOX, parse_observations
 
     if spec is not None and (spec.endswith(".pt") or spec.startswith("package://")):
-        from navq_core.checkpoints import load_agent
+        from navq_core.checkpoints import agent_observations
 
-        spec = load_agent(spec).observations
+        spec = agent_observations(spec)  # load_checkpoint applies navq_core.paths' rule
     if spec is None:
         return bundle.observations if bundle is not None else BBOX
     model = parse_observations(spec).name

@@ -34,8 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from navq_core.constants import ELEVATION_ROW_OFFSET, ELEVATION_STEP, HEADING_STEP, NUM_HEADINGS, NUM_VIEWS
+from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
+from navq_core.graph.geometry import heading_elevation, view_angles
 from navq_core.graph.loaders import POSE_LEN, read_json
 from navq_core.observations.bbox import EMPTY_VIEW_TEXT, IMAGE_HEIGHT, IMAGE_WIDTH, VIEW_TEXT_SEPARATOR, scene_object
 from navq_core.types import NodeObservation, SceneObject
@@ -52,8 +53,7 @@ DEFAULT_SIGHT_RANGE_M = 8.0  # an RGB-D camera's reach
 
 def view_axes(k: int) -> np.ndarray:
     """(3, 3) rows: right, up and forward unit vectors of view k's camera (world frame)."""
-    h = (k % NUM_HEADINGS) * HEADING_STEP
-    e = (k // NUM_HEADINGS - ELEVATION_ROW_OFFSET) * ELEVATION_STEP
+    h, e = view_angles(k)
     forward = np.array([math.sin(h) * math.cos(e), math.cos(h) * math.cos(e), math.sin(e)])
     right = np.array([math.cos(h), -math.sin(h), 0.0])
     return np.stack([right, np.cross(right, forward), forward])
@@ -184,12 +184,6 @@ def read_sight_lines(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str,
     return cameras, sees
 
 
-@dataclass(frozen=True)
-class _Seen:
-    obj: SceneObject
-    distance: float
-
-
 class SightlineScan:
     """The sightline observations of one scan (objects placed once, at construction).
 
@@ -208,16 +202,16 @@ class SightlineScan:
             for vp in obj.annotated_at:
                 self._annotated.setdefault(vp, []).append(oid)
 
-    def observation(self, vp: str, own: tuple[Any, ...] | None = None) -> NodeObservation:
+    def observation(self, vp: str) -> NodeObservation:
         """What viewpoint ``vp`` sees: its own visible BBox objects first (file order, their
         annotated views), then the others in sight, nearest first."""
-        own = tuple(o for o in (self.boxed.get(vp, ()) if own is None else own) if o.view_indices)
+        own = tuple(o for o in self.boxed.get(vp, ()) if o.view_indices)
         cam = self.cameras.get(vp)
-        seen = [_Seen(dataclasses.replace(scene_object(o), distance=d), d) for o in own for d in [self._distance(o.obj_id, cam)]]
+        seen = [dataclasses.replace(scene_object(o), distance=self._distance(o.obj_id, cam)) for o in own]
         if cam is not None:
             mine = {o.obj_id for o in own}
-            others = sorted({oid for u in self.sees.get(vp, ()) for oid in self._annotated.get(u, ()) if oid not in mine})
-            for oid in others:
+            others = []
+            for oid in sorted({oid for u in self.sees.get(vp, ()) for oid in self._annotated.get(u, ()) if oid not in mine}):
                 placed = self.objects[oid]
                 offset = placed.position - cam
                 dist = float(np.linalg.norm(offset))
@@ -226,15 +220,14 @@ class SightlineScan:
                 views = views_holding(offset / dist)
                 if not views:
                     continue
-                heading = math.atan2(offset[0], offset[1]) % (2.0 * math.pi)
-                elevation = math.atan2(offset[2], math.hypot(offset[0], offset[1]))
+                heading, elevation = heading_elevation(cam, placed.position)
                 size = min(1.0, placed.size * (placed.size_distance / dist) ** 2)
-                seen.append(_Seen(SceneObject(oid, placed.name, views, heading, elevation, size=size, distance=dist), dist))
-            seen[len(own):] = sorted(seen[len(own):], key=lambda s: (s.distance, s.obj.obj_id))
+                others.append(SceneObject(oid, placed.name, views, heading, elevation, size=size, distance=dist))
+            seen += sorted(others, key=lambda o: (o.distance, o.obj_id))
         by_view: list[list[tuple[float, str]]] = [[] for _ in range(NUM_VIEWS)]
-        for s in seen:
-            for k in s.obj.view_indices:
-                by_view[k].append((s.distance, s.obj.name))
+        for o in seen:
+            for k in o.view_indices:
+                by_view[k].append((o.distance, o.name))
         texts = []
         for entries in by_view:
             names = list(dict.fromkeys(name for _, name in sorted(entries, key=lambda e: e[0])))
@@ -242,8 +235,8 @@ class SightlineScan:
         return NodeObservation(
             node_id=vp,
             view_texts=tuple(texts),
-            objects=tuple(s.obj for s in seen),
-            description=VIEW_TEXT_SEPARATOR.join(dict.fromkeys(s.obj.name for s in seen)),
+            objects=tuple(seen),
+            description=VIEW_TEXT_SEPARATOR.join(dict.fromkeys(o.name for o in seen)),
         )
 
     def _distance(self, oid: str, cam: np.ndarray | None) -> float:

@@ -234,8 +234,9 @@ def q_source_for(cfg: AgentTrainConfig, pools: list[EpisodePool], device: torch.
         if not cfg.qmodel:
             raise ValueError("q_source=model needs qmodel=<path to a Q-model checkpoint>")
         qmodel = load_qmodel(cfg.qmodel, device)
-        if cfg.data.source == "reverie" and qmodel_observations(cfg.qmodel) != cfg.data.observations:
-            raise NavqInputError(f"the Q-model was trained on {qmodel_observations(cfg.qmodel)} observations, the agent's "
+        trained_on = qmodel_observations(cfg.qmodel) if cfg.data.source == "reverie" else cfg.data.observations
+        if trained_on != cfg.data.observations:
+            raise NavqInputError(f"the Q-model was trained on {trained_on} observations, the agent's "
                                  f"data.observations is {cfg.data.observations} (train a Q-model on the agent's)", cfg.qmodel)
     return make_q_source(cfg.q_source, qmodel=qmodel, graphs={s: g for p in pools for s, g in p.graphs().items()},
                          features={s: f for p in pools for s, f in p.features.items()},

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,8 +117,11 @@ def config_from_dict(cls: type[ConfigT], data: Mapping[str, Any], source: str | 
     if missing or unknown:
         raise NavqInputError(f"{cls.__name__} in the checkpoint does not match this code: "
                              f"missing keys {missing}, unknown keys {unknown}", source)
+    hints = typing.get_type_hints(cls)
+    values = {k: config_from_dict(hints[k], v, source) if dataclasses.is_dataclass(hints[k]) and isinstance(v, Mapping) else v
+              for k, v in data.items()}  # sections (e.g. an agent config's model) are config dataclasses too
     try:
-        return cls(**data)
+        return cls(**values)
     except (TypeError, ValueError) as e:
         raise NavqInputError(f"bad {cls.__name__} in the checkpoint: {e}", source) from e
 

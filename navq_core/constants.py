@@ -34,6 +34,7 @@ DEFAULT_SAMPLES = 64  # random-policy Q-features: rollouts per edge, a Monte-Car
 # Where an agent's Q-features come from: its Q-model, the ground truth (an upper bound),
 # the observed node features (FE without the Q-model), or nowhere (history-only).
 Q_SOURCE_KINDS = ("model", "gt", "observed", "none")
+DATA_SOURCES = ("synthetic", "reverie")  # where training and evaluation episodes come from: procedural houses or a REVERIE-layout folder
 
 # The agent model's index conventions and feature sizes (models, agent runtime, losses).
 STOP_SLOT = 0  # index of [stop] on every global-graph axis and on LE's local axis

@@ -30,6 +30,20 @@ def _unknown(spec: str, why: str) -> NavqInputError:
     return NavqInputError(f"bad text encoder spec {spec!r} ({why}); valid specs: {', '.join(VALID_SPECS)}")
 
 
+def spec_problem(spec: str) -> str:
+    """Why ``spec`` is not a valid encoder spec ("" when it is): its syntax only, nothing loads
+    (what a config check asks before any work)."""
+    kind, _, rest = spec.strip().partition(":")
+    if kind == "minilm" and not rest:
+        return ""
+    if kind == "hash":
+        return "" if not rest or (rest.isdigit() and int(rest) > 0) else f"hash dim must be a positive integer, got {rest!r}"
+    if kind == "clip":
+        model_name, _, weights = rest.partition(":")  # the path may itself contain ':'
+        return "" if model_name and weights else "clip needs a model and a weights path"
+    return "unknown encoder"
+
+
 def make_text_encoder(
     spec: str,
     cache_dir: str | Path | None = None,
@@ -46,23 +60,19 @@ def make_text_encoder(
         NavqInputError: (a ``ValueError``) an unknown or malformed spec, or random CLIP
             weights without ``allow_random``.
     """
+    if problem := spec_problem(spec):
+        raise _unknown(spec, problem)
     kind, _, rest = spec.strip().partition(":")
-    if kind == "minilm" and not rest:
+    if kind == "minilm":
         encoder: TextEncoder = MiniLMEncoder(device=device)
     elif kind == "hash":
-        if rest and not (rest.isdigit() and int(rest) > 0):
-            raise _unknown(spec, f"hash dim must be a positive integer, got {rest!r}")
         encoder = HashTextEncoder(int(rest) if rest else HASH_DEFAULT_DIM)
-    elif kind == "clip":
-        model_name, _, weights = rest.partition(":")  # the path may itself contain ':'
-        if not model_name or not weights:
-            raise _unknown(spec, "clip needs a model and a weights path")
+    else:  # clip
+        model_name, _, weights = rest.partition(":")
         if weights == RANDOM_WEIGHTS:
             encoder = ClipEncoder(model_name, None, allow_random=allow_random, device=device)
         else:
             encoder = ClipEncoder(model_name, weights, device=device)
-    else:
-        raise _unknown(spec, "unknown encoder")
     if cache_dir is not None:
         encoder = CachedTextEncoder(encoder, cache_dir)
     logger.debug("text encoder %r from spec %r", encoder.name, spec)

@@ -22,7 +22,10 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
+import re
+
 from navq_core import config
+from navq_core.config import ConfigError, allowed, check_fields
 from navq_core.constants import DEFAULT_GAMMA
 from navq_core.errors import NavqInputError
 from navq_core.eval.stats import item_of, mean_se
@@ -36,39 +39,46 @@ EPISODE_FILE = "per_episode.json"  # navq eval --per-episode: the standard error
 FULL_ROW = "full"  # the Table 4 row that is also the gamma table's row at the base gamma
 REFERENCE_ROW = "baseline"  # the paired differences are taken against this row (history-only)
 EPISODE_METRICS = {"sr": "success", "spl": "spl", "rgs": "rgs"}  # table column -> EpisodeResult field
+ROW_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # a row's name is its folder under out_dir
+
+
+def _row_name_problem(name: str) -> str:
+    return "" if ROW_NAME.fullmatch(name) and name not in (".", "..") else "not a folder name"
 
 
 @dataclass
 class AblationRow:
-    name: str  # a short id (folder name)
-    label: str  # the table's row label
-    overrides: tuple[str, ...] = ()  # agent --set overrides on top of the shared ones
+    name: str = allowed(check=_row_name_problem, says="a folder name (letters, digits, _ . -)")  # a short id
+    label: str = allowed(says="the table's row label")
+    overrides: tuple[str, ...] = allowed((), says="agent --set overrides")  # agent --set overrides on top of the shared ones
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
 class AblationConfig:
-    agent_config: str = "config/agent_synthetic.yaml"
-    agent_overrides: tuple[str, ...] = ()  # shared by every row (the budget)
-    qmodel: str = "checkpoints/synthetic/qmodel.pt"  # the base Q-model (trained with base_gamma)
-    base_gamma: float = DEFAULT_GAMMA
-    qmodel_config: str = "config/qmodel_small.yaml"  # recipe of the gamma table's Q-models
-    qmodel_overrides: tuple[str, ...] = ()  # (should reproduce the base Q-model's recipe)
-    gammas: tuple[float, ...] = ()  # the paper: 0, 0.3, 0.5, 0.7
-    eval_args: tuple[str, ...] = ("--synthetic", "test_unseen", "--houses", "40", "--episodes-per-house", "2")
+    agent_config: str = allowed("config/agent_synthetic.yaml", says="an agent config file")
+    agent_overrides: tuple[str, ...] = allowed((), says="agent --set overrides")  # shared by every row (the budget)
+    qmodel: str = allowed("checkpoints/synthetic/qmodel.pt", says="a Q-model checkpoint path")  # the base Q-model (trained with base_gamma)
+    base_gamma: float = allowed(DEFAULT_GAMMA, ge=0.0, le=1.0)
+    qmodel_config: str = allowed("config/qmodel_small.yaml", says="a Q-model config file")  # recipe of the gamma table's Q-models
+    qmodel_overrides: tuple[str, ...] = allowed((), says="Q-model --set overrides")  # (should reproduce the base Q-model's recipe)
+    gammas: tuple[float, ...] = allowed((), ge=0.0, le=1.0)  # the paper: 0, 0.3, 0.5, 0.7
+    eval_args: tuple[str, ...] = allowed(("--synthetic", "test_unseen", "--houses", "40", "--episodes-per-house", "2"), says="navq eval arguments")
     rows: tuple[AblationRow, ...] = ()
-    out_dir: str = "runs/ablate"
-    jobs: int = 2  # jobs run side by side (one torch thread each)
+    out_dir: str = allowed("runs/ablate", says="a folder")
+    jobs: int = allowed(2, ge=1)  # jobs run side by side (one torch thread each)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         names = [r.name for r in self.rows]
         if len(set(names)) != len(names):
-            raise ValueError(f"rows: duplicate row names in {names}")
+            raise ConfigError("rows", names, "row names must be unique (a duplicate)")
         if self.gammas and FULL_ROW not in names:
-            raise ValueError(f"the gamma table needs a row named {FULL_ROW!r} (the full model)")
+            raise ConfigError("rows", names, f"the gamma table needs a row named {FULL_ROW!r} (the full model)")
         if self.base_gamma not in self.gammas and self.gammas:
-            raise ValueError(f"gammas {self.gammas} must include base_gamma {self.base_gamma}")
-        if self.jobs < 1:
-            raise ValueError("jobs must be >= 1")
+            raise ConfigError("gammas", self.gammas, f"must include base_gamma ({self.base_gamma})")
 
 
 def load(path: str | Path, overrides: Sequence[str] = ()) -> AblationConfig:

@@ -49,6 +49,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from navq_core.config import ConfigError, allowed, check_fields
 from navq_core.constants import ANGLE_DIM, DIST_SCALE_M, NUM_VIEWS, POS_DIM, POS_EUCLIDEAN, POS_SIN_ELEVATION, STOP_SLOT, STOREY_M
 from navq_core.models.batch import (
     PROGRESS_BINS,
@@ -74,29 +75,29 @@ MAX_FLOOR_DELTA = 2  # floor_emb: floors further than this from the start share 
 
 @dataclass
 class NavQConfig:
-    text_dim: int = 384  # frozen sentence-encoder token embedding size (MiniLM: 384)
-    view_dim: int = 384  # view and object feature size
-    q_dim: int = 384  # Q-feature size (= the node descriptor R's size)
-    hidden: int = 128  # paper: 768 (DUET's BERT width)
-    n_head: int = 4  # paper: 12
-    text_layers: int = 2  # paper: 9 (DUET's language encoder)
-    pano_layers: int = 2
-    ge_layers: int = 4
-    le_layers: int = 4
-    fe_layers: int = 4
-    dropout: float = 0.1
+    text_dim: int = allowed(384, ge=1)  # frozen sentence-encoder token embedding size (MiniLM: 384)
+    view_dim: int = allowed(384, ge=1)  # view and object feature size
+    q_dim: int = allowed(384, ge=1)  # Q-feature size (= the node descriptor R's size)
+    hidden: int = allowed(128, ge=1)  # paper: 768 (DUET's BERT width)
+    n_head: int = allowed(4, ge=1)  # paper: 12
+    text_layers: int = allowed(2, ge=1)  # paper: 9 (DUET's language encoder)
+    pano_layers: int = allowed(2, ge=1)
+    ge_layers: int = allowed(4, ge=1)
+    le_layers: int = allowed(4, ge=1)
+    fe_layers: int = allowed(4, ge=1)
+    dropout: float = allowed(0.1, ge=0.0, lt=1.0)
     # Dropout on the raw view and object features before PE's projections (DUET's
     # `feat_dropout`, 0.4 there): the agent cannot lean on any one feature of the training
     # scans' observations. Their instruction-match cues are not dropped. 0 = off.
-    feat_dropout: float = 0.0
-    max_steps: int = 32  # step embedding table: 0 = unvisited / stop, 1.. = step first visited
-    max_text_len: int = 200  # learned text positions (DUET's REVERIE max_instr_len)
+    feat_dropout: float = allowed(0.0, ge=0.0, lt=1.0)
+    max_steps: int = allowed(32, ge=1)  # step embedding table: 0 = unvisited / stop, 1.. = step first visited
+    max_text_len: int = allowed(200, ge=1)  # learned text positions (DUET's REVERIE max_instr_len)
     future: bool = True  # False = the history-only DUET baseline: no FE, DUET's sigmoid gate
     q_into_ge: bool = False  # ablation "QM without FE": project Q-features into GE's unvisited inputs
     progress_heads: bool = True  # the two progress tasks (history from GE, future from FE)
     # Training batches run history-only with this probability, so the fallback gate used when
     # Q-features are missing at run time (Q-model node down or late) is trained too.
-    future_dropout: float = 0.1
+    future_dropout: float = allowed(0.1, ge=0.0, le=1.0)
     # Object logits also get a learned multiple of each object's instruction match (cosine of
     # its name with the instruction): grounding from the first iteration, where the OG head
     # alone learns slowly (REVERIE's many objects per viewpoint).
@@ -104,7 +105,7 @@ class NavQConfig:
     # Auxiliary room-type head on GE's node outputs (issue #13): the number of room classes
     # (navq_core.data.rooms.ROOM_CLASSES on REVERIE), 0 = none. Trained only; nothing reads it
     # to act.
-    room_classes: int = 0
+    room_classes: int = allowed(0, ge=0)
     # Floor cue (issue #13): GE and FE add an embedding of each node's floor relative to the
     # episode's start (its height from the position features, in storeys), for "upstairs".
     floor_emb: bool = False
@@ -113,14 +114,11 @@ class NavQConfig:
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("obj_match_logit", "room_classes", "floor_emb", "feat_dropout")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.hidden % self.n_head:
-            raise ValueError(f"NavQConfig: hidden {self.hidden} not divisible by n_head {self.n_head}")
+            raise ConfigError("hidden", self.hidden, f"must be divisible by n_head ({self.n_head})")
         if self.future and self.q_into_ge:
-            raise ValueError("NavQConfig: q_into_ge replaces FE: use it with future=False")
-        if self.room_classes < 0:
-            raise ValueError(f"NavQConfig: room_classes {self.room_classes} must be >= 0 (0 = no room head)")
-        if not 0.0 <= self.feat_dropout < 1.0:
-            raise ValueError(f"NavQConfig: feat_dropout {self.feat_dropout} must lie in [0, 1)")
+            raise ConfigError("q_into_ge", True, "replaces FE: use it with future=False")
 
     @classmethod
     def paper(cls, **overrides: object) -> NavQConfig:

@@ -44,6 +44,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from navq_core.config import ConfigError, allowed, check_fields
 from navq_core.constants import HEADING_STEP, MOVE_ANGLE_DIM, NUM_ELEVATIONS, NUM_HEADINGS, NUM_VIEWS
 from navq_core.graph.geometry import angle_features
 
@@ -56,14 +57,14 @@ INIT_STD = 0.02  # GPT-2 / nanoGPT initialisation
 
 @dataclass
 class QModelConfig:
-    in_dim: int = 384  # view feature dim (MiniLM: 384, CLIP ViT-B/16: 512)
-    q_dim: int = 384  # Q-feature dim = dim of the node descriptor R(N)
-    d_model: int = 128  # paper: 768
-    n_layer: int = 4
-    n_head: int = 4  # paper: 12
-    dropout: float = 0.0
-    max_nodes: int = 64  # size of the order embedding: the longest trajectory the model takes
-    mask_ratio: float = 0.15  # share of view tokens zeroed in MAE warm-up
+    in_dim: int = allowed(384, ge=1)  # view feature dim (MiniLM: 384, CLIP ViT-B/16: 512)
+    q_dim: int = allowed(384, ge=1)  # Q-feature dim = dim of the node descriptor R(N)
+    d_model: int = allowed(128, ge=1)  # paper: 768
+    n_layer: int = allowed(4, ge=1)
+    n_head: int = allowed(4, ge=1)  # paper: 12
+    dropout: float = allowed(0.0, ge=0.0, lt=1.0)
+    max_nodes: int = allowed(64, ge=1)  # size of the order embedding: the longest trajectory the model takes
+    mask_ratio: float = allowed(0.15, ge=0.0, lt=1.0)  # share of view tokens zeroed in MAE warm-up
     bias: bool = True  # biases in Linear layers and LayerNorms
     # Not in the paper: add the projected orientation of each heading column (the move
     # projection applied to its heading, elevation 0) to its view tokens, so a candidate's
@@ -72,13 +73,9 @@ class QModelConfig:
     heading_embed: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("in_dim", "q_dim", "d_model", "n_layer", "n_head", "max_nodes"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"QModelConfig.{name} must be > 0, got {getattr(self, name)}")
+        check_fields(self)
         if self.d_model % self.n_head:
-            raise ValueError(f"QModelConfig: d_model ({self.d_model}) must be a multiple of n_head ({self.n_head})")
-        if not 0.0 <= self.dropout < 1.0 or not 0.0 <= self.mask_ratio < 1.0:
-            raise ValueError(f"QModelConfig: dropout and mask_ratio must lie in [0, 1), got {self.dropout}, {self.mask_ratio}")
+            raise ConfigError("d_model", self.d_model, f"must be a multiple of n_head ({self.n_head})")
 
 
 @dataclass

@@ -40,7 +40,8 @@ from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
 from navq_core.agent.spaces import TEXT_SPACE, observation_space
 from navq_core.observations import BBOX, parse_observations
 from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, config_diff, load_agent, load_checkpoint
-from navq_core.constants import DEFAULT_GAMMA, REVERIE_MAX_STEPS
+from navq_core.config import ConfigError, allowed, check_fields, check_range
+from navq_core.constants import DATA_SOURCES as SOURCES, DEFAULT_GAMMA, Q_SOURCE_KINDS, REVERIE_MAX_STEPS
 from navq_core.data.rooms import ROOM_CLASSES, RoomLabels, training_room_labels
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.encoders.base import TextEncoder
@@ -52,9 +53,10 @@ from navq_core.store import FeatureStore
 from navq_core.train import distributed
 from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, synthetic_pool
 from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
-from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
+from navq_core.train.precision import autocast_for, warn_if_slow
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import RATE_DIGITS, Trainer, adamw, check_ema_decay, read_rows
+from navq_core.train.trainer import (DEVICE_RULE, EMA_RULE, ENCODER_RULE, OBSERVATIONS_RULE, PRECISION_RULE, RATE_DIGITS, Trainer, adamw,
+                                     read_rows)
 
 if TYPE_CHECKING:
     from navq_core.types import Episode
@@ -70,26 +72,29 @@ AUTO_THREADS_MIN_BATCH = 64
 
 @dataclass
 class AgentDataConfig:
-    source: str = "synthetic"  # synthetic | reverie
-    train_seeds: tuple[int, int] = (0, 300)  # synthetic: house seeds [start, stop)
-    dev_seeds: tuple[int, int] = (100_000, 100_030)  # synthetic unseen houses for model selection
-    dev_episode_seed: int = 2  # synthetic: episode seed of the dev houses (2 = val_unseen's; train's is 0)
-    episodes_per_house: int = 5
-    data_dir: str = ""  # reverie: a REVERIE-layout folder
-    train_split: str = "train"
-    dev_scans: tuple[str, ...] = ()  # reverie: train scans held out as dev-unseen (never trained on)
-    train_scans: tuple[str, ...] = ()  # reverie: train only on these scans (a subset, e.g. ``navq bench train``); () = all but dev_scans
-    max_train_episodes: int = 0  # 0 = all
-    max_dev_episodes: int = 200
+    source: str = allowed("synthetic", choices=SOURCES)  # synthetic | reverie
+    train_seeds: tuple[int, int] = allowed((0, 300), ge=0)  # synthetic: house seeds [start, stop)
+    dev_seeds: tuple[int, int] = allowed((100_000, 100_030), ge=0)  # synthetic unseen houses for model selection
+    dev_episode_seed: int = allowed(2, ge=0)  # synthetic: episode seed of the dev houses (2 = val_unseen's; train's is 0)
+    episodes_per_house: int = allowed(5, ge=1)
+    data_dir: str = allowed("", says="a REVERIE-layout folder")  # reverie: a REVERIE-layout folder
+    train_split: str = allowed("train", says="a split name of data_dir")
+    dev_scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: train scans held out as dev-unseen (never trained on)
+    train_scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: train only on these scans (a subset, e.g. ``navq bench train``); () = all but dev_scans
+    max_train_episodes: int = allowed(0, ge=0)  # 0 = all
+    max_dev_episodes: int = allowed(200, ge=0)
     # reverie: REVERIE-format files whose episodes join stage 2's pool, not stage 3's (``navq augment``'s
     # generated instructions: pre-train on real + generated, fine-tune on real); an episode on a dev scan is an error naming its file.
-    extra_train_files: tuple[str, ...] = ()
+    extra_train_files: tuple[str, ...] = allowed((), says="REVERIE-format files")
     # reverie: the observation model of every view (navq_core.observations): bbox (REVERIE's 3 m
     # boxes) or sightline[:RANGE] (what a camera sees, RANGE metres, default 8); the checkpoint records it.
-    observations: str = "bbox"
+    observations: str = allowed("bbox", **OBSERVATIONS_RULE)
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files", "observations")
 
     def __post_init__(self) -> None:
+        check_fields(self)
+        check_range("train_seeds", self.train_seeds)
+        check_range("dev_seeds", self.dev_seeds)
         self.observations = parse_observations(self.observations).name
 
 
@@ -97,46 +102,46 @@ class AgentDataConfig:
 class AgentTrainConfig:
     model: NavQConfig = field(default_factory=NavQConfig)
     data: AgentDataConfig = field(default_factory=AgentDataConfig)
-    encoder: str = "minilm"  # text encoder spec (navq_core.encoders.make_text_encoder)
-    q_source: str = "model"  # model (the Q-model) | gt (exact Q, the upper bound) | observed (FE w/o QM) | none
-    qmodel: str = ""  # Q-model checkpoint for q_source=model
+    encoder: str = allowed("minilm", **ENCODER_RULE)  # text encoder spec (navq_core.encoders.make_text_encoder)
+    q_source: str = allowed("model", choices=Q_SOURCE_KINDS)  # model (the Q-model) | gt (exact Q, the upper bound) | observed (FE w/o QM) | none
+    qmodel: str = allowed("", says="a Q-model checkpoint path")  # Q-model checkpoint for q_source=model
     # An agent checkpoint whose weights start the run (fresh optimizer): fine-tuning, e.g.
     # DAgger alone on a shipped agent with pretrain_iters=0. Its model config must equal ``model``.
     # A resumed run (--resume with out_dir/last.pt) continues from last.pt instead.
-    init_from: str = ""
-    gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features for q_source=gt
-    pretrain_iters: int = 600  # stage 2: teacher-forced batches
-    pretrain_mode: str = "rollout"  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
-    offline_batch_size: int = 128  # pretrain_mode=offline: states per batch
-    offline_off_path: float = 0.5  # pretrain_mode=offline: share of walks that stray from the expert and recover
-    offline_cache_walks: int = EXPERT_CACHE_WALKS  # offline: expert walks (and Q-features) kept for reuse (~0.4 MB each on REVERIE); hit rate ~ this / pool size
-    dagger_iters: int = 600  # stage 3: DAgger batches
-    dagger_teacher: str = "rollout"  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
-    batch_size: int = 16
-    lr: float = 5e-4
-    weight_decay: float = 0.01
-    grad_clip: float = 1.0
-    teacher_weight: float = 0.2  # stage 3: the teacher-forced rollout's loss weight (paper)
-    sample_weight: float = 1.0  # stage 3: the sampled rollout's loss weight (paper)
-    og_weight: float = 1.0
-    progress_weight: float = 1.0  # 0 = the "without progress losses" ablation
+    init_from: str = allowed("", says="an agent checkpoint path")
+    gamma: float = allowed(DEFAULT_GAMMA, ge=0.0, le=1.0)  # decay of the ground-truth Q-features for q_source=gt
+    pretrain_iters: int = allowed(600, ge=0)  # stage 2: teacher-forced batches
+    pretrain_mode: str = allowed("rollout", choices=PRETRAIN_MODES)  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
+    offline_batch_size: int = allowed(128, ge=1)  # pretrain_mode=offline: states per batch
+    offline_off_path: float = allowed(0.5, ge=0.0, le=1.0)  # pretrain_mode=offline: share of walks that stray from the expert and recover
+    offline_cache_walks: int = allowed(EXPERT_CACHE_WALKS, ge=1)  # offline: expert walks (and Q-features) kept for reuse (~0.4 MB each on REVERIE); hit rate ~ this / pool size
+    dagger_iters: int = allowed(600, ge=0)  # stage 3: DAgger batches
+    dagger_teacher: str = allowed("rollout", choices=DAGGER_TEACHERS)  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
+    batch_size: int = allowed(16, ge=1)
+    lr: float = allowed(5e-4, gt=0.0)
+    weight_decay: float = allowed(0.01, ge=0.0)
+    grad_clip: float = allowed(1.0, ge=0.0)
+    teacher_weight: float = allowed(0.2, ge=0.0)  # stage 3: the teacher-forced rollout's loss weight (paper)
+    sample_weight: float = allowed(1.0, ge=0.0)  # stage 3: the sampled rollout's loss weight (paper)
+    og_weight: float = allowed(1.0, ge=0.0)
+    progress_weight: float = allowed(1.0, ge=0.0)  # 0 = the "without progress losses" ablation
     # Auxiliary room-type task (issue #13): GE's node outputs predict each map node's room
     # (REVERIE: rooms/viewpoint_rooms.json of the training scans, never the dev scans';
     # synthetic: the training houses' room types). Offline batches only (the sampler gives
     # the room targets); needs model.room_classes.
-    room_weight: float = 0.0
-    max_steps: int = REVERIE_MAX_STEPS
-    eval_every: int = 200
-    seed: int = 0
-    out_dir: str = "runs/agent"
-    device: str = "cpu"
-    threads: int = 0  # torch intra-op threads, 0 = auto (threads_for); small per-step ops run ~20x slower on oversubscribed cores
-    precision: str = "fp32"  # fp32 | bf16: forward/backward under bfloat16 autocast (AMX); weights and optimizer stay fp32
-    warmup_iters: int = 0  # linear lr warm-up over the first iterations
-    min_lr_ratio: float = 1.0  # cosine decay from lr to lr * min_lr_ratio over the run; 1.0 = a constant lr
+    room_weight: float = allowed(0.0, ge=0.0)
+    max_steps: int = allowed(REVERIE_MAX_STEPS, ge=1)
+    eval_every: int = allowed(200, ge=1)
+    seed: int = allowed(0, ge=0)
+    out_dir: str = allowed("runs/agent", says="a folder")
+    device: str = allowed("cpu", **DEVICE_RULE)
+    threads: int = allowed(0, ge=0)  # torch intra-op threads, 0 = auto (threads_for); small per-step ops run ~20x slower on oversubscribed cores
+    precision: str = allowed("fp32", **PRECISION_RULE)  # fp32 | bf16: forward/backward under bfloat16 autocast (AMX); weights and optimizer stay fp32
+    warmup_iters: int = allowed(0, ge=0)  # linear lr warm-up over the first iterations
+    min_lr_ratio: float = allowed(1.0, ge=0.0, le=1.0)  # cosine decay from lr to lr * min_lr_ratio over the run; 1.0 = a constant lr
     # Weight averaging: dev evaluation and best.pt use an exponential moving average of the
     # weights with this decay (0.99: ~the last 100 iterations); training is unchanged (train/trainer.py). 0 = off.
-    ema_decay: float = 0.0
+    ema_decay: float = allowed(0.0, **EMA_RULE)
     # Fields newer than the first checkpoints: absent from an old train_config, their
     # defaults are the old behaviour (fp32, constant lr).
     ADDED_LATER: ClassVar[tuple[str, ...]] = ("precision", "warmup_iters", "min_lr_ratio", "pretrain_mode", "offline_batch_size",
@@ -144,25 +149,18 @@ class AgentTrainConfig:
                                               "ema_decay")
 
     def __post_init__(self) -> None:
-        check_precision(self.precision)
-        if self.pretrain_mode not in PRETRAIN_MODES:
-            raise ValueError(f"pretrain_mode must be one of {PRETRAIN_MODES}, got {self.pretrain_mode!r}")
-        if self.dagger_teacher not in DAGGER_TEACHERS:
-            raise ValueError(f"dagger_teacher must be one of {DAGGER_TEACHERS}, got {self.dagger_teacher!r}")
-        if self.offline_batch_size < 1 or not 0.0 <= self.offline_off_path <= 1.0 or self.offline_cache_walks < 1:
-            raise ValueError(f"need offline_batch_size >= 1, 0 <= offline_off_path <= 1 and offline_cache_walks >= 1, "
-                             f"got {self.offline_batch_size}, {self.offline_off_path}, {self.offline_cache_walks}")
-        if self.threads < 0 or self.warmup_iters < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
-            raise ValueError(f"need threads >= 0, warmup_iters >= 0 and 0 <= min_lr_ratio <= 1, got {self.threads}, {self.warmup_iters}, {self.min_lr_ratio}")
-        if self.room_weight < 0:
-            raise ValueError(f"room_weight {self.room_weight} must be >= 0")
-        check_ema_decay(self.ema_decay)
+        check_fields(self)
+        if self.pretrain_iters + self.dagger_iters == 0:
+            raise ConfigError("pretrain_iters", self.pretrain_iters, "nothing to train: pretrain_iters + dagger_iters must be > 0")
         if self.room_weight > 0:
             if self.model.room_classes != len(ROOM_CLASSES):
-                raise ValueError(f"room_weight > 0 needs model.room_classes={len(ROOM_CLASSES)} (navq_core.data.rooms.ROOM_CLASSES), "
-                                 f"got {self.model.room_classes}")
+                raise ConfigError("model.room_classes", self.model.room_classes,
+                                  f"room_weight > 0 needs {len(ROOM_CLASSES)} (navq_core.data.rooms.ROOM_CLASSES)")
             if "offline" not in (self.pretrain_mode, self.dagger_teacher):
-                raise ValueError("room_weight > 0 trains on offline batches: set pretrain_mode=offline (or dagger_teacher=offline)")
+                raise ConfigError("room_weight", self.room_weight,
+                                  "trains on offline batches: set pretrain_mode=offline (or dagger_teacher=offline), or 0")
+        if self.model.uses_future_batch and self.q_source == "none":
+            raise ConfigError("q_source", self.q_source, "the agent's future branch needs Q-features: model, gt or observed (or model.future=False)")
 
 
 # ----------------------------------------------------------------------------- numerics

@@ -36,7 +36,8 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from navq_core import config
-from navq_core.constants import DEFAULT_GAMMA
+from navq_core.config import ConfigError, allowed, check_fields, check_range
+from navq_core.constants import DATA_SOURCES, DEFAULT_GAMMA
 from navq_core.encoders import default_cache_dir, make_text_encoder
 from navq_core.errors import NavqInputError
 from navq_core.observations import parse_observations
@@ -46,14 +47,15 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
 from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, config_diff, load_checkpoint, load_qmodel
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
-from navq_core.train.precision import autocast_for, check_precision, warn_if_slow
+from navq_core.train.precision import autocast_for, warn_if_slow
 from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import Trainer, adamw, check_ema_decay, read_rows
+from navq_core.train.trainer import (DEVICE_RULE, EMA_RULE, ENCODER_RULE, OBSERVATIONS_RULE, PRECISION_RULE, Trainer, adamw,
+                                     read_rows)
 
 logger = logging.getLogger(__name__)
 
-SOURCES = ("synthetic", "reverie")
+SOURCES = DATA_SOURCES
 SELECT_BY = ("mse", "match")
 PHASE_MAE, PHASE_Q = "mae", "q"
 VAL_SEED_OFFSET = 1_000_003  # the validation walks use their own stream, apart from training's
@@ -64,27 +66,22 @@ STAGE1_BETAS = (0.9, 0.95)  # nanoGPT's AdamW betas: a shorter second-moment mem
 # ----------------------------------------------------------------------------- config
 @dataclass
 class DataConfig:
-    source: str = "synthetic"  # 'synthetic' (procedural houses) or 'reverie' (a REVERIE-layout folder)
-    train_seeds: tuple[int, int] = (0, 200)  # synthetic: [start, stop) house seeds to train on
-    val_seeds: tuple[int, int] = (100_000, 100_020)  # synthetic: held-out seeds (val_unseen houses)
-    reverie_dir: str = ""  # reverie: the data folder
-    scans: tuple[str, ...] = ()  # reverie: training scans; () = every connectivity scan not in dev_scans
-    dev_scans: tuple[str, ...] = ()  # reverie: held-out scans (required)
-    max_len: int = 20  # random walks have 1..max_len nodes
-    bucket: int = 8  # batches drawn together and grouped by walk length (less padding); 1 = off
-    val_samples: int = 512  # fixed held-out walks evaluated at every eval
-    workers: int = 1  # processes for the ground-truth Q precompute
-    observations: str = "bbox"  # reverie: the observation model of the views (navq_core.observations: bbox | sightline[:RANGE])
+    source: str = allowed("synthetic", choices=SOURCES)  # 'synthetic' (procedural houses) or 'reverie' (a REVERIE-layout folder)
+    train_seeds: tuple[int, int] = allowed((0, 200), ge=0)  # synthetic: [start, stop) house seeds to train on
+    val_seeds: tuple[int, int] = allowed((100_000, 100_020), ge=0)  # synthetic: held-out seeds (val_unseen houses)
+    reverie_dir: str = allowed("", says="a REVERIE-layout folder")  # reverie: the data folder
+    scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: training scans; () = every connectivity scan not in dev_scans
+    dev_scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: held-out scans (required)
+    max_len: int = allowed(20, ge=1)  # random walks have 1..max_len nodes
+    bucket: int = allowed(8, ge=1)  # batches drawn together and grouped by walk length (less padding); 1 = off
+    val_samples: int = allowed(512, ge=1)  # fixed held-out walks evaluated at every eval
+    workers: int = allowed(1, ge=1)  # processes for the ground-truth Q precompute
+    observations: str = allowed("bbox", **OBSERVATIONS_RULE)  # reverie: the observation model of the views (navq_core.observations: bbox | sightline[:RANGE])
 
     def __post_init__(self) -> None:
-        if self.source not in SOURCES:
-            raise ValueError(f"data.source must be one of {SOURCES}, got {self.source!r}")
-        for name in ("train_seeds", "val_seeds"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo < hi:
-                raise ValueError(f"data.{name} must be a non-empty range [start, stop), got {(lo, hi)}")
-        if min(self.max_len, self.bucket, self.val_samples, self.workers) < 1:
-            raise ValueError("data.max_len, data.bucket, data.val_samples and data.workers must be >= 1")
+        check_fields(self)
+        check_range("train_seeds", self.train_seeds)
+        check_range("val_seeds", self.val_seeds)
         self.observations = parse_observations(self.observations).name
 
 
@@ -92,48 +89,37 @@ class DataConfig:
 class Stage1Config:
     model: QModelConfig = field(default_factory=QModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
-    encoder: str = "minilm"  # text encoder spec (navq_core.encoders.make_text_encoder)
-    cache_dir: str = ""  # encoder disk cache; '' = default_cache_dir()
-    gamma: float = DEFAULT_GAMMA  # decay of the ground-truth Q-features
-    batch_size: int = 32  # global; split evenly over DDP ranks
-    lr: float = 3e-4  # peak learning rate of each phase
-    min_lr_ratio: float = 0.1  # cosine decay ends at lr * min_lr_ratio
-    warmup_iters: int = 100  # linear warm-up at the start of each phase
-    weight_decay: float = 0.01
-    grad_clip: float = 1.0  # max gradient norm; 0 = off
-    mae_iters: int = 500  # MAE warm-up iterations (before the Q regression)
-    iters: int = 3000  # Q regression iterations, after mae_iters: the run is mae_iters + iters long
-    eval_every: int = 250
-    seed: int = 0
-    out_dir: str = "out/qmodel"
-    device: str = "cpu"  # 'cpu' or 'cuda' (DDP ranks use cuda:LOCAL_RANK)
-    precision: str = "fp32"  # fp32 | bf16: training steps under bfloat16 autocast (native on AVX512-BF16 / AMX / CUDA); evaluation stays fp32
-    threads: int = 0  # torch intra-op threads; 0 = torch's default (every core)
+    encoder: str = allowed("minilm", **ENCODER_RULE)  # text encoder spec (navq_core.encoders.make_text_encoder)
+    cache_dir: str = allowed("", says="a folder")  # encoder disk cache; '' = default_cache_dir()
+    gamma: float = allowed(DEFAULT_GAMMA, ge=0.0, le=1.0)  # decay of the ground-truth Q-features
+    batch_size: int = allowed(32, ge=1)  # global; split evenly over DDP ranks
+    lr: float = allowed(3e-4, gt=0.0)  # peak learning rate of each phase
+    min_lr_ratio: float = allowed(0.1, ge=0.0, le=1.0)  # cosine decay ends at lr * min_lr_ratio
+    warmup_iters: int = allowed(100, ge=0)  # linear warm-up at the start of each phase
+    weight_decay: float = allowed(0.01, ge=0.0)
+    grad_clip: float = allowed(1.0, ge=0.0)  # max gradient norm; 0 = off
+    mae_iters: int = allowed(500, ge=0)  # MAE warm-up iterations (before the Q regression)
+    iters: int = allowed(3000, ge=0)  # Q regression iterations, after mae_iters: the run is mae_iters + iters long
+    eval_every: int = allowed(250, ge=1)
+    seed: int = allowed(0, ge=0)
+    out_dir: str = allowed("out/qmodel", says="a folder")
+    device: str = allowed("cpu", **DEVICE_RULE)  # 'cpu' or 'cuda' (DDP ranks use cuda:LOCAL_RANK)
+    precision: str = allowed("fp32", **PRECISION_RULE)  # fp32 | bf16: training steps under bfloat16 autocast (native on AVX512-BF16 / AMX / CUDA); evaluation stays fp32
+    threads: int = allowed(0, ge=0)  # torch intra-op threads; 0 = torch's default (every core)
     resume: bool = False  # continue from out_dir/last.pt when it exists
-    init_from: str = ""  # a Q-model checkpoint whose weights start this run (same model config); a fresh optimizer
+    init_from: str = allowed("", says="a Q-model checkpoint path")  # a Q-model checkpoint whose weights start this run (same model config); a fresh optimizer
     # Candidate ranking (0 = off): rank_weight x an InfoNCE term over each walk's candidates, on
     # features centred over them (see rank_loss): the agent compares candidates, which MSE barely
     # weighs (one node's candidates share most of their Q-feature).
-    rank_weight: float = 0.0
-    rank_temperature: float = 0.1  # of the centred-cosine logits
-    select: str = "mse"  # best.pt by the held-out 'mse' (lower) or candidate 'match' (higher)
-    ema_decay: float = 0.0  # weight averaging: evaluation and best.pt on an EMA of the weights (train/trainer.py); 0 = off
+    rank_weight: float = allowed(0.0, ge=0.0)
+    rank_temperature: float = allowed(0.1, gt=0.0)  # of the centred-cosine logits
+    select: str = allowed("mse", choices=SELECT_BY)  # best.pt by the held-out 'mse' (lower) or candidate 'match' (higher)
+    ema_decay: float = allowed(0.0, **EMA_RULE)  # weight averaging: evaluation and best.pt on an EMA of the weights (train/trainer.py); 0 = off
 
     def __post_init__(self) -> None:
-        if self.batch_size < 1 or self.eval_every < 1 or self.mae_iters < 0 or self.iters < 0:
-            raise ValueError("batch_size and eval_every must be >= 1, mae_iters and iters >= 0")
+        check_fields(self)
         if self.mae_iters + self.iters == 0:
-            raise ValueError("nothing to train: mae_iters + iters == 0")
-        if not 0.0 <= self.gamma <= 1.0 or self.lr <= 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
-            raise ValueError(f"need gamma in [0, 1], lr > 0, min_lr_ratio in [0, 1]; got {self.gamma}, {self.lr}, {self.min_lr_ratio}")
-        check_precision(self.precision)
-        if self.threads < 0:
-            raise ValueError(f"threads must be >= 0, got {self.threads}")
-        if self.rank_weight < 0 or self.rank_temperature <= 0:
-            raise ValueError(f"need rank_weight >= 0 and rank_temperature > 0; got {self.rank_weight}, {self.rank_temperature}")
-        if self.select not in SELECT_BY:
-            raise ValueError(f"select must be one of {SELECT_BY}, got {self.select!r}")
-        check_ema_decay(self.ema_decay)
+            raise ConfigError("iters", self.iters, "nothing to train: mae_iters + iters must be > 0")
 
 
 def load_config(path: str | Path | None, overrides: Sequence[str] = ()) -> Stage1Config:

@@ -70,9 +70,12 @@ import torch.nn as nn
 from tqdm import tqdm
 
 from navq_core.checkpoints import Checkpoint, checkpoint_kind, load_checkpoint, save_checkpoint
+from navq_core.encoders.factory import VALID_SPECS, spec_problem
 from navq_core.errors import CommandInterrupted, NavqInputError
+from navq_core.observations import parse_observations
 from navq_core.train import distributed
 from navq_core.train.distributed import DistContext
+from navq_core.train.precision import PRECISIONS
 
 logger = logging.getLogger(__name__)
 
@@ -103,6 +106,28 @@ def check_ema_decay(decay: float) -> None:
     """0 (off) or a decay in (0, 1)."""
     if not (decay == 0.0 or 0.0 < decay < 1.0):
         raise ValueError(f"ema_decay must be 0 (off) or lie in (0, 1), got {decay}")
+
+
+# ----------------------------------------------------------------------------- shared field rules
+# What the fields both trainers' configs share allow (navq_core.config.allowed(default, **RULE)).
+def _device_problem(device: str) -> str:
+    kind, _, index = device.partition(":")
+    return "" if (device == "cpu" or (kind == "cuda" and (not index or index.isdigit()))) else "unknown device"
+
+
+def _observations_problem(spec: str) -> str:
+    try:
+        parse_observations(spec)
+    except ValueError as e:
+        return str(e).removeprefix("observations: ")
+    return ""
+
+
+DEVICE_RULE = dict(check=_device_problem, says="cpu, cuda or cuda:N")
+ENCODER_RULE = dict(check=spec_problem, says=f"an encoder spec ({', '.join(VALID_SPECS)})")
+OBSERVATIONS_RULE = dict(check=_observations_problem, says="bbox, sightline or sightline:RANGE (navq_core.observations)")
+PRECISION_RULE = dict(choices=PRECISIONS)
+EMA_RULE = dict(ge=0.0, lt=1.0)  # 0 = off, else the decay of the weight average
 
 
 def peak_rss_mb() -> float:

@@ -13,9 +13,16 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize(("config", "override", "message"), [
-    ("agent_synthetic.yaml", "model.n_head=5", "NavQConfig: hidden 128 not divisible by n_head 5"),
-    ("agent_synthetic.yaml", "model.q_into_ge=True", "q_into_ge replaces FE"),
-    ("qmodel_small.yaml", "model.n_head=7", "must be a multiple of n_head"),
+    ("agent_synthetic.yaml", "model.n_head=5", "model.hidden=128: must be divisible by n_head (5)"),
+    ("agent_synthetic.yaml", "model.q_into_ge=True", "model.q_into_ge=True: replaces FE"),
+    ("qmodel_small.yaml", "model.n_head=7", "model.d_model=128: must be a multiple of n_head (7)"),
+    # found by a new user (issue #33): each died after the feature store with a traceback, or trained without a word
+    ("agent_synthetic.yaml", "batch_size=0", "agent_synthetic.yaml --set: batch_size=0: must be >= 1"),
+    ("agent_synthetic.yaml", "model.hidden=0", "agent_synthetic.yaml --set: model.hidden=0: must be >= 1"),
+    ("agent_synthetic.yaml", "lr=-1.0", "agent_synthetic.yaml --set: lr=-1.0: must be > 0"),
+    ("agent_synthetic.yaml", "gamma=2.0", "agent_synthetic.yaml --set: gamma=2.0: must lie in [0, 1]"),
+    ("agent_synthetic.yaml", "pretrain_iters=-5", "agent_synthetic.yaml --set: pretrain_iters=-5: must be >= 0"),
+    ("qmodel_small.yaml", "gamma=1.5", "qmodel_small.yaml --set: gamma=1.5: must lie in [0, 1]"),
 ])
 def test_a_bad_model_override_is_one_line_and_exit_2(tmp_path: Path, config: str, override: str, message: str) -> None:
     stage = "agent" if config.startswith("agent") else "qmodel"

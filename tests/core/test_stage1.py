@@ -236,12 +236,12 @@ def test_overrides():
     ("data.train_seeds=[1, 2, 3]", "data.train_seeds"),
     ("model=3", "names a section"),
     ("lr", "key=value"),
-    ("model.n_head=5", "multiple of n_head"),
-    ("precision=fp16", "precision must be one of"),
-    ("threads=-1", "threads must be >= 0"),
-    ("rank_weight=-1", "rank_weight >= 0"),
-    ("rank_temperature=0", "rank_temperature > 0"),
-    ("select=loss", "select must be one of"),
+    ("model.n_head=5", r"model.d_model=128: must be a multiple of n_head \(5\)"),
+    ("precision=fp16", "precision='fp16': one of fp32, bf16"),
+    ("threads=-1", "threads=-1: must be >= 0"),
+    ("rank_weight=-1", "rank_weight=-1.0: must be >= 0"),
+    ("rank_temperature=0", "rank_temperature=0.0: must be > 0"),
+    ("select=loss", "select='loss': one of mse, match"),
 ])
 def test_bad_overrides(override: str, match: str):
     with pytest.raises(ValueError, match=match):

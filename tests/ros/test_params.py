@@ -58,3 +58,33 @@ def test_a_dataclass_that_misses_a_parameter_is_refused(node: Node) -> None:
 
     with pytest.raises(TypeError, match="parameters without a field"):
         TypedParams(node, TABLE, Short)
+
+
+# ----------------------------------------------------------------------------- every node's table (issue #33)
+def _node_tables():
+    import importlib
+
+    from navq_ros.entry_points import NODES
+
+    return [(exe, p) for exe, module in NODES.items() for p in importlib.import_module(module).PARAMS]
+
+
+@pytest.mark.parametrize(("exe", "param"), _node_tables(), ids=lambda x: x if isinstance(x, str) else x.name)
+def test_every_node_parameter_states_what_it_allows_and_refuses_the_rest(exe: str, param: Param) -> None:
+    """A number has a range; a value outside it (or outside the choices) is refused with a reason naming the parameter."""
+    from navq_ros.params import validate
+
+    if param.py_type in (int, float):
+        assert param.low is not None or param.check is not None, f"{exe}.{param.name}: a number needs a range"
+    bad = []
+    if param.low is not None:
+        step = 1 if param.py_type is int else 0.5
+        bad += [param.py_type(param.low - step), param.py_type(param.high + step)]
+    if param.py_type is float:
+        bad.append(float("nan"))
+    if param.choices:
+        bad.append("no-such-choice")
+    for value in bad:
+        result = validate((param,), [Parameter(param.name, value=value)])
+        assert not result.successful and param.name in result.reason, (exe, param.name, value, result.reason)
+    assert validate((param,), [Parameter(param.name, value=list(param.default) if param.py_type is tuple else param.default)]).successful

@@ -47,7 +47,7 @@ def test_training_never_reads_a_dev_scans_room_labels(reverie_dir: Path) -> None
 
 def test_room_task_config_errors(reverie_dir: Path) -> None:
     data = AgentDataConfig(source="reverie", data_dir=str(reverie_dir), dev_scans=DEV_SCANS)
-    with pytest.raises(ValueError, match="model.room_classes=29"):
+    with pytest.raises(ValueError, match="model.room_classes=0: room_weight > 0 needs 29"):
         AgentTrainConfig(data=data, pretrain_mode="offline", room_weight=0.5)
     with pytest.raises(ValueError, match="pretrain_mode=offline"):
         AgentTrainConfig(data=data, room_weight=0.5, model=NavQConfig(room_classes=len(ROOM_CLASSES)))

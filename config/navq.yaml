@@ -4,7 +4,9 @@
 # package://navq_ros/PATH is a file navq_ros installs (share/navq_ros/PATH), so these defaults work
 # from any directory; any other path is relative to the working directory of the node.
 # `<node> --help` lists each node's parameters with their ranges.
-sim_node:
+# Keys are /**/<node>: they reach the node in any namespace (navq launch --namespace, the launch
+# files' namespace:=); a bare `sim_node:` key reaches only /sim_node.
+/**/sim_node:
   ros__parameters:
     scene_source: synthetic          # synthetic | reverie
     synthetic.split: val_unseen      # train | val_seen | val_unseen | test_unseen
@@ -23,7 +25,7 @@ sim_node:
     frame_id: map
     diagnostics_period_s: 1.0
 
-qmodel_node:
+/**/qmodel_node:
   ros__parameters:
     checkpoint: package://navq_ros/checkpoints/synthetic/navq.pt   # agent checkpoint (embedded Q-model) or qmodel.pt
     device: cpu
@@ -34,7 +36,7 @@ qmodel_node:
     autostart: true                  # configure + activate at start-up (false: lifecycle transitions)
     diagnostics_period_s: 1.0
 
-agent_node:
+/**/agent_node:
   ros__parameters:
     checkpoint: package://navq_ros/checkpoints/synthetic/navq.pt   # navq.pt (NavQ) or baseline.pt (history-only)
     device: cpu
@@ -46,7 +48,7 @@ agent_node:
     diagnostics_period_s: 1.0
 
 # ---- On a robot: map_bridge_node replaces sim_node (README, "Run it on your robot") ----
-map_bridge_node:
+/**/map_bridge_node:
   ros__parameters:
     map: ""                          # the robot's map: Nav2 route-graph GeoJSON or LCAS tmap2 YAML (required)
     frame_id: ""                     # "" = the map file's frame
@@ -71,7 +73,7 @@ map_bridge_node:
     min_listeners: 1
     diagnostics_period_s: 1.0
 
-fake_robot_node:                     # the stand-in robot of navq robot-demo and the tests
+/**/fake_robot_node:                     # the stand-in robot of navq robot-demo and the tests
   ros__parameters:
     map: ""                          # the map it drives on (navq robot-demo writes it)
     house_seed: -1                   # the synthetic house it is in

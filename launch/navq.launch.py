@@ -1,4 +1,4 @@
-"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [observations:=MODEL]
+"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [observations:=MODEL] [namespace:=NS]
 
 sim_node, qmodel_node and agent_node with one params file (the installed
 share/navq_ros/config/navq.yaml by default). ``checkpoint`` overrides agent_node's and
@@ -23,6 +23,7 @@ def generate_launch_description() -> LaunchDescription:
     default_params = os.path.join(get_package_share_directory("navq_ros"), "config", "navq.yaml")
     params = LaunchConfiguration("params_file")
     checkpoint = LaunchConfiguration("checkpoint")
+    namespace = LaunchConfiguration("namespace")
     encoder = LaunchConfiguration("encoder")
     observations = LaunchConfiguration("observations")
     return LaunchDescription([
@@ -33,10 +34,12 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("observations", default_value="bbox",
                               description="the checkpoint's observation model on a REVERIE source (bbox, sightline:RANGE)"),
         DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
-        Node(package="navq_ros", executable="sim_node", name="sim_node", output="screen",
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="ROS namespace of the nodes (e.g. robot1): every topic, service and parameter lands under it"),
+        Node(package="navq_ros", executable="sim_node", name="sim_node", output="screen", namespace=namespace,
              parameters=[params, {"encoder": encoder, "reverie.observations": observations}]),
-        Node(package="navq_ros", executable="qmodel_node", name="qmodel_node", output="screen",
+        Node(package="navq_ros", executable="qmodel_node", name="qmodel_node", output="screen", namespace=namespace,
              parameters=[params, {"checkpoint": checkpoint}], condition=IfCondition(LaunchConfiguration("use_qmodel"))),
-        Node(package="navq_ros", executable="agent_node", name="agent_node", output="screen",
+        Node(package="navq_ros", executable="agent_node", name="agent_node", output="screen", namespace=namespace,
              parameters=[params, {"checkpoint": checkpoint}]),
     ])

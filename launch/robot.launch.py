@@ -1,4 +1,4 @@
-"""ros2 launch navq_ros robot.launch.py map:=FILE [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [mode:=labels|clip]
+"""ros2 launch navq_ros robot.launch.py map:=FILE [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [mode:=labels|clip] [namespace:=NS]
 
 The robot bring-up: map_bridge_node (in sim_node's place) on the robot's map, qmodel_node
 and agent_node, with one params file (share/navq_ros/config/navq.yaml by default).
@@ -21,6 +21,7 @@ def generate_launch_description() -> LaunchDescription:
     default_params = os.path.join(get_package_share_directory("navq_ros"), "config", "navq.yaml")
     params = LaunchConfiguration("params_file")
     checkpoint = LaunchConfiguration("checkpoint")
+    namespace = LaunchConfiguration("namespace")
     return LaunchDescription([
         DeclareLaunchArgument("map", description="the robot's map: Nav2 route-graph GeoJSON or LCAS tmap2 YAML"),
         DeclareLaunchArgument("params_file", default_value=default_params, description="ROS params YAML of the nodes"),
@@ -29,12 +30,14 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("encoder", default_value="minilm", description="labels mode: the checkpoint's text encoder"),
         DeclareLaunchArgument("mode", default_value="labels", description="labels (detector labels) or clip (camera images)"),
         DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
-        Node(package="navq_ros", executable="map_bridge_node", name="map_bridge_node", output="screen",
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="ROS namespace of the nodes (e.g. robot1): every topic, service and parameter lands under it"),
+        Node(package="navq_ros", executable="map_bridge_node", name="map_bridge_node", output="screen", namespace=namespace,
              parameters=[params, {"map": LaunchConfiguration("map"), "encoder": LaunchConfiguration("encoder"),
                                   "mode": LaunchConfiguration("mode")}],
              remappings=[("goal_pose", "/goal_pose")]),
-        Node(package="navq_ros", executable="qmodel_node", name="qmodel_node", output="screen",
+        Node(package="navq_ros", executable="qmodel_node", name="qmodel_node", output="screen", namespace=namespace,
              parameters=[params, {"checkpoint": checkpoint}], condition=IfCondition(LaunchConfiguration("use_qmodel"))),
-        Node(package="navq_ros", executable="agent_node", name="agent_node", output="screen",
-             parameters=[params, {"checkpoint": checkpoint}]),
+        Node(package="navq_ros", executable="agent_node", name="agent_node", output="screen", namespace=namespace,
+             parameters=[params, {"checkpoint": checkpoint, "episode_sources": ["map_bridge_node"]}]),
     ])

@@ -130,8 +130,10 @@ def _sink(verbose: bool):
 
 
 def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = None, metrics: Path | None = None,
-             params: Path | None = None, split: str = "val_unseen", episodes_per_house: int = 2, verbose: bool = False) -> dict:
-    """Bring up the nodes, run ``episodes`` episodes, print and return the metrics summary."""
+             params: Path | None = None, split: str = "val_unseen", episodes_per_house: int = 2, verbose: bool = False,
+             tags: dict | None = None) -> dict:
+    """Bring up the nodes, run ``episodes`` episodes, print and return the metrics summary (``tags`` join it: the
+    run's ROS domain, navq_ros.isolation)."""
     if episodes < 1:
         raise NavqInputError(f"must be >= 1, got {episodes}", "--episodes")
     ckpt = resolve_checkpoint(checkpoint)
@@ -141,6 +143,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
     nodes = agent_nodes(with_q)
     sim = synthetic_sim(split, houses, episodes_per_house, len(nodes))  # the agent, the Q-model and this driver get every observation
     traces: list[EpisodeTrace] = []
+    rejected: dict[str, int] | None = None  # per node, from /diagnostics (None: interrupted before the count)
     interrupted = False
     with tempfile.TemporaryDirectory(prefix="navq-demo-") as tmp:
         specs = launch_specs(params, str(ckpt), nodes, Path(tmp), {"sim_node": sim})
@@ -159,20 +162,22 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                               f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
                               + (f", {hist} history-only steps" if hist else ""), flush=True)
                         traces.append(trace)
+                    rejected = driver.rejected_counts()
             except KeyboardInterrupt:  # Ctrl-C (the driver says so however rclpy saw it): what ended is still reported
                 interrupted = True
             # The nodes have stopped: report before the session's teardown (see ros_session).
             if interrupted and not traces:
                 raise CommandInterrupted({"command": "demo", "split": split, "episodes": 0, "checkpoint": str(ckpt)})
-            summary = _report(traces, source, ckpt, split, rrd, metrics)
+            summary = _report(traces, source, ckpt, split, rrd, metrics, rejected, tags)
             if interrupted:
                 print(f"interrupted after {len(traces)} of {episodes} episodes", flush=True)
                 raise CommandInterrupted(summary)  # ros_session leaves as after Ctrl-C; navq prints it and exits 130
     return summary
 
 
-def _report(traces: list[EpisodeTrace], source: EpisodeSource, ckpt: Path, split: str, rrd: Path | None, metrics: Path | None) -> dict:
-    """Print the metrics of the ended episodes; write the recording and the metrics file."""
+def _report(traces: list[EpisodeTrace], source: EpisodeSource, ckpt: Path, split: str, rrd: Path | None, metrics: Path | None,
+            rejected: dict[str, int] | None = None, tags: dict | None = None) -> dict:
+    """Print the metrics of the ended episodes and the nodes' rejected messages; write the recording and the metrics file."""
     report = summarize([scored(t, source) for t in traces])
     print(f"\nNavQ agent ({ckpt}) on {len(traces)} {split} synthetic episodes, through ROS 2\n{format_metrics(report)}")
     latencies = sorted(s.latency_ms for t in traces for s in t.steps if s.latency_ms is not None)
@@ -180,7 +185,10 @@ def _report(traces: list[EpisodeTrace], source: EpisodeSource, ckpt: Path, split
                      "navq": report.as_dict(),
                      "outcomes": {o: sum(t.result.outcome == o for t in traces) for o in sorted({t.result.outcome for t in traces})},
                      "history_only_steps": sum(1 for t in traces for s in t.steps if s.decision is not None and s.decision.history_only),
-                     "median_step_latency_ms": round(latencies[len(latencies) // 2], 3) if latencies else None}
+                     "median_step_latency_ms": round(latencies[len(latencies) // 2], 3) if latencies else None,
+                     "rejected_messages": rejected, **(tags or {})}
+    if rejected is not None:
+        print("rejected messages: " + (", ".join(f"{node} {n}" for node, n in rejected.items()) or "no node reported"))
     if rrd is not None:
         from navq_core.viz import EpisodeRecorder
 

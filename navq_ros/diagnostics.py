@@ -1,9 +1,11 @@
-"""Small helpers for the nodes' ``/diagnostics``: latency samples, event rates, status messages."""
+"""Small helpers for the nodes' ``/diagnostics``: latency samples, event rates, rejection counts, status messages."""
 
 from __future__ import annotations
 
+import re
 import time
-from collections import deque
+from collections import Counter, deque
+from collections.abc import Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -50,6 +52,71 @@ class Stats:
         }
 
 
+REJECTION_PERIOD_S = 5.0  # a flood of rejected messages costs at most two log lines per kind of reason this often
+_VARIABLE = re.compile(r"'[^']*'|\[[^\]]*\]|-?\d+(?:\.\d+)?")  # ids, lists and numbers: what differs within one reason
+
+
+def reason_kind(reason: str) -> str:
+    """``reason`` without its ids and numbers: the rejections a flood repeats share it."""
+    return _VARIABLE.sub("#", reason)
+
+
+class RejectionLog:
+    """Per-message rejections: counted by kind (of message), logged throttled.
+
+    The first rejection of a kind for a reason (:func:`reason_kind`: the reason without its ids
+    and numbers) in a period is logged in full; the rest of that period are counted, and the
+    next :meth:`flush` (the node's diagnostics timer) logs one line for them with how many
+    there were and the last reason. :meth:`values` gives the counts since start
+    (``rejected_<kind>`` and ``rejected_messages`` in all) for ``/diagnostics``.
+
+        log = RejectionLog(node.get_logger().warning)
+        log.reject("observation", "stale episode id 'x'")   # logged
+        log.reject("observation", "stale episode id 'y'")   # counted
+        log.flush()   # "rejected 1 more observation in the last 5 s (last: stale episode id 'y')"
+    """
+
+    def __init__(self, warn: Callable[[str], object], period_s: float = REJECTION_PERIOD_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._warn, self._period_s, self._clock = warn, period_s, clock
+        self.counts: Counter[str] = Counter()
+        self._logged_at: dict[tuple[str, str], float] = {}  # (kind, reason kind) -> when its last full line was logged
+        self._held: Counter[tuple[str, str]] = Counter()  # ... -> rejections counted, not logged, since then
+        self._last: dict[tuple[str, str], str] = {}
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def reject(self, kind: str, reason: str) -> None:
+        self.counts[kind] += 1
+        key, now = (kind, reason_kind(reason)), self._clock()
+        if key in self._logged_at and now - self._logged_at[key] < self._period_s:
+            self._held[key] += 1
+            self._last[key] = reason
+            return
+        self._flush_key(key)
+        self._logged_at[key] = now
+        self._warn(f"rejected {kind}: {reason}")
+
+    def flush(self) -> None:
+        """Log the held counts whose period has passed."""
+        now = self._clock()
+        for key in [k for k, n in self._held.items() if n and now - self._logged_at[k] >= self._period_s]:
+            self._flush_key(key)
+            self._logged_at.pop(key)  # the next one is logged in full again
+        for key in [k for k, t in self._logged_at.items() if now - t >= self._period_s and not self._held[k]]:
+            self._logged_at.pop(key)  # (bounded: a reason kind that stopped coming is forgotten)
+
+    def _flush_key(self, key: tuple[str, str]) -> None:
+        n = self._held.pop(key, 0)
+        if n:
+            self._warn(f"rejected {n} more {key[0]} in the last {self._period_s:g} s (last: {self._last.pop(key)})")
+
+    def values(self) -> dict[str, str]:
+        return {"rejected_messages": str(self.total), **{f"rejected_{k}": str(n) for k, n in sorted(self.counts.items())}}
+
+
 def status(name: str, hardware_id: str, level: int, message: str, values: dict[str, str]) -> DiagnosticStatus:
     level_byte = bytes([level]) if isinstance(level, int) else level
     return DiagnosticStatus(level=level_byte, name=name, message=message, hardware_id=hardware_id,
@@ -60,4 +127,4 @@ def array(stamp, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
     return DiagnosticArray(header=Header(stamp=stamp), status=statuses)
 
 
-__all__ = ["ERROR", "OK", "WARN", "Stats", "array", "status"]
+__all__ = ["ERROR", "OK", "WARN", "RejectionLog", "Stats", "array", "status"]

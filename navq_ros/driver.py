@@ -25,12 +25,15 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from diagnostic_msgs.msg import DiagnosticArray
 from navq_msgs.msg import Decision, EpisodeResult, Observation, QFeatures
 from navq_msgs.srv import StartEpisode
 
 from navq_core.cli import EXIT_INTERRUPTED
 
 from navq_ros import qos, topics
+from navq_ros.nodes.common import draining_subscription
+from navq_ros.sources import from_source
 from navq_ros.shutdown import TeardownWatchdog, settle, take_cut_short, try_shutdown
 
 SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
@@ -40,6 +43,7 @@ RETRY_S = 0.5  # between refused start_episode calls
 # grace), which a loaded machine can outlast just after a new server appears.
 ANSWER_S = 5.0
 LATE_S = 2.0  # how long a step's messages may trail the episode's result
+DIAGNOSTICS_S = 1.2  # a little over the nodes' default diagnostics period: their last counts reach the driver
 # What a command leaves with when its ROS teardown hangs (navq_ros/shutdown.py) other than
 # after Ctrl-C (then navq's EXIT_INTERRUPTED): its own result is not known yet, and what it
 # would write after the session is lost, so it fails.
@@ -122,8 +126,9 @@ class EpisodeDriver(Node):
     know only their decision and its observation stamp (enough for latencies).
     """
 
-    def __init__(self, name: str = "navq_driver", watch_observations: bool = True, **kwargs) -> None:
+    def __init__(self, name: str = "navq_driver", watch_observations: bool = True, decision_source: str = "agent_node", **kwargs) -> None:
         super().__init__(name, **kwargs)
+        self._decision_source = decision_source  # decisions of any other node are not the episode's (navq_ros.sources)
         self._client = self.create_client(StartEpisode, topics.START_EPISODE)
         self._linked = False  # a probe has come back from the current start_episode server
         self._traces: dict[str, EpisodeTrace] = {}
@@ -131,10 +136,12 @@ class EpisodeDriver(Node):
         self._forgotten: set[str] = set()  # episodes whose late messages are dropped (forget)
         self._watch_observations = watch_observations
         if watch_observations:
-            self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP)
-        self.create_subscription(Decision, topics.DECISION, self._on_decision, qos.STEP)
-        self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q, qos.STEP)
-        self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP)
+            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN)
+        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN)  # a flood must not push ours out
+        self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q, qos.STEP_IN)
+        self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN)
+        self.rejected: dict[str, int] = {}  # node -> messages it rejected (its /diagnostics rejected_messages), latest
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, qos.VIEW)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
 
@@ -157,6 +164,18 @@ class EpisodeDriver(Node):
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
             self._spin_once(min(left, 0.05))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            count = next((kv.value for kv in status.values if kv.key == "rejected_messages"), None)
+            node = status.name.split(": ")[0]  # "<node>: <what>" (navq_ros.diagnostics); /diagnostics is absolute
+            if count is not None and count.isdigit() and (node.rsplit("/", 1)[0] or "/") == self.get_namespace():
+                self.rejected[node] = int(count)  # the nodes of this driver's namespace only
+
+    def rejected_counts(self) -> dict[str, int]:
+        """Each node's rejected messages so far, after waiting out one diagnostics period."""
+        self.spin_for(DIAGNOSTICS_S)
+        return dict(sorted(self.rejected.items()))
 
     def spin_until(self, done: Callable[[], bool], timeout: float, check: Callable[[], None] | None = None) -> bool:
         """Spin until ``done()`` (True) or the timeout (False); ``check`` may raise to abort."""
@@ -281,6 +300,8 @@ class EpisodeDriver(Node):
             step.obs_stamp_ns = _ns(msg.header.stamp)
 
     def _on_decision(self, msg: Decision) -> None:
+        if not from_source(msg.source, self._decision_source, self.get_namespace()):
+            return
         now = self.get_clock().now().nanoseconds
         trace = self._known(msg)
         step = None if trace is None else self._step(trace, msg.step)

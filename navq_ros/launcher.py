@@ -30,8 +30,10 @@ from navq_core.observations import SIGHTLINE, parse_observations
 from navq_core.process import Bringup, NodeSpec
 from navq_core.paths import resolve
 from navq_ros.entry_points import BRINGUP, NODES as NODE_MODULES, ROBOT_NODES
+from navq_ros.isolation import normalize_namespace
 
 NODES = BRINGUP  # navq launch's default bring-up
+EPISODE_SOURCES = ("sim_node", "map_bridge_node")  # the nodes that start episodes (Instruction.source)
 ALL_NODES = tuple(NODE_MODULES)
 DEFAULT_PARAMS = "package://navq_ros/config/navq.yaml"  # share/navq_ros/config/navq.yaml (navq_ros.share)
 READY_LINES = {  # what each node logs once it serves: navq launch says "up" after all of them
@@ -50,16 +52,28 @@ def default_params_file() -> Path:
     return resolve(DEFAULT_PARAMS)
 
 
+def params_key(node: str) -> str:
+    """A params file's key for ``node`` in any namespace (``/**/node``: rcl matches a bare
+    ``node`` key in the root namespace only, so it would not reach ``/robot1/node``); a
+    fully-qualified ``/robot1/node`` stays as it is."""
+    return node if node.startswith("/") else f"/**/{node}"
+
+
 def overlay_params(path: Path, overrides: Mapping[str, Mapping[str, object]]) -> Path:
     """Write ``{node: {name: value}}`` as a params file (it goes after the main one, so it wins)."""
-    data = {node: {"ros__parameters": dict(values)} for node, values in overrides.items() if values}
+    data = {params_key(node): {"ros__parameters": dict(values)} for node, values in overrides.items() if values}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(data, sort_keys=True))
     return path
 
 
-def node_specs(nodes: Iterable[str], params_files: Sequence[Path], extra_ros_args: Sequence[str] = ()) -> list[NodeSpec]:
-    """The command lines of navq nodes with the given params files (later files win)."""
+def node_specs(nodes: Iterable[str], params_files: Sequence[Path], extra_ros_args: Sequence[str] = (),
+               namespace: str = "") -> list[NodeSpec]:
+    """The command lines of navq nodes with the given params files (later files win), in
+    ``namespace`` (every topic, service and parameter of theirs is relative, so it lands under it)."""
+    namespace = normalize_namespace(namespace)
+    if namespace:
+        extra_ros_args = ["-r", f"__ns:={namespace}", *extra_ros_args]
     specs = []
     for name in nodes:
         if name not in ALL_NODES:
@@ -75,11 +89,12 @@ def node_specs(nodes: Iterable[str], params_files: Sequence[Path], extra_ros_arg
 
 
 def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overlay_dir: Path,
-                 overrides: Mapping[str, Mapping[str, object]] | None = None) -> list[NodeSpec]:
+                 overrides: Mapping[str, Mapping[str, object]] | None = None, namespace: str = "") -> list[NodeSpec]:
     """The node commands of ``navq launch`` / ``navq demo``: the params file plus an overlay.
 
     ``checkpoint`` sets agent_node's and qmodel_node's checkpoint, and sim_node's encoder to
     the checkpoint's (the view features must be in the space the agent was trained in).
+    agent_node's ``episode_sources`` become the episode sources among ``nodes`` (if any).
     """
     extra: dict[str, dict[str, object]] = {name: dict((overrides or {}).get(name, {})) for name in ALL_NODES}
     if checkpoint is not None:
@@ -92,10 +107,13 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
         extra["map_bridge_node"].setdefault("encoder", encoder)
         if observations.startswith(f"{SIGHTLINE}:"):  # a detector's labels then stop at the checkpoint's range
             extra["map_bridge_node"].setdefault("sight_range_m", parse_observations(observations).sight_range_m)
+    brought_up = [name for name in EPISODE_SOURCES if name in nodes]
+    if brought_up:  # the agent takes episodes from the source this bring-up starts (navq_ros.sources)
+        extra["agent_node"].setdefault("episode_sources", brought_up)
     files = [resolve(params) if params is not None else default_params_file()]
     if any(extra.values()):
         files.append(overlay_params(overlay_dir / "navq_overrides.yaml", extra))
-    return node_specs(nodes, files)
+    return node_specs(nodes, files, namespace=namespace)
 
 
 def checkpoint_encoder(path: str | Path) -> str:
@@ -130,13 +148,13 @@ def wait_until_ready(bringup: Bringup, stop: threading.Event, timeout: float = R
     return pending
 
 
-def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overlay_dir: Path) -> dict:
+def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overlay_dir: Path, namespace: str = "") -> dict:
     """``navq launch``: run the nodes until Ctrl-C or until one dies.
 
     Raises:
         NavqInputError: a node exited on its own (its status and last lines are in the message).
     """
-    specs = launch_specs(params, checkpoint, nodes, overlay_dir)
+    specs = launch_specs(params, checkpoint, nodes, overlay_dir, namespace=namespace)
     bringup = Bringup(specs)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -146,7 +164,7 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
         bringup.start()
         try:
             starting = wait_until_ready(bringup, stop)
-            names = ", ".join(s.name for s in specs)
+            names = ", ".join(s.name for s in specs) + (f" in {normalize_namespace(namespace)}" if namespace else "")
             print(f"navq launch: {names} up; Ctrl-C stops them" if not starting else
                   f"navq launch: {names} started, {', '.join(starting)} not ready after {READY_TIMEOUT_S:g} s; Ctrl-C stops them",
                   flush=True)
@@ -164,7 +182,7 @@ def run(params: Path | None, checkpoint: str | None, nodes: Sequence[str], overl
         tail = bringup.tail(name, rc)
         raise NavqInputError(f"{name} exited with status {rc}; stopped the others (last output: {tail})")
     bringup.raise_unclean(codes)  # a node that needed SIGTERM / SIGKILL (or failed on SIGINT) is an error too
-    summary = {"command": "launch", "nodes": list(bringup.specs), "exit_codes": codes}
+    summary = {"command": "launch", "nodes": list(bringup.specs), "namespace": normalize_namespace(namespace), "exit_codes": codes}
     if interrupted:  # Ctrl-C: the usual end of a launch, and navq's one exit story (exit 130, "interrupted": true)
         raise CommandInterrupted(summary)
     return summary  # SIGTERM (a service manager's stop)

@@ -6,6 +6,12 @@
 - :data:`STEP`: the per-step exchange (observation, Q-features, decision, episode
   result): reliable and volatile. A lost message would stall an episode until sim_node's
   decision timeout, so these are never best effort; depth 10 absorbs bursts.
+- :data:`STEP_IN` / :data:`LATCHED_IN`: what the nodes *subscribe* to those topics with: the
+  same, with a deep reader queue. A reader's keep-last queue is shared by every writer of the
+  topic, so under a flood of foreign or malformed messages (rejected in microseconds, but
+  arriving faster than an executor turn) a depth of 10 let the real observation or decision
+  be pushed out before it was taken (measured: a 10,000-message flood timed the episode out).
+  Depth is not part of QoS matching: any writer still matches.
 - :data:`SENSOR`: ``qos_profile_sensor_data`` (best effort, small depth) for camera-like
   inputs of a robot bridge, where the newest sample is all that matters.
 - :data:`SENSOR_BURST`: a robot bridge's detections and camera frames: best effort (it takes
@@ -35,9 +41,12 @@ def _keep_last(depth: int, reliability: ReliabilityPolicy, durability: Durabilit
 
 LATCHED = _keep_last(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
 STEP = _keep_last(10, ReliabilityPolicy.RELIABLE)
+INBOX_DEPTH = 1000  # ~ a tenth of a second of the fastest flood this machine sends; bounded memory (1000 observations ~ 55 MB)
+STEP_IN = _keep_last(INBOX_DEPTH, ReliabilityPolicy.RELIABLE)
+LATCHED_IN = _keep_last(INBOX_DEPTH, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
 SENSOR = qos_profile_sensor_data
 SENSOR_BURST = _keep_last(64, ReliabilityPolicy.BEST_EFFORT)
 POSE = _keep_last(64, ReliabilityPolicy.RELIABLE)
 VIEW = _keep_last(10, ReliabilityPolicy.RELIABLE)
 
-__all__ = ["LATCHED", "POSE", "SENSOR", "SENSOR_BURST", "STEP", "VIEW"]
+__all__ = ["INBOX_DEPTH", "LATCHED", "LATCHED_IN", "POSE", "SENSOR", "SENSOR_BURST", "STEP", "STEP_IN", "VIEW"]

@@ -87,8 +87,9 @@ class _Done(NamedTuple):
 def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str = "labels", split: str = "val_unseen",
                    episodes_per_house: int = 2, speed_mps: float = 5.0, compare_sim: bool = False, metrics: Path | None = None,
                    params: Path | None = None, bridge: dict | None = None, robot: dict | None = None,
-                   verbose: bool = False) -> dict:
-    """Run ``episodes`` episodes on the robot path; print and return the summary (see the module docstring).
+                   verbose: bool = False, tags: dict | None = None) -> dict:
+    """Run ``episodes`` episodes on the robot path; print and return the summary (see the module docstring);
+    ``tags`` join it (the run's ROS domain: navq_ros.isolation).
 
     ``bridge`` / ``robot``: extra map_bridge_node / fake_robot_node parameters.
     """
@@ -115,7 +116,9 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
         with ros_session() as own:
             interrupted = False
             try:
-                with Bringup(launch_specs(params, str(ckpt), agents, tmp), sink=_sink(verbose)) as agent_side:
+                # The agent side outlives the robot side and the sim side, each an episode source of its own.
+                sources = {"agent_node": {"episode_sources": ["map_bridge_node", "sim_node"] if compare_sim else ["map_bridge_node"]}}
+                with Bringup(launch_specs(params, str(ckpt), agents, tmp, sources), sink=_sink(verbose)) as agent_side:
                     driver = own(RobotDriver())
                     print(f"navq robot-demo: {', '.join(agents)} ({ckpt}), {mode} mode ...", flush=True)
                     for seed in seeds:
@@ -160,7 +163,7 @@ def run_robot_demo(episodes: int = 4, checkpoint: Path | None = None, mode: str 
             # The nodes have stopped: report before the session's teardown (see ros_session).
             if interrupted and not robot_traces:
                 raise CommandInterrupted({"command": "robot-demo", "checkpoint": str(ckpt), "mode": mode, "split": split, "episodes": 0})
-            summary = _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, driver.goals)
+            summary = _summary(robot_traces, sim_traces, ckpt, mode, split, metrics, driver.goals, tags)
             if interrupted:
                 print(f"interrupted after {len(robot_traces)} robot and {len(sim_traces)} sim episodes", flush=True)
                 raise CommandInterrupted(summary)  # ros_session leaves as after Ctrl-C; navq prints it and exits 130
@@ -181,7 +184,7 @@ def _report(where: str, k: int, n: int, done: _Done) -> None:
 
 
 def _summary(robot_traces: list[_Done], sim_traces: list[_Done], ckpt: Path, mode: str, split: str, metrics: Path | None,
-             goals: int) -> dict:
+             goals: int, tags: dict | None = None) -> dict:
     robot = summarize([d.scored for d in robot_traces])
     houses = len({d.episode.scan for d in robot_traces})
     print(f"\nNavQ agent ({ckpt}) on {len(robot_traces)} episodes in {houses} {split} synthetic houses, through the robot path "
@@ -192,6 +195,7 @@ def _summary(robot_traces: list[_Done], sim_traces: list[_Done], ckpt: Path, mod
         "robot": robot.as_dict(),
         "outcomes": {o: sum(d.trace.result.outcome == o for d in robot_traces) for o in sorted({d.trace.result.outcome for d in robot_traces})},
         "goal_poses": goals,
+        **(tags or {}),
     }
     # Every trajectory and round trip: for --metrics, not for the last line.
     details = {"runs": [{"instr_id": d.episode.instr_id, "outcome": d.trace.result.outcome, "object": d.trace.result.pred_object_id,

@@ -68,8 +68,9 @@ def growth_pct(samples: list[float], warmup: int) -> float | None:
 
 def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_unseen", houses: int | None = None,
              episodes_per_house: int = 2, warmup: int | None = None, params: Path | None = None,
-             metrics: Path | None = None, verbose: bool = False) -> dict:
-    """Run the soak (see the module docstring); return the summary (``--metrics`` also gets the RSS samples)."""
+             metrics: Path | None = None, verbose: bool = False, tags: dict | None = None) -> dict:
+    """Run the soak (see the module docstring); return the summary (``--metrics`` also gets the RSS samples).
+    ``tags`` join the summary (the run's ROS domain: navq_ros.isolation)."""
     from tqdm import tqdm
 
     if episodes < 1:
@@ -145,6 +146,7 @@ def run_soak(episodes: int, checkpoint: Path | None = None, split: str = "val_un
                 "rss_growth_pct": {name: growth_pct(v, warmup) for name, v in rss.items()},
                 "rss_mb": {name: round(v[-1], 1) if v else None for name, v in rss.items()},
                 "episodes_per_min": round(60.0 * done / elapsed, 2) if elapsed > 0 else None,
+                **(tags or {}),
             }
             if metrics is not None:
                 metrics.parent.mkdir(parents=True, exist_ok=True)

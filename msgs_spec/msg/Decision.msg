@@ -2,6 +2,7 @@
 std_msgs/Header header       # stamp: when agent_node published it; frame_id copied from the Observation
 string episode_id            # Observation.episode_id
 uint32 step                  # the Observation.step this answers
+string source                # fully-qualified name of the agent node (sim_node / map_bridge_node take only their decision_source's)
 bool stop                    # true: stop here (waypoint_id is "")
 string waypoint_id           # the chosen node: a neighbour or any unvisited node of the agent's map
 string object_id             # the grounded object when stopping ("" = none)

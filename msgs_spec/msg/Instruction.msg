@@ -8,3 +8,4 @@ string scan                  # scene / map name
 string text                  # the natural-language instruction
 string feature_space         # observation space of the views and objects: "text:<encoder>" (e.g. "text:minilm-l6-v2") or "image:<encoder>"
 uint32 max_steps             # the episode's decision budget
+string source                # fully-qualified name of the node that started the episode (agent_node takes only its episode_source's)

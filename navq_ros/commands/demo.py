@@ -27,7 +27,8 @@ import logging
 from pathlib import Path
 
 from navq_core.errors import NavqInputError
-from navq_ros.commands import require_ros
+from navq_ros.commands import require_ros, run_isolated
+from navq_ros.isolation import add_arguments as add_isolation_arguments
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--show-node-output", action="store_true", help="print every line the nodes log (default: warnings and errors)")
     p.add_argument("--baselines", action="store_true", help="no ROS: the zero-shot text-frontier agent and a random walk instead")
     p.add_argument("--encoder", default="minilm", help="--baselines: text encoder spec (default minilm; 'hash' needs no model)")
+    add_isolation_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -59,8 +61,8 @@ def run(args: argparse.Namespace) -> dict:
         from navq_ros import demo  # rclpy from here on
 
         rrd = None if args.no_rrd else args.rrd
-        return demo.run_demo(args.episodes, args.checkpoint, rrd, args.metrics, args.params, args.split,
-                             EPISODES_PER_HOUSE, verbose=args.show_node_output)
+        return run_isolated("demo", args, lambda tags: demo.run_demo(args.episodes, args.checkpoint, rrd, args.metrics, args.params, args.split,
+                                                                     EPISODES_PER_HOUSE, verbose=args.show_node_output, tags=tags))
     return run_baselines(args)
 
 

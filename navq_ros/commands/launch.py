@@ -11,6 +11,7 @@ Examples::
     navq launch --checkpoint runs/agent/best.pt --params my_navq.yaml   # paths relative to this directory
     navq launch --nodes sim_node agent_node --checkpoint package://navq_ros/checkpoints/synthetic/baseline.pt
     navq launch --nodes map_bridge_node qmodel_node agent_node --params my_robot.yaml   # on a robot (README)
+    navq launch --namespace robot1   # /robot1/instruction, /robot1/start_episode, /robot1/agent_node's parameters, ...
 
 Importing this module is cheap: the launcher (:mod:`navq_ros.launcher`) is loaded only
 when the command runs.
@@ -33,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", default=None, help="agent checkpoint for agent_node and qmodel_node (also sets sim_node's encoder; default: the params file's, the shipped agent)")
     p.add_argument("--nodes", nargs="+", choices=tuple(NODES), default=list(BRINGUP),
                    help="which nodes to start (default: sim_node qmodel_node agent_node; on a robot: map_bridge_node qmodel_node agent_node)")
+    p.add_argument("--namespace", default="", help="ROS namespace of the nodes, e.g. robot1: every topic, service and parameter lands under /robot1 (default: none)")
     p.set_defaults(func=run)
 
 
@@ -41,4 +43,4 @@ def run(args: argparse.Namespace) -> dict:
     from navq_ros import launcher
 
     with tempfile.TemporaryDirectory(prefix="navq-launch-") as tmp:
-        return launcher.run(args.params, args.checkpoint, args.nodes, Path(tmp))
+        return launcher.run(args.params, args.checkpoint, args.nodes, Path(tmp), namespace=args.namespace)

@@ -23,7 +23,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from navq_ros.commands import require_ros
+from navq_ros.commands import require_ros, run_isolated
+from navq_ros.isolation import add_arguments as add_isolation_arguments
 
 DEFAULT_EPISODES = 4  # about a minute here (53 s measured), start-up included
 DEFAULT_SPEED_MPS = 5.0  # faster than a real robot, so the walkthrough stays short
@@ -43,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default: navq_ros's config/navq.yaml)")
     p.add_argument("--metrics", type=Path, default=None, help="write the summary JSON here, with every episode's trajectory and round trips")
     p.add_argument("--show-node-output", action="store_true", help="print every line the nodes log (default: warnings and errors)")
+    add_isolation_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -53,6 +55,6 @@ def run(args: argparse.Namespace) -> dict:
     bridge = {}
     if args.mode == "clip":
         bridge = {"clip.weights": args.clip_weights, "clip.allow_random": bool(args.clip_random), "panorama_rows": ["level"]}
-    return demo.run_robot_demo(args.episodes, args.checkpoint, args.mode, args.split, speed_mps=args.speed,
-                               compare_sim=args.compare_sim, metrics=args.metrics, params=args.params, bridge=bridge,
-                               verbose=args.show_node_output)
+    return run_isolated("robot-demo", args, lambda tags: demo.run_robot_demo(
+        args.episodes, args.checkpoint, args.mode, args.split, speed_mps=args.speed, compare_sim=args.compare_sim,
+        metrics=args.metrics, params=args.params, bridge=bridge, verbose=args.show_node_output, tags=tags))

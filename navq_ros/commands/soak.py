@@ -21,7 +21,8 @@ import argparse
 from pathlib import Path
 
 from navq_core.errors import NavqInputError
-from navq_ros.commands import require_ros
+from navq_ros.commands import require_ros, run_isolated
+from navq_ros.isolation import add_arguments as add_isolation_arguments
 
 DEFAULT_EPISODES = 100
 
@@ -37,6 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=None, help="ROS params YAML for the nodes (default config/navq.yaml)")
     p.add_argument("--metrics", type=Path, default=None, help="write the summary JSON with every RSS sample here")
     p.add_argument("--show-node-output", action="store_true", help="print every line the nodes log (default: warnings and errors)")
+    add_isolation_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -46,5 +48,6 @@ def run(args: argparse.Namespace) -> dict:
     require_ros()
     from navq_ros import soak  # rclpy from here on
 
-    return soak.run_soak(args.episodes, args.checkpoint, args.split, args.houses, warmup=args.warmup, params=args.params,
-                         metrics=args.metrics, verbose=args.show_node_output)
+    return run_isolated("soak", args, lambda tags: soak.run_soak(args.episodes, args.checkpoint, args.split, args.houses, warmup=args.warmup,
+                                                                 params=args.params, metrics=args.metrics, verbose=args.show_node_output,
+                                                                 tags=tags))

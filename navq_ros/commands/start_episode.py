@@ -11,6 +11,7 @@ Examples::
     navq start-episode --text "go to the kitchen and find the white sink"   # a robot bring-up
     navq start-episode --index 3                                           # sim_node's fourth episode
     navq start-episode --text "..." --no-wait --timeout 30
+    navq start-episode --namespace robot1 --text "..."                     # a bring-up in /robot1 (navq launch --namespace)
 
 Use the same ROS_DOMAIN_ID (and discovery settings) as the nodes.
 """
@@ -35,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episode-timeout", type=float, default=DEFAULT_EPISODE_TIMEOUT_S,
                    help=f"seconds to wait for the episode's result (default {DEFAULT_EPISODE_TIMEOUT_S:g})")
     p.add_argument("--no-wait", action="store_true", help="return once the episode has started")
+    p.add_argument("--namespace", default="", help="the nodes' namespace (navq launch --namespace, namespace:=), e.g. robot1")
     p.set_defaults(func=run)
 
 
@@ -45,9 +47,11 @@ def run(args: argparse.Namespace) -> dict:
     if args.timeout <= 0 or args.episode_timeout <= 0:
         raise NavqInputError("--timeout and --episode-timeout must be > 0", "navq start-episode")
     from navq_ros.driver import EpisodeDriver, ros_session
+    from navq_ros.isolation import normalize_namespace
 
+    namespace = normalize_namespace(args.namespace) or "/"
     with ros_session() as own:
-        driver = own(EpisodeDriver("navq_start_episode", watch_observations=False))
+        driver = own(EpisodeDriver("navq_start_episode", watch_observations=False, namespace=namespace))
         try:
             response = driver.start_episode(args.index, args.instr_id, args.timeout, text=args.text)
         except TimeoutError as err:

@@ -58,8 +58,9 @@ from navq_core.graph.geometry import heading_elevation
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import fe_from_msg, local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
-from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, take_waiting, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param
+from navq_ros.sources import check_source_names, from_source
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
 EARLY_KEPT = 16  # observations held for an episode whose instruction has not arrived yet
@@ -77,6 +78,10 @@ PARAMS = (
     Param("goal_frame_id", "map", "frame_id of the goal_pose messages"),
     Param("autostart", True, "configure and activate at start-up (false: wait for lifecycle transitions)", read_only=True),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    Param("episode_sources", ("sim_node",), "the nodes whose instructions start episodes here (Instruction.source: names relative "
+          "to this node's namespace, or absolute); instructions from any other node are refused, logged once per source, and "
+          "their observations go unanswered (so publish_goal_pose never sends their goals). The launch files set the source "
+          "they bring up (map_bridge_node on a robot); * takes any source", check=check_source_names),
 )
 
 # Errors the agent raises on an observation or Q-features it cannot take (ValueError: the core's
@@ -95,6 +100,7 @@ class AgentParams:
     goal_frame_id: str
     autostart: bool
     diagnostics_period_s: float
+    episode_sources: tuple[str, ...]
 
 
 @dataclass
@@ -137,7 +143,8 @@ class AgentNode(ModelLifecycleNode):
         self._history_only = 0
         self._future_beside = 0  # decisions fused from FE outputs computed in qmodel_node
         self._fe_here = 0  # decisions with FE run here, on Q-features
-        self._rejected = 0
+        self._rejections = diagnostics.RejectionLog(self.get_logger().warning)
+        self._foreign: OrderedDict[str, None] = OrderedDict()  # sources refused (logged once each)
         # Every episode callback one at a time, also when the node is composed into a multi-threaded executor.
         self._group = MutuallyExclusiveCallbackGroup()
         self._decision_pub = None
@@ -200,12 +207,12 @@ class AgentNode(ModelLifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         group = self._group
-        self._q_sub = self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q_features, qos.STEP, callback_group=group)
+        self._q_sub = self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q_features, qos.STEP_IN, callback_group=group)
         self._subs = [
-            self.create_subscription(Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED, callback_group=group),
-            self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP, callback_group=group),
+            draining_subscription(self, Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED_IN, callback_group=group),
+            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN, callback_group=group),
             self._q_sub,
-            self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=group),
+            self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN, callback_group=group),
         ]
         # Created cancelled; each waiting step sets its period to q_deadline_ms and resets it.
         self._deadline_timer = self.create_timer(1.0, self._on_deadline, callback_group=group, autostart=False)
@@ -233,13 +240,21 @@ class AgentNode(ModelLifecycleNode):
 
     # ------------------------------------------------------------------ messages
     def _reject(self, what: str, reason: str) -> None:
-        self._rejected += 1
-        self.get_logger().warning(f"rejected {what}: {reason}")
+        self._rejections.reject(what, reason)
 
     def _on_instruction(self, msg: Instruction) -> None:
         if msg.episode_id in self._ended or msg.episode_id == self._episode_id:
             return  # the latched copy of an episode we already have (or had)
         if msg.episode_id in self._refused:
+            return
+        sources = self.params.current.episode_sources
+        if not from_source(msg.source, sources, self.get_namespace()):
+            why = f"from {msg.source or 'an unnamed source'}, not from this agent's episode_sources {list(sources)}"
+            _keep(self._refused, msg.episode_id, why)
+            self._rejections.counts["instruction"] += 1
+            if msg.source not in self._foreign:  # once per source: a foreign system publishes many
+                _keep(self._foreign, msg.source, None)
+                self.get_logger().warning(f"refused episode {msg.episode_id} {why}: its observations go unanswered")
             return
         if msg.feature_space and not same_space(msg.feature_space, self._space):
             why = (f"the observations are in space {msg.feature_space}, this checkpoint was trained in {self._space} "
@@ -451,6 +466,7 @@ class AgentNode(ModelLifecycleNode):
             header=Header(frame_id=item.header.frame_id),
             episode_id=self._episode_id,
             step=item.step.step,
+            source=self.get_fully_qualified_name(),
             observation_stamp=item.header.stamp,
             stop=action.is_stop,
             waypoint_id=action.target or "",
@@ -468,6 +484,7 @@ class AgentNode(ModelLifecycleNode):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        self._rejections.flush()
         configured = self._agent is not None
         degraded = self._join.degraded
         if not (configured and self._active):
@@ -478,7 +495,7 @@ class AgentNode(ModelLifecycleNode):
             level, message = diagnostics.OK, "active"
         values = {"episode": self._episode_id or "", "history_only_decisions": str(self._history_only),
                   "future_beside_decisions": str(self._future_beside), "fe_here_decisions": str(self._fe_here),
-                  "rejected_messages": str(self._rejected), "degraded": str(degraded).lower()}
+                  "degraded": str(degraded).lower(), "foreign_sources": ",".join(self._foreign), **self._rejections.values()}
         for name, stats in self._stats.items():
             values.update(stats.values(name))
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: agent", "navq", level, message, values)

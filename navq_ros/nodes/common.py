@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -122,6 +123,27 @@ class ModelLifecycleNode(LifecycleNode):
     def __init__(self, name: str, table: Sequence[Param], params_cls: type, **kwargs) -> None:
         super().__init__(name, **kwargs)
         self.params = TypedParams(self, table, params_cls)
+        self._guard_change_state()
+
+    def _guard_change_state(self) -> None:
+        """A ``~/change_state`` request for a transition the current state lacks (``activate``
+        while active) is refused, not fatal: rclpy 7.1's service raises RCLError there ("Transition
+        is not registered"), out of the executor, and the node died (exit 1). ``ros2 lifecycle
+        set`` checks first; a raw service call does not."""
+        for srv in self.services:
+            if srv.srv_name.endswith("/change_state"):
+                inner = srv.callback
+
+                def guarded(request, response, inner=inner):
+                    try:
+                        return inner(request, response)
+                    except RCLError as err:
+                        self.get_logger().warning(f"refused lifecycle transition {request.transition.id} "
+                                                  f"{request.transition.label!r}: {err}")
+                        response.success = False
+                        return response
+
+                srv.callback = guarded
 
     def _stop_listening(self) -> None:
         raise NotImplementedError
@@ -165,6 +187,33 @@ def take_waiting(sub: Subscription):
     with sub.handle:
         got = sub.handle.take_message(sub.msg_type, sub.raw)
     return None if got is None else got[0]
+
+
+DRAIN_LIMIT = 1000  # messages one callback may take after its own (= qos.INBOX_DEPTH: the reader queue's depth)
+
+
+def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[object], None], qos_profile,
+                          limit: int = DRAIN_LIMIT, **kwargs) -> Subscription:
+    """A subscription whose callback runs ``handle`` on its message and then on the messages
+    already waiting on it (at most ``limit``), without an executor turn for each.
+
+    An executor turn (the wait-set rebuild over every entity of a lifecycle node) costs ~1 ms
+    here, so a flood of foreign or malformed messages drained one per turn (~900 a second,
+    measured) outran the reader queue and pushed the real observation or decision out; taken
+    in a burst, each rejection costs microseconds. ``kwargs`` go to ``create_subscription``.
+    """
+    subs: list[Subscription] = []
+
+    def callback(msg) -> None:
+        handle(msg)
+        for _ in range(limit):
+            waiting = take_waiting(subs[0])
+            if waiting is None:
+                return
+            handle(waiting)
+
+    subs.append(node.create_subscription(msg_type, topic, callback, qos_profile, **kwargs))
+    return subs[0]
 
 
 def warm_up_step(dim: int, step: int = 0) -> StepInput:

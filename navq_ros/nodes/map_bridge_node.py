@@ -65,8 +65,9 @@ from navq_ros.conversions import (decision_from_msg, detections_from_msg, image_
                                   step_to_msg, yaw_of)
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nav2 import Nav2Goals
-from navq_ros.nodes.common import spin_node
+from navq_ros.nodes.common import draining_subscription, spin_node
 from navq_ros.params import Param, TypedParams
+from navq_ros.sources import check_source_name, from_source
 
 MODES = ("labels", "clip")
 POSE_TYPES = {"amcl": PoseWithCovarianceStamped, "odom": Odometry, "pose": PoseStamped}  # pose_type -> message
@@ -128,6 +129,9 @@ PARAMS = (
           low=0.0, high=86_400.0),
     Param("min_listeners", 1, "refuse start_episode while fewer subscribers than this get observation", low=0, high=1000),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    Param("decision_source", "agent_node", "the node whose decisions drive the robot (Decision.source: a name relative to this "
+          "node's namespace, or absolute); decisions from any other never become goals (counted, logged throttled); * takes any",
+          check=check_source_name),
 )
 
 
@@ -157,6 +161,7 @@ class BridgeParams:
     decision_timeout_s: float
     min_listeners: int
     diagnostics_period_s: float
+    decision_source: str
 
     def arrival(self) -> ArrivalMonitor:
         return ArrivalMonitor(self.arrival_tolerance_m, self.arrival_timeout_s, self.match_z)
@@ -199,7 +204,7 @@ class MapBridgeNode(Node):
         self._encoded: deque[tuple[str, int, Future]] = deque()  # (episode, step, future) done by the worker
         self._wake = self.create_guard_condition(self._on_encoded)
         self._blocked_total = 0  # edges blocked in the episodes that ended
-        self._bad_sensor = 0  # malformed detections / images
+        self._rejections = diagnostics.RejectionLog(self.get_logger().warning)  # malformed sensor messages, foreign decisions
         self._nav2 = Nav2Goals(self) if p.goal_interface == "action" else None
 
         self._instruction_pub = self.create_publisher(Instruction, topics.INSTRUCTION, qos.LATCHED)
@@ -209,7 +214,7 @@ class MapBridgeNode(Node):
         self._path_pub = self.create_publisher(Path, topics.TRAJECTORY, qos.VIEW)
         self._markers_pub = self.create_publisher(MarkerArray, topics.GRAPH_MARKERS, qos.LATCHED)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
-        self.create_subscription(Decision, topics.DECISION, self._on_decision, qos.STEP)
+        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN)
         self.create_subscription(POSE_TYPES[p.pose_type], p.pose_topic, self._on_pose, qos.POSE)
         self.create_subscription(ViewDetections, topics.DETECTIONS, self._on_detections, qos.SENSOR_BURST)
         if p.mode == "clip":
@@ -276,7 +281,8 @@ class MapBridgeNode(Node):
         self._markers_pub.publish(graph_markers(self.graph, set(), start, self.frame, stamp))
         self._instruction_pub.publish(Instruction(
             header=Header(stamp=stamp, frame_id=self.frame), episode_id=run.episode_id, step=0, instr_id=instr_id,
-            scan=self.graph.name, text=request.text, feature_space=self.space, max_steps=walk.max_steps))
+            scan=self.graph.name, text=request.text, feature_space=self.space, max_steps=walk.max_steps,
+            source=self.get_fully_qualified_name()))
         self.get_logger().info(f"episode {run.episode_id} from {start}: {request.text!r}")
         self._apply(run.bridge.start(time.monotonic()))
         response.accepted, response.episode_id, response.instr_id = True, run.episode_id, instr_id
@@ -330,8 +336,7 @@ class MapBridgeNode(Node):
         try:
             dets = detections_from_msg(msg, self.params.current.min_score, max_distance=self.params.current.sight_range_m)
         except NavqInputError as err:
-            self._bad_sensor += 1
-            self.get_logger().warning(f"rejected: {err}", throttle_duration_sec=1.0)
+            self._rejections.reject("detections", str(err))
             return
         run.labels.add(msg.view_heading, msg.view_elevation, dets)
         if self.params.current.mode == "labels" and run.labels.covers(self.rows):
@@ -345,8 +350,7 @@ class MapBridgeNode(Node):
         try:
             image = image_from_msg(msg, topic)
         except NavqInputError as err:
-            self._bad_sensor += 1
-            self.get_logger().warning(f"rejected: {err}", throttle_duration_sec=1.0)
+            self._rejections.reject("image", str(err))
             return
         if yaw is None:
             return  # no pose that old yet
@@ -391,11 +395,15 @@ class MapBridgeNode(Node):
 
     # ------------------------------------------------------------------ decisions and driving
     def _on_decision(self, msg: Decision) -> None:
+        source = self.params.current.decision_source
+        if not from_source(msg.source, source, self.get_namespace()):  # before the ledger: a stranger cannot end our episode
+            self._rejections.reject("decision", f"from {msg.source or 'an unnamed node'}, not from decision_source {source!r}")
+            return
         decision = decision_from_msg(msg)
         verdict = self.ledger.check(decision, time.monotonic())
         run = self._run
         if not verdict.accepted:
-            self.get_logger().warning(f"rejected: {verdict.reason}", throttle_duration_sec=1.0)
+            self._rejections.reject("decision", verdict.reason)
             if verdict.ends:
                 self._apply(run.bridge.fail(Outcome.REJECTED, verdict.end_reason))
             return
@@ -445,14 +453,14 @@ class MapBridgeNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        self._rejections.flush()
         run, posed = self._run, self._pose is not None
         phase = run.bridge.phase.value if run else ""
         values = {
             "map": self.graph.name, "mode": self.params.current.mode, "observation_space": self.space,
             "running": run.episode_id if run else "", "phase": phase, "step": str(run.bridge.walk.steps) if run else "",
             "blocked_edges": str(self._blocked_total + (len(run.bridge.walk.blocked) if run else 0)),
-            "rejected_messages": str(self.ledger.rejected + self._bad_sensor), "pose": "yes" if posed else "none yet",
-            **self.ledger.outcome_values(),
+            "pose": "yes" if posed else "none yet", **self._rejections.values(), **self.ledger.outcome_values(),
         }
         message = (f"running {run.episode_id} ({phase})" if run else "idle") if posed else "no robot pose"
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: map bridge", "navq", diagnostics.OK if posed else diagnostics.WARN,

@@ -47,7 +47,7 @@ from navq_core.errors import NavqInputError
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
-from navq_ros.nodes.common import ModelLifecycleNode, autostart, spin_node, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, warm_up_step
 from navq_ros.params import Param
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
@@ -121,7 +121,7 @@ class QModelNode(ModelLifecycleNode):
         self._last_step: OrderedDict[str, int] = OrderedDict()  # episode -> last step served (LRU)
         self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
         self._stats = diagnostics.Stats()
-        self._rejected = 0
+        self._rejections = diagnostics.RejectionLog(self.get_logger().warning)
         self._late_joins = 0
         self._inference = MutuallyExclusiveCallbackGroup()  # the model runs here, one step at a time
         self._q_pub = None
@@ -186,11 +186,11 @@ class QModelNode(ModelLifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._subs = [
-            self.create_subscription(Observation, topics.OBSERVATION, self._on_observation, qos.STEP, callback_group=self._inference),
-            self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP, callback_group=self._inference),
+            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN, callback_group=self._inference),
+            self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN, callback_group=self._inference),
         ]
         if self._beside is not None:  # the latched instruction: TE for FE beside (it comes before the episode's first observation)
-            self._subs.append(self.create_subscription(Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED,
+            self._subs.append(draining_subscription(self, Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED_IN,
                                                        callback_group=self._inference))
         self._active = True
         self.get_logger().info("active")
@@ -213,8 +213,7 @@ class QModelNode(ModelLifecycleNode):
 
     # ------------------------------------------------------------------ episodes
     def _reject(self, reason: str) -> None:
-        self._rejected += 1
-        self.get_logger().warning(f"rejected observation: {reason}")
+        self._rejections.reject("observation", reason)
 
     def _open(self, episode_id: str, step: int) -> None:
         if step > 0:
@@ -320,10 +319,11 @@ class QModelNode(ModelLifecycleNode):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        self._rejections.flush()
         configured = self._source is not None
         level = diagnostics.OK if configured and self._active else diagnostics.WARN
         message = "active" if self._active else ("configured, inactive" if configured else "unconfigured")
-        values = {"sessions": str(len(self._last_step)), "rejected_observations": str(self._rejected),
+        values = {"sessions": str(len(self._last_step)), **self._rejections.values(),
                   "late_joins": str(self._late_joins), "future_beside": "on" if self._beside is not None else f"off: {self._beside_off}",
                   **self._stats.values("inference"), **self._fe_stats.values("fe")}
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: Q-model", "navq", level, message, values)

@@ -40,8 +40,9 @@ from navq_core.types import Episode, Observation as SimObservation
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import decision_from_msg, result_to_msg, step_to_msg
 from navq_ros.markers import graph_markers, trajectory_path
-from navq_ros.nodes.common import spin_node
+from navq_ros.nodes.common import draining_subscription, spin_node
 from navq_ros.params import Param, TypedParams
+from navq_ros.sources import check_source_name, from_source
 
 ENCODER_KINDS = ("minilm", "hash", "clip")
 TIMEOUT_CHECK_S = 0.1  # how often the decision timeout is checked
@@ -85,6 +86,9 @@ PARAMS = (
           "a driver that also listens, and the Q-model, count too)", low=0, high=1000),
     Param("frame_id", "map", "frame of every pose, path and marker"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    Param("decision_source", "agent_node", "the node whose decisions drive the episode (Decision.source: a name relative to this "
+          "node's namespace, or absolute); decisions from any other are refused (counted, logged throttled); * takes any",
+          check=check_source_name),
 )
 
 
@@ -108,6 +112,7 @@ class SimParams:
     min_listeners: int
     frame_id: str
     diagnostics_period_s: float
+    decision_source: str
 
     def source(self) -> SourceConfig:
         return SourceConfig(kind=self.scene_source, split=self.synthetic_split, house_offset=self.synthetic_house_offset,
@@ -149,9 +154,10 @@ class SimNode(Node):
         self._path_pub = self.create_publisher(Path, topics.TRAJECTORY, qos.VIEW)
         self._markers_pub = self.create_publisher(MarkerArray, topics.GRAPH_MARKERS, qos.LATCHED)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
-        self._decision_sub = self.create_subscription(Decision, topics.DECISION, self._on_decision, qos.STEP)
+        self._decision_sub = draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN)
         self._start_srv = self.create_service(StartEpisode, topics.START_EPISODE, self._on_start)
         self._timeout_timer = self.create_timer(TIMEOUT_CHECK_S, self._check_timeout)
+        self._rejections = diagnostics.RejectionLog(self.get_logger().warning)
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f"ready: {len(self.source)} episodes from {self.source.name}, features {self.encoder.name}")
 
@@ -208,7 +214,7 @@ class SimNode(Node):
         self._instruction_pub.publish(Instruction(
             header=Header(stamp=stamp, frame_id=p.frame_id), episode_id=run.episode_id, step=0, instr_id=episode.instr_id,
             scan=episode.scan, text=episode.instruction, feature_space=self._feature_space(),
-            max_steps=env.max_steps))
+            max_steps=env.max_steps, source=self.get_fully_qualified_name()))
         self.get_logger().info(f"episode {run.episode_id} (index {index}): {episode.instruction!r}")
         self._publish_observation(obs)
 
@@ -235,12 +241,16 @@ class SimNode(Node):
                                                self.get_clock().now().to_msg()))
 
     def _on_decision(self, msg: Decision) -> None:
+        source = self.params.current.decision_source
+        if not from_source(msg.source, source, self.get_namespace()):  # before the ledger: a stranger cannot end our episode
+            self._rejections.reject("decision", f"from {msg.source or 'an unnamed node'}, not from decision_source {source!r}")
+            return
         decision = decision_from_msg(msg)
         verdict = self.ledger.check(decision, time.monotonic())
         if verdict.round_trip_ms is not None:
             self._steps.add(verdict.round_trip_ms)
         if not verdict.accepted:
-            self.get_logger().warning(f"rejected decision: {verdict.reason}")
+            self._rejections.reject("decision", verdict.reason)
             if verdict.ends:
                 self._end(Outcome.REJECTED, verdict.end_reason)
             return
@@ -279,13 +289,14 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        self._rejections.flush()
         run = self.ledger.running
         values = {
             "episodes_total": str(len(self.source)),
             "episodes_run": str(self.ledger.runs),
             "running": run.episode_id if run else "",
             "step": str(run.walk.steps) if run else "",
-            "rejected_decisions": str(self.ledger.rejected),
+            **self._rejections.values(),
             **self.ledger.outcome_values(),
             **self._steps.values("round_trip"),
         }

@@ -7,7 +7,6 @@ a model download or a trained file.
 
 from __future__ import annotations
 
-import fcntl
 import os
 import sys
 import tempfile
@@ -18,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from navq_core.process import LineLog  # noqa: F401  (the ROS tests import it from here)
+from navq_ros.isolation import claim_free_domain
 
 REPO = Path(__file__).resolve().parents[2]
 SPLIT = "val_unseen"
@@ -30,29 +30,11 @@ STARTUP_S = 120.0  # three processes importing torch on 2 busy cores
 OUTER_AMENT_PREFIX_PATH = os.environ.get("AMENT_PREFIX_PATH", "")
 
 
-DOMAIN_IDS = range(1, 101)  # ROS domains a test session may take (101+ collide with ephemeral ports)
-
-
-def _claim_domain_id() -> tuple[int, object]:
-    """A DDS domain no other test session on this machine holds: one lock file per domain id,
-    held (flock) until this session ends, so sessions side by side never hear each other."""
-    start = os.getpid() % len(DOMAIN_IDS)
-    for k in range(len(DOMAIN_IDS)):
-        domain = DOMAIN_IDS[(start + k) % len(DOMAIN_IDS)]
-        lock = open(Path(tempfile.gettempdir()) / f"navq-test-ros-domain-{domain}.lock", "w")
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return domain, lock
-        except OSError:
-            lock.close()
-    raise RuntimeError(f"every ROS domain in {DOMAIN_IDS} is held by another test session")
-
-
 @pytest.fixture(scope="session")
 def ros_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     """Environment of this process and of every node it starts: own domain, loopback, temp logs."""
     base = tmp_path_factory.mktemp("ros")
-    domain, lock = _claim_domain_id()
+    domain, lock = claim_free_domain()  # navq_ros.isolation: one no other test session or navq run here holds
     env = {
         "ROS_DOMAIN_ID": str(domain),
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",

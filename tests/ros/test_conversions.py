@@ -232,6 +232,6 @@ def test_a_sightline_checkpoint_sets_the_simulator_and_bridge(tmp_path) -> None:
     assert load_agent(path).observations == "sightline:6" and checkpoint_observations(path) == ("hash", "sightline:6")
     launch_specs(None, str(path), ["sim_node", "agent_node"], tmp_path)
     overlay = yaml.safe_load((tmp_path / "navq_overrides.yaml").read_text())
-    assert overlay["sim_node"]["ros__parameters"]["reverie.observations"] == "sightline:6"
-    assert overlay["map_bridge_node"]["ros__parameters"]["sight_range_m"] == 6.0
+    assert overlay["/**/sim_node"]["ros__parameters"]["reverie.observations"] == "sightline:6"
+    assert overlay["/**/map_bridge_node"]["ros__parameters"]["sight_range_m"] == 6.0
     assert not same_space("text:hash-384", space) and same_space(space, space)

@@ -57,7 +57,8 @@ def _shared_memory_maps(pid: int) -> list[str]:
 def system(fault_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
     log = LineLog()
     overrides = {"sim_node": sim_overrides(min_listeners=3),  # agent, Q-model and the driver
-                 "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
+                 "agent_node": {"q_deadline_ms": 10_000.0,  # never history-only by accident
+                                "episode_sources": ["sim_node", "map_bridge_node"]}}  # the robot test below swaps sim_node for a bridge
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "faults", overrides)
     bringup = Bringup(specs, sink=log, env=fault_env).start()
     # Fast DDS keeps the segments an earlier module's participants mapped in this process

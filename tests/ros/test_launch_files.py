@@ -203,7 +203,7 @@ def test_node_and_config_defaults_that_name_files_resolve(installed_share: Path)
     defaults = [(f"{exe}.{p.name}", p.default) for exe, module in NODES.items()
                 for p in importlib.import_module(module).PARAMS if names_a_file(p.default)]
     config = yaml.safe_load((REPO / "config" / "navq.yaml").read_text())
-    defaults += [(f"navq.yaml {node}.{k}", v) for node, body in config.items() for k, v in body["ros__parameters"].items() if names_a_file(v)]
+    defaults += [(f"navq.yaml {node.removeprefix('/**/')}.{k}", v) for node, body in config.items() for k, v in body["ros__parameters"].items() if names_a_file(v)]
     defaults += [("navq_ros.demo.DEFAULT_CHECKPOINT", demo.DEFAULT_CHECKPOINT), ("navq_ros.launcher.DEFAULT_PARAMS", launcher.DEFAULT_PARAMS)]
     assert {name for name, _ in defaults} >= {"agent_node.checkpoint", "qmodel_node.checkpoint", "navq.yaml agent_node.checkpoint"}
     for name, value in defaults:

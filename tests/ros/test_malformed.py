@@ -102,7 +102,8 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     node, pubs, got = pair.node, pair.pubs, pair.got
     eid = "test-episode#1"
     pubs.instruction.publish(Instruction(episode_id=eid, instr_id="test", scan=episode.episode.scan,
-                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15))
+                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15,
+                                         source="/sim_node"))  # this test stands in for sim_node (agent_node's episode_sources)
     assert _logged(pair, "agent_node", f"episode {eid}:")
 
     wrong_dim = _obs(episode, eid)
@@ -160,7 +161,8 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     assert _logged(pair, "qmodel_node", f"stale episode id '{eid}'")
 
     other = "test-episode#other-space"  # features from another encoder than the checkpoint's: refused
-    pubs.instruction.publish(Instruction(episode_id=other, text="go to the sink", feature_space="minilm-l6-v2", max_steps=15))
+    pubs.instruction.publish(Instruction(episode_id=other, text="go to the sink", feature_space="minilm-l6-v2", max_steps=15,
+                                         source="/sim_node"))
     assert _logged(pair, "agent_node", "the observations are in space minilm-l6-v2, this checkpoint was trained in text:hash-384")
     pubs.observation.publish(_obs(episode, other))
     assert _logged(pair, "agent_node", f"episode {other} was refused")
@@ -172,7 +174,8 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     assert node.spin_until(future.done, WAIT_S) and future.result().results[0].successful
     eid2 = "test-episode#2"
     pubs.instruction.publish(Instruction(episode_id=eid2, instr_id="test", scan=episode.episode.scan,
-                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15))
+                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15,
+                                         source="/sim_node"))
     pubs.observation.publish(_obs(episode, eid2))
     assert node.spin_until(lambda: len(got.decisions) == 2 and len([q for q in got.q if q.episode_id == eid2]) == 1, WAIT_S)
     assert got.decisions[1].episode_id == eid2 and got.decisions[1].history_only
@@ -198,7 +201,8 @@ def test_malformed_and_stale_messages_are_rejected(pair, episode) -> None:
     first = from_qmodel(0)
     assert not first.fe_model and not first.fe_data  # no instruction yet: no FE beside
     pubs.instruction.publish(Instruction(episode_id=eid3, instr_id="test", scan=episode.episode.scan,
-                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15))
+                                         text=episode.episode.instruction, feature_space="hash-384", max_steps=15,
+                                         source="/sim_node"))
     assert _logged(pair, "agent_node", f"episode {eid3}:")
     pubs.q.publish(first)
     d0 = decided(0)

@@ -121,7 +121,8 @@ def test_sim_rejects_bad_decisions_and_times_out(system) -> None:
     pub = driver.create_publisher(Decision, topics.DECISION, qos.STEP)
     try:
         assert driver.spin_until(lambda: pub.get_subscription_count() > 0, 10)
-        pub.publish(Decision(episode_id="no-such-episode#9", step=0, stop=True))  # stale: nothing runs
+        me = "/agent_node"  # this test stands in for agent_node (sim_node's decision_source)
+        pub.publish(Decision(episode_id="no-such-episode#9", step=0, stop=True, source=me))  # stale: nothing runs
         assert _logged(system, "sim_node", "stale episode id 'no-such-episode#9'")
 
         assert _lifecycle(driver, "agent_node", Transition.TRANSITION_DEACTIVATE)  # this test answers instead
@@ -129,8 +130,8 @@ def test_sim_rejects_bad_decisions_and_times_out(system) -> None:
         start = driver.start_episode(index=0, timeout=EPISODE_S)
         trace = driver.trace(start.episode_id)
         assert driver.spin_until(lambda: trace.steps and trace.steps[0].node_id, 10)  # step 0 is out
-        pub.publish(Decision(episode_id=start.episode_id, step=5, stop=True))  # wrong step: rejected, episode goes on
-        pub.publish(Decision(episode_id=start.episode_id, step=0, waypoint_id="nowhere"))  # unknown node: episode fails
+        pub.publish(Decision(episode_id=start.episode_id, step=5, stop=True, source=me))  # wrong step: rejected, episode goes on
+        pub.publish(Decision(episode_id=start.episode_id, step=0, waypoint_id="nowhere", source=me))  # unknown node: episode fails
         assert driver.spin_until(lambda: trace.result is not None, 10)
         assert trace.result.outcome == "rejected" and "nowhere" in trace.result.reason
         assert not trace.result.success and trace.result.spl == 0.0
@@ -150,6 +151,16 @@ def test_sim_rejects_bad_decisions_and_times_out(system) -> None:
     trace = driver.run_episode(index=2, timeout=EPISODE_S, check=lambda: _alive(system.bringup))  # the agent is back
     assert trace.result.outcome in ("stopped", "budget")
     _alive(system.bringup)
+
+
+def test_a_transition_the_state_lacks_is_refused_and_the_node_lives(system) -> None:
+    driver = system.driver
+    for node in ("agent_node", "qmodel_node"):  # both active: activate again is not a transition of "active"
+        assert not _lifecycle(driver, node, Transition.TRANSITION_ACTIVATE)
+        assert _logged(system, node, "refused lifecycle transition 3")
+    driver.spin_for(0.5)
+    _alive(system.bringup)
+    assert driver.run_episode(index=0, timeout=EPISODE_S, check=lambda: _alive(system.bringup)).result.outcome in ("stopped", "budget")
 
 
 def test_parameters_are_validated(system) -> None:

@@ -33,7 +33,6 @@ loss is taken at the masked ones).
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,7 +47,6 @@ from navq_core.config import ConfigError, allowed, check_fields
 from navq_core.constants import HEADING_STEP, MOVE_ANGLE_DIM, NUM_ELEVATIONS, NUM_HEADINGS, NUM_VIEWS
 from navq_core.graph.geometry import angle_features
 
-logger = logging.getLogger(__name__)
 
 NUM_SLOTS = NUM_HEADINGS + 1  # per node block: 12 view slots + 1 action slot
 ACTION_SLOT = NUM_HEADINGS  # the slot index shared by actions and candidates
@@ -224,44 +222,59 @@ class QModel(nn.Module):
             nn.init.zeros_(module.bias)
 
     def forward(self, batch: QBatch) -> QOutput:
-        x, mask = self._tokens(batch)  # (B, L, d), (B, 1, L, L)
-        for block in self.blocks:
-            x, _ = block(x, mask)
-        x = self.ln_f(x)
-        B, Tn = batch.node_mask.shape
-        q = self.q_head(x[:, Tn * NUM_SLOTS:])  # (B, C, q_dim)
-        recon = None
-        if batch.mae_mask is not None:
-            view_states = x[:, :Tn * NUM_SLOTS].view(B, Tn, NUM_SLOTS, -1)[:, :, :NUM_HEADINGS]  # (B, Tn, 12, d)
-            recon = self.mae_head(view_states)  # (B, Tn, 12, in_dim)
-        return QOutput(q, recon)
-
-    def _tokens(self, batch: QBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Embedded sequence (B, Tn * 13 + C, d) and its attention mask (B, 1, L, L)."""
         B, Tn = batch.node_mask.shape
         C = batch.cand_mask.shape[1]
         lengths = batch.node_mask.sum(dim=1)  # (B,)
         assert bool((lengths >= 1).all()), "every trajectory needs at least one node"
-        order = torch.arange(Tn, device=lengths.device).expand(B, Tn)  # (B, Tn)
         views = batch.views if batch.mae_mask is None else batch.views.masked_fill(batch.mae_mask[..., None], 0.0)
-        nodes = torch.cat([self.embed.views(views, order),
-                           self.embed.moves(batch.moves, order)[:, :, None]], dim=2)  # (B, Tn, 13, d)
-        cands = self.embed.moves(batch.cand_angles, (lengths - 1)[:, None].expand(B, C))  # (B, C, d)
-        x = torch.cat([nodes.flatten(1, 2), cands], dim=1)  # (B, L, d)
-        return x, layout_mask(batch.node_mask, batch.cand_mask)
+        cands = self.embed.moves(batch.cand_angles, (lengths - 1)[:, None].expand(B, C))  # (B, C, d): at the last node
+        x = torch.cat([self.embed_nodes(views, batch.moves), cands], dim=1)  # (B, L, d)
+        x = self.encode(x, layout_mask(batch.node_mask, batch.cand_mask))
+        q = self.head(x[:, Tn * NUM_SLOTS:])  # (B, C, q_dim)
+        recon = None
+        if batch.mae_mask is not None:
+            view_states = self.ln_f(x)[:, :Tn * NUM_SLOTS].view(B, Tn, NUM_SLOTS, -1)[:, :, :NUM_HEADINGS]  # (B, Tn, 12, d)
+            recon = self.mae_head(view_states)  # (B, Tn, 12, in_dim)
+        return QOutput(q, recon)
+
+    def embed_nodes(self, views: torch.Tensor, moves: torch.Tensor) -> torch.Tensor:
+        """The node blocks' tokens (B, Tn * 13, d): per node its 12 pooled views (B, Tn, 12, in_dim),
+        then the move out of it (B, Tn, 4), each with its order embedding."""
+        B, Tn = views.shape[:2]
+        order = torch.arange(Tn, device=views.device).expand(B, Tn)  # (B, Tn)
+        return torch.cat([self.embed.views(views, order), self.embed.moves(moves, order)[:, :, None]], dim=2).flatten(1, 2)
+
+    def encode(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Every block over tokens (B, L, d) under an attention mask (B, 1, L, L): the last states."""
+        for block in self.blocks:
+            x, _ = block(x, mask)
+        return x
+
+    def head(self, x: torch.Tensor) -> torch.Tensor:
+        """Q-features (..., q_dim) of candidate tokens' last states (..., d)."""
+        return self.q_head(self.ln_f(x))
 
 
-def layout_mask(node_mask: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
-    """The block-causal attention mask (B, 1, L, L) of the padded layout (True = attend)."""
-    B, Tn = node_mask.shape
+def layout_mask(node_mask: torch.Tensor, cand_mask: torch.Tensor, cand_stage: torch.Tensor | None = None) -> torch.Tensor:
+    """The block-causal attention mask (B, 1, L, L) of the padded layout (True = attend).
+
+    A candidate sits at the stage after the node it leaves: by default the last node's
+    (2 * length - 1); ``cand_stage`` (B, C) gives each its own, so the candidates of every
+    step of a walk share one sequence (:func:`predict_every_step`). No token attends to a
+    candidate but itself, so candidates never mix.
+    """
+    Tn = node_mask.shape[1]
     device = node_mask.device
     stage, is_view, valid = token_layout(node_mask, cand_mask)  # (B, L) each
+    if cand_stage is not None:
+        stage = torch.cat([stage[:, : Tn * NUM_SLOTS], cand_stage], dim=1)
+    is_cand = torch.arange(stage.shape[1], device=device) >= Tn * NUM_SLOTS  # (L,)
     sq, sk = stage[:, :, None], stage[:, None, :]  # (B, L, 1), (B, 1, L)
     same_node_views = (sq == sk) & is_view[:, :, None] & is_view[:, None, :]
     eye = torch.eye(stage.shape[1], dtype=torch.bool, device=device)
     # Padding always sits at stages >= the candidates', so stages alone keep it from real
     # tokens; `valid` states it anyway. Every row keeps its diagonal: no empty softmax.
-    allowed = (valid[:, None, :] & ((sk < sq) | same_node_views)) | eye  # (B, L, L)
+    allowed = ((valid & ~is_cand)[:, None, :] & ((sk < sq) | same_node_views)) | eye  # (B, L, L)
     return allowed[:, None]
 
 
@@ -298,6 +311,15 @@ class QTrajectory:
     views: np.ndarray | torch.Tensor  # (T, 36, in_dim) view features of each trajectory node
     moves: np.ndarray | torch.Tensor  # (T - 1, 4) angle features of each move node i -> i + 1
     cand_angles: np.ndarray | torch.Tensor  # (C, 4) angle features of each candidate move
+
+
+@dataclass(frozen=True)
+class QWalk:
+    """A whole walk, for the Q-features at every step in one pass (:func:`predict_every_step`)."""
+
+    views: np.ndarray | torch.Tensor  # (T, 36, in_dim) view features of each node
+    moves: np.ndarray | torch.Tensor  # (T - 1, 4) angle features of each move node i -> i + 1
+    cands: Sequence[np.ndarray | torch.Tensor]  # T arrays (C_k, 4): the candidate moves at node k
 
 
 def collate(views: Sequence[torch.Tensor], moves: Sequence[torch.Tensor], cands: Sequence[torch.Tensor],
@@ -343,14 +365,12 @@ def predict_batch(model: QModel, trajectories: Sequence[QTrajectory]) -> torch.T
 
 
 @torch.no_grad()
-def predict_every_step(model: QModel, walks: Sequence[tuple[np.ndarray | torch.Tensor, np.ndarray | torch.Tensor,
-                                                           Sequence[np.ndarray | torch.Tensor]]]) -> list[list[torch.Tensor]]:
+def predict_every_step(model: QModel, walks: Sequence[QWalk]) -> list[list[torch.Tensor]]:
     """Q-features at every step of whole trajectories, one full forward: what a session's
     ``step`` gives at each node, without a forward per prefix (``predict_batch`` would
     need one sequence per prefix: quadratic in the length).
 
-    ``walks[b]`` = (views (T, 36, in_dim), moves (T - 1, 4), cands: T arrays (C_k, 4), the
-    candidate moves at node k). Returns per walk, per step k, (C_k, q_dim).
+    Returns per walk, per step k, (C_k, q_dim).
 
     The candidates of step k join the sequence at stage 2k + 1 (the stage they have in the
     prefix ending at node k): they see nodes 0..k and moves 0..k-1, exactly the prefix.
@@ -359,35 +379,25 @@ def predict_every_step(model: QModel, walks: Sequence[tuple[np.ndarray | torch.T
     device = next(model.parameters()).device
     as_float = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
     B = len(walks)
-    lengths = [len(w[2]) for w in walks]
-    n_cands = [[int(np.shape(c)[0]) for c in w[2]] for w in walks]
+    lengths = [len(w.cands) for w in walks]
+    n_cands = [[int(np.shape(c)[0]) for c in w.cands] for w in walks]
     Tn, Cs = max(lengths), max(1, max(sum(n) for n in n_cands))
-    batch = collate([pool_headings(as_float(w[0])) for w in walks], [as_float(w[1]).reshape(-1, MOVE_ANGLE_DIM) for w in walks],
+    batch = collate([pool_headings(as_float(w.views)) for w in walks], [as_float(w.moves).reshape(-1, MOVE_ANGLE_DIM) for w in walks],
                     [torch.zeros(1, MOVE_ANGLE_DIM)] * B, device)  # node blocks (its one candidate slot unused)
     cand_angles = torch.zeros(B, Cs, MOVE_ANGLE_DIM)
     cand_step = torch.zeros(B, Cs, dtype=torch.long)
     cand_mask = torch.zeros(B, Cs, dtype=torch.bool)
     for b, w in enumerate(walks):
         at = 0
-        for k, c in enumerate(w[2]):
+        for k, c in enumerate(w.cands):
             n = n_cands[b][k]
             cand_angles[b, at : at + n] = as_float(c).reshape(n, MOVE_ANGLE_DIM)
             cand_step[b, at : at + n], cand_mask[b, at : at + n] = k, True
             at += n
     cand_angles, cand_step, cand_mask = cand_angles.to(device), cand_step.to(device), cand_mask.to(device)
-    order = torch.arange(Tn, device=device).expand(B, Tn)
-    nodes = torch.cat([model.embed.views(batch.views, order), model.embed.moves(batch.moves, order)[:, :, None]], dim=2)  # (B, Tn, 13, d)
-    x = torch.cat([nodes.flatten(1, 2), model.embed.moves(cand_angles, cand_step)], dim=1)  # (B, Tn 13 + Cs, d)
-    stage, is_view, valid = token_layout(batch.node_mask, cand_mask)  # candidates' stages replaced below
-    stage = torch.cat([stage[:, : Tn * NUM_SLOTS], 2 * cand_step + 1], dim=1)  # (B, L)
-    is_cand = torch.arange(stage.shape[1], device=device) >= Tn * NUM_SLOTS  # (L,)
-    sq, sk = stage[:, :, None], stage[:, None, :]
-    same_node_views = (sq == sk) & is_view[:, :, None] & is_view[:, None, :]
-    eye = torch.eye(stage.shape[1], dtype=torch.bool, device=device)
-    mask = ((valid & ~is_cand)[:, None, :] & ((sk < sq) | same_node_views)) | eye  # (B, L, L)
-    for block in model.blocks:
-        x, _ = block(x, mask[:, None])
-    q = model.q_head(model.ln_f(x[:, Tn * NUM_SLOTS :]))  # (B, Cs, q_dim)
+    x = torch.cat([model.embed_nodes(batch.views, batch.moves), model.embed.moves(cand_angles, cand_step)], dim=1)  # (B, Tn 13 + Cs, d)
+    x = model.encode(x, layout_mask(batch.node_mask, cand_mask, cand_stage=2 * cand_step + 1))
+    q = model.head(x[:, Tn * NUM_SLOTS :])  # (B, Cs, q_dim)
     out = []
     for b in range(B):
         splits = torch.split(q[b, : sum(n_cands[b])], n_cands[b])
@@ -454,7 +464,7 @@ class QModelSession:
         past = 0 if self._cache is None else self._cache[0][0].shape[2]
         self._cache = [(k[:, :, : past + n], v[:, :, : past + n]) for k, v in kvs]  # the candidates are not kept
         self._num_nodes += 1
-        return self.model.q_head(self.model.ln_f(x[:, n:]))[0]
+        return self.model.head(x[:, n:])[0]
 
     def _node_tokens(self, views: np.ndarray | torch.Tensor, move: np.ndarray | torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """The new node's tokens (1, n, d) (the move token first, then 12 views) and their mask (n, n)."""
@@ -485,7 +495,7 @@ class QModelSession:
         C = cands.shape[1]
         x = self.model.embed.moves(cands, torch.full((1, C), self._num_nodes - 1, device=self.device))  # (1, C, d)
         x, _ = self._run(x, self._mask(torch.eye(C, dtype=torch.bool, device=self.device)))  # cache unchanged
-        return self.model.q_head(self.model.ln_f(x))[0]  # (C, q_dim)
+        return self.model.head(x)[0]  # (C, q_dim)
 
     def _tensor(self, a: np.ndarray | torch.Tensor) -> torch.Tensor:
         return torch.as_tensor(a, dtype=torch.float32, device=self.device)

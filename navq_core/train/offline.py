@@ -381,7 +381,7 @@ class OfflineSampler:
         """(C_k, Dq) Q-features of every PE row's candidates, as the rollout's Q-source gives them."""
         if isinstance(self.q_source, ModelQSource):
             # the Q-model's decision-node sequence of each walk, every step's candidates in one full forward
-            from navq_core.models.qmodel import predict_every_step
+            from navq_core.models.qmodel import QWalk, predict_every_step
 
             last = {}
             for w, k in rows:
@@ -401,7 +401,7 @@ class OfflineSampler:
                 views = np.stack([s.step.views for s in states])
                 moves = np.stack([move_angles(a.step.position, b.step.position) for a, b in zip(states, states[1:])]) \
                     if len(states) > 1 else np.zeros((0, MOVE_ANGLE_DIM), np.float32)
-                walks_in.append((views, moves, [candidate_angles(s.step) for s in states]))
+                walks_in.append(QWalk(views, moves, [candidate_angles(s.step) for s in states]))
             if walks_in:
                 # Step k's candidates see nodes 0..k only (block-causal), so a whole walk's rows equal its prefixes'.
                 with torch.autocast(self.device.type, enabled=False):  # the frozen Q-model runs in fp32, as online

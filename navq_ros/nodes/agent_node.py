@@ -84,10 +84,10 @@ PARAMS = (
           "they bring up (map_bridge_node on a robot); * takes any source", check=check_source_names),
 )
 
-# Errors the agent raises on an observation or Q-features it cannot take (ValueError: the core's
-# input checks; RuntimeError: torch; IndexError / KeyError: kept so that an unforeseen map
-# inconsistency costs one step, not the node); the node logs them and skips the step.
-STEP_ERRORS = (ValueError, RuntimeError, IndexError, KeyError)
+# What the agent raises on an observation or Q-features it cannot take: the core's input checks
+# (NavqInputError is a ValueError). The node logs them and skips the step; anything else
+# (a KeyError, a torch RuntimeError) is a bug of navq's and surfaces as one.
+STEP_ERRORS = (ValueError,)
 
 
 @dataclass(frozen=True)

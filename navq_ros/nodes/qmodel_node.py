@@ -52,9 +52,9 @@ from navq_ros.params import Param
 
 ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
 REPLAY_KEPT = 16  # steps held per episode whose instruction has not come yet (FE beside replays them then)
-# Errors FE beside may raise on a step (the core's input checks, torch, a map inconsistency):
-# that episode goes on with Q-features only.
-FE_ERRORS = (ValueError, RuntimeError, IndexError, KeyError)
+# What FE beside raises on a step it cannot take (the core's input checks: NavqInputError is a
+# ValueError): that episode goes on with Q-features only. Anything else is a bug and surfaces.
+FE_ERRORS = (ValueError,)
 EXECUTORS = ("single", "multi")
 
 PARAMS = (

@@ -256,7 +256,7 @@ def test_mismatched_checkpoints_give_clear_errors(tmp_path):
 def test_predict_every_step_equals_the_session():
     """One forward over whole trajectories (each step's candidates at its own stage) == the
     session's step at every node, for a batch of trajectories of different lengths."""
-    from navq_core.models.qmodel import predict_every_step
+    from navq_core.models.qmodel import QWalk, predict_every_step
 
     rng = np.random.default_rng(30)
     model = _model()
@@ -266,7 +266,7 @@ def test_predict_every_step_equals_the_session():
         cands = [rng.normal(size=(int(rng.integers(0, 5)) if k else 2, MOVE_ANGLE_DIM)).astype(np.float32) for k in range(T)]
         session = QModelSession(model)
         expected.append([session.step(t.views[k], None if k == 0 else t.moves[k - 1], cands[k]) for k in range(T)])
-        walks.append((t.views, t.moves, cands))
+        walks.append(QWalk(t.views, t.moves, cands))
     got = predict_every_step(model, walks)
     assert [len(g) for g in got] == [1, 5, 3]
     for g_walk, e_walk in zip(got, expected):

@@ -69,7 +69,8 @@ class StepRecord:
         return StepTargets(t(self.expert_slot), t(self.local_target), t(self.object_target), t(self.progress_history), t(self.progress_future))
 
 
-def _local_target(slot: int, result: StepResult, b: int, step: StepInput) -> int:
+def local_target(slot: int, result: StepResult, b: int, step: StepInput) -> int:
+    """LE's target for the expert's ``slot``: 0 = stop, 1 + j = candidate j, IGNORE_INDEX = not a neighbour."""
     if slot == STOP_SLOT:
         return 0
     node = result.slots[b][slot]
@@ -79,7 +80,9 @@ def _local_target(slot: int, result: StepResult, b: int, step: StepInput) -> int
     return IGNORE_INDEX
 
 
-def _object_target(slot: int, episode: Episode, step: StepInput) -> int:
+def object_target(slot: int, episode: Episode, step: StepInput) -> int:
+    """OG's target: the index of the episode's target object among the step's objects when the
+    expert stops here, else IGNORE_INDEX."""
     if slot != STOP_SLOT or episode.target_obj_id is None:
         return IGNORE_INDEX
     for j, obj in enumerate(step.objects):
@@ -159,8 +162,8 @@ def _record(result: StepResult, active: list[int], slots: np.ndarray, steps: lis
         result,
         list(active),
         slots,
-        np.array([_local_target(int(slot), result, b, steps[b]) for b, slot in enumerate(slots)]),
-        np.array([_object_target(int(slot), specs[i].episode, steps[b]) for b, (i, slot) in enumerate(zip(active, slots))]),
+        np.array([local_target(int(slot), result, b, steps[b]) for b, slot in enumerate(slots)]),
+        np.array([object_target(int(slot), specs[i].episode, steps[b]) for b, (i, slot) in enumerate(zip(active, slots))]),
         p1,
         p2,
     )

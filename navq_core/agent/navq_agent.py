@@ -247,7 +247,7 @@ def text_batch(tokens: list[np.ndarray], device: torch.device) -> TextBatch:
     return TextBatch(out, mask)
 
 
-def _cosine(feats: np.ndarray, goal: np.ndarray | None) -> np.ndarray:
+def instruction_match(feats: np.ndarray, goal: np.ndarray | None) -> np.ndarray:
     """(N,) cosine similarity of feature rows with the instruction embedding (0 without one)."""
     if goal is None or len(feats) == 0:
         return np.zeros(len(feats), dtype=np.float32)
@@ -274,10 +274,10 @@ def panorama_batch(steps: list[StepInput], device: torch.device, goals: list[np.
     obj_match = np.zeros((b, o), dtype=np.float32)
     for i, s in enumerate(steps):
         goal = goals[i] if goals is not None else None
-        view_match[i] = _cosine(s.views, goal)
+        view_match[i] = instruction_match(s.views, goal)
         cand_match[i, : len(s.candidates)] = view_match[i][[cand.view_index for cand in s.candidates]]
         if s.objects:
-            obj_match[i, : len(s.objects)] = _cosine(np.stack([obj.feature for obj in s.objects]), goal)
+            obj_match[i, : len(s.objects)] = instruction_match(np.stack([obj.feature for obj in s.objects]), goal)
         view_ang[i] = [angle_feature(h - s.heading, e) for h, e in _VIEW_ANGLES]
         for j, cand in enumerate(s.candidates):
             cand_views[i, j] = cand.view_index
@@ -334,5 +334,5 @@ def future_batch(states: list[EpisodeState], g: int, q_dim: int, device: torch.d
     for i, st in enumerate(states):
         f = st.map.future_feats(q_dim)
         feats[i, : len(f)] = f
-        match[i, 1 : len(f)] = _cosine(f[1:], st.goal)
+        match[i, 1 : len(f)] = instruction_match(f[1:], st.goal)
     return FutureBatch(torch.as_tensor(feats, device=device), torch.as_tensor(match, device=device))

@@ -1,12 +1,17 @@
-"""Training losses of the NavQ agent (paper 3.4, supplementary "Training Tasks").
+"""Training losses of both models: the NavQ agent's (stages 2-3) and the Q-model's (stage 1).
 
-SAP (single-step action prediction) on the fused / global / local / future logits, OG
-(object grounding), the two progress tasks and the optional room-type task (issue #13). Every loss is a mean over the targets that
-are not IGNORE_INDEX and is 0 (still differentiable) when all of them are.
+The agent (paper 3.4, supplementary "Training Tasks"): SAP (single-step action prediction) on
+the fused / global / local / future logits, OG (object grounding), the two progress tasks and the
+optional room-type task (issue #13). Every loss is a mean over the targets that are not
+IGNORE_INDEX and is 0 (still differentiable) when all of them are.
+
+The Q-model: the Q regression (``q_loss``), the candidate ranking term (``rank_loss``) and the
+MAE warm-up's reconstruction (``recon_loss``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -99,3 +104,42 @@ def step_loss(out: StepOutput, batch: StepBatch, targets: StepTargets, og_weight
             raise ValueError("room_weight > 0 needs a room head (model.room_classes) and room targets (room labels)")
         loss = loss + room_weight * room_loss(out.room_logits, targets.room)
     return loss
+
+
+# ----------------------------------------------------------------------------- stage 1 (the Q-model)
+# Training losses sum the squared error over feature dims (mean over candidates / tokens):
+# per-element means of unit-norm text features are ~1e-3, and gradients that small reach
+# Adam's eps and slow learning. Reported metrics (val_mse) are per-element means.
+def q_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
+    """Squared L2 error per real candidate, averaged: q, target (B, C, Dq), cand_mask (B, C)."""
+    return (q - target).pow(2).sum(dim=-1)[cand_mask].mean()
+
+
+def centre(x: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
+    """x (B, C, D) minus its mean over each row's real candidates; padded candidates are zero."""
+    w = cand_mask[..., None].to(x.dtype)  # (B, C, 1)
+    mean = (x * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1)
+    return (x - mean) * w
+
+
+def rank_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor, temperature: float) -> torch.Tensor:
+    """InfoNCE over a walk's candidates: each centred prediction should be nearest (cosine) its
+    own centred target among the walk's. Mean over the candidates of walks with >= 2; q, target
+    (B, C, Dq), cand_mask (B, C). What QScore.match counts, made differentiable."""
+    multi = cand_mask.sum(dim=1) >= 2
+    if not bool(multi.any()):
+        return q.sum() * 0.0
+    q, target, m = q[multi], target[multi], cand_mask[multi]
+    pc = F.normalize(centre(q.float(), m), dim=-1)
+    tc = F.normalize(centre(target.float(), m), dim=-1)
+    logits = (pc @ tc.transpose(1, 2)) / temperature  # (b, C, C): prediction i vs target j
+    logits = logits.masked_fill(~m[:, None, :], -math.inf)
+    own = torch.arange(logits.shape[1], device=logits.device).expand(logits.shape[0], -1)  # (b, C)
+    return F.cross_entropy(logits[m], own[m])
+
+
+def recon_loss(recon: torch.Tensor, views: torch.Tensor, mae_mask: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+    """Squared L2 error at the masked real view tokens, averaged: recon, views (B, Tn, 12, D)."""
+    masked = mae_mask & node_mask[..., None]  # (B, Tn, 12)
+    err = (recon - views).pow(2).sum(dim=-1)  # (B, Tn, 12)
+    return err[masked].mean() if bool(masked.any()) else err.sum() * 0.0

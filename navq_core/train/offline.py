@@ -41,10 +41,10 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from navq_core.agent.batch_runner import EpisodeSpec, _local_target, _object_target
+from navq_core.agent.batch_runner import EpisodeSpec, local_target, object_target
 from navq_core.agent.expert import PseudoExpert
 from navq_core.agent.inputs import StepInput, featurize
-from navq_core.agent.navq_agent import _cosine, panorama_batch, text_batch
+from navq_core.agent.navq_agent import instruction_match, panorama_batch, text_batch
 from navq_core.agent.qsource import ModelQSource, QSource, candidate_angles, move_angles
 from navq_core.agent.topo_map import TopoMap
 from navq_core.constants import IGNORE_INDEX, MOVE_ANGLE_DIM, REVERIE_MAX_STEPS, STOP_SLOT
@@ -205,12 +205,12 @@ def _snapshot(tmap: TopoMap, step: StepInput, expert: PseudoExpert, spec: Episod
     slots = [""] + [n.node_id for n in tmap.nodes]
     slot = expert.target_slot(tmap, step.node_id)
     s1, s2 = expert.progress_targets(tmap, step.node_id)
-    result = SimpleNamespace(slots=[slots])  # _local_target reads a StepResult's slots
+    result = SimpleNamespace(slots=[slots])  # local_target reads a StepResult's slots
     return WalkState(
         step, slots, visited_rows, refs, tmap.visited_mask(), tmap.step_ids(),
         tmap.pos_feats(step.node_id, step.heading, metric, hops), metric.astype(np.float32),
         np.array([tmap.slot(c.node_id) for c in step.candidates], dtype=np.int64),
-        slot, _local_target(slot, result, 0, step), _object_target(slot, spec.episode, step), s1, s2,
+        slot, local_target(slot, result, 0, step), object_target(slot, spec.episode, step), s1, s2,
     )
 
 
@@ -374,7 +374,7 @@ class OfflineSampler:
                 for kk, j in refs[1:]:
                     acc = acc + q_rows[rows[w, kk]][j]
                 feats[i, slot] = acc / len(refs)
-            match[i, 1 : len(s.slots)] = _cosine(feats[i, 1 : len(s.slots)], walks[w].spec.goal)
+            match[i, 1 : len(s.slots)] = instruction_match(feats[i, 1 : len(s.slots)], walks[w].spec.goal)
         return FutureBatch(torch.as_tensor(feats, device=self.device), torch.as_tensor(match, device=self.device))
 
     def _q_features(self, walks: list[Walk], rows: dict[tuple[int, int], int], steps: list[StepInput]) -> list[np.ndarray]:

@@ -44,6 +44,7 @@ from navq_core.observations import parse_observations
 from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX
 from navq_core.graph.navgraph import NavGraph
+from navq_core.models.losses import centre, q_loss, rank_loss, recon_loss
 from navq_core.models.qmodel import QModel, QModelConfig, param_counts
 from navq_core.checkpoints import QMODEL_KIND, Checkpoint, check_state_dict, config_diff, load_checkpoint, load_qmodel
 from navq_core.train.distributed import DistContext, device_for, init_distributed, teardown
@@ -211,44 +212,6 @@ class QScore:
     centered_cosine: float = math.nan
     match: float = math.nan
     chance_match: float = math.nan
-
-
-# Training losses sum the squared error over feature dims (mean over candidates / tokens):
-# per-element means of unit-norm text features are ~1e-3, and gradients that small reach
-# Adam's eps and slow learning. Reported metrics (val_mse) are per-element means.
-def q_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
-    """Squared L2 error per real candidate, averaged: q, target (B, C, Dq), cand_mask (B, C)."""
-    return (q - target).pow(2).sum(dim=-1)[cand_mask].mean()
-
-
-def centre(x: torch.Tensor, cand_mask: torch.Tensor) -> torch.Tensor:
-    """x (B, C, D) minus its mean over each row's real candidates; padded candidates are zero."""
-    w = cand_mask[..., None].to(x.dtype)  # (B, C, 1)
-    mean = (x * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1)
-    return (x - mean) * w
-
-
-def rank_loss(q: torch.Tensor, target: torch.Tensor, cand_mask: torch.Tensor, temperature: float) -> torch.Tensor:
-    """InfoNCE over a walk's candidates: each centred prediction should be nearest (cosine) its
-    own centred target among the walk's. Mean over the candidates of walks with >= 2; q, target
-    (B, C, Dq), cand_mask (B, C). What QScore.match counts, made differentiable."""
-    multi = cand_mask.sum(dim=1) >= 2
-    if not bool(multi.any()):
-        return q.sum() * 0.0
-    q, target, m = q[multi], target[multi], cand_mask[multi]
-    pc = F.normalize(centre(q.float(), m), dim=-1)
-    tc = F.normalize(centre(target.float(), m), dim=-1)
-    logits = (pc @ tc.transpose(1, 2)) / temperature  # (b, C, C): prediction i vs target j
-    logits = logits.masked_fill(~m[:, None, :], -math.inf)
-    own = torch.arange(logits.shape[1], device=logits.device).expand(logits.shape[0], -1)  # (b, C)
-    return F.cross_entropy(logits[m], own[m])
-
-
-def recon_loss(recon: torch.Tensor, views: torch.Tensor, mae_mask: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
-    """Squared L2 error at the masked real view tokens, averaged: recon, views (B, Tn, 12, D)."""
-    masked = mae_mask & node_mask[..., None]  # (B, Tn, 12)
-    err = (recon - views).pow(2).sum(dim=-1)  # (B, Tn, 12)
-    return err[masked].mean() if bool(masked.any()) else err.sum() * 0.0
 
 
 def score(preds: Iterable[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]) -> QScore:

@@ -24,6 +24,7 @@ from navq_core.graph.navgraph import NavGraph
 from navq_core.qgt.shortest_path import q_features
 from navq_core.synth import generate_house
 from navq_core.checkpoints import load_checkpoint, load_qmodel
+from navq_core.models.losses import rank_loss
 from navq_core.train.qmodel_data import QModelDataset, build_scene_data
 from navq_core.train.stage1 import (
     PLOT_FILE,
@@ -31,7 +32,6 @@ from navq_core.train.stage1 import (
     Stage1Trainer,
     load_config,
     plot_metrics,
-    rank_loss,
     read_metrics,
     score,
     train_qmodel,

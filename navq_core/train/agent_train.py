@@ -27,6 +27,7 @@ import logging
 import os
 import random
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
@@ -63,8 +64,21 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 PLOT_FILE = "curves.png"
-PRETRAIN_MODES = ("rollout", "offline")
-DAGGER_TEACHERS = ("rollout", "offline")
+class Stage(StrEnum):
+    """The agent's training stages (the ``phase`` of its metrics rows)."""
+
+    PRETRAIN = "pretrain"  # stage 2: teacher forcing
+    DAGGER = "dagger"  # stage 3: DAgger (teacher-forced half + sampled half)
+
+
+class Teacher(StrEnum):
+    """Where a stage's teacher-forced states come from (``pretrain_mode``, ``dagger_teacher``)."""
+
+    ROLLOUT = "rollout"  # teacher-forced rollouts of the batch's episodes
+    OFFLINE = "offline"  # states sampled from expert and off-path walks (train/offline.py)
+
+
+PRETRAIN_MODES = DAGGER_TEACHERS = tuple(t.value for t in Teacher)
 # threads=0 (auto): a second intra-op thread pays off only from this many episodes per step
 # (ENV.md: 2 threads gain nothing at batch 8, 1.3x at 64, 1.4x at 256 fp32); below it, 1.
 AUTO_THREADS_MIN_BATCH = 64
@@ -156,7 +170,7 @@ class AgentTrainConfig:
             if self.model.room_classes != len(ROOM_CLASSES):
                 raise ConfigError("model.room_classes", self.model.room_classes,
                                   f"room_weight > 0 needs {len(ROOM_CLASSES)} (navq_core.data.rooms.ROOM_CLASSES)")
-            if "offline" not in (self.pretrain_mode, self.dagger_teacher):
+            if Teacher.OFFLINE not in (self.pretrain_mode, self.dagger_teacher):
                 raise ConfigError("room_weight", self.room_weight,
                                   "trains on offline batches: set pretrain_mode=offline (or dagger_teacher=offline), or 0")
         if self.model.uses_future_batch and self.q_source == "none":
@@ -170,7 +184,7 @@ def threads_for(cfg: AgentTrainConfig, world_size: int = 1) -> int:
     if cfg.threads > 0:
         return cfg.threads
     cores = max(1, len(os.sched_getaffinity(0)) // max(world_size, 1))
-    rows = max(cfg.batch_size, cfg.offline_batch_size if "offline" in (cfg.pretrain_mode, cfg.dagger_teacher) else 0)
+    rows = max(cfg.batch_size, cfg.offline_batch_size if Teacher.OFFLINE in (cfg.pretrain_mode, cfg.dagger_teacher) else 0)
     return cores if rows >= AUTO_THREADS_MIN_BATCH else 1
 
 
@@ -370,10 +384,10 @@ class AgentTrainer(Trainer):
         self.agent = NavQAgent(model, device)
         self.qmodel = self.q_source.model if isinstance(self.q_source, ModelQSource) else None
         # the offline sampler of each stage that uses one, over that stage's pool (one sampler when the pools are one)
-        self.samplers: dict[str, OfflineSampler] = {}
+        self.samplers: dict[Stage, OfflineSampler] = {}
         self.rooms = room_labels(cfg)
-        for stage, mode in (("pretrain", cfg.pretrain_mode), ("dagger", cfg.dagger_teacher)):
-            if mode != "offline":
+        for stage, mode in ((Stage.PRETRAIN, cfg.pretrain_mode), (Stage.DAGGER, cfg.dagger_teacher)):
+            if mode != Teacher.OFFLINE:
                 continue
             pool = self.pool_of(stage)
             shared = next((s for s in self.samplers.values() if s.pool is pool), None)
@@ -381,15 +395,15 @@ class AgentTrainer(Trainer):
                                                             off_path_prob=cfg.offline_off_path, device=device, rooms=self.rooms,
                                                             cache_walks=cfg.offline_cache_walks)
 
-    def pool_of(self, stage: str) -> EpisodePool:
+    def pool_of(self, stage: Stage) -> EpisodePool:
         """Stage 2 trains on real + generated episodes, stage 3 on the real ones."""
-        return self.pretrain_pool if stage == "pretrain" else self.train_pool
+        return self.pretrain_pool if stage == Stage.PRETRAIN else self.train_pool
 
     def lr_at(self, it: int) -> float:
         return lr_at(it, self.cfg)
 
-    def phase(self, it: int) -> str:
-        return "pretrain" if it < self.cfg.pretrain_iters else "dagger"
+    def phase(self, it: int) -> Stage:
+        return Stage.PRETRAIN if it < self.cfg.pretrain_iters else Stage.DAGGER
 
     def train_step(self, it: int) -> tuple[float, dict[str, float]]:
         cfg, stage = self.cfg, self.phase(it)
@@ -399,20 +413,20 @@ class AgentTrainer(Trainer):
         specs = pool.specs([pool.episodes[i] for i in pick])
         hist = self.agent.uses_future and self.rng.random() < cfg.model.future_dropout  # trains the fallback gate
         episodes = len(specs)
-        offline_teacher = (cfg.pretrain_mode if stage == "pretrain" else cfg.dagger_teacher) == "offline"
+        offline_teacher = (cfg.pretrain_mode if stage == Stage.PRETRAIN else cfg.dagger_teacher) == Teacher.OFFLINE
         with autocast(cfg, self.device):  # forward under autocast; backward follows the forward's dtypes
             if offline_teacher:
                 ob = self.samplers[stage].sample(cfg.offline_batch_size, history_only=hist)
                 loss = offline_loss(self.model, ob, cfg.og_weight, cfg.progress_weight, cfg.room_weight)
                 states = len(ob.index)
-                if stage == "pretrain":
+                if stage == Stage.PRETRAIN:
                     episodes = len(ob.walks)
             else:
                 _, teacher = run_batch(self.agent, specs, self.q_source, self.encoder, RolloutMode.TEACHER, cfg.max_steps, record=True,
                                        history_only=hist)
                 loss = rollout_loss(teacher, cfg, self.device)
                 states = sum(len(r.active) for r in teacher)
-            if stage == "dagger":
+            if stage == Stage.DAGGER:
                 _, sampled = run_batch(self.agent, specs, self.q_source, self.encoder, RolloutMode.SAMPLE, cfg.max_steps, record=True,
                                        generator=self.gen, history_only=hist)
                 loss = cfg.teacher_weight * loss + cfg.sample_weight * rollout_loss(sampled, cfg, self.device)

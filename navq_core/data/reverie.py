@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
 from navq_core.graph.loaders import CONNECTIVITY_SUFFIX, read_json, load_connectivity
@@ -161,14 +163,19 @@ class ReverieDataset:
             raise NavqInputError(f"no split {split!r} (available: {', '.join(have) or 'none'})", path)
         return path
 
-    def episodes(self, split: str, scans: set[str] | None = None) -> list[Episode]:
+    def episodes(self, split: str, scans: set[str] | None = None, max_episodes: int = 0, seed: int = 0) -> list[Episode]:
         """One Episode per instruction of a split (``instr_id = f"{id}_{k}"``), in file order,
-        optionally only those of ``scans``. Validates scans and path viewpoints against the
-        connectivity graphs."""
+        optionally only those of ``scans`` and, with ``max_episodes``, a seeded subset of that
+        many (still in file order: the one subset rule of training, ``navq eval`` and sim_node).
+        Validates scans and path viewpoints against the connectivity graphs."""
         if split not in self._episodes:
             self._episodes[split] = self._read_split(split)
         eps = self._episodes[split]
-        return list(eps) if scans is None else [e for e in eps if e.scan in scans]
+        eps = list(eps) if scans is None else [e for e in eps if e.scan in scans]
+        if max_episodes and len(eps) > max_episodes:
+            pick = np.random.default_rng(seed).choice(len(eps), max_episodes, replace=False)
+            eps = [eps[i] for i in sorted(pick)]
+        return eps
 
     def has_ground_truth(self, split: str) -> bool:
         """Whether every episode of a split names its target object (test splits do not)."""

@@ -12,7 +12,6 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from navq_core.encoders.base import TextEncoder
 from navq_core.errors import NavqInputError
@@ -113,10 +112,7 @@ def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = ()
     ds = ReverieDataset(data_dir, observations)
     if split not in ds.splits():
         raise NavqInputError(f"no split {split!r}; available: {ds.splits()}", data_dir)
-    episodes = ds.episodes(split, scans=set(scans) if scans else None)
-    if max_episodes and len(episodes) > max_episodes:
-        pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)
-        episodes = [episodes[i] for i in sorted(pick)]
+    episodes = ds.episodes(split, scans=set(scans) if scans else None, max_episodes=max_episodes, seed=seed)
     return EpisodeSource(f"reverie:{split}", episodes, loader=ds.scene)
 
 

@@ -140,8 +140,5 @@ def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Seque
     from navq_core.data.reverie import ReverieDataset
 
     ds = data_dir if isinstance(data_dir, ReverieDataset) else ReverieDataset(data_dir, observations)
-    episodes = ds.episodes(split, scans=set(scans) if scans is not None else None)
-    if max_episodes is not None and len(episodes) > max_episodes:
-        pick = np.random.default_rng(seed).choice(len(episodes), max_episodes, replace=False)
-        episodes = [episodes[i] for i in sorted(pick)]
+    episodes = ds.episodes(split, scans=set(scans) if scans is not None else None, max_episodes=max_episodes or 0, seed=seed)
     return build_pool([ds.scene(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len, store)

@@ -462,6 +462,9 @@ class AgentTrainer(Trainer):
     def restore(self, path: Path) -> tuple[int, float | None]:
         cfg, rank = self.cfg, self.dist.rank
         last = load_checkpoint(path, AGENT_KIND, map_location=self.device)
+        diff = config_diff(last.config, dataclasses.asdict(cfg.model))  # as stage 1's restore: not another model's last.pt
+        if diff:
+            raise NavqInputError(f"resume: the checkpoint's model config differs from this run's: {diff} (file, run)", path)
         self.model.load_state_dict(last.model)
         load_optimizer_state(self.optimizer, last.optimizer, self.model)
         saved = (last.extra or {}).get("rng")

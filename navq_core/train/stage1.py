@@ -393,8 +393,9 @@ class Stage1Trainer(Trainer):
 
     def restore(self, path: Path) -> tuple[int, float | None]:
         ckpt = load_checkpoint(path, QMODEL_KIND, map_location=self.device)
-        if ckpt.config != asdict(self.cfg.model):
-            raise NavqInputError(f"resume: the checkpoint's model config {ckpt.config} differs from {asdict(self.cfg.model)}", path)
+        diff = config_diff(ckpt.config, asdict(self.cfg.model))
+        if diff:
+            raise NavqInputError(f"resume: the checkpoint's model config differs from this run's: {diff} (file, run)", path)
         check_state_dict(self.model, ckpt.model, path)
         self.model.load_state_dict(ckpt.model)
         if ckpt.optimizer is not None:

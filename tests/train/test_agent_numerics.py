@@ -16,6 +16,7 @@ from navq_core.agent.qsource import GroundTruthQSource, ModelQSource
 from navq_core.checkpoints import config_from_dict, load_checkpoint
 from navq_core.config import load_config
 from navq_core.encoders import HashTextEncoder
+from navq_core.errors import NavqInputError
 from navq_core.models.navq import NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
 from navq_core.train import agent_train
@@ -134,3 +135,11 @@ def test_resume_repeats_an_uninterrupted_run(tmp_path: Path, precision: str) -> 
     strip = lambda d: [{k: v for k, v in json.loads(r).items() if k not in ("seconds", "episodes_per_s", "states_per_s", "peak_rss_mb")}  # noqa: E731
                        for r in (tmp_path / d / "metrics.jsonl").read_text().splitlines()]
     assert strip("a") == strip("b")
+
+
+def test_resume_refuses_another_models_last_pt(tmp_path: Path) -> None:
+    run = [*TINY, "pretrain_iters=2", "dagger_iters=0", "eval_every=2", "data.max_dev_episodes=2", f"out_dir={tmp_path}"]
+    train_agent(load_config(AgentTrainConfig, None, run), stop_after=2)
+    other = load_config(AgentTrainConfig, None, [*run, "pretrain_iters=4", "model.fe_layers=2"])
+    with pytest.raises(NavqInputError, match=r"last\.pt: resume: the checkpoint's model config differs from this run's: \{'fe_layers'"):
+        train_agent(other, resume=True)

@@ -155,6 +155,14 @@ class KnownMapWalk:
             return None, f"fallback {target!r} is not on the agent's map; staying"
         return target, ""
 
+    def end_at_budget(self, fallback: Action) -> tuple[list[str], str]:
+        """The step budget ran out: end where the agent said it would (``fallback``, its last
+        decision's: :meth:`fallback` decides whether the walk can get there, else it stays) and
+        ground its object. Returns (the path still to walk, a warning or ""): the one rule of the
+        in-process evaluator, sim_node and the robot bridge."""
+        target, warning = self.fallback(fallback.target)
+        return self.finish(target, fallback.obj_id), warning
+
     def finish(self, target: str | None, obj_id: str | None) -> list[str]:
         """End the walk: ground ``obj_id`` and return the path still to walk to ``target`` ([]: stay).
 

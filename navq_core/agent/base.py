@@ -42,6 +42,5 @@ def run_episode(agent: Agent, env: NavEnv) -> EpisodeRun:
         stopped = action.is_stop
         obs = env.step(action)
     if not stopped:
-        last = agent.fallback()
-        env.finish(last.target, last.obj_id)
+        env.end_at_budget(agent.fallback())
     return EpisodeRun(env.episode.instr_id, tuple(env.trajectory), env.pred_obj_id, stopped)

@@ -139,8 +139,7 @@ def run_batch(
             obs[i] = envs[i].step(actions[b])
             if obs[i] is None:
                 if not stopped[i]:
-                    last = agent.fallback(i)
-                    envs[i].finish(last.target, last.obj_id)
+                    envs[i].end_at_budget(agent.fallback(i))
             else:
                 still.append(i)
         active = still

@@ -211,10 +211,9 @@ class BridgeEpisode:
         if self.phase is Phase.FINISHING:
             return out + self._end(Outcome.BUDGET)
         if self.walk.budget_spent:  # go where the agent said it would end (the walk grounds its object)
-            target, warning = self.walk.fallback(self._fallback.target)
+            path, warning = self.walk.end_at_budget(self._fallback)
             if warning:
                 out.append(Warn(warning))
-            path = self.walk.finish(target, self._fallback.obj_id)
             return out + (self._drive(path, Phase.FINISHING, now) if path else self._end(Outcome.BUDGET))
         return out + self._sense(now)
 

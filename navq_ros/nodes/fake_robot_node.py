@@ -36,7 +36,8 @@ from std_msgs.msg import Header
 
 from navq_core.constants import HEADING_STEP, NUM_HEADINGS
 from navq_core.errors import NavqInputError
-from navq_core.graph.geometry import heading_from_yaw, view_angles, yaw_from_heading
+from navq_core.graph.geometry import heading_from_yaw, view_angles, view_index, yaw_from_heading
+from navq_core.robot.motion import RouteMotion
 from navq_ros import qos, topics
 from navq_ros.conversions import pose, yaw_of
 from navq_ros.nodes.common import spin_node
@@ -104,11 +105,8 @@ class FakeRobotNode(Node):
         if start not in self.graph:
             raise NavqInputError(f"start_node {start!r} is not a waypoint of the map", "fake_robot_node")
         self.frame = p.frame_id
-        self.position = self.graph.position(start).copy()
-        self.yaw = 0.0
+        self.motion = RouteMotion(self.graph.position(start).copy())  # navq_core/robot/motion.py
         self.node: str | None = start  # the waypoint it stands on (None while driving)
-        self.route: list[np.ndarray] = []  # positions still to drive through
-        self.final_yaw = 0.0
         self._images: dict[tuple[str, int], np.ndarray] = {}
         self._labels: dict[str, list[list[LabelledDetection]]] = {}  # waypoint -> each view's detections
         self.refused = {frozenset(e.split(">", 1)) for e in p.refuse_edges}
@@ -133,51 +131,35 @@ class FakeRobotNode(Node):
         p = msg.pose.pose
         xyz = np.array([p.position.x, p.position.y, p.position.z])
         node = self._snap(xyz)
-        self.position = self.graph.position(node).copy() if node else xyz
-        self.yaw = yaw_of(p.orientation)
-        self.node, self.route = node, []
+        self.motion.place(self.graph.position(node) if node else xyz, yaw_of(p.orientation))
+        self.node = node
         self._publish_pose()
         self.get_logger().info(f"placed at {node or xyz.round(2).tolist()}")
 
     def _on_goal(self, msg: PoseStamped) -> None:
         goal = np.array([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z])
         target = self._snap(goal)
-        here = self.node or self._snap(self.position)
+        here = self.node or self._snap(self.motion.position)
         if target is not None and here is not None:
             path = self.graph.shortest_path(here, target)
             if len(path) > 1 and frozenset(path[:2]) in self.refused:
                 self.get_logger().info(f"not driving {path[0]} -> {path[1]} (refuse_edges)")
                 return
-            self.route = [self.graph.position(n).copy() for n in path[1:]]
+            route = [self.graph.position(n) for n in path[1:]]
         else:
-            self.route = [goal]
-        self.final_yaw = yaw_of(msg.pose.orientation)
-        if self.route:
+            route = [goal]
+        self.motion.follow(route, yaw_of(msg.pose.orientation))
+        if self.motion.driving:
             self.node = None
 
     # ------------------------------------------------------------------ motion and sensing
     def _tick(self) -> None:
         p = self.params.current
-        speed = p.speed_mps
-        if self.route and speed > 0.0:
-            budget = speed * self._dt
-            while self.route and budget > 0.0:
-                delta = self.route[0] - self.position
-                dist = float(np.linalg.norm(delta))
-                if math.hypot(delta[0], delta[1]) > 1e-9:  # face the way it drives (not on a vertical step)
-                    self.yaw = math.atan2(delta[1], delta[0])
-                if dist <= budget:
-                    self.position = self.route.pop(0).copy()
-                    budget -= dist
-                else:
-                    self.position = self.position + delta * (budget / dist)
-                    budget = 0.0
-            if not self.route:
-                self.yaw = self.final_yaw
-                self.node = self._snap(self.position)
+        if self.motion.advance(p.speed_mps * self._dt):
+            self.node = self._snap(self.motion.position)
         self._publish_pose()
         now = time.monotonic()
-        if self.node is not None and not self.route and now - self._last_sensed >= p.sensor_period_s:
+        if self.node is not None and not self.motion.driving and now - self._last_sensed >= p.sensor_period_s:
             self._last_sensed = now
             if p.labels:
                 self._publish_labels(self.node)
@@ -187,7 +169,7 @@ class FakeRobotNode(Node):
     def _publish_pose(self, yaw: float | None = None, stamp=None) -> None:
         stamp = stamp or self.get_clock().now().to_msg()
         header = Header(stamp=stamp, frame_id=self.frame)
-        p = pose(self.position, heading_from_yaw(self.yaw if yaw is None else yaw))
+        p = pose(self.motion.position, heading_from_yaw(self.motion.yaw if yaw is None else yaw))
         self._pose_pub.publish(PoseWithCovarianceStamped(header=header, pose=PoseWithCovariance(pose=p)))
         self._odom_pub.publish(Odometry(header=header, child_frame_id="base_link", pose=PoseWithCovariance(pose=p)))
 
@@ -212,10 +194,10 @@ class FakeRobotNode(Node):
 
         size = self.params.current.image_size
         base = self.get_clock().now().nanoseconds
-        start_heading = heading_from_yaw(self.yaw)
+        start_heading = heading_from_yaw(self.motion.yaw)
         for i in range(NUM_HEADINGS):
             heading = (start_heading + i * HEADING_STEP) % (2 * math.pi)
-            k = NUM_HEADINGS + int(round(heading / HEADING_STEP)) % NUM_HEADINGS  # the level row
+            k = view_index(heading, 0.0)  # the level row
             stamp = Time(nanoseconds=base + i * STAMP_STEP_NS).to_msg()
             self._publish_pose(yaw_from_heading(heading), stamp)
             image = self._images.get((node, k))

@@ -260,10 +260,9 @@ class SimNode(Node):
             self._publish_observation(obs)
             return
         if not decision.action.is_stop:  # the budget ran out: go where the agent last said it would end
-            target, warning = env.fallback(decision.fallback.target)
+            _, warning = env.end_at_budget(decision.fallback)
             if warning:
                 self.get_logger().warning(f"episode {self.ledger.running.episode_id}: {warning}")
-            env.finish(target, decision.fallback.obj_id)
         self._end(Outcome.STOPPED if decision.action.is_stop else Outcome.BUDGET)
 
     def _check_timeout(self) -> None:

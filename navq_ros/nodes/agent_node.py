@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +50,7 @@ from geometry_msgs.msg import PoseStamped
 from navq_msgs.msg import Decision, EpisodeResult, Instruction, Observation, QFeatures
 from std_msgs.msg import Header
 
+from navq_core.agent.episode_gate import HELD_KEPT, Admission, EpisodeGate
 from navq_core.agent.inputs import StepInput, encode_instruction
 from navq_core.agent.qjoin import Arrival, QJoin, StepKey
 from navq_core.agent.spaces import same_space
@@ -62,8 +63,6 @@ from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscr
 from navq_ros.params import Param
 from navq_ros.sources import check_source_names, from_source
 
-ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
-EARLY_KEPT = 16  # observations held for an episode whose instruction has not arrived yet
 WARN_THROTTLE_S = 5.0
 
 PARAMS = (
@@ -136,9 +135,8 @@ class AgentNode(ModelLifecycleNode):
         self._fingerprint = ""  # of this model's TE + FE (FE outputs from qmodel_node must carry it)
         self._active = False
         self._join: QJoin[_Step, QFeatures] = QJoin(self.params.current.q_deadline_ms / 1e3)
-        self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
-        self._refused: OrderedDict[str, str] = OrderedDict()  # episode -> why this agent will not run it
-        self._early_obs: OrderedDict[str, Observation] = OrderedDict()  # before their instruction
+        # ended / refused episodes, the current one, observations that came before their instruction
+        self._gate: EpisodeGate[Observation] = EpisodeGate(max_open=1)
         self._stats = {k: diagnostics.Stats() for k in ("decision", "inference", "q_wait")}
         self._history_only = 0
         self._future_beside = 0  # decisions fused from FE outputs computed in qmodel_node
@@ -236,6 +234,8 @@ class AgentNode(ModelLifecycleNode):
                 self.destroy_lifecycle_publisher(pub)
         self._decision_pub = self._goal_pub = None
         self._agent = self._encoder = None
+        if self._episode_id is not None:
+            self._gate.close(self._episode_id)  # not ended: a new configure takes its latched instruction again
         self._join.end()
 
     # ------------------------------------------------------------------ messages
@@ -243,14 +243,12 @@ class AgentNode(ModelLifecycleNode):
         self._rejections.reject(what, reason)
 
     def _on_instruction(self, msg: Instruction) -> None:
-        if msg.episode_id in self._ended or msg.episode_id == self._episode_id:
-            return  # the latched copy of an episode we already have (or had)
-        if msg.episode_id in self._refused:
-            return
+        if self._gate.seen(msg.episode_id):
+            return  # the latched copy of an episode we have, had or refused
         sources = self.params.current.episode_sources
         if not from_source(msg.source, sources, self.get_namespace()):
             why = f"from {msg.source or 'an unnamed source'}, not from this agent's episode_sources {list(sources)}"
-            _keep(self._refused, msg.episode_id, why)
+            self._gate.refuse(msg.episode_id, why)
             self._rejections.counts["instruction"] += 1
             if msg.source not in self._foreign:  # once per source: a foreign system publishes many
                 _keep(self._foreign, msg.source, None)
@@ -259,7 +257,7 @@ class AgentNode(ModelLifecycleNode):
         if msg.feature_space and not same_space(msg.feature_space, self._space):
             why = (f"the observations are in space {msg.feature_space}, this checkpoint was trained in {self._space} "
                    "(run the bridge / simulator in the checkpoint's mode and encoder, or use a checkpoint of that space)")
-            _keep(self._refused, msg.episode_id, why)
+            self._gate.refuse(msg.episode_id, why)
             self._reject("instruction", f"episode {msg.episode_id}: {why}; not answering its observations")
             return
         instruction = encode_instruction(self._encoder, msg.text, self._max_text_len)
@@ -270,32 +268,31 @@ class AgentNode(ModelLifecycleNode):
             self._reject("instruction", f"episode {msg.episode_id}: the instruction {msg.text!r}: {err}")
             return
         if self._episode_id is not None:
-            self._ended.append(self._episode_id)
+            self._gate.end(self._episode_id)  # one episode at a time: the next one ends it
         self._cancel_wait()
+        self._gate.start(msg.episode_id)
         self._join.start(msg.episode_id)  # the Q-model gets a fresh chance each episode (one deadline at most)
         self.get_logger().info(f"episode {msg.episode_id}: {msg.text!r}")
-        early = self._early_obs.pop(msg.episode_id, None)
+        early = self._gate.take_held(msg.episode_id)
         if early is not None:
             self._on_observation(early)
 
     def _on_result(self, msg: EpisodeResult) -> None:
         if msg.episode_id == self._episode_id:
-            self._ended.append(msg.episode_id)
+            self._gate.end(msg.episode_id)
             self._cancel_wait()
             self._join.end()
 
     def _on_observation(self, msg: Observation) -> None:
         if not self._active:
             return
-        if msg.episode_id in self._refused:
-            self._reject("observation", f"episode {msg.episode_id} was refused: {self._refused[msg.episode_id]}")
+        verdict = self._gate.admit(msg.episode_id, msg.step)  # (its steps are the join's to check: next_step below)
+        if verdict.admission is Admission.REJECT:
+            self._reject("observation", verdict.reason)
             return
-        if msg.episode_id in self._ended:
-            self._reject("observation", f"stale episode id {msg.episode_id!r}: the episode has ended")
-            return
-        if msg.episode_id != self._episode_id:  # its instruction is still on the way
+        if verdict.admission is Admission.NEW:  # its instruction is still on the way
             self.get_logger().debug(f"holding observation {msg.step} of episode {msg.episode_id} until its instruction arrives")
-            _keep(self._early_obs, msg.episode_id, msg)
+            self._gate.hold(msg.episode_id, msg)
             return
         try:
             step = step_from_msg(msg, self._view_dim)
@@ -338,7 +335,7 @@ class AgentNode(ModelLifecycleNode):
     def _on_q_features(self, msg: QFeatures) -> None:
         if not self._active:
             return
-        if msg.episode_id in self._ended:
+        if self._gate.ended(msg.episode_id):
             self._reject("q_features", f"stale episode id {msg.episode_id!r}: the episode has ended")
             return
         key = StepKey(msg.episode_id, msg.step)
@@ -505,7 +502,7 @@ class AgentNode(ModelLifecycleNode):
 def _keep(buffer: OrderedDict, key, item) -> None:
     buffer[key] = item
     buffer.move_to_end(key)
-    while len(buffer) > EARLY_KEPT:
+    while len(buffer) > HELD_KEPT:
         buffer.popitem(last=False)
 
 

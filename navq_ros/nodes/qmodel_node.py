@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +41,7 @@ from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from diagnostic_msgs.msg import DiagnosticArray
 from navq_msgs.msg import EpisodeResult, Instruction, Observation, QFeatures
 
+from navq_core.agent.episode_gate import Admission, EpisodeGate
 from navq_core.agent.inputs import StepInput, encode_instruction
 from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
@@ -50,7 +51,6 @@ from navq_ros.conversions import q_to_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, warm_up_step
 from navq_ros.params import Param
 
-ENDED_KEPT = 64  # ids of ended episodes remembered to spot stale messages
 REPLAY_KEPT = 16  # steps held per episode whose instruction has not come yet (FE beside replays them then)
 # What FE beside raises on a step it cannot take (the core's input checks: NavqInputError is a
 # ValueError): that episode goes on with Q-features only. Anything else is a bug and surfaces.
@@ -118,8 +118,7 @@ class QModelNode(ModelLifecycleNode):
         self._replay: OrderedDict[str, list[tuple[StepInput, np.ndarray]]] = OrderedDict()  # episode -> steps before its instruction
         self._fe_stats = diagnostics.Stats()
         self._active = False
-        self._last_step: OrderedDict[str, int] = OrderedDict()  # episode -> last step served (LRU)
-        self._ended: deque[str] = deque(maxlen=ENDED_KEPT)
+        self._gate: EpisodeGate[None] = EpisodeGate(max_open=self.params.current.max_sessions)  # sessions, ended episodes
         self._stats = diagnostics.Stats()
         self._rejections = diagnostics.RejectionLog(self.get_logger().warning)
         self._late_joins = 0
@@ -208,7 +207,7 @@ class QModelNode(ModelLifecycleNode):
             self._q_pub = None
         self._source = self._beside = self._encoder = None
         self._beside_off = "not configured"
-        self._last_step.clear()
+        self._gate.clear()
         self._replay.clear()
 
     # ------------------------------------------------------------------ episodes
@@ -220,17 +219,18 @@ class QModelNode(ModelLifecycleNode):
             self._late_joins += 1
             self.get_logger().info(f"joining episode {episode_id} at step {step}: Q-features from the trajectory seen from here on")
         self._source.reset(episode_id)
-        self._last_step[episode_id] = -1
+        self._gate.max_open = self.params.current.max_sessions
+        closed = self._gate.start(episode_id)  # the least recently served sessions beyond max_sessions
         if self._beside is not None:
             if step > 0:  # FE beside needs the agent's whole map: agent_node runs FE for this episode
                 self._beside.release(episode_id)
             elif episode_id not in self._beside:  # the observation came before its instruction: hold the steps
                 self._replay[episode_id] = []
-        while len(self._last_step) > self.params.current.max_sessions:
-            self._drop(next(iter(self._last_step)))
+        for old in closed:
+            self._drop(old)
 
     def _drop(self, episode_id: str) -> None:
-        self._last_step.pop(episode_id, None)
+        self._gate.close(episode_id)
         self._replay.pop(episode_id, None)
         if self._source is not None:
             self._source.release(episode_id)
@@ -240,11 +240,11 @@ class QModelNode(ModelLifecycleNode):
     def _on_instruction(self, msg: Instruction) -> None:
         """TE for FE beside the Q-model; then the steps that came before it, if any were held."""
         beside = self._beside
-        if beside is None or msg.episode_id in self._ended or msg.episode_id in beside:
+        if beside is None or self._gate.ended(msg.episode_id) or msg.episode_id in beside:
             return
         if msg.feature_space and not same_space(msg.feature_space, self._space):
             return  # agent_node refuses this episode (and says why); its Q-features go out anyway
-        if msg.episode_id in self._last_step and msg.episode_id not in self._replay:
+        if self._gate.last_step(msg.episode_id) is not None and msg.episode_id not in self._replay:
             return  # joined late, or more steps came before the instruction than were held: no FE here
         try:
             beside.reset(msg.episode_id, encode_instruction(self._encoder, msg.text, self._max_text_len))
@@ -280,13 +280,13 @@ class QModelNode(ModelLifecycleNode):
         return out, ms
 
     def _on_result(self, msg: EpisodeResult) -> None:
-        self._ended.append(msg.episode_id)
+        self._gate.end(msg.episode_id)
         self._drop(msg.episode_id)
 
     def _on_observation(self, msg: Observation) -> None:
         if not self._active or self._source is None:
             return
-        if msg.episode_id in self._ended:
+        if self._gate.ended(msg.episode_id):  # before the conversion: a stale message costs nothing
             self._reject(f"stale episode id {msg.episode_id!r}: the episode has ended")
             return
         try:
@@ -294,13 +294,12 @@ class QModelNode(ModelLifecycleNode):
         except NavqInputError as err:
             self._reject(str(err))
             return
-        last = self._last_step.get(msg.episode_id)
-        if last is None:
-            self._open(msg.episode_id, msg.step)
-        elif msg.step <= last:
-            self._reject(f"episode {msg.episode_id}: step {msg.step} again (already served step {last})")
+        verdict = self._gate.admit(msg.episode_id, msg.step)
+        if verdict.admission is Admission.REJECT:
+            self._reject(verdict.reason)
             return
-        self._last_step.move_to_end(msg.episode_id)
+        if verdict.admission is Admission.NEW:
+            self._open(msg.episode_id, msg.step)
         t0 = time.perf_counter()
         try:
             q = self._source.predict(msg.episode_id, step)
@@ -308,7 +307,7 @@ class QModelNode(ModelLifecycleNode):
             self.get_logger().error(f"episode {msg.episode_id} step {msg.step}: no Q-features: {err}")
             return
         ms = 1e3 * (time.perf_counter() - t0)
-        self._last_step[msg.episode_id] = msg.step
+        self._gate.served(msg.episode_id, msg.step)
         self._stats.add(ms)
         fe, fe_ms = self._future(msg.episode_id, step, q)
         session = self._source.sessions[msg.episode_id]
@@ -323,7 +322,7 @@ class QModelNode(ModelLifecycleNode):
         configured = self._source is not None
         level = diagnostics.OK if configured and self._active else diagnostics.WARN
         message = "active" if self._active else ("configured, inactive" if configured else "unconfigured")
-        values = {"sessions": str(len(self._last_step)), **self._rejections.values(),
+        values = {"sessions": str(len(self._gate.open_episodes)), **self._rejections.values(),
                   "late_joins": str(self._late_joins), "future_beside": "on" if self._beside is not None else f"off: {self._beside_off}",
                   **self._stats.values("inference"), **self._fe_stats.values("fe")}
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: Q-model", "navq", level, message, values)

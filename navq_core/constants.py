@@ -49,3 +49,4 @@ MOVE_ANGLE_DIM = 4
 POS_DIM = 7
 POS_SIN_ELEVATION, POS_EUCLIDEAN = 2, 4  # the columns a node's height above the current node is read from
 DIST_SCALE_M = 30.0  # DUET's position feature: distances / 30 m
+NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)

@@ -27,7 +27,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from navq_core.agent.inputs import ObjectInput, StepInput
-from navq_core.constants import NUM_VIEWS
+from navq_core.constants import NO_SCORE, NUM_VIEWS
 from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
 from navq_core.observations.labels import Detection
@@ -36,7 +36,6 @@ from navq_core.types import Action, Candidate
 if TYPE_CHECKING:  # (imports torch: the nodes' --help answers without it)
     from navq_core.agent.future_beside import FutureOutputs
 
-NO_SCORE = float("-inf")  # a slot a branch does not score (as the model's masked logits)
 IMAGE_ENCODINGS = {"rgb8": False, "bgr8": True}  # supported sensor_msgs/Image encodings -> reverse channels
 
 
@@ -264,15 +263,6 @@ def slot_scores(values: np.ndarray | None, n_slots: int) -> array.array:
     return floats(np.zeros(0, np.float32) if values is None else np.asarray(values, dtype=np.float32)[:n_slots])
 
 
-def local_to_slots(local: np.ndarray, cand_slots: Sequence[int], n_slots: int) -> np.ndarray:
-    """LE's [stop] + candidates logits placed on the global slots (-inf on the others)."""
-    out = np.full(n_slots, NO_SCORE, dtype=np.float32)
-    out[0] = local[0]
-    for j, slot in enumerate(cand_slots):
-        out[int(slot)] = local[1 + j]
-    return out
-
-
 def candidate_scores(msg: Decision, candidate_ids: Sequence[str]) -> list[tuple[str, float, float, float, float | None]]:
     """(id, fused, GE, LE, FE or None) of each candidate, read from a Decision's slots."""
     where = {s: k for k, s in enumerate(msg.slot_ids)}
@@ -339,7 +329,6 @@ __all__ = [
     "detections_from_msg",
     "floats",
     "image_from_msg",
-    "local_to_slots",
     "matrix",
     "pose",
     "pose_stamped",

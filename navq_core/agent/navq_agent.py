@@ -34,7 +34,7 @@ import torch
 
 from navq_core.agent.inputs import InstructionInput, StepInput
 from navq_core.agent.topo_map import TopoMap
-from navq_core.constants import ANGLE_DIM, NUM_VIEWS, STOP_SLOT
+from navq_core.constants import ANGLE_DIM, NO_SCORE, NUM_VIEWS, STOP_SLOT
 from navq_core.graph.geometry import view_angles
 from navq_core.models.batch import FutureBatch, GraphBatch, PanoramaBatch, StepBatch, StepOutput, TextBatch
 from navq_core.types import Action
@@ -64,6 +64,31 @@ class StepResult:
     history_only: bool  # a future-branch model decided without Q-features
     slots: list[list[str]]  # per row: node id of each global slot (slot 0 = "" for stop)
     actions: list[Action]  # per row: argmax (or sampled) move, or stop with the grounded object
+
+    def slot_scores(self, b: int = 0) -> SlotScores:
+        """Row ``b``'s scores on its global slots (what a node sends with the decision): LE's
+        [stop] + candidate logits placed on the candidates' slots; FE's None when it did not
+        decide (no future branch, or history-only)."""
+        out, n = self.output, len(self.slots[b])
+        cands = self.batch.graph.cand_slots[b][self.batch.pano.cand_mask[b]].tolist()  # the real candidates' slots
+        local = np.full(n, NO_SCORE, dtype=np.float32)
+        logits = out.local_logits[b].float().numpy()
+        local[0] = logits[0]
+        local[cands] = logits[1 : 1 + len(cands)]
+        future = None if out.future_logits is None or self.history_only else out.future_logits[b, :n].float().numpy()
+        return SlotScores(out.fused[b, :n].float().numpy(), out.global_logits[b, :n].float().numpy(), local, future,
+                          out.fusion_weights[b].float().numpy())
+
+
+@dataclass(frozen=True)
+class SlotScores:
+    """One row's scores over its global slots (slot 0 = stop; -inf where a branch does not score)."""
+
+    fused: np.ndarray  # (G,)
+    global_: np.ndarray  # (G,) GE
+    local: np.ndarray  # (G,) LE on stop and the candidates' slots
+    future: np.ndarray | None  # (G,) FE, None without it
+    fusion_weights: np.ndarray  # (3,) of (GE, LE, FE)
 
 
 @dataclass(frozen=True)
@@ -168,6 +193,11 @@ class NavQAgent:
         out = self.model.predict(batch, ge_out, obs.le_out, fe_out)
         actions = self._decide(out, obs, states, sample, generator)
         return StepResult(out, batch, self.uses_future and future is None and fe_out is None, obs.slots, actions)
+
+    def node_position(self, row: int, node_id: str) -> np.ndarray:
+        """Where a node of row ``row``'s map is (3,): e.g. a chosen waypoint's goal pose."""
+        topo = self.states[row].map
+        return topo.nodes[topo.slot(node_id) - 1].position
 
     def fallback(self, row: int = 0) -> Action:
         """Budget spent: go to the visited node with the highest stop probability (DESIGN.md)."""

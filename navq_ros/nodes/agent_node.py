@@ -58,7 +58,7 @@ from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import fe_from_msg, local_to_slots, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
+from navq_ros.conversions import fe_from_msg, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param
 from navq_ros.sources import check_source_names, from_source
@@ -447,18 +447,15 @@ class AgentNode(ModelLifecycleNode):
             self._stats[name].add(ms)
         p = self.params.current
         if p.publish_goal_pose and not action.is_stop:
-            topo = self._agent.states[0].map
-            target = topo.nodes[topo.slot(action.target) - 1].position
+            target = self._agent.node_position(0, action.target)
             dx, dy = (target - step.position)[:2]
             heading = heading_elevation(step.position, target)[0] if (dx or dy) else step.heading  # face along the move
             self._goal_pub.publish(pose_stamped(target, heading, p.goal_frame_id, msg.header.stamp))
 
     def _decision_msg(self, item: _Step, result, fallback) -> Decision:
-        out, action = result.output, result.actions[0]
+        action, scores = result.actions[0], result.slot_scores(0)
         slots = result.slots[0]
         n = len(slots)
-        cand_slots = result.batch.graph.cand_slots[0, : len(item.step.candidates)].tolist()
-        future = None if out.future_logits is None or result.history_only else out.future_logits[0].numpy()
         return Decision(
             header=Header(frame_id=item.header.frame_id),
             episode_id=self._episode_id,
@@ -472,11 +469,11 @@ class AgentNode(ModelLifecycleNode):
             fallback_object_id=fallback.obj_id or "",
             history_only=result.history_only,
             slot_ids=slots,
-            fused_scores=slot_scores(out.fused[0].numpy(), n),
-            global_scores=slot_scores(out.global_logits[0].numpy(), n),
-            local_scores=slot_scores(local_to_slots(out.local_logits[0].numpy(), cand_slots, n), n),
-            future_scores=slot_scores(future, n),
-            fusion_weights=out.fusion_weights[0].numpy().astype(np.float32),
+            fused_scores=slot_scores(scores.fused, n),
+            global_scores=slot_scores(scores.global_, n),
+            local_scores=slot_scores(scores.local, n),
+            future_scores=slot_scores(scores.future, n),
+            fusion_weights=scores.fusion_weights.astype(np.float32),
         )
 
     # ------------------------------------------------------------------ diagnostics

@@ -41,7 +41,7 @@ from rclpy.time import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
-from navq_msgs.msg import Decision, EpisodeResult, Instruction, Observation, ViewDetections
+from navq_msgs.msg import Decision, EpisodeResult, ViewDetections
 from navq_msgs.srv import StartEpisode
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
@@ -61,8 +61,8 @@ from navq_core.observations.labels import waypoint_inputs
 from navq_core.observations.panorama import Panorama
 from navq_core.walk import KnownMapWalk
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import (decision_from_msg, detections_from_msg, image_from_msg, pose_stamped, result_to_msg,
-                                  step_to_msg, yaw_of)
+from navq_ros.conversions import decision_from_msg, detections_from_msg, image_from_msg, pose_stamped, result_to_msg, yaw_of
+from navq_ros.episode_pub import EpisodePublisher
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nav2 import Nav2Goals
 from navq_ros.nodes.common import draining_subscription, spin_node
@@ -207,8 +207,7 @@ class MapBridgeNode(Node):
         self._rejections = diagnostics.RejectionLog(self.get_logger().warning)  # malformed sensor messages, foreign decisions
         self._nav2 = Nav2Goals(self) if p.goal_interface == "action" else None
 
-        self._instruction_pub = self.create_publisher(Instruction, topics.INSTRUCTION, qos.LATCHED)
-        self._obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.STEP)
+        self._episode_pub = EpisodePublisher(self, self.ledger)  # instruction + observations (navq_ros/episode_pub.py)
         self._result_pub = self.create_publisher(EpisodeResult, topics.EPISODE_RESULT, qos.STEP)
         self._goal_pub = self.create_publisher(PoseStamped, topics.GOAL_POSE, qos.VIEW)
         self._path_pub = self.create_publisher(Path, topics.TRAJECTORY, qos.VIEW)
@@ -279,10 +278,8 @@ class MapBridgeNode(Node):
         run = self._run = _Run(entry.episode_id, heading_from_yaw(self._pose[1]), BridgeEpisode(walk, arrival, self._pose[0]))
         stamp = self.get_clock().now().to_msg()
         self._markers_pub.publish(graph_markers(self.graph, set(), start, self.frame, stamp))
-        self._instruction_pub.publish(Instruction(
-            header=Header(stamp=stamp, frame_id=self.frame), episode_id=run.episode_id, step=0, instr_id=instr_id,
-            scan=self.graph.name, text=request.text, feature_space=self.space, max_steps=walk.max_steps,
-            source=self.get_fully_qualified_name()))
+        self._episode_pub.instruction(run.episode_id, instr_id, self.graph.name, request.text, self.space, walk.max_steps,
+                                      self.frame, stamp)
         self.get_logger().info(f"episode {run.episode_id} from {start}: {request.text!r}")
         self._apply(run.bridge.start(time.monotonic()))
         response.accepted, response.episode_id, response.instr_id = True, run.episode_id, instr_id
@@ -294,7 +291,7 @@ class MapBridgeNode(Node):
             return f"episode index {request.index} is not -1 (map_bridge_node runs the one episode it is given)"
         if self.ledger.running is None and not request.text.strip():  # a running episode is the first reason
             return "map_bridge_node needs the instruction in 'text'"
-        refusal = self.ledger.refusal(self._obs_pub.get_subscription_count(), p.min_listeners, self._obs_pub.topic_name)
+        refusal = self.ledger.refusal(self._episode_pub.listeners, p.min_listeners, self._episode_pub.observation_topic)
         if refusal or self._pose is None:
             return refusal or f"no robot pose yet on '{p.pose_topic}'"
         arrival = p.arrival()
@@ -387,11 +384,8 @@ class MapBridgeNode(Node):
             walk = run.bridge.walk
             step_in = StepInput(run.episode_id, walk.steps, walk.current, self.graph.position(walk.current).copy(),
                                 walk.heading(run.start_heading), views, walk.candidates(), objects, tuple(sorted(walk.blocked)))
-            msg = step_to_msg(step_in, run.episode_id, object_names=names, frame_id=self.frame)
             self._publish_path(run)  # first: the path is not on the observation -> decision critical path
-            msg.header.stamp = self.get_clock().now().to_msg()
-            self.ledger.sent(time.monotonic())
-            self._obs_pub.publish(msg)
+            self._episode_pub.observation(step_in, run.episode_id, names, self.frame)
 
     # ------------------------------------------------------------------ decisions and driving
     def _on_decision(self, msg: Decision) -> None:

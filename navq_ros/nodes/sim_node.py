@@ -20,7 +20,7 @@ from rclpy.node import Node
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path
-from navq_msgs.msg import Decision, EpisodeResult, Instruction, Observation
+from navq_msgs.msg import Decision, EpisodeResult
 from navq_msgs.srv import StartEpisode
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
@@ -38,7 +38,8 @@ from navq_core.sim.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, mak
 from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 from navq_core.types import Episode, Observation as SimObservation
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import decision_from_msg, result_to_msg, step_to_msg
+from navq_ros.conversions import decision_from_msg, result_to_msg
+from navq_ros.episode_pub import EpisodePublisher
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import draining_subscription, spin_node
 from navq_ros.params import Param, TypedParams
@@ -148,8 +149,7 @@ class SimNode(Node):
         self._next_index = 0
         self._steps = diagnostics.Stats()  # observation -> decision round trips
 
-        self._instruction_pub = self.create_publisher(Instruction, topics.INSTRUCTION, qos.LATCHED)
-        self._obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.STEP)
+        self._episode_pub = EpisodePublisher(self, self.ledger)  # instruction + observations (navq_ros/episode_pub.py)
         self._result_pub = self.create_publisher(EpisodeResult, topics.EPISODE_RESULT, qos.STEP)
         self._path_pub = self.create_publisher(Path, topics.TRAJECTORY, qos.VIEW)
         self._markers_pub = self.create_publisher(MarkerArray, topics.GRAPH_MARKERS, qos.LATCHED)
@@ -164,7 +164,8 @@ class SimNode(Node):
     # ------------------------------------------------------------------ start
     def _on_start(self, request: StartEpisode.Request, response: StartEpisode.Response) -> StartEpisode.Response:
         response.num_episodes = len(self.source)
-        refusal = self.ledger.refusal(self._obs_pub.get_subscription_count(), self.params.current.min_listeners, self._obs_pub.topic_name)
+        pub = self._episode_pub
+        refusal = self.ledger.refusal(pub.listeners, self.params.current.min_listeners, pub.observation_topic)
         if refusal:
             response.message = refusal
             return response
@@ -211,10 +212,8 @@ class SimNode(Node):
         self._next_index = index + 1
         stamp = self.get_clock().now().to_msg()
         self._markers_pub.publish(graph_markers(scene.graph, episode.goal_viewpoints, episode.start, p.frame_id, stamp))
-        self._instruction_pub.publish(Instruction(
-            header=Header(stamp=stamp, frame_id=p.frame_id), episode_id=run.episode_id, step=0, instr_id=episode.instr_id,
-            scan=episode.scan, text=episode.instruction, feature_space=self._feature_space(),
-            max_steps=env.max_steps, source=self.get_fully_qualified_name()))
+        self._episode_pub.instruction(run.episode_id, episode.instr_id, episode.scan, episode.instruction, self._feature_space(),
+                                      env.max_steps, p.frame_id, stamp)
         self.get_logger().info(f"episode {run.episode_id} (index {index}): {episode.instruction!r}")
         self._publish_observation(obs)
 
@@ -228,12 +227,9 @@ class SimNode(Node):
     def _publish_observation(self, obs: SimObservation) -> None:
         run = self._run
         step = featurize(obs, run.features, self.encoder)
-        msg = step_to_msg(step, self.ledger.running.episode_id, object_names=[o.name for o in obs.view.objects],
-                          frame_id=self.params.current.frame_id)
         self._publish_path()  # first: the path is not on the observation -> decision critical path
-        msg.header.stamp = self.get_clock().now().to_msg()  # the latency clock starts here
-        self.ledger.sent(time.monotonic())
-        self._obs_pub.publish(msg)
+        self._episode_pub.observation(step, self.ledger.running.episode_id, [o.name for o in obs.view.objects],
+                                      self.params.current.frame_id)
 
     def _publish_path(self) -> None:
         run = self._run

@@ -161,3 +161,29 @@ def test_a_batch_run_frees_its_q_model_sessions(pool) -> None:
     assert len(runs) == 3 and all(len(r.trajectory) > 1 for r in runs)
     assert qsource.sessions == {} and qsource.last_pos == {}
     qsource.release("never-started")  # an unknown key is a no-op
+
+
+@pytest.mark.parametrize("future", [True, False])
+def test_slot_scores_put_each_branch_on_the_global_slots(pool, future: bool) -> None:
+    """StepResult.slot_scores (what agent_node sends): LE's stop + candidate logits on the
+    candidates' slots, -inf elsewhere; FE's only when it decided."""
+    torch.manual_seed(0)
+    agent = NavQAgent(NavQModel(NavQConfig(future=future, **SMALL)).eval())
+    qsource = ModelQSource(QModel(QModelConfig(in_dim=DIM, q_dim=DIM, d_model=32, n_layer=1, n_head=2)).eval())
+    with torch.no_grad():
+        _, records = run_batch(agent, pool.specs()[:1], qsource, HashTextEncoder(), RolloutMode.TEACHER, record=True)
+    for rec in records:
+        result, b = rec.result, 0
+        scores = result.slot_scores(b)
+        n = len(result.slots[b])
+        real = result.batch.pano.cand_mask[b]
+        cand_slots = result.batch.graph.cand_slots[b][real].tolist()
+        local = result.output.local_logits[b].numpy()
+        assert scores.local[0] == local[0]
+        assert [scores.local[s] for s in cand_slots] == list(local[1 : 1 + len(cand_slots)])
+        others = [s for s in range(1, n) if s not in cand_slots]
+        assert all(scores.local[s] == -np.inf for s in others)
+        assert np.array_equal(scores.fused, result.output.fused[b, :n].numpy())
+        assert (scores.future is not None) == (future and not result.history_only)
+        for s in cand_slots:  # the map only grows: every slot of an earlier step is still on it
+            assert agent.node_position(0, result.slots[b][s]).shape == (3,)

@@ -120,9 +120,7 @@ def test_decision_checks_and_slot_scores() -> None:
         cv.check_decision(Decision(episode_id="e", step=0))
     with pytest.raises(NavqInputError, match="stop with a waypoint"):
         cv.check_decision(Decision(episode_id="e", step=0, stop=True, waypoint_id="a"))
-    local = np.array([0.5, 1.0, 2.0], np.float32)  # [stop] + 2 candidates
-    slots = cv.local_to_slots(local, [3, 1], 4)
-    assert slots[0] == 0.5 and slots[3] == 1.0 and slots[1] == 2.0 and slots[2] == -math.inf
+    slots = np.array([0.5, 2.0, -math.inf, 1.0], np.float32)  # LE's stop and two candidates on 4 slots (StepResult.slot_scores)
     d = Decision(slot_ids=["", "a", "b", "c"], fused_scores=cv.floats(np.array([0, 1, 2, 3], np.float32)),
                  global_scores=cv.floats(np.zeros(4, np.float32)), local_scores=cv.floats(slots))
     assert cv.candidate_scores(d, ["c", "a"]) == [("c", 3.0, 0.0, 1.0, None), ("a", 1.0, 0.0, 2.0, None)]

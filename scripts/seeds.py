@@ -1,0 +1,75 @@
+"""NavQ vs history-only over several seeds of the pair: per seed, and the mean over seeds.
+
+    PYTHONPATH=. python scripts/seeds.py \\
+        s0=runs/navq_s0_pe.json,runs/base_s0_pe.json s1=runs/navq_s1_pe.json,runs/base_s1_pe.json
+
+Each ``SEED=NAVQ,BASE`` names two ``navq eval --per-episode`` files of one seed, on the same
+episodes. Per seed: SR / SPL / RGS of both (x 100) and NavQ minus history-only, mean ± standard
+error over episodes and, in brackets, clustered by instruction item (navq_core/eval/stats.py).
+The last row: the per-episode difference averaged over the seeds, then the same statistics (the
+seeds share the episodes, so this is the paired difference of the seed-averaged agents).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from navq_core.eval.ablation import EPISODE_METRICS, markdown_table
+from navq_core.eval.stats import item_of, mean_se
+
+
+
+def load(path: Path) -> dict[str, dict]:
+    import json
+
+    rows = json.loads(path.read_text())
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "instr_id" in r for r in rows):
+        raise SystemExit(f"{path}: expected a navq --per-episode file (a list of objects with instr_id)")
+    return {r["instr_id"]: r for r in rows}
+
+
+def diff_cell(diff: dict[str, float]) -> str:
+    mean, se = mean_se(diff)
+    return f"{mean:+.1f} ± {se:.1f} ({mean_se(diff, item_of)[1]:.1f})"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("pairs", nargs="+", metavar="SEED=NAVQ,BASE", help="a seed: its NavQ and history-only per-episode files")
+    args = p.parse_args()
+    seeds: dict[str, tuple[dict, dict]] = {}
+    for item in args.pairs:
+        seed, sep, files = item.partition("=")
+        navq, comma, base = files.partition(",")
+        if not sep or not comma:
+            raise SystemExit(f"{item!r}: expected SEED=NAVQ_FILE,BASE_FILE")
+        seeds[seed] = (load(Path(navq)), load(Path(base)))
+    shared = sorted(set.intersection(*(set(n) & set(b) for n, b in seeds.values())))
+    body = []
+    diffs: dict[str, dict[str, list[float]]] = {k: {i: [] for i in shared} for k in EPISODE_METRICS}
+    for seed, (navq, base) in seeds.items():
+        row = [seed, str(len(shared))]
+        for key, field in EPISODE_METRICS.items():
+            row.append(f"{100 * sum(float(navq[i][field]) for i in shared) / len(shared):.1f} / "
+                       f"{100 * sum(float(base[i][field]) for i in shared) / len(shared):.1f}")
+        for key, field in EPISODE_METRICS.items():
+            d = {i: 100.0 * (float(navq[i][field]) - float(base[i][field])) for i in shared}
+            for i, v in d.items():
+                diffs[key][i].append(v)
+            row.append(diff_cell(d))
+        body.append(row)
+    mean_row = [f"mean of {len(seeds)}", str(len(shared))]
+    for key, field in EPISODE_METRICS.items():
+        n = [sum(100 * float(navq[i][field]) for i in shared) / len(shared) for navq, _ in seeds.values()]
+        b = [sum(100 * float(base[i][field]) for i in shared) / len(shared) for _, base in seeds.values()]
+        mean_row.append(f"{sum(n) / len(n):.1f} / {sum(b) / len(b):.1f}")
+    for key in EPISODE_METRICS:
+        mean_row.append(diff_cell({i: sum(v) / len(v) for i, v in diffs[key].items()}))
+    body.append(mean_row)
+    head = ["seed", "n", *(f"{k.upper()} NavQ / hist." for k in EPISODE_METRICS), *(f"Δ{k.upper()}" for k in EPISODE_METRICS)]
+    print(markdown_table(head, body), end="")
+
+
+if __name__ == "__main__":
+    main()

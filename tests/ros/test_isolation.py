@@ -205,6 +205,8 @@ def test_two_demos_at_once_each_print_the_lone_runs_metrics_and_reject_nothing(t
     (together_a, log_a), (together_b, log_b) = _finish(a), _finish(b)
     assert len({alone["ros_domain_id"], together_a["ros_domain_id"], together_b["ros_domain_id"]} - {int(ros_env["ROS_DOMAIN_ID"])}) >= 2
     assert together_a["ros_domain_id"] != together_b["ros_domain_id"]
+    for name, run in (("alone", alone), ("together a", together_a), ("together b", together_b)):  # shown with -s
+        print(f"{name}: domain {run['ros_domain_id']}, {run['navq']}, outcomes {run['outcomes']}, rejected {run['rejected_messages']}")
     for run, log in ((together_a, log_a), (together_b, log_b)):
         assert run["discovery"] == "localhost"
         assert run["navq"] == alone["navq"] and run["outcomes"] == alone["outcomes"]

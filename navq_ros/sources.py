@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import re
 
+from navq_ros.params import Param
+
 ANY_SOURCE = "*"
 _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
@@ -50,4 +52,9 @@ def from_source(stamped: str, expected: str | tuple[str, ...], namespace: str) -
     return any(name == ANY_SOURCE or stamped == qualify(name, namespace) for name in names)
 
 
-__all__ = ["ANY_SOURCE", "check_source_name", "check_source_names", "from_source", "qualify"]
+DECISION_SOURCE = Param(  # sim_node's and map_bridge_node's parameter
+    "decision_source", "agent_node", "the node whose decisions drive the episode (Decision.source: a name relative to this "
+    "node's namespace, or absolute); decisions from any other are refused before anything else (counted, logged "
+    "throttled), so they never end an episode or become goals; * takes any", check=check_source_name)
+
+__all__ = ["ANY_SOURCE", "DECISION_SOURCE", "check_source_name", "check_source_names", "from_source", "qualify"]

@@ -67,7 +67,7 @@ from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nav2 import Nav2Goals
 from navq_ros.nodes.common import draining_subscription, spin_node
 from navq_ros.params import Param, TypedParams
-from navq_ros.sources import check_source_name, from_source
+from navq_ros.sources import DECISION_SOURCE, from_source
 
 MODES = ("labels", "clip")
 POSE_TYPES = {"amcl": PoseWithCovarianceStamped, "odom": Odometry, "pose": PoseStamped}  # pose_type -> message
@@ -129,9 +129,7 @@ PARAMS = (
           low=0.0, high=86_400.0),
     Param("min_listeners", 1, "refuse start_episode while fewer subscribers than this get observation", low=0, high=1000),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
-    Param("decision_source", "agent_node", "the node whose decisions drive the robot (Decision.source: a name relative to this "
-          "node's namespace, or absolute); decisions from any other never become goals (counted, logged throttled); * takes any",
-          check=check_source_name),
+    DECISION_SOURCE,
 )
 
 

@@ -43,7 +43,7 @@ from navq_ros.episode_pub import EpisodePublisher
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import draining_subscription, spin_node
 from navq_ros.params import Param, TypedParams
-from navq_ros.sources import check_source_name, from_source
+from navq_ros.sources import DECISION_SOURCE, from_source
 
 ENCODER_KINDS = ("minilm", "hash", "clip")
 TIMEOUT_CHECK_S = 0.1  # how often the decision timeout is checked
@@ -87,9 +87,7 @@ PARAMS = (
           "a driver that also listens, and the Q-model, count too)", low=0, high=1000),
     Param("frame_id", "map", "frame of every pose, path and marker"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
-    Param("decision_source", "agent_node", "the node whose decisions drive the episode (Decision.source: a name relative to this "
-          "node's namespace, or absolute); decisions from any other are refused (counted, logged throttled); * takes any",
-          check=check_source_name),
+    DECISION_SOURCE,
 )
 
 

@@ -88,6 +88,10 @@ class RejectionLog:
     def total(self) -> int:
         return sum(self.counts.values())
 
+    def count(self, kind: str) -> None:
+        """A rejection the caller logs its own way (e.g. once per source): counted only."""
+        self.counts[kind] += 1
+
     def reject(self, kind: str, reason: str) -> None:
         self.counts[kind] += 1
         key, now = (kind, reason_kind(reason)), self._clock()

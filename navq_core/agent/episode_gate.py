@@ -74,10 +74,6 @@ class EpisodeGate(Generic[M]):
     def ended(self, episode_id: str) -> bool:
         return episode_id in self._ended
 
-    def refused(self, episode_id: str) -> str | None:
-        """Why ``episode_id`` was refused (None: it was not)."""
-        return self._refused.get(episode_id)
-
     def seen(self, episode_id: str) -> bool:
         """Open, ended or refused: a latched copy of its instruction changes nothing."""
         return episode_id in self._open or episode_id in self._ended or episode_id in self._refused

@@ -77,8 +77,6 @@ class Teacher(StrEnum):
     ROLLOUT = "rollout"  # teacher-forced rollouts of the batch's episodes
     OFFLINE = "offline"  # states sampled from expert and off-path walks (train/offline.py)
 
-
-PRETRAIN_MODES = DAGGER_TEACHERS = tuple(t.value for t in Teacher)
 # threads=0 (auto): a second intra-op thread pays off only from this many episodes per step
 # (ENV.md: 2 threads gain nothing at batch 8, 1.3x at 64, 1.4x at 256 fp32); below it, 1.
 AUTO_THREADS_MIN_BATCH = 64
@@ -125,12 +123,12 @@ class AgentTrainConfig:
     init_from: str = allowed("", says="an agent checkpoint path")
     gamma: float = allowed(DEFAULT_GAMMA, ge=0.0, le=1.0)  # decay of the ground-truth Q-features for q_source=gt
     pretrain_iters: int = allowed(600, ge=0)  # stage 2: teacher-forced batches
-    pretrain_mode: str = allowed("rollout", choices=PRETRAIN_MODES)  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
+    pretrain_mode: str = allowed("rollout", choices=tuple(Teacher))  # stage 2: rollout (teacher-forced rollouts) | offline (sampled states, train/offline.py)
     offline_batch_size: int = allowed(128, ge=1)  # pretrain_mode=offline: states per batch
     offline_off_path: float = allowed(0.5, ge=0.0, le=1.0)  # pretrain_mode=offline: share of walks that stray from the expert and recover
     offline_cache_walks: int = allowed(EXPERT_CACHE_WALKS, ge=1)  # offline: expert walks (and Q-features) kept for reuse (~0.4 MB each on REVERIE); hit rate ~ this / pool size
     dagger_iters: int = allowed(600, ge=0)  # stage 3: DAgger batches
-    dagger_teacher: str = allowed("rollout", choices=DAGGER_TEACHERS)  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
+    dagger_teacher: str = allowed("rollout", choices=tuple(Teacher))  # stage 3's teacher-forced half: rollout (of the batch's episodes) | offline (offline_batch_size sampled states)
     batch_size: int = allowed(16, ge=1)
     lr: float = allowed(5e-4, gt=0.0)
     weight_decay: float = allowed(0.01, ge=0.0)

@@ -17,12 +17,6 @@ PRECISIONS = ("fp32", "bf16")
 log = logging.getLogger(__name__)
 
 
-def check_precision(precision: str) -> None:
-    """A ValueError naming the field unless ``precision`` is one of PRECISIONS."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-
-
 def bf16_is_native(device: torch.device) -> bool:
     """Whether ``device`` runs bfloat16 matmuls in native kernels: CUDA, or a CPU with
     AVX512-BF16 / AMX (oneDNN). Elsewhere (e.g. an AVX2-only CPU) torch falls back to generic

@@ -249,7 +249,7 @@ class AgentNode(ModelLifecycleNode):
         if not from_source(msg.source, sources, self.get_namespace()):
             why = f"from {msg.source or 'an unnamed source'}, not from this agent's episode_sources {list(sources)}"
             self._gate.refuse(msg.episode_id, why)
-            self._rejections.counts["instruction"] += 1
+            self._rejections.count("instruction")
             if msg.source not in self._foreign:  # once per source: a foreign system publishes many
                 _keep(self._foreign, msg.source, None)
                 self.get_logger().warning(f"refused episode {msg.episode_id} {why}: its observations go unanswered")

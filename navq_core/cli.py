@@ -40,7 +40,7 @@ BENCH_GROUP = "navq.benches"
 # What navq's ROS 2 package provides through them: only the names, for the help listing
 # and the message when it is missing (the core never imports ROS).
 ROS_COMMANDS = ("demo", "robot-demo", "launch", "soak", "start-episode")
-ROS_BENCHES = ("ros",)
+ROS_BENCHES = ("ros", "flood")
 NOT_INSTALLED = "comes with navq's ROS 2 package, which is not installed in this Python: run `make setup`"
 
 Register = Callable[[argparse._SubParsersAction], None]

@@ -26,7 +26,8 @@ import math
 import statistics
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +62,9 @@ REVERIE_BENCH_SPLIT = "val_seen"  # the REVERIE split a user's clone and ../shar
 IDLE_S = 0.01
 
 
+RANDOM_LABEL = "random-init (hash encoder)"  # a benchmark's "checkpoint" where no agent is installed
+
+
 def random_checkpoint(path: Path, future: bool = True) -> Path:
     """A random-init agent of the default (CPU) size (with its Q-model), hash-encoder features."""
     torch.manual_seed(0)
@@ -79,10 +83,12 @@ def _p90(xs: list[float]) -> float:
     return round(float(np.percentile(xs, 90)), 3) if xs else math.nan
 
 
-def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path,
-            between: Callable[[int], None] | None = None, qmodel: dict | None = None) -> list:
-    """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and
-    idle; ``qmodel``: qmodel_node parameter overrides."""
+@contextmanager
+def system(ckpt: Path, source_args: dict, with_q: bool, params: Path | None, tmp: Path,
+           qmodel: dict | None = None) -> Iterator[tuple]:
+    """sim_node, agent_node (and qmodel_node) up and a driver that sees no observations (a
+    fourth reader would skew the timing): yields ``(driver, bringup)``; ``qmodel``: qmodel_node
+    parameter overrides."""
     from navq_ros.driver import EpisodeDriver, ros_session
     from navq_core.process import Bringup
     from navq_ros.launcher import launch_specs
@@ -91,16 +97,43 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     overrides = {"sim_node": {**source_args, "min_listeners": len(nodes) - 1},  # agent (+ Q-model); the driver skips them
                  "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}, "qmodel_node": dict(qmodel or {})}
     specs = launch_specs(params, str(ckpt), nodes, tmp, overrides)
-    traces = []
     with ros_session() as own, Bringup(specs, sink=None) as bringup:
-        check = bringup.check
-        driver = own(EpisodeDriver("navq_bench_driver", watch_observations=False))  # a fourth reader would skew the timing
-        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, check)
+        driver = own(EpisodeDriver("navq_bench_driver", watch_observations=False))
+        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, bringup.check)
+        yield driver, bringup
+
+
+def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path,
+            between: Callable[[int], None] | None = None, qmodel: dict | None = None) -> list:
+    """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and
+    idle; ``qmodel``: qmodel_node parameter overrides."""
+    traces = []
+    with system(ckpt, source_args, with_q, params, tmp, qmodel) as (driver, bringup):
         for k in range(episodes):
-            traces.append(driver.run_episode(index=k, timeout=120.0, check=check))
+            traces.append(driver.run_episode(index=k, timeout=120.0, check=bringup.check))
             if between is not None:
                 between(k)
     return traces
+
+
+def bench_checkpoint(checkpoint: Path | None, tmp: Path) -> Path:
+    """The agent a ROS benchmark times: ``checkpoint``, else the shipped one where installed,
+    else a random-init one written to ``tmp``.
+
+    Raises:
+        NavqInputError: ``checkpoint`` is not a file.
+    """
+    from navq_ros.demo import resolve_checkpoint
+
+    if checkpoint is None:
+        try:
+            checkpoint = resolve_checkpoint(None)  # the shipped agent, where it is installed
+        except NavqInputError:
+            return random_checkpoint(tmp / "random_navq.pt")
+    ckpt = resolve(checkpoint)
+    if not ckpt.is_file():
+        raise NavqInputError("checkpoint file not found", ckpt)
+    return ckpt
 
 
 @dataclass(frozen=True)
@@ -169,21 +202,15 @@ def episode_source(total: int, reverie_dir: Path | None, observations: str, spli
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
               split: str = "val_unseen", episodes_per_house: int = 2, reverie_dir: Path | None = None) -> dict:
     """The ROS-overhead benchmark (see the module docstring)."""
-    from navq_ros.demo import needs_q_model, resolve_checkpoint
+    from navq_ros.demo import needs_q_model
     from navq_ros.launcher import checkpoint_observations
 
     if episodes < 1:
         raise NavqInputError(f"must be >= 1, got {episodes}", "--ros-episodes")
     total = episodes + 1  # the first is a warm-up
     with tempfile.TemporaryDirectory(prefix="navq-bench-ros-") as tmp:
-        if checkpoint is None:
-            try:
-                checkpoint = resolve_checkpoint(None)  # the shipped agent, where it is installed
-            except NavqInputError:
-                pass
-        ckpt = resolve(checkpoint) if checkpoint is not None else random_checkpoint(Path(tmp) / "random_navq.pt")
-        if not ckpt.is_file():
-            raise NavqInputError("checkpoint file not found", ckpt)
+        ckpt = bench_checkpoint(checkpoint, Path(tmp))
+        given = ckpt.parent != Path(tmp)  # else a random-init one
         observations = checkpoint_observations(ckpt)[1]
         source, source_args = episode_source(total, reverie_dir, observations, split, episodes_per_house)
         with_q = needs_q_model(ckpt)
@@ -202,7 +229,7 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
 
         traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp), in_process)
         # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
-        base = ckpt.with_name("baseline.pt") if checkpoint is not None else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
+        base = ckpt.with_name("baseline.pt") if given else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
         base_traces = ros_run(base, source_args, total, False, params, Path(tmp)) if with_q and base.is_file() else []
         # NavQ again, FE in agent_node (qmodel_node sends Q-features only): what FE beside saves.
         here_traces = ros_run(ckpt, source_args, total, True, params, Path(tmp), qmodel={"future_beside": False}) if with_q else []
@@ -221,7 +248,7 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     here_ros = _median([ms for t in here_traces[1:] for ms in t.result.round_trip_ms]) if here_traces else None
     beside_steps = sum(bool(s.decision and s.decision.future_beside) for t in traces[1:] for s in t.steps)
     return {
-        "checkpoint": str(checkpoint) if checkpoint is not None else "random-init (hash encoder)",
+        "checkpoint": str(ckpt) if given else RANDOM_LABEL,
         "episodes": episodes,
         "scenes": source.name,  # synthetic:val_unseen, or reverie:val_seen
         "observations": observations,
@@ -250,4 +277,4 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     }
 
 
-__all__ = ["InProcess", "InProcessEpisode", "bench_ros", "random_checkpoint", "ros_run"]
+__all__ = ["InProcess", "InProcessEpisode", "bench_checkpoint", "bench_ros", "random_checkpoint", "ros_run", "system"]

@@ -27,7 +27,10 @@ COMMANDS = {  # navq COMMAND -> its register(subparsers)
     "start-episode": "navq_ros.commands.start_episode:register",
 }
 BENCH_GROUP = "navq.benches"  # = navq_core.cli.BENCH_GROUP
-BENCHES = {"ros": "navq_ros.commands.bench"}  # navq bench NAME -> module with add_arguments(parser), run(args)
+BENCHES = {  # navq bench NAME -> a module or object with add_arguments(parser), run(args)
+    "ros": "navq_ros.commands.bench",
+    "flood": "navq_ros.commands.bench:FLOOD",
+}
 RESOLVER_GROUP = "navq.resolvers"  # = navq_core.paths.RESOLVER_GROUP
 RESOLVERS = {  # navq_core.paths: package://PKG/REL -> its file; config/... or checkpoints/... -> the installed copy
     "package": "navq_ros.share:resolve",

@@ -7,11 +7,16 @@
   result): reliable and volatile. A lost message would stall an episode until sim_node's
   decision timeout, so these are never best effort; depth 10 absorbs bursts.
 - :data:`STEP_IN` / :data:`LATCHED_IN`: what the nodes *subscribe* to those topics with: the
-  same, with a deep reader queue. A reader's keep-last queue is shared by every writer of the
-  topic, so under a flood of foreign or malformed messages (rejected in microseconds, but
-  arriving faster than an executor turn) a depth of 10 let the real observation or decision
-  be pushed out before it was taken (measured: a 10,000-message flood timed the episode out).
-  Depth is not part of QoS matching: any writer still matches.
+  same reliability and durability, with history ``KEEP_ALL``. A reader's queue is shared by
+  every writer of the topic; with keep-last, a flood of foreign or malformed messages arriving
+  faster than the node rejects them pushed the real observation or decision out (measured: a
+  reader at depth 1000 lost the one real message among 20,000 flooded ones in 1 of 2 runs, and a flood timed
+  an episode out on a loaded 2-core CI machine). With keep-all a full reader refuses new samples
+  and a reliable writer sends them again once it has room, so nothing a reliable writer sends
+  is lost: under a flood the real message waits its turn instead of vanishing. The queue is
+  bounded by Fast DDS's default resource limit (5,000 samples a reader, measured: a reader
+  that took nothing for 4 s held 5,011 of a 20,000-message flood); a keep-last flooder loses
+  its own backlog, never ours. History is not part of QoS matching: any writer still matches.
 - :data:`SENSOR`: ``qos_profile_sensor_data`` (best effort, small depth) for camera-like
   inputs of a robot bridge, where the newest sample is all that matters.
 - :data:`SENSOR_BURST`: a robot bridge's detections and camera frames: best effort (it takes
@@ -41,12 +46,12 @@ def _keep_last(depth: int, reliability: ReliabilityPolicy, durability: Durabilit
 
 LATCHED = _keep_last(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
 STEP = _keep_last(10, ReliabilityPolicy.RELIABLE)
-INBOX_DEPTH = 1000  # ~ a tenth of a second of the fastest flood this machine sends; bounded memory (1000 observations ~ 55 MB)
-STEP_IN = _keep_last(INBOX_DEPTH, ReliabilityPolicy.RELIABLE)
-LATCHED_IN = _keep_last(INBOX_DEPTH, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+STEP_IN = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+LATCHED_IN = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SENSOR = qos_profile_sensor_data
 SENSOR_BURST = _keep_last(64, ReliabilityPolicy.BEST_EFFORT)
 POSE = _keep_last(64, ReliabilityPolicy.RELIABLE)
 VIEW = _keep_last(10, ReliabilityPolicy.RELIABLE)
 
-__all__ = ["INBOX_DEPTH", "LATCHED", "LATCHED_IN", "POSE", "SENSOR", "SENSOR_BURST", "STEP", "STEP_IN", "VIEW"]
+__all__ = ["LATCHED", "LATCHED_IN", "POSE", "SENSOR", "SENSOR_BURST", "STEP", "STEP_IN", "VIEW"]

@@ -189,7 +189,7 @@ def take_waiting(sub: Subscription):
     return None if got is None else got[0]
 
 
-DRAIN_LIMIT = 1000  # messages one callback may take after its own (= qos.INBOX_DEPTH: the reader queue's depth)
+DRAIN_LIMIT = 1000  # messages one callback may take after its own: then the executor serves the node's other callbacks
 
 
 def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[object], None], qos_profile,

@@ -60,13 +60,14 @@ def test_qgt_imports_only_what_it_uses(tmp_path: Path) -> None:
     assert '"edges": 6' in proc.stdout and proc.stdout.strip().splitlines()[-1] == "[]"
 
 
-@pytest.mark.parametrize("argv", [["demo", "--episodes", "3"], ["robot-demo"], ["launch", "--help"], ["bench", "ros"]])
+@pytest.mark.parametrize("argv", [["demo", "--episodes", "3"], ["robot-demo"], ["launch", "--help"], ["bench", "ros"],
+                                  ["bench", "flood"]])
 def test_a_missing_ros_command_is_one_line_and_exit_2(argv: list[str], capsys: pytest.CaptureFixture) -> None:
     assert main(argv, Plugins()) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1, err
     assert err.startswith(f"navq {argv[0]}: error: ") and "navq's ROS 2 package" in err and "`make setup`" in err
-    assert argv[0] != "bench" or "benchmark 'ros'" in err
+    assert argv[0] != "bench" or f"benchmark {argv[1]!r}" in err
 
 
 def test_help_lists_the_ros_commands_even_when_missing(capsys: pytest.CaptureFixture) -> None:
@@ -75,7 +76,7 @@ def test_help_lists_the_ros_commands_even_when_missing(capsys: pytest.CaptureFix
     out = capsys.readouterr().out
     for name in ROS_COMMANDS:
         assert re.search(rf"^ +{name}\s+\(not available: comes with navq's ROS 2 package\)$", out, re.MULTILINE), out  # a long name wraps
-    assert ROS_BENCHES == ("ros",)
+    assert ROS_BENCHES == ("ros", "flood")
 
 
 PLUGIN = '''

@@ -163,6 +163,23 @@ def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
 
 
 @pytest.mark.slow
+def test_bench_flood_serves_every_episode_under_the_flood(env, checkpoints) -> None:
+    proc = _navq(["bench", "flood", "--checkpoint", str(checkpoints.navq), "--ros-episodes", "1", "--flood-messages", "3000"], env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    flood = json.loads(proc.stdout.strip().splitlines()[-1])["flood"]
+    assert flood["outcomes"] and "timeout" not in flood["outcomes"] and flood["same_trajectories"] is True
+    assert flood["steps"] > 0 and flood["lone_ms"] > 0 and flood["flood_ms"] > 0
+    assert flood["flood_ratio"] == pytest.approx(flood["flood_ms"] / flood["lone_ms"], rel=0.01)
+    assert flood["within_target"] == (flood["flood_ratio"] <= flood["target_ratio"])  # the ratio itself is the finding
+    assert flood["observation_per_s"] > 0 and flood["decision_per_s"] > 0
+    # Two floods (warm-up, timed) of 3000 observations and 3000 decisions: each reader rejects what reaches it (the
+    # flooder's own keep-last queue drops some of its backlog while the readers are full: never more than half here).
+    rejected = flood["rejected_messages"]
+    assert all(3000 <= rejected[n] <= 2 * 3000 for n in ("/agent_node", "/qmodel_node", "/sim_node")), rejected
+    assert set(flood["rss_mb"]) == {"sim_node", "qmodel_node", "agent_node"}
+
+
+@pytest.mark.slow
 def test_soak_ctrl_c_writes_what_it_finished(env, checkpoints, tmp_path: Path) -> None:
     """navq's one exit story for soak too: --metrics of the episodes that ended, the JSON line
     with "interrupted": true, exit 130."""

@@ -3,9 +3,10 @@
 - two ``navq demo`` at once on one machine: each its own domain, each the lone run's numbers;
 - two sim + Q-model + agent systems in two namespaces of one domain, at once: each walks like the evaluator;
 - a foreign episode source and a foreign agent: refused, logged once, no goal pose, the own episode unchanged;
-- a flood of 10,000 foreign and malformed messages against agent_node and sim_node: decisions
-  within 2x the lone median latency, nothing dies, memory flat, the rejections counted exactly
-  in /diagnostics and logged throttled.
+- a flood of 10,000 foreign and malformed messages against agent_node and sim_node: the episode
+  walks as alone, nothing dies, memory flat, the rejections counted in /diagnostics and logged
+  throttled (the latency ratio is printed; ``navq bench flood`` measures it);
+- a real message followed by 20,000 foreign ones while its reader is busy is still taken (qos.STEP_IN).
 """
 
 from __future__ import annotations
@@ -31,12 +32,11 @@ from conftest import REPO, STARTUP_S, LineLog, sim_overrides  # noqa: E402
 from navq_core.process import Bringup  # noqa: E402
 from navq_ros import qos, topics  # noqa: E402
 from navq_ros.driver import EpisodeDriver, ros_session  # noqa: E402
+from navq_ros.flood import FLOOD_MESSAGES as FLOOD, FLOOD_RATIO_TARGET, REAL, Flooder  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 from navq_ros.soak import rss_bytes  # noqa: E402
 
 EPISODE_S = 90.0
-FLOOD = 10_000  # messages per flood (the issue's number)
-FLOOD_LATENCY_RATIO = 2.0  # decisions under the flood: at most this times the lone run's median
 RSS_GROWTH_MAX = 0.10  # "memory stays flat": at most 10% over the flood
 
 
@@ -338,6 +338,46 @@ def test_a_foreign_source_is_refused_once_and_the_robots_own_episode_runs_unchan
 
 
 # ----------------------------------------------------------------------------- flood
+def test_a_real_message_before_a_flood_survives_a_busy_reader(ros_env) -> None:
+    """qos.STEP_IN keeps what a reliable writer sent: one real decision, then 20,000 foreign ones
+    while the reader takes nothing (a node busy with a model step). A keep-last reader of depth
+    1000 (the inbox before) drops the real one, the oldest, every time."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    context = Context()
+    rclpy.init(context=context)
+    got: list[str] = []
+    burst = None
+    try:
+        node = Node("busy_reader", context=context)
+        node.create_subscription(Decision, topics.DECISION, lambda m: got.append(m.source), qos.STEP_IN)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        burst = subprocess.Popen([sys.executable, "-m", "navq_ros.flood", "burst", str(2 * FLOOD)], env={**os.environ, **ros_env},
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        assert burst.stdout.readline().strip() == "matched"
+        end = time.monotonic() + 30
+        while node.count_publishers(topics.DECISION) < 1 and time.monotonic() < end:  # this side has matched it too
+            time.sleep(0.05)
+        time.sleep(0.5)
+        burst.stdin.write("go\n")
+        burst.stdin.flush()
+        assert burst.stdout.readline().strip() == "sent"  # the reader took nothing meanwhile
+        end = time.monotonic() + 30
+        while REAL not in got and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        assert got and got[0] == REAL, f"the real decision was lost: {len(got)} taken, first {got[:1]}"
+        executor.shutdown()
+        node.destroy_node()
+    finally:
+        if burst is not None:
+            burst.kill()
+        rclpy.try_shutdown(context=context)
+
+
 @pytest.mark.slow
 def test_a_flood_of_foreign_and_malformed_messages_leaves_the_episode_served(robot, checkpoints, ros_env) -> None:
     driver, reference = robot.driver, checkpoints.reference
@@ -350,19 +390,18 @@ def test_a_flood_of_foreign_and_malformed_messages_leaves_the_episode_served(rob
     pids = {n: robot.bringup.children[n].proc.pid for n in ("agent_node", "sim_node")}
     rss0 = {n: rss_bytes(pid) for n, pid in pids.items()}
     # The flood comes from a process of its own: in this one it would slow the driver, not the nodes.
-    flooder = subprocess.Popen([sys.executable, str(Path(__file__).with_name("flooder.py")), lone.episode_id, str(FLOOD)],
-                               env={**os.environ, **ros_env}, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    flooder = Flooder(FLOOD, observation_readers=3, decision_readers=2)  # agent, Q-model, driver; sim_node, driver
     try:
-        assert flooder.stdout.readline().strip() == "ready"
+        flooder.ready()
+        driver.forget(lone.episode_id)  # the flood's stale messages are of the lone run
         start = driver.start_episode(index=k, timeout=EPISODE_S, check=robot.check)
-        flooder.stdin.write(f"{start.episode_id}\n")
-        flooder.stdin.flush()
+        flooder.start(start.episode_id, lone.episode_id)
         trace = driver.trace(start.episode_id)
         assert driver.spin_until(lambda: trace.result is not None, EPISODE_S, robot.check)
         driver.spin_until(lambda: sum(s.decision is not None for s in trace.steps) >= trace.result.step, 2.0)
-        rates = json.loads(flooder.communicate(timeout=120)[0].strip().splitlines()[-1])
+        rates = flooder.rates()
     finally:
-        flooder.kill()
+        flooder.close()
     # The nodes' own record: sim_node applied a decision per step (round trips), agent_node decided none history-only.
     _walks_like(trace, run, decisions=False)
     assert len(trace.result.round_trip_ms) == trace.result.step
@@ -372,9 +411,9 @@ def test_a_flood_of_foreign_and_malformed_messages_leaves_the_episode_served(rob
     lone_ms, flood_ms = _median(list(lone.result.round_trip_ms)), _median(list(trace.result.round_trip_ms))
     print(f"flood: {FLOOD} observations at {rates['observation_per_s']:.0f}/s, {FLOOD} decisions at {rates['decision_per_s']:.0f}/s; "
           f"median round trip alone {lone_ms:.1f} ms, under the flood {flood_ms:.1f} ms; RSS {rss0} -> {rss1}")
-    # The 2x latency target is a speed target: reported here, not asserted. On these 2 cores the flooder
-    # itself takes one core, and the ratio measured 1.5x-3.6x from run to run (a timed assertion would be flaky).
-    print(f"flood latency ratio {flood_ms / lone_ms:.2f} (target <= {FLOOD_LATENCY_RATIO:g})")
+    # The 2x latency target is a speed target: `navq bench flood` measures it (pairs of episodes, alone and
+    # flooded); here it is reported, not asserted (on 2 cores the flooder takes one, and CI runs a second worker).
+    print(f"flood latency ratio {flood_ms / lone_ms:.2f} (target <= {FLOOD_RATIO_TARGET:g})")
     for n in pids:
         assert rss1[n] <= (1 + RSS_GROWTH_MAX) * rss0[n], (n, rss0[n], rss1[n])
     after = {n: robot.diagnostics[f"/{n}"] for n in ("agent_node", "sim_node")}

@@ -36,8 +36,12 @@ def test_every_command_of_the_table_registers_under_its_name() -> None:
         assert callable(module.add_arguments) and callable(module.run)
 
 
-def test_bench_ros_default_is_the_benchmarks() -> None:
+def test_bench_ros_and_flood_defaults_are_the_benchmarks() -> None:
+    import navq_ros.flood
+
     assert bench_command.DEFAULT_EPISODES == navq_ros.bench.DEFAULT_EPISODES
+    assert bench_command.FLOOD_EPISODES == navq_ros.flood.DEFAULT_EPISODES
+    assert bench_command.FLOOD_MESSAGES == navq_ros.flood.FLOOD_MESSAGES
 
 
 def test_the_parser_has_the_ros_commands_and_options() -> None:
@@ -47,7 +51,7 @@ def test_the_parser_has_the_ros_commands_and_options() -> None:
     assert parser.parse_args(["launch"]).nodes == list(entry_points.BRINGUP)
 
 
-@pytest.mark.parametrize("argv", [["demo", "--episodes", "1"], ["robot-demo"], ["launch"], ["soak"], ["bench", "ros"]])
+@pytest.mark.parametrize("argv", [["demo", "--episodes", "1"], ["robot-demo"], ["launch"], ["soak"], ["bench", "ros"], ["bench", "flood"]])
 def test_without_rclpy_a_ros_command_says_so(argv: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     monkeypatch.setattr(navq_ros.commands, "ROS_MODULES", ("navq_no_such_module",))
     assert main(argv) == 2

@@ -30,6 +30,35 @@ STARTUP_S = 120.0  # three processes importing torch on 2 busy cores
 OUTER_AMENT_PREFIX_PATH = os.environ.get("AMENT_PREFIX_PATH", "")
 
 
+def default_sigint() -> None:
+    """A child's ``preexec_fn``: SIGINT as a terminal leaves it, for a test's Ctrl-C. A shell's
+    background job (``make test &``) starts with SIGINT ignored, and children inherit that
+    (Python then never raises KeyboardInterrupt: measured, a `navq launch` that ignored Ctrl-C
+    and outlived its test, on the next test's DDS domain)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def kill_tree(proc) -> None:
+    """SIGKILL a still-running ``proc`` and every process under it (the nodes of a `navq launch`
+    run in sessions of their own), so that a failed test leaves nothing on its DDS domain."""
+    import psutil
+
+    if proc.poll() is not None:
+        return
+    try:
+        family = [*psutil.Process(proc.pid).children(recursive=True), psutil.Process(proc.pid)]
+    except psutil.NoSuchProcess:
+        return
+    for p in family:
+        try:
+            p.kill()
+        except psutil.NoSuchProcess:
+            pass
+    proc.wait(10)
+
+
 @pytest.fixture(scope="session")
 def ros_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     """Environment of this process and of every node it starts: own domain, loopback, temp logs."""

@@ -36,9 +36,8 @@ def run(args: argparse.Namespace) -> dict:
     if args.what == "qmodel":
         from navq_core.train.stage1 import Stage1Config, train_qmodel
 
-        overrides = [*args.overrides, *(["resume=True"] if args.resume else [])]
-        cfg = load_config(Stage1Config, args.config, overrides)
-        ckpt = train_qmodel(cfg)
+        cfg = load_config(Stage1Config, args.config, args.overrides)
+        ckpt = train_qmodel(cfg, resume=args.resume)
     else:
         from navq_core.train.agent_train import AgentTrainConfig, train_agent
 

@@ -56,8 +56,8 @@ from navq_core.train.agent_data import EpisodePool, build_pool, reverie_pool, sy
 from navq_core.train.offline import EXPERT_CACHE_WALKS, OfflineSampler, offline_loss
 from navq_core.train.precision import autocast_for, warn_if_slow
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import (DEVICE_RULE, EMA_RULE, ENCODER_RULE, OBSERVATIONS_RULE, PRECISION_RULE, RATE_DIGITS, Trainer, adamw,
-                                     read_rows)
+from navq_core.train.trainer import (DEVICE_RULE, EMA_RULE, ENCODER_RULE, OBSERVATIONS_RULE, PRECISION_RULE, RATE_DIGITS,
+                                     Progress, Trainer, adamw, read_rows)
 
 if TYPE_CHECKING:
     from navq_core.types import Episode
@@ -435,18 +435,17 @@ class AgentTrainer(Trainer):
         ranks = self.dist.world_size
         return loss.item(), {"episodes": episodes * ranks, "states": states * ranks}
 
-    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
-        """The metrics row (the loss of the last step) and dev SPL as the score."""
+    def evaluate(self, progress: Progress) -> tuple[dict, float | None]:
+        """The dev metrics (and the expert cache's hit rate) for the row; dev SPL as the score."""
         # the module-level evaluate(): greedy rollouts over the dev pool
         m = evaluate(self.agent, self.dev_pool, self.q_source, self.encoder, self.cfg.batch_size, self.cfg.max_steps)
-        stage = self.phase(done - 1)
-        log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", done, stage, losses[-1], m.sr, m.spl, m.rgs)
-        row = {"iter": done, "stage": stage, "loss": losses[-1], "lr": lr_at(done - 1, self.cfg), "dev": m.as_dict(), **timing}
-        sampler = self.samplers.get(stage)
+        log.info("iter %d %s loss %.3f dev SR %.1f SPL %.1f RGS %.1f", progress.iter, progress.phase, progress.loss, m.sr, m.spl, m.rgs)
+        measures = {"dev": m.as_dict()}
+        sampler = self.samplers.get(Stage(progress.phase))
         rate = sampler.take_cache_hit_rate() if sampler is not None else None
         if rate is not None:
-            row["expert_cache_hit_rate"] = round(rate, RATE_DIGITS)
-        return row, m.spl
+            measures["expert_cache_hit_rate"] = round(rate, RATE_DIGITS)
+        return measures, m.spl
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         cfg = self.cfg

@@ -8,7 +8,7 @@ DDP (gloo on CPU, nccl on CUDA), the batch size is global and split over the ran
 
     torchrun --standalone --nproc_per_node=2 -m navq_core.cli train qmodel --config config/qmodel_small.yaml
 
-Resume an interrupted run (same out_dir): add ``--resume`` (or ``--set resume=True``). The
+Resume an interrupted run (same out_dir): add ``--resume`` (``train_qmodel(cfg, resume=True)``). The
 loop is navq_core.train.trainer's: every evaluation writes ``out_dir/last.pt`` (model,
 optimizer, iteration, RNG state), ``best.pt`` when the validation MSE improves, a line of
 ``metrics.jsonl`` and ``curves.png``. Sampling is seeded per (seed, rank, iteration), so a
@@ -51,8 +51,8 @@ from navq_core.train.distributed import DistContext, device_for, init_distribute
 from navq_core.train.precision import autocast_for, warn_if_slow
 from navq_core.train.qmodel_data import QModelDataset, QTrainBatch, WalkSample, build_scene_data
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import (DEVICE_RULE, EMA_RULE, ENCODER_RULE, OBSERVATIONS_RULE, PRECISION_RULE, Trainer, adamw,
-                                     read_rows)
+from navq_core.train.trainer import (DEVICE_RULE, EMA_RULE, ENCODER_RULE, OBSERVATIONS_RULE, PRECISION_RULE, Progress,
+                                     Trainer, adamw, read_rows)
 
 logger = logging.getLogger(__name__)
 
@@ -107,7 +107,6 @@ class Stage1Config:
     device: str = allowed("cpu", **DEVICE_RULE)  # 'cpu' or 'cuda' (DDP ranks use cuda:LOCAL_RANK)
     precision: str = allowed("fp32", **PRECISION_RULE)  # fp32 | bf16: training steps under bfloat16 autocast (native on AVX512-BF16 / AMX / CUDA); evaluation stays fp32
     threads: int = allowed(0, ge=0)  # torch intra-op threads; 0 = torch's default (every core)
-    resume: bool = False  # continue from out_dir/last.pt when it exists
     init_from: str = allowed("", says="a Q-model checkpoint path")  # a Q-model checkpoint whose weights start this run (same model config); a fresh optimizer
     # Candidate ranking (0 = off): rank_weight x an InfoNCE term over each walk's candidates, on
     # features centred over them (see rank_loss): the agent compares candidates, which MSE barely
@@ -169,7 +168,7 @@ def load_scenes(cfg: Stage1Config) -> tuple[SceneList, SceneList]:
 class MetricsRecord:
     """One line of metrics.jsonl (written at every evaluation)."""
 
-    iter: int  # iterations done
+    iter: int  # iterations done (the head, iter .. lr and the timing, is the loop's: trainer.Progress)
     phase: str  # 'mae' or 'q'
     loss: float  # mean training loss since the previous record (squared L2 error, see q_loss)
     val_mse: float  # per-element MSE of the predicted Q on the held-out walks
@@ -198,6 +197,7 @@ class MetricsRecord:
     baseline_observed_mse: float = math.nan
     baseline_observed_match: float = math.nan
     chance_match: float = math.nan
+    steps: int = 0  # training steps the loss is the mean of (0 in metrics files written before this column)
 
 
 @dataclass(frozen=True)
@@ -302,7 +302,7 @@ class Stage1Trainer(Trainer):
 
     desc, plot_file = "stage1", PLOT_FILE
 
-    def __init__(self, cfg: Stage1Config, dist_ctx: DistContext | None = None) -> None:
+    def __init__(self, cfg: Stage1Config, dist_ctx: DistContext | None = None, resume: bool = False) -> None:
         dist = dist_ctx or DistContext()
         if cfg.batch_size % dist.world_size:
             raise ValueError(f"batch_size {cfg.batch_size} must split evenly over {dist.world_size} ranks")
@@ -326,7 +326,7 @@ class Stage1Trainer(Trainer):
             model.q_head.bias.copy_(torch.from_numpy(self.train_data.mean_q()))
         if cfg.init_from:
             self._init_weights(cfg.init_from, init)
-        if cfg.resume:
+        if resume:  # out_dir/last.pt, when there is one
             self.resume()
         if dist.is_main:
             self._prepare_eval()
@@ -358,27 +358,27 @@ class Stage1Trainer(Trainer):
         self.optimize(loss)
         return float(loss.detach()), {"samples": cfg.batch_size}  # batch_size is global
 
-    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
-        """The metrics row; the score (Q phase only) is minus the held-out MSE, or the candidate
-        match with ``select=match``."""
+    def evaluate(self, progress: Progress) -> tuple[dict, float | None]:
+        """MetricsRecord's measures; the score (Q phase only) is minus the held-out MSE, or the
+        candidate match with ``select=match``."""
         q, recon = self.validate()
         seen = self._score(self.seen_batches)
-        phase, loss = self.phase(done - 1), float(np.mean(losses))
-        rec = MetricsRecord(done, phase, loss, q.mse, q.cosine, recon, self.base_mean.mse, self.base_mean.cosine,
-                            self.base_ra.mse, self.base_ra.cosine, lr_at(done - 1, self.cfg), **timing,
-                            seen_mse=seen.mse, seen_baseline_mean_q_mse=self.seen_base_mean.mse,
-                            val_match=q.match, val_centered_cosine=q.centered_cosine, baseline_ra_match=self.base_ra.match,
-                            baseline_observed_mse=self.base_observed.mse, baseline_observed_match=self.base_observed.match,
-                            chance_match=q.chance_match)
+        measures = {"val_mse": q.mse, "val_cosine": q.cosine, "val_recon": recon,
+                    "baseline_mean_q_mse": self.base_mean.mse, "baseline_mean_q_cosine": self.base_mean.cosine,
+                    "baseline_ra_mse": self.base_ra.mse, "baseline_ra_cosine": self.base_ra.cosine,
+                    "seen_mse": seen.mse, "seen_baseline_mean_q_mse": self.seen_base_mean.mse,
+                    "val_match": q.match, "val_centered_cosine": q.centered_cosine, "baseline_ra_match": self.base_ra.match,
+                    "baseline_observed_mse": self.base_observed.mse, "baseline_observed_match": self.base_observed.match,
+                    "chance_match": q.chance_match}
         logger.info("iter %d (%s): loss %.4g, val MSE %.4g (mean-Q %.4g, R(A) %.4g), cosine %.3f, candidate match %.3f "
                     "(observed view %.3f, R(A) %.3f, chance %.3f); training scenes' walks %.4g (mean-Q %.4g)",
-                    done, phase, loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine, q.match,
+                    progress.iter, progress.phase, progress.loss, q.mse, self.base_mean.mse, self.base_ra.mse, q.cosine, q.match,
                     self.base_observed.match, self.base_ra.match, q.chance_match, seen.mse, self.seen_base_mean.mse)
-        if phase != PHASE_Q:
-            return asdict(rec), None
+        if progress.phase != PHASE_Q:
+            return measures, None
         if self.cfg.select == "match":  # NaN when no held-out walk has two candidates: nothing to select by
-            return asdict(rec), None if math.isnan(q.match) else q.match
-        return asdict(rec), -q.mse
+            return measures, None if math.isnan(q.match) else q.match
+        return measures, -q.mse
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         return Checkpoint(kind=QMODEL_KIND, config=asdict(self.cfg.model), model=self.model.state_dict(),
@@ -523,12 +523,15 @@ def load_datasets(cfg: Stage1Config, dist: DistContext) -> tuple[QModelDataset, 
     return dataset(train), dataset(val)
 
 
-def train_qmodel(cfg: Stage1Config) -> Path:
-    """Train stage 1 as configured (DDP under torchrun); returns best.pt, else last.pt."""
+def train_qmodel(cfg: Stage1Config, resume: bool = False) -> Path:
+    """Train stage 1 as configured (DDP under torchrun); returns best.pt, else last.pt.
+
+    ``resume``: continue from ``out_dir/last.pt`` when it exists (as :func:`~navq_core.train.agent_train.train_agent`).
+    """
     ctx = init_distributed(torch.device(cfg.device).type)
     try:
         with torch.random.fork_rng(devices=[]):  # training seeds torch's RNG; the caller's is restored
-            return Stage1Trainer(cfg, ctx).run()
+            return Stage1Trainer(cfg, ctx, resume=resume).run()
     finally:
         teardown(ctx)
 

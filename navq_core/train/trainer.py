@@ -10,7 +10,7 @@ and writes the hooks; ``run()`` does the rest (stage1.py and agent_train.py are 
             self.cfg, model = cfg, torch.nn.Linear(cfg.dim, 1)
             super().__init__(model, adamw(model, cfg.lr, cfg.weight_decay), dist=dist, out_dir=cfg.out_dir,
                              total_iters=cfg.iters, eval_every=cfg.eval_every, grad_clip=cfg.grad_clip)
-            if cfg.resume:
+            if resume:
                 self.resume()  # out_dir/last.pt, through restore()
 
         def lr_at(self, it):  # the learning rate of iteration ``it``
@@ -22,9 +22,9 @@ and writes the hooks; ``run()`` does the rest (stage1.py and agent_train.py are 
             self.optimize(loss)  # zero_grad, backward, all-reduce, clip, step
             return float(loss), {"samples": len(x)}
 
-        def evaluate(self, done, losses, timing):  # rank 0: the metrics row and a score (higher = better)
+        def evaluate(self, progress):  # rank 0: this trainer's measures for the row, and a score (higher = better)
             mse = validation_mse(self.model)
-            return {"iter": done, "loss": mean(losses), "val_mse": mse, **timing}, -mse
+            return {"val_mse": mse}, -mse
 
         def checkpoint(self, done, full): ...  # last.pt (full: optimizer + RNG state) or best.pt
         def restore(self, path): ...  # load last.pt; returns (iterations done, best score)
@@ -36,8 +36,10 @@ The loop: each iteration sets ``lr_at(it)`` on every parameter group and calls
 ``train_step(it)``. At every evaluation point (every ``eval_every`` iterations, the last
 iteration of this run, and ``extra_eval_points()``) rank 0 calls ``evaluate``, appends the row
 to ``metrics.jsonl``, redraws the plot, saves ``best.pt`` when the score improves and then
-``last.pt``; every rank then meets at a barrier. ``timing`` holds the row's ``seconds`` (since
-this run started), a ``<name>_per_s`` rate for each count ``train_step`` returns (over
+``last.pt``; every rank then meets at a barrier. Every row is written the same way, for both
+stages: the loop's :class:`Progress` (``iter``, ``phase``, ``loss``: the mean over the ``steps``
+since the previous row, ``lr``), then ``evaluate``'s measures, then the timing: ``seconds``
+(since this run started), a ``<name>_per_s`` rate for each count ``train_step`` returns (over
 training time since the previous evaluation point, evaluations excluded) and
 ``peak_rss_mb``. A fresh run (nothing resumed) starts a fresh ``metrics.jsonl`` and removes a
 stale ``best.pt``. ``run(stop_after=n)`` stops, resumably, after iteration ``n``.
@@ -54,6 +56,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import dataclasses
 import json
 import logging
 import resource
@@ -88,6 +91,17 @@ TORCH_BETAS = (0.9, 0.999)  # AdamW's own defaults (the agent trainer's)
 EMA_KEY = "ema"  # last.pt's extra: the averaged weights (AveragedModel.state_dict())
 
 Row = dict[str, Any]  # one line of metrics.jsonl
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where training stands at an evaluation point: the head of every metrics row."""
+
+    iter: int  # iterations done
+    phase: str  # of the last of them (Trainer.phase: stage 1 'mae' / 'q', the agent 'pretrain' / 'dagger')
+    loss: float  # mean training loss over the steps since the previous row
+    steps: int  # how many steps that mean is over
+    lr: float  # of the last iteration
 
 
 def adamw(model: nn.Module, lr: float, weight_decay: float, betas: tuple[float, float] = TORCH_BETAS,
@@ -194,9 +208,10 @@ class Trainer(abc.ABC):
         over the ranks (e.g. ``{"samples": 32}``), which become ``<name>_per_s`` rates."""
 
     @abc.abstractmethod
-    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[Row, float | None]:
-        """Rank 0, after ``done`` iterations: the metrics row and a model-selection score (higher =
-        better, None = no candidate for best.pt). ``losses``: train_step's since the previous point."""
+    def evaluate(self, progress: Progress) -> tuple[Row, float | None]:
+        """Rank 0, after ``progress.iter`` iterations: this trainer's measures for the metrics row
+        (the loop writes the progress before them and the timing after) and a model-selection
+        score (higher = better, None = no candidate for best.pt)."""
 
     @abc.abstractmethod
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
@@ -331,8 +346,10 @@ class Trainer(abc.ABC):
     def _record(self, done: int, losses: list[float], timing: dict[str, float]) -> None:
         """Rank 0: evaluate, append the row, redraw the plot, save best.pt (on a better score) and last.pt
         (evaluation and best.pt on the averaged weights when averaging is on)."""
+        progress = Progress(done, str(self.phase(done - 1)), sum(losses) / len(losses), len(losses), self.lr_at(done - 1))
         with self.averaged_weights():
-            row, score = self.evaluate(done, losses, timing)
+            measures, score = self.evaluate(progress)
+            row = {**dataclasses.asdict(progress), **measures, **timing}
             if score is not None and (self.best_score is None or score > self.best_score):
                 self.best_score = score
                 save_checkpoint(self.out_dir / BEST_CKPT, self.checkpoint(done, full=False))

@@ -220,10 +220,10 @@ def test_shipped_configs_load(name: str):
 def test_overrides():
     cfg = load_config(REPO / "config" / "qmodel_small.yaml",
                       ["model.d_model=64", "--lr=1", "data.train_seeds=[0, 5]", "encoder=hash:32",
-                       "out_dir=/tmp/x y", "resume=True", "data.scans=('a', 'b')"])
+                       "out_dir=/tmp/x y", "data.scans=('a', 'b')"])
     assert cfg.model.d_model == 64 and cfg.lr == 1.0 and isinstance(cfg.lr, float)
     assert cfg.data.train_seeds == (0, 5) and cfg.data.scans == ("a", "b")
-    assert cfg.encoder == "hash:32" and cfg.out_dir == "/tmp/x y" and cfg.resume is True
+    assert cfg.encoder == "hash:32" and cfg.out_dir == "/tmp/x y"
     assert cfg.model.n_layer == 4, "the file's values survive"
 
 
@@ -232,7 +232,8 @@ def test_overrides():
     ("lerning_rate=1e-3", "unknown config key 'lerning_rate'"),
     ("lr.x=1", "lr has no fields"),
     ("model.d_model=1.5", "model.d_model: expected int"),
-    ("resume=3", "resume: expected bool"),
+    ("data.bucket=yes", "data.bucket: expected int"),
+    ("resume=True", "unknown config key 'resume'"),  # resuming is --resume (train_qmodel(cfg, resume=True)), as for the agent
     ("data.train_seeds=[1, 2, 3]", "data.train_seeds"),
     ("model=3", "names a section"),
     ("lr", "key=value"),
@@ -311,7 +312,7 @@ def test_resume_repeats_an_uninterrupted_run(tmp_path):
     interrupted = _tiny(tmp_path / "b")
     Stage1Trainer(interrupted).run(stop_after=8)  # after the MAE phase and one Q eval
     assert load_checkpoint(Path(interrupted.out_dir) / "last.pt", "qmodel").iter == 8
-    train_qmodel(dataclasses.replace(interrupted, resume=True))
+    train_qmodel(interrupted, resume=True)
     a = load_checkpoint(Path(straight.out_dir) / "last.pt", "qmodel")
     b = load_checkpoint(Path(interrupted.out_dir) / "last.pt", "qmodel")
     assert a.iter == b.iter == 12
@@ -343,9 +344,9 @@ def test_weight_averaging_keeps_the_raw_run_and_loads_as_a_q_model(tmp_path):
 def test_resume_with_another_model_config_is_an_error(tmp_path):
     cfg = _tiny(tmp_path, "mae_iters=0", "iters=2", "eval_every=2")
     train_qmodel(cfg)
-    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=64), resume=True)
+    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=64))
     with pytest.raises(NavqInputError, match=r"last\.pt.*model config"):
-        train_qmodel(other)
+        train_qmodel(other, resume=True)
 
 
 def test_init_from_starts_from_the_checkpoints_weights(tmp_path, monkeypatch):
@@ -372,8 +373,8 @@ def test_ranking_run_selects_by_candidate_match_and_resumes(tmp_path):
     best = load_checkpoint(Path(cfg.out_dir) / "best.pt", "qmodel")
     assert best.best_val == pytest.approx(max(r.val_match for r in records))  # the stored best is the match, not an MSE
     assert best.iter == max(records, key=lambda r: r.val_match).iter  # the first of ties
-    more = dataclasses.replace(cfg, iters=8, resume=True)
-    trainer = Stage1Trainer(more)
+    more = dataclasses.replace(cfg, iters=8)
+    trainer = Stage1Trainer(more, resume=True)
     assert trainer.best_score == pytest.approx(best.best_val)  # resume restores the match as the score to beat
 
 

@@ -98,7 +98,7 @@ def test_offline_pretraining_through_the_cli(tmp_path: Path) -> None:
     assert main(["train", "agent", "--set", *overrides]) == 0
     assert (tmp_path / "best.pt").exists()
     first, row = (json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines())
-    assert row["iter"] == 5 and row["stage"] == "dagger"
+    assert row["iter"] == 5 and row["phase"] == "dagger"
     assert 0.0 <= first["expert_cache_hit_rate"] <= 1.0  # the offline sampler's, over stage 2's iterations
     assert "expert_cache_hit_rate" not in row  # stage 3 rolls out: no sampler
     with pytest.raises(ValueError, match="pretrain_mode"):
@@ -134,7 +134,7 @@ def test_dagger_teacher_half_comes_from_the_chosen_path(tmp_path: Path, monkeypa
     assert modes.count(RolloutMode.TEACHER) == want_teacher and modes.count(RolloutMode.SAMPLE) == 3, modes
     assert sampled_states == [16] * (2 + (3 if teacher == "offline" else 0))
     row = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
-    assert row["stage"] == "dagger" and row["states_per_s"] > row["episodes_per_s"] > 0
+    assert row["phase"] == "dagger" and row["states_per_s"] > row["episodes_per_s"] > 0
 
 
 def test_bad_dagger_teacher_is_an_error() -> None:

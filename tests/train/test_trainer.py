@@ -14,7 +14,7 @@ from navq_core.errors import NavqInputError
 from navq_core.train.agent_train import AgentTrainConfig
 from navq_core.train.distributed import DistContext
 from navq_core.train.schedule import warmup_cosine
-from navq_core.train.trainer import BEST_CKPT, EMA_KEY, LAST_CKPT, METRICS_FILE, Trainer, adamw, read_rows
+from navq_core.train.trainer import BEST_CKPT, EMA_KEY, LAST_CKPT, METRICS_FILE, Progress, Trainer, adamw, read_rows
 
 KIND = "linear"  # the checkpoint kind of the test's model
 DIM, BATCH, SEED = 4, 8, 0
@@ -57,10 +57,10 @@ class LinearTrainer(Trainer):
         self.raw.append(self.model.weight.detach().clone())
         return float(loss.detach()), {"samples": BATCH}
 
-    def evaluate(self, done: int, losses: list[float], timing: dict[str, float]) -> tuple[dict, float | None]:
-        self.evaluated[done] = self.model.weight.detach().clone()
-        score = self.scores.get(done)
-        return {"iter": done, "loss": float(np.mean(losses)), "n_losses": len(losses), "lr": self.lr_at(done - 1), "score": score, **timing}, score
+    def evaluate(self, progress: Progress) -> tuple[dict, float | None]:
+        self.evaluated[progress.iter] = self.model.weight.detach().clone()
+        score = self.scores.get(progress.iter)
+        return {"score": score}, score
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         return Checkpoint(KIND, {"dim": DIM}, self.model.state_dict(), iter=done, best_val=self.best_score,
@@ -89,7 +89,8 @@ def test_runs_to_the_end_with_one_row_per_evaluation_point(tmp_path: Path) -> No
     rows = _rows(tmp_path)
     assert trainer.steps == list(range(7))
     assert [r["iter"] for r in rows] == [1, 3, 6, 7]  # the extra point, every eval_every, the end
-    assert [r["n_losses"] for r in rows] == [1, 2, 3, 1], "each row covers the steps since the previous one"
+    assert [r["steps"] for r in rows] == [1, 2, 3, 1], "each row covers the steps since the previous one"
+    assert all(list(r)[:6] == ["iter", "phase", "loss", "steps", "lr", "score"] for r in rows), "the loop's Progress, then the measures"
     assert all(set(r) >= TIMING_KEYS and r["samples_per_s"] > 0 and r["peak_rss_mb"] > 0 for r in rows)
     assert [r["lr"] for r in rows] == [trainer.lr_at(i - 1) for i in (1, 3, 6, 7)]
     assert trainer.optimizer.param_groups[0]["lr"] == trainer.lr_at(6) != LR, "each iteration sets lr_at(it)"

@@ -35,6 +35,7 @@ from navq_core.types import Action, Candidate
 
 if TYPE_CHECKING:  # (imports torch: the nodes' --help answers without it)
     from navq_core.agent.future_beside import FutureOutputs
+    from navq_core.agent.navq_agent import StepResult
 
 IMAGE_ENCODINGS = {"rgb8": False, "bgr8": True}  # supported sensor_msgs/Image encodings -> reverse channels
 
@@ -263,6 +264,23 @@ def slot_scores(values: np.ndarray | None, n_slots: int) -> array.array:
     return floats(np.zeros(0, np.float32) if values is None else np.asarray(values, dtype=np.float32)[:n_slots])
 
 
+def decision_to_msg(result: "StepResult", fallback: Action, episode_id: str, step: int, source: str, header: Header,
+                    observation_stamp: Time) -> Decision:
+    """The Decision of a batch-1 ``NavQAgent.act`` result: its action, the fallback (where to end
+    if the budget runs out) and each branch's scores on the map's slots (the timings are the node's)."""
+    action, scores = result.actions[0], result.slot_scores(0)
+    slots = result.slots[0]
+    n = len(slots)
+    return Decision(
+        header=header, episode_id=episode_id, step=step, source=source, observation_stamp=observation_stamp,
+        stop=action.is_stop, waypoint_id=action.target or "", object_id=(action.obj_id or "") if action.is_stop else "",
+        fallback_waypoint_id=fallback.target or "", fallback_object_id=fallback.obj_id or "",
+        history_only=result.history_only, slot_ids=slots,
+        fused_scores=slot_scores(scores.fused, n), global_scores=slot_scores(scores.global_, n),
+        local_scores=slot_scores(scores.local, n), future_scores=slot_scores(scores.future, n),
+        fusion_weights=scores.fusion_weights.astype(np.float32))
+
+
 def candidate_scores(msg: Decision, candidate_ids: Sequence[str]) -> list[tuple[str, float, float, float, float | None]]:
     """(id, fused, GE, LE, FE or None) of each candidate, read from a Decision's slots."""
     where = {s: k for k, s in enumerate(msg.slot_ids)}
@@ -326,6 +344,7 @@ __all__ = [
     "candidate_scores",
     "check_decision",
     "decision_from_msg",
+    "decision_to_msg",
     "detections_from_msg",
     "floats",
     "image_from_msg",

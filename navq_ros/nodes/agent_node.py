@@ -58,7 +58,7 @@ from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import fe_from_msg, matrix, pose_stamped, q_from_msg, slot_scores, step_from_msg
+from navq_ros.conversions import decision_to_msg, fe_from_msg, matrix, pose_stamped, q_from_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
 from navq_ros.params import Param
 from navq_ros.sources import check_source_names, from_source
@@ -436,7 +436,8 @@ class AgentNode(ModelLifecycleNode):
         elif q is not None:
             self._fe_here += 1
         action = result.actions[0]
-        msg = self._decision_msg(item, result, fallback)
+        msg = decision_to_msg(result, fallback, self._episode_id, step.step, self.get_fully_qualified_name(),
+                              Header(frame_id=item.header.frame_id), item.header.stamp)
         msg.future_beside = fe is not None and not result.history_only
         msg.q_wait_ms = 1e3 * (t0 - item.observed_at)
         msg.inference_ms = 1e3 * (item.compute_s + t1 - t0)
@@ -451,30 +452,6 @@ class AgentNode(ModelLifecycleNode):
             dx, dy = (target - step.position)[:2]
             heading = heading_elevation(step.position, target)[0] if (dx or dy) else step.heading  # face along the move
             self._goal_pub.publish(pose_stamped(target, heading, p.goal_frame_id, msg.header.stamp))
-
-    def _decision_msg(self, item: _Step, result, fallback) -> Decision:
-        action, scores = result.actions[0], result.slot_scores(0)
-        slots = result.slots[0]
-        n = len(slots)
-        return Decision(
-            header=Header(frame_id=item.header.frame_id),
-            episode_id=self._episode_id,
-            step=item.step.step,
-            source=self.get_fully_qualified_name(),
-            observation_stamp=item.header.stamp,
-            stop=action.is_stop,
-            waypoint_id=action.target or "",
-            object_id=(action.obj_id or "") if action.is_stop else "",
-            fallback_waypoint_id=fallback.target or "",
-            fallback_object_id=fallback.obj_id or "",
-            history_only=result.history_only,
-            slot_ids=slots,
-            fused_scores=slot_scores(scores.fused, n),
-            global_scores=slot_scores(scores.global_, n),
-            local_scores=slot_scores(scores.local, n),
-            future_scores=slot_scores(scores.future, n),
-            fusion_weights=scores.fusion_weights.astype(np.float32),
-        )
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:

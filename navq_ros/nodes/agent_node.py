@@ -31,6 +31,14 @@ A lifecycle node: the checkpoint is loaded in ``on_configure`` and released in
 ``on_cleanup``; with ``autostart`` (default) it configures and activates itself.
 
     ros2 run navq_ros agent_node --ros-args --params-file config/navq.yaml
+
+Why this file is longer than ~300 lines: it is the ROS side of a decision split over two
+processes. The deciding is the core's (NavQAgent, QJoin, EpisodeGate, conversions); what is
+left here and cannot be shared is the lifecycle (load, warm-up, lifecycle publishers), the
+trust and space checks of an instruction, taking Q-features inside the observation's callback
+instead of another executor turn, the one re-armed deadline timer, FE-beside's fingerprint and
+map checks, and the timings each Decision carries. Split further, each part would be a
+callback of this node in another file.
 """
 
 from __future__ import annotations

@@ -23,6 +23,13 @@ Modes (the observation space, which must be the agent checkpoint's):
   thread: space ``image:<clip>``. Only for agents trained on CLIP view features.
 
     ros2 run navq_ros map_bridge_node --ros-args -p map:=/path/map.geojson -p mode:=labels
+
+Why this file is longer than ~300 lines: it adapts a whole robot (map, pose, detections or
+camera frames, Nav2 goals, arrival and blocked edges) to the episode protocol, and its table of
+22 declared parameters alone is 37 lines. The rules are the core's (BridgeEpisode's commands,
+ArrivalMonitor, the Panorama binning, the labels model, the episode ledger) and the publishing
+is navq_ros.episode_pub's and nav2's; what stays is one callback per input and the encoding
+worker's hand-off.
 """
 
 from __future__ import annotations

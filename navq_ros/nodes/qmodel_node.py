@@ -24,6 +24,10 @@ A lifecycle node: the checkpoint is loaded in ``on_configure`` and released in
 ``on_cleanup``; with ``autostart`` (default) it configures and activates itself.
 
     ros2 run navq_ros qmodel_node --ros-args --params-file config/navq.yaml
+
+Why this file is a little over ~300 lines: beside the Q-model's sessions (one per open
+episode, QModelSession in the core) it runs FE for agent_node (``future_beside``), on either
+executor, and replays an early observation once its instruction comes.
 """
 
 from __future__ import annotations

@@ -1,8 +1,11 @@
-"""Where sim_node's episodes come from: synthetic houses or a REVERIE-layout folder.
+"""Where episodes come from: synthetic houses or a REVERIE-layout folder.
 
-Pure Python over navq_core (no ROS): the demo driver builds the same source to know the
-episodes' graphs and goals for its recording. The episodes are exactly those of
-``navq eval`` / :func:`navq_core.train.agent_data.synthetic_pool` for the same settings.
+The houses and their episodes are made in one place (:func:`make_houses`), and REVERIE's
+episodes, with their seeded subset, are chosen in one place (:func:`reverie_episodes`): sim_node's
+:class:`EpisodeSource`, ``navq eval``, the benchmarks and the agent's training pools
+(:mod:`navq_core.train.agent_data`) all take them from here, so the same settings give the same
+episodes everywhere. Pure Python over navq_core (no ROS): the demo driver builds the same
+source to know the episodes' graphs and goals for its recording.
 """
 
 from __future__ import annotations
@@ -86,9 +89,19 @@ class EpisodeSource:
         return feats
 
 
+def make_houses(seeds, episodes_per_house: int, episode_seed: int) -> tuple[list[Scene], list[Episode]]:
+    """The synthetic houses of ``seeds`` and ``episodes_per_house`` episodes each, drawn with
+    ``episode_seed``: the one place they are made, for sim_node, ``navq eval``, the benchmarks and
+    the agent's training pools (:func:`navq_core.train.agent_data.synthetic_pool`)."""
+    from navq_core.synth import generate_house, make_episodes
+
+    houses = [generate_house(s) for s in seeds]
+    return [h.scene for h in houses], [e for h in houses for e in make_episodes(h, episodes_per_house, episode_seed)]
+
+
 def synthetic_source(split: str, house_offset: int, num_houses: int, episodes_per_house: int) -> EpisodeSource:
     """Houses ``split_seeds(split)[offset : offset + n]`` with their episodes (navq eval's)."""
-    from navq_core.synth import generate_house, make_episodes, split_seeds
+    from navq_core.synth import split_seeds
     from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 
     if split not in SPLIT_EPISODE_SEEDS:
@@ -96,9 +109,17 @@ def synthetic_source(split: str, house_offset: int, num_houses: int, episodes_pe
     seeds = split_seeds(split)[house_offset : house_offset + num_houses]
     if len(seeds) == 0:
         raise NavqInputError(f"split {split!r} has no houses from index {house_offset}", "synthetic.house_offset")
-    houses = [generate_house(s) for s in seeds]
-    episodes = [e for h in houses for e in make_episodes(h, episodes_per_house, SPLIT_EPISODE_SEEDS[split])]
-    return EpisodeSource(f"synthetic:{split}", episodes, {h.scene.scan: h.scene for h in houses})
+    scenes, episodes = make_houses(seeds, episodes_per_house, SPLIT_EPISODE_SEEDS[split])
+    return EpisodeSource(f"synthetic:{split}", episodes, {s.scan: s for s in scenes})
+
+
+def reverie_episodes(ds, split: str, scans=None, max_episodes: int = 0, seed: int = 0) -> list[Episode]:
+    """The episodes of ``split`` in an open ReverieDataset (only ``scans`` unless None; a seeded
+    subset of ``max_episodes`` unless 0): the one place they are chosen, for sim_node, ``navq
+    eval`` and the agent's training pools (:func:`navq_core.train.agent_data.reverie_pool`)."""
+    if split not in ds.splits():
+        raise NavqInputError(f"no split {split!r}; available: {ds.splits()}", ds.root)
+    return ds.episodes(split, scans=set(scans) if scans is not None else None, max_episodes=max_episodes, seed=seed)
 
 
 def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = (), max_episodes: int = 0, seed: int = 0,
@@ -110,9 +131,7 @@ def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = ()
     if not str(data_dir):
         raise NavqInputError("scene_source 'reverie' needs reverie.data_dir", "reverie.data_dir")
     ds = ReverieDataset(data_dir, observations)
-    if split not in ds.splits():
-        raise NavqInputError(f"no split {split!r}; available: {ds.splits()}", data_dir)
-    episodes = ds.episodes(split, scans=set(scans) if scans else None, max_episodes=max_episodes, seed=seed)
+    episodes = reverie_episodes(ds, split, scans or None, max_episodes, seed)
     return EpisodeSource(f"reverie:{split}", episodes, loader=ds.scene)
 
 
@@ -124,4 +143,5 @@ def make_source(cfg: SourceConfig) -> EpisodeSource:
     raise NavqInputError(f"unknown scene source {cfg.kind!r}; choose from {list(SCENE_SOURCES)}", "scene_source")
 
 
-__all__ = ["SCENE_SOURCES", "EpisodeSource", "SourceConfig", "make_source", "reverie_source", "synthetic_source"]
+__all__ = ["SCENE_SOURCES", "EpisodeSource", "SourceConfig", "make_houses", "make_source", "reverie_episodes",
+           "reverie_source", "synthetic_source"]

@@ -125,11 +125,10 @@ def _stored_pool(pool: EpisodePool, store: FeatureStore, max_text_len: int) -> E
 def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: int, encoder: TextEncoder | None, max_text_len: int,
                    store: FeatureStore | None = None) -> EpisodePool:
     """Synthetic houses of the given seeds with their episodes."""
-    from navq_core.synth import generate_house, make_episodes
+    from navq_core.sim.scenes import make_houses
 
-    houses = [generate_house(s) for s in seeds]
-    episodes = [e for h in houses for e in make_episodes(h, episodes_per_house, episode_seed)]
-    return build_pool([h.scene for h in houses], episodes, encoder, max_text_len, store)
+    scenes, episodes = make_houses(seeds, episodes_per_house, episode_seed)
+    return build_pool(scenes, episodes, encoder, max_text_len, store)
 
 
 def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
@@ -139,6 +138,8 @@ def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Seque
     already open (its own observation model then)."""
     from navq_core.data.reverie import ReverieDataset
 
+    from navq_core.sim.scenes import reverie_episodes
+
     ds = data_dir if isinstance(data_dir, ReverieDataset) else ReverieDataset(data_dir, observations)
-    episodes = ds.episodes(split, scans=set(scans) if scans is not None else None, max_episodes=max_episodes or 0, seed=seed)
+    episodes = reverie_episodes(ds, split, scans, max_episodes or 0, seed)
     return build_pool([ds.scene(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len, store)

@@ -1,9 +1,11 @@
-"""What an episode source publishes: sim_node's and map_bridge_node's one way.
+"""An episode source's side of the protocol: sim_node's and map_bridge_node's one way.
 
 Each episode's latched ``instruction`` (stamped with the source's fully-qualified name, which
 agent_node checks against its ``episode_sources``) and each step's ``observation``, stamped
 just before it goes out: the latency clock (the ledger's ``sent``, the agent's round trip)
-starts there, after the conversion.
+starts there, after the conversion. And each ``decision`` taken in: only from the node's
+``decision_source`` (checked before the ledger, so a stranger can neither move the robot nor end
+the episode), then the ledger's verdict; every refusal counted and logged throttled.
 """
 
 from __future__ import annotations
@@ -12,17 +14,19 @@ import time
 
 from rclpy.node import Node
 
-from navq_msgs.msg import Instruction, Observation
+from navq_msgs.msg import Decision, Instruction, Observation
 from std_msgs.msg import Header
 
 from navq_core.agent.inputs import StepInput
-from navq_core.episode import EpisodeLedger
+from navq_core.episode import AgentDecision, EpisodeLedger, Verdict
 from navq_ros import qos, topics
-from navq_ros.conversions import step_to_msg
+from navq_ros.conversions import decision_from_msg, step_to_msg
+from navq_ros.diagnostics import RejectionLog
+from navq_ros.sources import from_source
 
 
 class EpisodePublisher:
-    """The instruction and observation publishers of an episode source node."""
+    """The instruction and observation publishers of an episode source node, and its decision check."""
 
     def __init__(self, node: Node, ledger: EpisodeLedger) -> None:
         self._node, self._ledger = node, ledger
@@ -49,6 +53,20 @@ class EpisodePublisher:
         msg.header.stamp = self._node.get_clock().now().to_msg()  # the latency clock starts here
         self._ledger.sent(time.monotonic())
         self._observation.publish(msg)
+
+
+    def take_decision(self, msg: Decision, decision_source: str, rejections: RejectionLog) -> tuple[AgentDecision, Verdict] | None:
+        """The decision and the ledger's verdict on it; None for a decision from another node than
+        ``decision_source``. A refused one (stranger or verdict) is counted and logged throttled;
+        the caller ends the episode where ``verdict.ends``."""
+        if not from_source(msg.source, decision_source, self._node.get_namespace()):
+            rejections.reject("decision", f"from {msg.source or 'an unnamed node'}, not from decision_source {decision_source!r}")
+            return None
+        decision = decision_from_msg(msg)
+        verdict = self._ledger.check(decision, time.monotonic())
+        if not verdict.accepted:
+            rejections.reject("decision", verdict.reason)
+        return decision, verdict
 
 
 __all__ = ["EpisodePublisher"]

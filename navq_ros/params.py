@@ -193,4 +193,7 @@ def help_text(node_name: str, summary: str, table: Sequence[Param]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Param", "TypedParams", "declare_all", "field_name", "help_text", "validate", "value", "values"]
+DIAGNOSTICS_PERIOD = Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0)
+"""The /diagnostics period of every node (one row in each table)."""
+
+__all__ = ["DIAGNOSTICS_PERIOD", "Param", "TypedParams", "declare_all", "field_name", "help_text", "validate", "value", "values"]

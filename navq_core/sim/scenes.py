@@ -91,11 +91,14 @@ class EpisodeSource:
 
 def make_houses(seeds, episodes_per_house: int, episode_seed: int) -> tuple[list[Scene], list[Episode]]:
     """The synthetic houses of ``seeds`` and ``episodes_per_house`` episodes each, drawn with
-    ``episode_seed``: the one place they are made, for sim_node, ``navq eval``, the benchmarks and
-    the agent's training pools (:func:`navq_core.train.agent_data.synthetic_pool`)."""
+    ``episode_seed``: the one place they are made, for sim_node, ``navq eval``, the benchmarks,
+    the agent's training pools (:func:`navq_core.train.agent_data.synthetic_pool`) and stage 1's
+    houses (no episodes: ``episodes_per_house`` 0)."""
     from navq_core.synth import generate_house, make_episodes
 
     houses = [generate_house(s) for s in seeds]
+    if not episodes_per_house:  # the scenes alone (stage 1 walks them at random)
+        return [h.scene for h in houses], []
     return [h.scene for h in houses], [e for h in houses for e in make_episodes(h, episodes_per_house, episode_seed)]
 
 

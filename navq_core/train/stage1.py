@@ -136,14 +136,14 @@ def load_scenes(cfg: Stage1Config) -> tuple[SceneList, SceneList]:
     encoder = make_text_encoder(cfg.encoder, cache_dir=cfg.cache_dir or default_cache_dir())
     d = cfg.data
     if d.source == "synthetic":
-        from navq_core.synth import generate_house
+        from navq_core.sim.scenes import make_houses
 
         train, val = range(*d.train_seeds), range(*d.val_seeds)
         if set(train) & set(val):
             raise NavqInputError(f"data.train_seeds {d.train_seeds} and data.val_seeds {d.val_seeds} overlap")
 
         def houses(seeds: Iterable[int]) -> SceneList:
-            return [(h.graph, encode_scene(h.scene, encoder)) for h in map(generate_house, seeds)]
+            return [(scene.graph, encode_scene(scene, encoder)) for scene in make_houses(seeds, 0, 0)[0]]
 
         return houses(tqdm(train, desc="train houses", leave=False)), houses(val)
     from navq_core.data.reverie import CONNECTIVITY_DIR, ReverieDataset

@@ -68,7 +68,7 @@ from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import decision_to_msg, fe_from_msg, matrix, pose_stamped, q_from_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
-from navq_ros.params import Param
+from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 from navq_ros.sources import check_source_names, from_source
 
 WARN_THROTTLE_S = 5.0
@@ -84,7 +84,7 @@ PARAMS = (
     Param("publish_goal_pose", False, "also publish each chosen waypoint as a PoseStamped on goal_pose (robot / Nav2)"),
     Param("goal_frame_id", "map", "frame_id of the goal_pose messages"),
     Param("autostart", True, "configure and activate at start-up (false: wait for lifecycle transitions)", read_only=True),
-    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    DIAGNOSTICS_PERIOD,
     Param("episode_sources", ("sim_node",), "the nodes whose instructions start episodes here (Instruction.source: names relative "
           "to this node's namespace, or absolute); instructions from any other node are refused, logged once per source, and "
           "their observations go unanswered (so publish_goal_pose never sends their goals). The launch files set the source "

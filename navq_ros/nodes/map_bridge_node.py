@@ -68,13 +68,13 @@ from navq_core.observations.labels import waypoint_inputs
 from navq_core.observations.panorama import Panorama
 from navq_core.walk import KnownMapWalk
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import decision_from_msg, detections_from_msg, image_from_msg, pose_stamped, result_to_msg, yaw_of
+from navq_ros.conversions import detections_from_msg, image_from_msg, pose_stamped, result_to_msg, yaw_of
 from navq_ros.episode_pub import EpisodePublisher
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nav2 import Nav2Goals
 from navq_ros.nodes.common import draining_subscription, spin_node
-from navq_ros.params import Param, TypedParams
-from navq_ros.sources import DECISION_SOURCE, from_source
+from navq_ros.params import DIAGNOSTICS_PERIOD, Param, TypedParams
+from navq_ros.sources import DECISION_SOURCE
 
 MODES = ("labels", "clip")
 POSE_TYPES = {"amcl": PoseWithCovarianceStamped, "odom": Odometry, "pose": PoseStamped}  # pose_type -> message
@@ -135,7 +135,7 @@ PARAMS = (
     Param("decision_timeout_s", 60.0, "end the episode when no decision comes for this long (0 = wait forever)",
           low=0.0, high=86_400.0),
     Param("min_listeners", 1, "refuse start_episode while fewer subscribers than this get observation", low=0, high=1000),
-    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    DIAGNOSTICS_PERIOD,
     DECISION_SOURCE,
 )
 
@@ -394,15 +394,12 @@ class MapBridgeNode(Node):
 
     # ------------------------------------------------------------------ decisions and driving
     def _on_decision(self, msg: Decision) -> None:
-        source = self.params.current.decision_source
-        if not from_source(msg.source, source, self.get_namespace()):  # before the ledger: a stranger cannot end our episode
-            self._rejections.reject("decision", f"from {msg.source or 'an unnamed node'}, not from decision_source {source!r}")
+        taken = self._episode_pub.take_decision(msg, self.params.current.decision_source, self._rejections)
+        if taken is None:
             return
-        decision = decision_from_msg(msg)
-        verdict = self.ledger.check(decision, time.monotonic())
+        decision, verdict = taken
         run = self._run
         if not verdict.accepted:
-            self._rejections.reject("decision", verdict.reason)
             if verdict.ends:
                 self._apply(run.bridge.fail(Outcome.REJECTED, verdict.end_reason))
             return

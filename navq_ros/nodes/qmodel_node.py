@@ -53,7 +53,7 @@ from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.conversions import q_to_msg, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, warm_up_step
-from navq_ros.params import Param
+from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 
 REPLAY_KEPT = 16  # steps held per episode whose instruction has not come yet (FE beside replays them then)
 # What FE beside raises on a step it cannot take (the core's input checks: NavqInputError is a
@@ -75,7 +75,7 @@ PARAMS = (
           "(parameter services and diagnostics answer during inference; on rclpy 7.1 it stalls now and then, see make_executor)",
           read_only=True, choices=EXECUTORS),
     Param("autostart", True, "configure and activate at start-up (false: wait for lifecycle transitions)", read_only=True),
-    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    DIAGNOSTICS_PERIOD,
 )
 
 

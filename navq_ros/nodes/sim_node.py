@@ -38,12 +38,12 @@ from navq_core.sim.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, mak
 from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
 from navq_core.types import Episode, Observation as SimObservation
 from navq_ros import diagnostics, qos, topics
-from navq_ros.conversions import decision_from_msg, result_to_msg
+from navq_ros.conversions import result_to_msg
 from navq_ros.episode_pub import EpisodePublisher
 from navq_ros.markers import graph_markers, trajectory_path
 from navq_ros.nodes.common import draining_subscription, spin_node
-from navq_ros.params import Param, TypedParams
-from navq_ros.sources import DECISION_SOURCE, from_source
+from navq_ros.params import DIAGNOSTICS_PERIOD, Param, TypedParams
+from navq_ros.sources import DECISION_SOURCE
 
 ENCODER_KINDS = ("minilm", "hash", "clip")
 TIMEOUT_CHECK_S = 0.1  # how often the decision timeout is checked
@@ -86,7 +86,7 @@ PARAMS = (
     Param("min_listeners", 1, "refuse start_episode while fewer subscribers than this get observation (1: the agent; "
           "a driver that also listens, and the Q-model, count too)", low=0, high=1000),
     Param("frame_id", "map", "frame of every pose, path and marker"),
-    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status", read_only=True, low=0.1, high=3600.0),
+    DIAGNOSTICS_PERIOD,
     DECISION_SOURCE,
 )
 
@@ -235,16 +235,13 @@ class SimNode(Node):
                                                self.get_clock().now().to_msg()))
 
     def _on_decision(self, msg: Decision) -> None:
-        source = self.params.current.decision_source
-        if not from_source(msg.source, source, self.get_namespace()):  # before the ledger: a stranger cannot end our episode
-            self._rejections.reject("decision", f"from {msg.source or 'an unnamed node'}, not from decision_source {source!r}")
+        taken = self._episode_pub.take_decision(msg, self.params.current.decision_source, self._rejections)
+        if taken is None:
             return
-        decision = decision_from_msg(msg)
-        verdict = self.ledger.check(decision, time.monotonic())
+        decision, verdict = taken
         if verdict.round_trip_ms is not None:
             self._steps.add(verdict.round_trip_ms)
         if not verdict.accepted:
-            self._rejections.reject("decision", verdict.reason)
             if verdict.ends:
                 self._end(Outcome.REJECTED, verdict.end_reason)
             return

@@ -4,7 +4,7 @@
         s0=runs/navq_s0_pe.json,runs/base_s0_pe.json s1=runs/navq_s1_pe.json,runs/base_s1_pe.json
 
 Each ``SEED=NAVQ,BASE`` names two ``navq eval --per-episode`` files of one seed, on the same
-episodes. Per seed: SR / SPL / RGS of both (x 100) and NavQ minus history-only, mean ± standard
+episodes (``.json`` or ``.json.gz``). Per seed: SR / SPL / RGS of both (x 100) and NavQ minus history-only, mean ± standard
 error over episodes and, in brackets, clustered by instruction item (navq_core/eval/stats.py).
 The last row: the per-episode difference averaged over the seeds, then the same statistics (the
 seeds share the episodes, so this is the paired difference of the seed-averaged agents).
@@ -21,9 +21,11 @@ from navq_core.eval.stats import item_of, mean_se
 
 
 def load(path: Path) -> dict[str, dict]:
+    """A ``--per-episode`` file (``.json``, or gzipped ``.json.gz`` as the docs keep them), by instr_id."""
+    import gzip
     import json
 
-    rows = json.loads(path.read_text())
+    rows = json.loads(gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_text())
     if not isinstance(rows, list) or not all(isinstance(r, dict) and "instr_id" in r for r in rows):
         raise SystemExit(f"{path}: expected a navq --per-episode file (a list of objects with instr_id)")
     return {r["instr_id"]: r for r in rows}

@@ -20,7 +20,7 @@ The flooder is this module's ``main`` (a process of its own: in the driver's it 
 driver, not the nodes)::
 
     python -m navq_ros.flood serve N [OBS_READERS DEC_READERS]   # stdin: "CURRENT STALE" per flood
-    python -m navq_ros.flood burst N                              # stdin: a line; one real decision, then N foreign ones
+    python -m navq_ros.flood burst N [TOPIC]                      # stdin: a line; one real decision, then N foreign ones
 """
 
 from __future__ import annotations
@@ -94,16 +94,19 @@ def serve(n: int, observation_readers: int, decision_readers: int) -> None:
     node.destroy_node()
 
 
-def burst(n: int) -> None:
-    """Prints ``matched`` once a reader is matched; on a line of stdin, one real decision (source
-    REAL), then ``n`` foreign ones, as fast as they go; prints ``sent``. (The writer can see the
-    reader before the reader has matched the writer: the reader says when it has.)"""
+def burst(n: int, topic: str = "") -> None:
+    """Prints ``matched`` once a reader of ``topic`` (default: decision) is matched; on a line of
+    stdin, one real decision (source REAL), then ``n`` foreign ones, as fast as they go; prints
+    ``sent``. (The writer can see the reader before the reader has matched the writer: the reader
+    says when it has.)"""
     from rclpy.node import Node
 
     from navq_msgs.msg import Decision
 
+    from navq_ros import qos, topics
+
     node = Node("burst")
-    _, dec_pub = _publishers(node)
+    dec_pub = node.create_publisher(Decision, topic or topics.DECISION, qos.STEP)
     _wait_matched(((dec_pub, 1),), READY_S)
     print("matched", flush=True)
     sys.stdin.readline()
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             readers = [int(a) for a in args[2:4]] or [2, 1]
             serve(int(args[1]), *readers)
         else:
-            burst(int(args[1]))
+            burst(int(args[1]), args[2] if len(args) > 2 else "")
     finally:
         rclpy.try_shutdown()
     return 0

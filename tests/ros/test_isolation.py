@@ -353,16 +353,16 @@ def test_a_real_message_before_a_flood_survives_a_busy_reader(ros_env) -> None:
     burst = None
     try:
         node = Node("busy_reader", context=context)
-        node.create_subscription(Decision, topics.DECISION, lambda m: got.append(m.source), qos.STEP_IN)
+        topic = "busy_reader_test/decision"  # its own: the other tests' nodes of this domain read and write decision
+        sub = node.create_subscription(Decision, topic, lambda m: got.append(m.source), qos.STEP_IN)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        burst = subprocess.Popen([sys.executable, "-m", "navq_ros.flood", "burst", str(2 * FLOOD)], env={**os.environ, **ros_env},
+        burst = subprocess.Popen([sys.executable, "-m", "navq_ros.flood", "burst", str(2 * FLOOD), topic], env={**os.environ, **ros_env},
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert burst.stdout.readline().strip() == "matched"
         end = time.monotonic() + 30
-        while node.count_publishers(topics.DECISION) < 1 and time.monotonic() < end:  # this side has matched it too
+        while sub.get_publisher_count() < 1 and time.monotonic() < end:  # this reader has matched the writer too
             time.sleep(0.05)
-        time.sleep(0.5)
         burst.stdin.write("go\n")
         burst.stdin.flush()
         assert burst.stdout.readline().strip() == "sent"  # the reader took nothing meanwhile

@@ -23,6 +23,7 @@ if TYPE_CHECKING:  # the model modules import torch, deferred at run time (``nav
 log = logging.getLogger(__name__)
 
 QGT_DIM = 512  # DESIGN.md's benchmark: 512-d node descriptors (CLIP-sized)
+SECONDS_DIGITS = 6  # bench qgt: a 4 ms fast path at 4 digits rounded the speedup it reports off by >1 % (measured)
 
 
 def _best_of(fn: Callable[[], object], repeat: int) -> float:
@@ -56,7 +57,7 @@ def bench_qgt(graphs: dict[str, NavGraph], repeat: int = 3, reference: bool = Tr
         "nodes": sum(len(g) for g in graphs.values()),
         "directed_edges": sum(len(g.edges.src) for g in graphs.values()),
         "dim": dim,
-        "fast_s": round(fast_s, 4),
+        "fast_s": round(fast_s, SECONDS_DIGITS),
     }
     if reference:
         t = time.perf_counter()
@@ -64,7 +65,7 @@ def bench_qgt(graphs: dict[str, NavGraph], repeat: int = 3, reference: bool = Tr
         for s, g in tqdm(graphs.items(), desc="reference DP", unit="scan"):
             diff = max(diff, float(np.abs(q_features_reference(g, feats[s], gamma) - fast[s].q).max(initial=0.0)))
         ref_s = time.perf_counter() - t
-        out.update(reference_s=round(ref_s, 4), speedup=round(ref_s / fast_s, 2), max_abs_diff=diff)
+        out.update(reference_s=round(ref_s, SECONDS_DIGITS), speedup=round(ref_s / fast_s, 2), max_abs_diff=diff)
     return out
 
 

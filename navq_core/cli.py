@@ -34,7 +34,7 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT: the shell's status for a command that Ct
 # Commands and benchmarks from outside the core, found through these entry-point groups
 # (the pattern of ros2cli's ``ros2cli.command``): ``name = module:register`` adds the
 # command ``name`` (``register(subparsers)``, like navq_core.commands); ``name = module``
-# adds ``navq bench name`` (a module with ``add_arguments(parser)`` and ``run(args) -> dict``).
+# adds ``navq bench name`` (a module, or ``module:object``, with ``add_arguments(parser)`` and ``run(args) -> dict``).
 COMMAND_GROUP = "navq.commands"
 BENCH_GROUP = "navq.benches"
 # What navq's ROS 2 package provides through them: only the names, for the help listing

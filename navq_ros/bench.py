@@ -75,11 +75,11 @@ def random_checkpoint(path: Path, future: bool = True) -> Path:
                       q_source="model", qmodel=QModel(QModelConfig()))
 
 
-def _median(xs: list[float]) -> float:
+def rounded_median(xs: list[float]) -> float:
     return round(statistics.median(xs), 3) if xs else math.nan
 
 
-def _p90(xs: list[float]) -> float:
+def rounded_p90(xs: list[float]) -> float:
     return round(float(np.percentile(xs, 90)), 3) if xs else math.nan
 
 
@@ -116,9 +116,9 @@ def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: 
     return traces
 
 
-def bench_checkpoint(checkpoint: Path | None, tmp: Path) -> Path:
-    """The agent a ROS benchmark times: ``checkpoint``, else the shipped one where installed,
-    else a random-init one written to ``tmp``.
+def bench_checkpoint(checkpoint: Path | None, tmp: Path) -> tuple[Path, str | None]:
+    """The agent a ROS benchmark times and how to name it in the JSON: ``checkpoint`` (as given),
+    else the shipped one where installed, else a random-init one written to ``tmp`` (name None).
 
     Raises:
         NavqInputError: ``checkpoint`` is not a file.
@@ -129,11 +129,11 @@ def bench_checkpoint(checkpoint: Path | None, tmp: Path) -> Path:
         try:
             checkpoint = resolve_checkpoint(None)  # the shipped agent, where it is installed
         except NavqInputError:
-            return random_checkpoint(tmp / "random_navq.pt")
+            return random_checkpoint(tmp / "random_navq.pt"), None
     ckpt = resolve(checkpoint)
     if not ckpt.is_file():
         raise NavqInputError("checkpoint file not found", ckpt)
-    return ckpt
+    return ckpt, str(checkpoint)
 
 
 @dataclass(frozen=True)
@@ -209,8 +209,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         raise NavqInputError(f"must be >= 1, got {episodes}", "--ros-episodes")
     total = episodes + 1  # the first is a warm-up
     with tempfile.TemporaryDirectory(prefix="navq-bench-ros-") as tmp:
-        ckpt = bench_checkpoint(checkpoint, Path(tmp))
-        given = ckpt.parent != Path(tmp)  # else a random-init one
+        ckpt, label = bench_checkpoint(checkpoint, Path(tmp))
+        given = label is not None  # else a random-init one
         observations = checkpoint_observations(ckpt)[1]
         source, source_args = episode_source(total, reverie_dir, observations, split, episodes_per_house)
         with_q = needs_q_model(ckpt)
@@ -243,12 +243,12 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     # Paired: each step's ROS latency minus the same step in process, seconds apart (robust to the drift).
     paired = [r - ms for t, w, ep in zip(traces[1:], walks[1:], times[1:]) if tuple(t.result.trajectory) == w
               for r, ms in zip(t.result.round_trip_ms, ep)]
-    ros_ms, in_ms = _median(ros), _median(inproc)
-    base_ros = _median([ms for t in base_traces[1:] for ms in t.result.round_trip_ms]) if base_traces else None
-    here_ros = _median([ms for t in here_traces[1:] for ms in t.result.round_trip_ms]) if here_traces else None
+    ros_ms, in_ms = rounded_median(ros), rounded_median(inproc)
+    base_ros = rounded_median([ms for t in base_traces[1:] for ms in t.result.round_trip_ms]) if base_traces else None
+    here_ros = rounded_median([ms for t in here_traces[1:] for ms in t.result.round_trip_ms]) if here_traces else None
     beside_steps = sum(bool(s.decision and s.decision.future_beside) for t in traces[1:] for s in t.steps)
     return {
-        "checkpoint": str(ckpt) if given else RANDOM_LABEL,
+        "checkpoint": label or RANDOM_LABEL,
         "episodes": episodes,
         "scenes": source.name,  # synthetic:val_unseen, or reverie:val_seen
         "observations": observations,
@@ -256,14 +256,14 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "ros_ms": ros_ms,
         "inprocess_ms": in_ms,
         "overhead_ms": round(ros_ms - in_ms, 3),
-        "paired_overhead_ms": _median(paired),  # median over steps of (ROS - in process) for the same step
-        "ros_p90_ms": _p90(ros),
-        "observer_ms": _median(observer),  # the same steps as the driver (a fourth process) received the decisions
-        "inprocess_p90_ms": _p90(inproc),
-        "inprocess_after_idle_ms": _median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
-        "agent_inference_ms": _median(agent_ms),
-        "qmodel_inference_ms": _median(q_ms),
-        "inprocess_qmodel_ms": _median([ms for ep in q_times[1:] for ms in ep]),  # in series there, beside GE + LE in ROS
+        "paired_overhead_ms": rounded_median(paired),  # median over steps of (ROS - in process) for the same step
+        "ros_p90_ms": rounded_p90(ros),
+        "observer_ms": rounded_median(observer),  # the same steps as the driver (a fourth process) received the decisions
+        "inprocess_p90_ms": rounded_p90(inproc),
+        "inprocess_after_idle_ms": rounded_median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
+        "agent_inference_ms": rounded_median(agent_ms),
+        "qmodel_inference_ms": rounded_median(q_ms),
+        "inprocess_qmodel_ms": rounded_median([ms for ep in q_times[1:] for ms in ep]),  # in series there, beside GE + LE in ROS
         "same_trajectories": same,
         # the history-only agent (baseline.pt next to the checkpoint) through sim_node + agent_node
         "baseline_checkpoint": str(base) if base_traces else None,
@@ -277,4 +277,4 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     }
 
 
-__all__ = ["InProcess", "InProcessEpisode", "bench_checkpoint", "bench_ros", "random_checkpoint", "ros_run", "system"]
+__all__ = ["RANDOM_LABEL", "rounded_median", "rounded_p90", "InProcess", "InProcessEpisode", "bench_checkpoint", "bench_ros", "random_checkpoint", "ros_run", "system"]

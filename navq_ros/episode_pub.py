@@ -54,7 +54,6 @@ class EpisodePublisher:
         self._ledger.sent(time.monotonic())
         self._observation.publish(msg)
 
-
     def take_decision(self, msg: Decision, decision_source: str, rejections: RejectionLog) -> tuple[AgentDecision, Verdict] | None:
         """The decision and the ledger's verdict on it; None for a decision from another node than
         ``decision_source``. A refused one (stranger or verdict) is counted and logged throttled;

@@ -26,9 +26,7 @@ driver, not the nodes)::
 from __future__ import annotations
 
 import json
-import math
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -41,6 +39,7 @@ FLOOD_RATIO_TARGET = 2.0  # decisions under the flood: at most this times the lo
 DEFAULT_EPISODES = 3  # timed pairs (alone, flooded), after one warm-up pair
 READY_S = 60.0  # the flooder waits this long for the nodes' subscriptions
 RESEND_S = 5.0  # a flooder stays up this long after a burst: a full reader's refused samples are sent again
+DRAIN_S = 120.0  # the nodes must have worked off a flood within this (a flood of 10,000 takes them ~2 s here)
 STRANGER = "/stranger"  # the flood's decisions for the running episode come from this node name
 REAL = "/real"  # burst: the one decision that is not foreign
 
@@ -73,10 +72,14 @@ def flood(obs_pub, dec_pub, current: str, stale: str, n: int) -> dict[str, float
     return rates
 
 
-def _wait_matched(pubs_and_counts, timeout: float) -> None:
+def _wait_matched(pubs_and_counts, timeout: float) -> bool:
+    """Whether every publisher has its ``k`` matched readers within ``timeout``."""
     end = time.monotonic() + timeout
-    while any(pub.get_subscription_count() < k for pub, k in pubs_and_counts) and time.monotonic() < end:
+    while any(pub.get_subscription_count() < k for pub, k in pubs_and_counts):
+        if time.monotonic() > end:
+            return False
         time.sleep(0.05)
+    return True
 
 
 def serve(n: int, observation_readers: int, decision_readers: int) -> None:
@@ -86,11 +89,17 @@ def serve(n: int, observation_readers: int, decision_readers: int) -> None:
 
     node = Node("flooder")
     obs_pub, dec_pub = _publishers(node)
-    _wait_matched(((obs_pub, observation_readers), (dec_pub, decision_readers)), READY_S)
+    if not _wait_matched(((obs_pub, observation_readers), (dec_pub, decision_readers)), READY_S):
+        print(f"unmatched: {obs_pub.get_subscription_count()} of {observation_readers} observation readers, "
+              f"{dec_pub.get_subscription_count()} of {decision_readers} decision readers after {READY_S:g} s", flush=True)
+        return
     print("ready", flush=True)
     for line in sys.stdin:
-        current, stale = line.split()
-        print(json.dumps(flood(obs_pub, dec_pub, current, stale, n)), flush=True)
+        words = line.split()
+        if len(words) != 2:
+            print(f"expected 'CURRENT STALE', got {line.strip()!r}", file=sys.stderr, flush=True)
+            continue
+        print(json.dumps(flood(obs_pub, dec_pub, words[0], words[1], n)), flush=True)
     node.destroy_node()
 
 
@@ -107,7 +116,9 @@ def burst(n: int, topic: str = "") -> None:
 
     node = Node("burst")
     dec_pub = node.create_publisher(Decision, topic or topics.DECISION, qos.STEP)
-    _wait_matched(((dec_pub, 1),), READY_S)
+    if not _wait_matched(((dec_pub, 1),), READY_S):
+        print(f"unmatched: no reader of {dec_pub.topic_name} after {READY_S:g} s", flush=True)
+        return
     print("matched", flush=True)
     sys.stdin.readline()
     dec_pub.publish(Decision(episode_id="real", step=0, source=REAL))
@@ -122,13 +133,15 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
 
     args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) < 2 or args[0] not in ("serve", "burst") or not args[1].isdigit():
-        print(__doc__.rsplit("::", 1)[1], file=sys.stderr)
+    serve_ok = len(args) in (2, 4) and all(a.isdigit() for a in args[1:])
+    burst_ok = len(args) in (2, 3) and args[1].isdigit()
+    if not args or not ((args[0] == "serve" and serve_ok) or (args[0] == "burst" and burst_ok)):
+        print("usage:" + __doc__.rsplit("::", 1)[1].rstrip(), file=sys.stderr)
         return 2
     rclpy.init()
     try:
         if args[0] == "serve":
-            readers = [int(a) for a in args[2:4]] or [2, 1]
+            readers = [int(a) for a in args[2:4]] or [2, 2]  # agent + Q-model; sim_node + a driver
             serve(int(args[1]), *readers)
         else:
             burst(int(args[1]), args[2] if len(args) > 2 else "")
@@ -146,9 +159,10 @@ class Flooder:
                                      text=True)
 
     def ready(self) -> None:
+        """Raises RuntimeError where the flooder's readers did not all match (it says which)."""
         line = self.proc.stdout.readline().strip()
         if line != "ready":
-            raise RuntimeError(f"the flooder did not start (said {line!r}, exit {self.proc.poll()})")
+            raise RuntimeError(f"the flooder did not start: {line or 'no answer'} (exit {self.proc.poll()})")
 
     def start(self, current: str, stale: str) -> None:
         """Flood now (returns at once: the flood runs while the caller spins)."""
@@ -160,13 +174,17 @@ class Flooder:
         return json.loads(self.proc.stdout.readline())
 
     def close(self) -> None:
-        if self.proc.poll() is None:
+        """End of input: the flooder leaves (killed after 10 s); both pipes closed."""
+        try:
             self.proc.stdin.close()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        except OSError:  # it has gone already (a broken pipe)
+            pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
 
 
 # ----------------------------------------------------------------------------- the benchmark
@@ -181,15 +199,24 @@ class FloodPair:
     rates: dict[str, float]
 
 
-def _median(xs: list[float]) -> float:
-    return round(statistics.median(xs), 3) if xs else math.nan
+def _worked_off(driver, timeout_s: float = DRAIN_S) -> None:
+    """Wait until the nodes have worked off a flood: their rejection counts (/diagnostics) stand
+    still over a diagnostics period (the flooder has long finished sending by then)."""
+    last = driver.rejected_counts()
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        now = driver.rejected_counts()
+        if now == last:
+            return
+        last = now
+    raise TimeoutError(f"the nodes were still rejecting the flood after {timeout_s:g} s: {last}")
 
 
 def bench_flood(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, messages: int = FLOOD_MESSAGES,
                 params: Path | None = None, reverie_dir: Path | None = None) -> dict:
     """The flood benchmark (see the module docstring)."""
     from navq_core.errors import NavqInputError
-    from navq_ros.bench import RANDOM_LABEL, bench_checkpoint, episode_source, system
+    from navq_ros.bench import RANDOM_LABEL, bench_checkpoint, episode_source, rounded_median, rounded_p90, system
     from navq_ros.demo import needs_q_model
     from navq_ros.launcher import checkpoint_observations
     from navq_ros.soak import rss_bytes
@@ -201,8 +228,7 @@ def bench_flood(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES
     total = episodes + 1  # the first pair is a warm-up
     pairs: list[FloodPair] = []
     with tempfile.TemporaryDirectory(prefix="navq-bench-flood-") as tmp:
-        ckpt = bench_checkpoint(checkpoint, Path(tmp))
-        label = str(ckpt) if ckpt.parent != Path(tmp) else RANDOM_LABEL
+        ckpt, label = bench_checkpoint(checkpoint, Path(tmp))
         observations = checkpoint_observations(ckpt)[1]
         source, source_args = episode_source(total, reverie_dir, observations)
         with_q = needs_q_model(ckpt)
@@ -223,6 +249,7 @@ def bench_flood(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES
                     if not driver.spin_until(lambda: trace.result is not None, 180.0, bringup.check):
                         raise TimeoutError(f"flooded episode {start.episode_id} did not end within 180 s")
                     rates = flooder.rates()
+                    _worked_off(driver)  # the next lone run must not run in this flood's tail
                     pairs.append(FloodPair(list(lone.result.round_trip_ms), list(trace.result.round_trip_ms),
                                            tuple(trace.result.trajectory) == tuple(lone.result.trajectory), trace.result.outcome, rates))
                     driver.forget(start.episode_id)
@@ -234,26 +261,27 @@ def bench_flood(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES
     lone = [ms for p in timed for ms in p.lone_ms]
     flooded = [ms for p in timed for ms in p.flood_ms]
     paired = [f - a for p in timed if p.same for a, f in zip(p.lone_ms, p.flood_ms)]
-    lone_ms, flood_ms = _median(lone), _median(flooded)
+    lone_ms, flood_ms = rounded_median(lone), rounded_median(flooded)
     ratio = round(flood_ms / lone_ms, 3) if lone and flooded else None
     return {
-        "checkpoint": label,
+        "checkpoint": label or RANDOM_LABEL,
         "scenes": source.name,
         "episodes": episodes,
         "messages_per_flood": {"observation": messages, "decision": messages},
-        "observation_per_s": _median([p.rates["observation_per_s"] for p in timed]),  # the flooder's send rate
-        "decision_per_s": _median([p.rates["decision_per_s"] for p in timed]),
+        "observation_per_s": rounded_median([p.rates["observation_per_s"] for p in timed]),  # the flooder's send rate
+        "decision_per_s": rounded_median([p.rates["decision_per_s"] for p in timed]),
         "steps": len(flooded),
         "lone_ms": lone_ms,
         "flood_ms": flood_ms,
         "flood_ratio": ratio,
         "target_ratio": FLOOD_RATIO_TARGET,
         "within_target": ratio is not None and ratio <= FLOOD_RATIO_TARGET,
-        "paired_ms": _median(paired),  # median over steps of (flooded - alone) for the same step
-        "lone_p90_ms": round(float(statistics.quantiles(lone, n=10)[-1]), 3) if len(lone) > 1 else None,
-        "flood_p90_ms": round(float(statistics.quantiles(flooded, n=10)[-1]), 3) if len(flooded) > 1 else None,
-        "same_trajectories": all(p.same for p in pairs),
-        "outcomes": [p.outcome for p in pairs],
+        "paired_ms": rounded_median(paired),  # median over steps of (flooded - alone) for the same step
+        "lone_p90_ms": rounded_p90(lone),
+        "flood_p90_ms": rounded_p90(flooded),
+        "same_trajectories": all(p.same for p in timed),  # of the timed pairs, as every number here
+        "outcomes": [p.outcome for p in timed],  # the flooded runs'
+        "warmup_outcome": pairs[0].outcome,
         "rss_mb": {n: [round(rss0[n] / 2**20, 1), round(rss1[n] / 2**20, 1)] for n in rss0},  # after the warm-up, at the end
         "rejected_messages": rejected,
     }

@@ -10,13 +10,16 @@
   same reliability and durability, with history ``KEEP_ALL``. A reader's queue is shared by
   every writer of the topic; with keep-last, a flood of foreign or malformed messages arriving
   faster than the node rejects them pushed the real observation or decision out (measured: a
-  reader at depth 1000 lost the one real message among 20,000 flooded ones in 1 of 2 runs, and a flood timed
-  an episode out on a loaded 2-core CI machine). With keep-all a full reader refuses new samples
-  and a reliable writer sends them again once it has room, so nothing a reliable writer sends
-  is lost: under a flood the real message waits its turn instead of vanishing. The queue is
-  bounded by Fast DDS's default resource limit (5,000 samples a reader, measured: a reader
-  that took nothing for 4 s held 5,011 of a 20,000-message flood); a keep-last flooder loses
-  its own backlog, never ours. History is not part of QoS matching: any writer still matches.
+  reader at depth 1000 lost a real message sent amid 20,000 flooded ones in 1 of 2 runs, and
+  always one sent just before them while it took nothing, tests/ros/test_isolation.py; a flood
+  timed an episode out on a loaded 2-core CI machine). With keep-all a full reader refuses new
+  samples and a reliable writer sends them again while they are still in its history (keep-last
+  10 for navq's writers, who send one message per step), so a real message waits its turn
+  instead of vanishing; a keep-last flooder loses its own backlog, never ours. Fast DDS bounds a
+  keep-all reader at 5,000 samples (measured: a reader that took nothing for 4 s held 5,011 of a
+  20,000-message flood): memory is bounded by that count times the message size (~275 MB of
+  full-size observations; rclpy cannot set DDS resource limits). History is not part of QoS
+  matching: any writer still matches.
 - :data:`SENSOR`: ``qos_profile_sensor_data`` (best effort, small depth) for camera-like
   inputs of a robot bridge, where the newest sample is all that matters.
 - :data:`SENSOR_BURST`: a robot bridge's detections and camera frames: best effort (it takes

@@ -142,10 +142,11 @@ def load_scenes(cfg: Stage1Config) -> tuple[SceneList, SceneList]:
         if set(train) & set(val):
             raise NavqInputError(f"data.train_seeds {d.train_seeds} and data.val_seeds {d.val_seeds} overlap")
 
-        def houses(seeds: Iterable[int]) -> SceneList:
-            return [(scene.graph, encode_scene(scene, encoder)) for scene in make_houses(seeds, 0, 0)[0]]
+        def houses(seeds: Iterable[int], desc: str | None = None) -> SceneList:
+            scenes = make_houses(seeds, 0, 0)[0]
+            return [(scene.graph, encode_scene(scene, encoder)) for scene in (tqdm(scenes, desc=desc, leave=False) if desc else scenes)]
 
-        return houses(tqdm(train, desc="train houses", leave=False)), houses(val)
+        return houses(train, "train houses"), houses(val)
     from navq_core.data.reverie import CONNECTIVITY_DIR, ReverieDataset
 
     ds = ReverieDataset(d.reverie_dir, d.observations)

@@ -40,23 +40,37 @@ def default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def kill_tree(proc) -> None:
-    """SIGKILL a still-running ``proc`` and every process under it (the nodes of a `navq launch`
-    run in sessions of their own), so that a failed test leaves nothing on its DDS domain."""
+def kill_tree(proc, family: list | None = None) -> None:
+    """SIGKILL ``proc`` and every process under it, now or in ``family`` (the descendants taken
+    while it ran: a `navq launch` that died leaves its nodes, in sessions of their own, behind),
+    so that a failed test leaves nothing on its DDS domain. Never raises."""
     import psutil
 
-    if proc.poll() is not None:
-        return
+    procs = list(family or [])
     try:
-        family = [*psutil.Process(proc.pid).children(recursive=True), psutil.Process(proc.pid)]
+        parent = psutil.Process(proc.pid)
+        procs += [*parent.children(recursive=True), parent]
     except psutil.NoSuchProcess:
-        return
-    for p in family:
+        pass
+    for p in procs:
         try:
             p.kill()
         except psutil.NoSuchProcess:
             pass
-    proc.wait(10)
+    try:
+        proc.wait(10)
+    except Exception:  # noqa: BLE001 (a finally's cleanup must not hide the test's failure)
+        pass
+
+
+def descendants(proc) -> list:
+    """The processes under ``proc`` now (for :func:`kill_tree` after it is gone)."""
+    import psutil
+
+    try:
+        return psutil.Process(proc.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
 
 
 @pytest.fixture(scope="session")

@@ -20,7 +20,7 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-from conftest import OUTER_AMENT_PREFIX_PATH, REPO, LineLog, default_sigint, kill_tree  # noqa: E402
+from conftest import OUTER_AMENT_PREFIX_PATH, REPO, LineLog, default_sigint, descendants, kill_tree  # noqa: E402
 from navq_core.process import Bringup, NodeSpec  # noqa: E402
 
 NODES = ("sim_node", "qmodel_node", "agent_node", "map_bridge_node", "fake_robot_node")
@@ -159,6 +159,7 @@ def test_ros_commands_take_checkout_paths_from_any_directory(prefix: Path, insta
     # navq launch hands the nodes the installed file, not the relative path
     proc = subprocess.Popen([navq, "launch", "--nodes", "agent_node", "--checkpoint", ckpt, "--params", params], env=installed_env,
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
+    family: list = []
     try:
         out = []
         reader = __import__("threading").Thread(target=lambda: out.extend(proc.stdout), daemon=True)
@@ -167,10 +168,11 @@ def test_ros_commands_take_checkout_paths_from_any_directory(prefix: Path, insta
         while not any("]: active" in ln for ln in out):
             assert proc.poll() is None and time.monotonic() < deadline, ("".join(out)[-3000:], proc.stderr.read() if proc.poll() is not None else "")
             time.sleep(0.2)
+        family = descendants(proc)  # its nodes, killed too should it die first
         proc.send_signal(signal.SIGINT)
         proc.wait(60)
     finally:
-        kill_tree(proc)  # a failed test leaves no launch behind (its agent would answer the next test's episodes)
+        kill_tree(proc, family)  # a failed test leaves no launch behind (its agent would answer the next test's episodes)
     reader.join(5)
     err = proc.stderr.read()
     assert used[0] in err and used[1] in err, err[-3000:]

@@ -363,6 +363,7 @@ def test_a_real_message_before_a_flood_survives_a_busy_reader(ros_env) -> None:
         end = time.monotonic() + 30
         while sub.get_publisher_count() < 1 and time.monotonic() < end:  # this reader has matched the writer too
             time.sleep(0.05)
+        assert sub.get_publisher_count() >= 1, "the burst's writer never matched this reader"
         burst.stdin.write("go\n")
         burst.stdin.flush()
         assert burst.stdout.readline().strip() == "sent"  # the reader took nothing meanwhile
@@ -375,6 +376,7 @@ def test_a_real_message_before_a_flood_survives_a_busy_reader(ros_env) -> None:
     finally:
         if burst is not None:
             burst.kill()
+            burst.communicate()
         rclpy.try_shutdown(context=context)
 
 

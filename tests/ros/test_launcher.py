@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-from conftest import REPO, default_sigint, kill_tree, sim_overrides  # noqa: E402
+from conftest import REPO, default_sigint, descendants, kill_tree, sim_overrides  # noqa: E402
 from navq_ros.launcher import overlay_params  # noqa: E402
 
 
@@ -30,6 +30,7 @@ def test_navq_launch_ctrl_c_and_node_death(ros_env, checkpoints, tmp_path: Path)
     env = {**os.environ, **ros_env}
     params = overlay_params(tmp_path / "sim.yaml", {"sim_node": sim_overrides(**{"synthetic.num_houses": 1})})
     proc = _navq(["launch", "--params", str(params), "--nodes", "sim_node"], env)
+    family: list = []
     try:
         lines: list[str] = []
         reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
@@ -38,10 +39,11 @@ def test_navq_launch_ctrl_c_and_node_death(ros_env, checkpoints, tmp_path: Path)
         while not any("[sim_node]" in ln and "ready" in ln for ln in lines):
             assert proc.poll() is None and time.monotonic() < deadline, (lines, proc.stderr.read() if proc.poll() is not None else "")
             time.sleep(0.1)
+        family = descendants(proc)  # its nodes, killed too should it die first
         proc.send_signal(signal.SIGINT)  # what Ctrl-C does
         assert proc.wait(30) == 130  # navq's exit story: interrupted, with the one-line JSON
     finally:
-        kill_tree(proc)  # a failed test leaves no launch behind (its nodes would talk to the next test's)
+        kill_tree(proc, family)  # a failed test leaves no launch behind (its nodes would talk to the next test's)
     reader.join(5)
     summary = json.loads(lines[-1])
     assert summary["command"] == "launch" and summary["exit_codes"] == {"sim_node": 0} and summary["interrupted"] is True

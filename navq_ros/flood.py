@@ -45,15 +45,6 @@ REAL = "/real"  # burst: the one decision that is not foreign
 
 
 # ----------------------------------------------------------------------------- the flooder
-def _publishers(node):
-    from navq_msgs.msg import Decision, Observation
-
-    from navq_ros import qos, topics
-
-    return (node.create_publisher(Observation, topics.OBSERVATION, qos.STEP),
-            node.create_publisher(Decision, topics.DECISION, qos.STEP))
-
-
 def flood(obs_pub, dec_pub, current: str, stale: str, n: int) -> dict[str, float]:
     """``n`` observations then ``n`` decisions as fast as this process sends them; their rates."""
     from navq_msgs.msg import Decision, Observation
@@ -87,8 +78,13 @@ def serve(n: int, observation_readers: int, decision_readers: int) -> None:
     flood, answered by its rates as one JSON line; leave at end of input."""
     from rclpy.node import Node
 
+    from navq_msgs.msg import Decision, Observation
+
+    from navq_ros import qos, topics
+
     node = Node("flooder")
-    obs_pub, dec_pub = _publishers(node)
+    obs_pub = node.create_publisher(Observation, topics.OBSERVATION, qos.STEP)
+    dec_pub = node.create_publisher(Decision, topics.DECISION, qos.STEP)
     if not _wait_matched(((obs_pub, observation_readers), (dec_pub, decision_readers)), READY_S):
         print(f"unmatched: {obs_pub.get_subscription_count()} of {observation_readers} observation readers, "
               f"{dec_pub.get_subscription_count()} of {decision_readers} decision readers after {READY_S:g} s", flush=True)

@@ -42,7 +42,8 @@ class Verdict:
     reason: str = ""
 
 
-def _remember(buffer: OrderedDict, key, item, limit: int) -> None:
+def remember(buffer: OrderedDict, key, item, limit: int) -> None:
+    """Put ``key`` last in ``buffer`` (the newest) and drop the oldest beyond ``limit``."""
     buffer[key] = item
     buffer.move_to_end(key)
     while len(buffer) > limit:
@@ -125,11 +126,11 @@ class EpisodeGate(Generic[M]):
         self._open.pop(episode_id, None)
 
     def refuse(self, episode_id: str, why: str) -> None:
-        _remember(self._refused, episode_id, why, self.held_kept)
+        remember(self._refused, episode_id, why, self.held_kept)
 
     def hold(self, episode_id: str, message: M) -> None:
         """Keep the newest early message of an episode not started yet (bounded)."""
-        _remember(self._held, episode_id, message, self.held_kept)
+        remember(self._held, episode_id, message, self.held_kept)
 
     def take_held(self, episode_id: str) -> M | None:
         return self._held.pop(episode_id, None)
@@ -140,4 +141,4 @@ class EpisodeGate(Generic[M]):
         self._held.clear()
 
 
-__all__ = ["ENDED_KEPT", "HELD_KEPT", "Admission", "EpisodeGate", "Verdict"]
+__all__ = ["ENDED_KEPT", "HELD_KEPT", "Admission", "EpisodeGate", "Verdict", "remember"]

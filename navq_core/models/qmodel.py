@@ -47,7 +47,6 @@ from navq_core.config import ConfigError, allowed, check_fields
 from navq_core.constants import HEADING_STEP, MOVE_ANGLE_DIM, NUM_ELEVATIONS, NUM_HEADINGS, NUM_VIEWS
 from navq_core.graph.geometry import angle_features
 
-
 NUM_SLOTS = NUM_HEADINGS + 1  # per node block: 12 view slots + 1 action slot
 ACTION_SLOT = NUM_HEADINGS  # the slot index shared by actions and candidates
 INIT_STD = 0.02  # GPT-2 / nanoGPT initialisation

@@ -15,7 +15,6 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
-
 from navq_core.encoders.base import TextEncoder
 from navq_core.errors import NavqInputError
 from navq_core.features import SceneFeatures, encode_scene
@@ -119,9 +118,8 @@ def synthetic_source(split: str, house_offset: int, num_houses: int, episodes_pe
 def reverie_episodes(ds, split: str, scans=None, max_episodes: int = 0, seed: int = 0) -> list[Episode]:
     """The episodes of ``split`` in an open ReverieDataset (only ``scans`` unless None; a seeded
     subset of ``max_episodes`` unless 0): the one place they are chosen, for sim_node, ``navq
-    eval`` and the agent's training pools (:func:`navq_core.train.agent_data.reverie_pool`)."""
-    if split not in ds.splits():
-        raise NavqInputError(f"no split {split!r}; available: {ds.splits()}", ds.root)
+    eval`` and the agent's training pools (:func:`navq_core.train.agent_data.reverie_pool`). An
+    unknown split is the dataset's error (naming the missing file and the splits there)."""
     return ds.episodes(split, scans=set(scans) if scans is not None else None, max_episodes=max_episodes, seed=seed)
 
 

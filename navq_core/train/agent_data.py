@@ -137,7 +137,6 @@ def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Seque
     through ``observations`` (:mod:`navq_core.observations`); ``data_dir`` may be a dataset
     already open (its own observation model then)."""
     from navq_core.data.reverie import ReverieDataset
-
     from navq_core.sim.scenes import reverie_episodes
 
     ds = data_dir if isinstance(data_dir, ReverieDataset) else ReverieDataset(data_dir, observations)

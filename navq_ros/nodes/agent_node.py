@@ -58,7 +58,7 @@ from geometry_msgs.msg import PoseStamped
 from navq_msgs.msg import Decision, EpisodeResult, Instruction, Observation, QFeatures
 from std_msgs.msg import Header
 
-from navq_core.agent.episode_gate import HELD_KEPT, Admission, EpisodeGate
+from navq_core.agent.episode_gate import HELD_KEPT, Admission, EpisodeGate, remember
 from navq_core.agent.inputs import StepInput, encode_instruction
 from navq_core.agent.qjoin import Arrival, QJoin, StepKey
 from navq_core.agent.spaces import same_space
@@ -259,7 +259,7 @@ class AgentNode(ModelLifecycleNode):
             self._gate.refuse(msg.episode_id, why)
             self._rejections.count("instruction")
             if msg.source not in self._foreign:  # once per source: a foreign system publishes many
-                _keep(self._foreign, msg.source, None)
+                remember(self._foreign, msg.source, None, HELD_KEPT)
                 self.get_logger().warning(f"refused episode {msg.episode_id} {why}: its observations go unanswered")
             return
         if msg.feature_space and not same_space(msg.feature_space, self._space):
@@ -479,13 +479,6 @@ class AgentNode(ModelLifecycleNode):
             values.update(stats.values(name))
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: agent", "navq", level, message, values)
         self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [status]))
-
-
-def _keep(buffer: OrderedDict, key, item) -> None:
-    buffer[key] = item
-    buffer.move_to_end(key)
-    while len(buffer) > HELD_KEPT:
-        buffer.popitem(last=False)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import re
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -38,6 +39,7 @@ import torch.nn as nn
 from navq_core.constants import DEFAULT_GAMMA, Q_SOURCE_KINDS
 from navq_core.errors import NavqInputError
 from navq_core.observations import BBOX, parse_observations
+from navq_core.observations.duet import ImageObservations
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
 from navq_core.paths import resolve
@@ -48,6 +50,7 @@ QMODEL_KIND = "qmodel"
 AGENT_KIND = "navq"
 MAX_LISTED = 5  # mismatching keys named in an error message
 _KEYS = ("kind", "config", "model")  # required in every checkpoint
+_IMAGE_OBSERVATIONS = re.compile(r"^duet:[A-Za-z0-9._-]+:[1-9][0-9]*$")  # an image agent's record (navq_core.observations.duet)
 
 ConfigT = TypeVar("ConfigT")
 
@@ -181,15 +184,25 @@ class AgentBundle:
     gamma: float  # of the ground-truth Q-features (q_source == "gt")
     source: str  # the checkpoint file
     observations: str = BBOX  # the observation model of its training views (navq_core.observations); older checkpoints: bbox
+    # An image agent's image rows, e.g. "duet:clip-vit-b16:768" (navq_core.observations.duet); "": a text agent
+    image_observations: str = ""
 
     @property
     def history_only(self) -> bool:
         return not self.model.config.uses_future_batch
 
+    def image(self, view_features: str | Path, object_features: str | Path) -> ImageObservations:
+        """An image agent's observations read from the user's files (its recorded model and width)."""
+        from navq_core.observations.duet import DUET
+
+        kind, model, dim = self.image_observations.split(":")
+        assert kind == DUET, f"{self.source}: unknown image observations {self.image_observations!r}"
+        return ImageObservations(str(view_features), str(object_features), int(dim), model)
+
 
 def agent_checkpoint(model: NavQModel, *, encoder: str, observation_space: str, q_source: str, observations: str = BBOX, qmodel: torch.nn.Module | None = None,
                      gamma: float = DEFAULT_GAMMA, train_config: dict | None = None, iteration: int = 0, optimizer: torch.optim.Optimizer | None = None,
-                     best_val: float | None = None) -> Checkpoint:
+                     best_val: float | None = None, image_observations: str = "") -> Checkpoint:
     """Build an agent checkpoint (the Q-model's config and weights are embedded)."""
     if q_source not in Q_SOURCE_KINDS:
         raise ValueError(f"q_source must be one of {Q_SOURCE_KINDS}, got {q_source!r}")
@@ -197,6 +210,8 @@ def agent_checkpoint(model: NavQModel, *, encoder: str, observation_space: str, 
         raise ValueError("q_source='model' needs the Q-model to embed")
     extra = {"encoder": encoder, "observation_space": observation_space, "q_source": q_source, "gamma": float(gamma), "qmodel": None,
              "observations": parse_observations(observations).name}
+    if image_observations:
+        extra["image_observations"] = image_observations
     if qmodel is not None and q_source == "model":
         extra["qmodel"] = {"config": dataclasses.asdict(qmodel.config), "model": qmodel.state_dict()}
     return Checkpoint(AGENT_KIND, dataclasses.asdict(model.config), model.state_dict(), train_config, iteration,
@@ -231,8 +246,13 @@ def load_agent(path: str | Path, device: torch.device | str = "cpu") -> AgentBun
             raise NavqInputError(f"embedded Q-model gives {qmodel.config.q_dim}-d features, the agent expects {model.config.q_dim}", path)
     logger.info("loaded agent %s (%s, q_source %s)", path, "NavQ" if model.config.uses_future_batch else "history-only", extra["q_source"])
     observations = _observations_of(extra, path, "agent checkpoint")
+    image = str(extra.get("image_observations", ""))
+    if image and not _IMAGE_OBSERVATIONS.match(image):
+        raise NavqInputError(f"agent checkpoint's 'image_observations' {image!r}: expected duet:<model>:<width>", path)
+    if image and int(image.rsplit(":", 1)[1]) != model.config.view_dim:
+        raise NavqInputError(f"agent checkpoint's image_observations {image} does not fit its view_dim {model.config.view_dim}", path)
     return AgentBundle(model.to(device).eval(), qmodel, extra["encoder"], extra["observation_space"], extra["q_source"],
-                       float(extra.get("gamma", DEFAULT_GAMMA)), str(path), observations)
+                       float(extra.get("gamma", DEFAULT_GAMMA)), str(path), observations, image)
 
 
 def checkpoint_kind(path: str | Path) -> str | None:

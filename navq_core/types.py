@@ -32,7 +32,8 @@ class NodeObservation:
     """What the agent perceives at one viewpoint.
 
     ``view_texts`` holds the 36 view descriptions (text observation space); ``view_features``
-    optionally holds precomputed (36, D) view features (e.g. DUET's CLIP features).
+    optionally holds precomputed (36, D) view features (e.g. DUET's CLIP features), and then
+    ``object_features`` the (K, D) rows of ``objects`` in the same image space.
     """
 
     node_id: str
@@ -40,12 +41,16 @@ class NodeObservation:
     objects: tuple[SceneObject, ...] = ()
     view_features: np.ndarray | None = field(default=None, compare=False, repr=False)
     description: str = ""  # an optional whole-node description (e.g. a map's metadata)
+    object_features: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.view_texts) != NUM_VIEWS:
             raise ValueError(f"node {self.node_id}: expected {NUM_VIEWS} view texts, got {len(self.view_texts)}")
         if self.view_features is not None and self.view_features.shape[0] != NUM_VIEWS:
             raise ValueError(f"node {self.node_id}: view_features must be ({NUM_VIEWS}, D), got {self.view_features.shape}")
+        if self.object_features is not None and (self.view_features is None or self.object_features.shape != (len(self.objects), self.view_features.shape[1])):
+            raise ValueError(f"node {self.node_id}: object_features must be ({len(self.objects)}, D) beside (36, D) view_features, "
+                             f"got {self.object_features.shape}")
 
 
 @dataclass(frozen=True)

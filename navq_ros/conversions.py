@@ -112,6 +112,8 @@ def step_to_msg(step: StepInput, episode_id: str, *, object_names: Sequence[str]
         num_views=int(views.shape[0]),
         dim=int(views.shape[1]),
         data=floats(views),
+        q_dim=0 if step.q_views is None else int(step.q_views.shape[1]),
+        q_data=[] if step.q_views is None else floats(np.asarray(step.q_views, dtype=np.float32)),
         candidates=[
             CandidateMsg(id=c.node_id, pose=pose(c.position), heading=float(c.heading), elevation=float(c.elevation),
                          view_index=int(c.view_index), distance=float(c.distance))
@@ -146,11 +148,13 @@ def _candidates(msg: Observation, source: str) -> tuple[Candidate, ...]:
     return tuple(out)
 
 
-def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str = "observation") -> StepInput:
+def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str = "observation",
+                  expected_q_dim: int | None = None) -> StepInput:
     """Rebuild the StepInput; NavqInputError when anything is malformed.
 
     ``expected_dim`` is the model's feature size (a mismatch means sim_node encodes in
-    another observation space than the checkpoint was trained in).
+    another observation space than the checkpoint was trained in); ``expected_q_dim`` the size
+    of the Q-model's text space, which ``q_data`` holds for image views (else the views do).
     """
     where = f"{source} (episode {msg.episode_id!r}, step {msg.step})"
     if not msg.episode_id or not msg.node_id:
@@ -159,7 +163,14 @@ def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str
         raise NavqInputError(f"wrong dimension: num_views is {msg.num_views}, expected {NUM_VIEWS}", where)
     if msg.dim == 0 or (expected_dim is not None and msg.dim != expected_dim):
         raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, the model takes {expected_dim}-d", where)
+    q_space_dim = msg.q_dim or msg.dim
+    if expected_q_dim is not None and q_space_dim != expected_q_dim:
+        what = "q_data (the views' text features)" if msg.q_dim else "features (no q_data: the views are the text space)"
+        raise NavqInputError(f"wrong dimension: {what} are {q_space_dim}-d, the Q-model's text space is {expected_q_dim}-d", where)
     views = matrix(msg.data, NUM_VIEWS, msg.dim, "view features", where)
+    q_views = matrix(msg.q_data, NUM_VIEWS, msg.q_dim, "q_data", where) if msg.q_dim else None
+    if q_views is None and len(msg.q_data):
+        raise NavqInputError(f"q_data holds {len(msg.q_data)} values with q_dim 0", where)
     objects = []
     for j, o in enumerate(msg.objects):
         if not o.id:
@@ -177,6 +188,7 @@ def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str
         candidates=_candidates(msg, where),
         objects=tuple(objects),
         blocked=_blocked(msg, where),
+        q_views=q_views,
     )
 
 

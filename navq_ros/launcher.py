@@ -101,9 +101,13 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
         checkpoint = resolve(checkpoint)  # navq_core.paths' one rule: the nodes get the file it found
         extra["agent_node"]["checkpoint"] = str(checkpoint.absolute())
         extra["qmodel_node"]["checkpoint"] = str(checkpoint.absolute())
-        encoder, observations = checkpoint_observations(checkpoint)
+        encoder, observations, image = _observations_record(checkpoint)
         extra["sim_node"].setdefault("encoder", encoder)
         extra["sim_node"].setdefault("reverie.observations", observations)
+        if image:  # an image agent (duet:<model>:<width>): the files stay the user's (reverie.view_features / object_features)
+            _, model, width = image.split(":")
+            extra["sim_node"].setdefault("reverie.view_model", model)
+            extra["sim_node"].setdefault("reverie.view_feat_dim", int(width))
         extra["map_bridge_node"].setdefault("encoder", encoder)
         if observations.startswith(f"{SIGHTLINE}:"):  # a detector's labels then stop at the checkpoint's range
             extra["map_bridge_node"].setdefault("sight_range_m", parse_observations(observations).sight_range_m)
@@ -123,12 +127,17 @@ def checkpoint_encoder(path: str | Path) -> str:
 
 def checkpoint_observations(path: str | Path) -> tuple[str, str]:
     """(text encoder spec, observation model) an agent checkpoint was trained with (older checkpoints: bbox)."""
+    return _observations_record(path)[:2]
+
+
+def _observations_record(path: str | Path) -> tuple[str, str, str]:
+    """checkpoint_observations and the image observations ("" for a text agent), from one load."""
     from navq_core.checkpoints import AGENT_KIND, load_checkpoint
 
     extra = load_checkpoint(path, AGENT_KIND).extra or {}  # load_checkpoint applies navq_core.paths' rule
     if not extra.get("encoder"):
         raise NavqInputError("agent checkpoint names no text encoder", path)
-    return str(extra["encoder"]), parse_observations(extra.get("observations")).name
+    return str(extra["encoder"]), parse_observations(extra.get("observations")).name, str(extra.get("image_observations", ""))
 
 
 def wait_until_ready(bringup: Bringup, stop: threading.Event, timeout: float = READY_TIMEOUT_S) -> list[str]:

@@ -8,6 +8,8 @@ float64 heading              # rad, the agent's heading (along the last edge wal
 uint32 num_views             # 36: 3 elevation rows (-30, 0, +30 deg) x 12 headings, view k = 12 * row + heading step
 uint32 dim                   # feature dimension D of the views and objects
 float32[] data               # num_views x dim view features, row-major (view k = data[k*dim:(k+1)*dim])
+uint32 q_dim                 # image views (an image agent): the size Dq of q_data; 0: the views are already the Q-model's text space
+float32[] q_data             # num_views x q_dim text features of the same views (the Q-model's input, R(N), instruction match); empty when q_dim is 0
 Candidate[] candidates       # the navigable neighbours, in the simulator's order
 ObservedObject[] objects     # objects visible from here (the agent grounds one of them when it stops)
 Edge[] blocked               # edges the robot failed to traverse in this episode (map_bridge_node): the agent drops them

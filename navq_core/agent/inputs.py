@@ -34,11 +34,19 @@ class StepInput:
     candidates: tuple[Candidate, ...]
     objects: tuple[ObjectInput, ...]
     blocked: tuple[tuple[str, str], ...] = ()  # edges (from, to) a robot failed to drive this episode; the agent drops them
+    # Image views (DUET's rows, a robot's CLIP): the same views' text features, the Q-model's
+    # space (R(N), Q-features, instruction match). None: ``views`` are that space.
+    q_views: np.ndarray | None = None  # (36, Dq)
+
+    @property
+    def qspace_views(self) -> np.ndarray:
+        """(36, Dq) the views in the Q-model's (text) space."""
+        return self.views if self.q_views is None else self.q_views
 
     @property
     def descriptor(self) -> np.ndarray:
-        """R(N) of this node: the mean view feature (DESIGN.md)."""
-        return self.views.mean(axis=0)
+        """R(N) of this node: the mean view feature in the Q-model's space (DESIGN.md)."""
+        return self.qspace_views.mean(axis=0)
 
 
 def featurize(obs: Observation, features: SceneFeatures, object_encoder: TextEncoder | None) -> StepInput:
@@ -53,7 +61,8 @@ def featurize(obs: Observation, features: SceneFeatures, object_encoder: TextEnc
     else:
         feats = object_encoder.encode([o.name for o in objs]) if objs else np.zeros((0, features.dim), np.float32)
     objects = tuple(ObjectInput(o.obj_id, feats[k], o.heading, o.elevation, o.size) for k, o in enumerate(objs))
-    return StepInput(obs.instr_id, obs.step, obs.node_id, np.asarray(obs.position, dtype=np.float64), obs.heading, features.view(obs.node_id), obs.candidates, objects)
+    return StepInput(obs.instr_id, obs.step, obs.node_id, np.asarray(obs.position, dtype=np.float64), obs.heading, features.view(obs.node_id), obs.candidates, objects,
+                     q_views=features.q_view(obs.node_id))
 
 
 @dataclass(frozen=True)

@@ -304,9 +304,9 @@ def panorama_batch(steps: list[StepInput], device: torch.device, goals: list[np.
     obj_match = np.zeros((b, o), dtype=np.float32)
     for i, s in enumerate(steps):
         goal = goals[i] if goals is not None else None
-        view_match[i] = instruction_match(s.views, goal)
+        view_match[i] = instruction_match(s.qspace_views, goal)  # the instruction's text space (an image step's view texts)
         cand_match[i, : len(s.candidates)] = view_match[i][[cand.view_index for cand in s.candidates]]
-        if s.objects:
+        if s.objects and s.q_views is None:  # image objects have no text row to match: their cue stays 0, as in DUET
             obj_match[i, : len(s.objects)] = instruction_match(np.stack([obj.feature for obj in s.objects]), goal)
         view_ang[i] = [angle_feature(h - s.heading, e) for h, e in _VIEW_ANGLES]
         for j, cand in enumerate(s.candidates):

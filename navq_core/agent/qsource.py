@@ -88,7 +88,8 @@ class ObservedQSource:
         pass
 
     def predict(self, key: str, step: StepInput) -> np.ndarray:
-        return np.stack([step.views[c.view_index] for c in step.candidates]) if step.candidates else np.zeros((0, step.views.shape[1]), np.float32)
+        views = step.qspace_views
+        return np.stack([views[c.view_index] for c in step.candidates]) if step.candidates else np.zeros((0, views.shape[1]), np.float32)
 
 
 class ModelQSource:
@@ -120,7 +121,7 @@ class ModelQSource:
         # The frozen Q-model runs in fp32 also inside a bf16 training loop: the Q-features
         # then equal evaluation's (no autocast) and the offline sampler's (predict_every_step).
         with torch.autocast(session.device.type, enabled=False):
-            q = session.step(step.views, move, candidate_angles(step))  # add_node + predict in one pass
+            q = session.step(step.qspace_views, move, candidate_angles(step))  # add_node + predict in one pass
         self.last_pos[key] = step.position
         return q.cpu().numpy()
 

@@ -25,6 +25,15 @@ def observation_space(kind: str, encoder_name: str, observations: str = DEFAULT_
     return tag if observations in ("", DEFAULT_OBSERVATIONS) else f"{tag}{OBSERVATIONS_JOINER}{observations}"
 
 
+IMAGE_BESIDE_TEXT = "|"  # "image:duet:clip-vit-b16:768|text:minilm-l6-v2+sightline:8": image rows, then the text space beside them
+
+
+def image_space(image_observations: str, text_space: str) -> str:
+    """The tag of an image agent with a text Q-space: its image rows' model (e.g.
+    "duet:clip-vit-b16:768", navq_core.observations.duet) and the text space of its view texts."""
+    return f"{IMAGE_SPACE}:{image_observations}{IMAGE_BESIDE_TEXT}{text_space}"
+
+
 def same_space(announced: str, expected: str) -> bool:
     """Does a source's announced space match the checkpoint's? (A bare encoder name is a text space.)"""
     if not announced.startswith((f"{TEXT_SPACE}:", f"{IMAGE_SPACE}:")):

@@ -9,10 +9,12 @@ of a checkpoint.
     navq eval --data-dir ../shared/data/reverie --split val_seen --checkpoint checkpoints/reverie_text/navq.pt --out p.json
     navq eval --synthetic test_unseen --houses 40 --agent text-frontier --out tf.json
     navq eval --data-dir DIR --split val_seen --agent text-frontier --observations checkpoints/reverie_sightline/navq.pt --out tf.json
+    navq eval --data-dir DIR --split val_unseen --checkpoint IMAGE_AGENT.pt --view-features V.hdf5 --object-features O.hdf5 --out p.json
 
 A REVERIE checkpoint is run on the observations it was trained on (its observation model,
 e.g. ``sightline:8``); ``--observations`` names them for a reference agent, either as a model
-(``bbox``, ``sightline``, ``sightline:RANGE``) or as an agent checkpoint whose model to use.
+(``bbox``, ``sightline``, ``sightline:RANGE``) or as an agent checkpoint whose model to use. An image agent (trained with ``data.view_features``:
+DUET's HDF5 rows) needs the two files; every other agent refuses them.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ if TYPE_CHECKING:  # torch and the agent load in run(), so that `navq --help` st
     from navq_core.agent.qsource import QSource
     from navq_core.checkpoints import AgentBundle
     from navq_core.eval.metrics import Prediction
+    from navq_core.observations.duet import ImageObservations
     from navq_core.train.agent_data import EpisodePool
 
 log = logging.getLogger(__name__)
@@ -58,6 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="REVERIE: the observation model of the views: bbox (REVERIE's 3 m boxes), sightline or sightline:RANGE "
                         "(what a camera sees within RANGE m, default 8), or an agent checkpoint whose model to use "
                         "(default: the checkpoint's own; bbox for --agent); a checkpoint refuses another")
+    p.add_argument("--view-features", type=Path, default=None, metavar="HDF5",
+                   help="an image agent (trained with data.view_features): DUET-layout view features of the split's scans")
+    p.add_argument("--object-features", type=Path, default=None, metavar="HDF5",
+                   help="an image agent: DUET-layout object features (attributes directions, sizes, obj_ids)")
     p.add_argument("--out", type=Path, required=True, help="predictions JSON (REVERIE submission format)")
     p.add_argument("--per-episode", type=Path, default=None, help="also write each episode's metrics (JSON, as navq score --per-episode) here")
     p.add_argument("--by-floor", action="store_true", help="also the metrics of the same-floor and other-floor episodes (as navq score --by-floor)")
@@ -100,6 +107,26 @@ def observations_for(spec: str | None, bundle: AgentBundle | None) -> str:
     return model
 
 
+def image_for(args: argparse.Namespace, bundle: AgentBundle | None) -> ImageObservations | None:
+    """An image agent's observations from ``--view-features`` / ``--object-features`` (both, and
+    only for an image checkpoint: each other case is refused, naming the checkpoint or the flag)."""
+    given = args.view_features is not None or args.object_features is not None
+    if bundle is None or not bundle.image_observations:
+        if given:
+            who = f"this checkpoint is a text agent ({bundle.observation_space})" if bundle else "the reference agents read text observations"
+            raise NavqInputError(f"--view-features / --object-features: {who}; image features need an agent trained with "
+                                 "data.view_features", bundle.source if bundle else "navq eval")
+        return None
+    if args.data_dir is None:
+        raise NavqInputError(f"an image agent ({bundle.image_observations}) runs on REVERIE folders (--data-dir) with "
+                             "--view-features and --object-features", bundle.source)
+    missing = [flag for flag, v in (("--view-features", args.view_features), ("--object-features", args.object_features)) if v is None]
+    if missing:
+        raise NavqInputError(f"this checkpoint is an image agent ({bundle.image_observations}): give {' and '.join(missing)} "
+                             "(DUET-layout HDF5 files of the split's scans)", bundle.source)
+    return bundle.image(args.view_features, args.object_features)
+
+
 def _prediction(episode, trajectory: tuple[str, ...], obj: str | None, graph) -> Prediction:
     from navq_core.eval.metrics import Prediction, TrajectoryStep
 
@@ -137,11 +164,12 @@ def run(args: argparse.Namespace) -> dict:
         ds = ReverieDataset(args.data_dir, observations)
         if args.split not in ds.splits():
             raise NavqInputError(f"no split {args.split!r}; available: {ds.splits()}", args.data_dir)
-        pool = reverie_pool(ds, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store)
+        pool = reverie_pool(ds, args.split, args.scans, pool_encoder, max_len, args.max_episodes or None, store=store, image=image_for(args, bundle))
         has_gt, split = ds.has_ground_truth(args.split), args.split
     else:
         if args.observations is not None:
             raise NavqInputError("--observations applies to REVERIE folders (--data-dir): synthetic houses have their own", "navq eval")
+        image_for(args, bundle)  # an image agent, or image files, on synthetic houses: refused
         observations = None
         from navq_core.synth import split_seeds
         from navq_core.synth.episodes import SPLIT_EPISODE_SEEDS
@@ -173,6 +201,8 @@ def run(args: argparse.Namespace) -> dict:
     write_predictions(args.out, preds)
     summary: dict = {"command": "eval", "split": split, "checkpoint": str(args.checkpoint) if bundle else None, "agent": args.agent or "checkpoint",
                      "out": str(args.out), "episodes": len(preds), "observations": observations}
+    if bundle is not None and bundle.image_observations:
+        summary["image_observations"] = bundle.image_observations
     if has_gt:
         report = score_results(triples, graphs)
         print(format_metrics(report.metrics))

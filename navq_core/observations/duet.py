@@ -1,21 +1,32 @@
-"""DUET's precomputed features (HDF5), read lazily and validated.
+"""``duet``: DUET's precomputed image features (HDF5), read lazily and validated.
 
-- View features: one dataset per key ``"<scan>_<vp>"`` of shape (36, D) (D = 768 for CLIP
+- View features: one dataset per key ``"<scan>_<vp>"`` of shape (36, D) (D = 768 for
   ViT-B/16, 768 + 1000 when ImageNet logits are appended); the first ``feat_dim`` columns
   are used, as DUET does.
 - Object features: one dataset per key of shape (K, D) with attributes ``directions``
   (K, 2: heading, elevation in radians), ``sizes`` (K, 2: box width, height in pixels) and
   ``obj_ids`` (K,). A viewpoint without a key has no objects.
 
+An image agent sees these per view and per object; its Q-model keeps the text space of
+node descriptions (the paper's "text-based prediction"), so an image scene's observations
+carry both: the text observation model's view texts (for the Q-model, R(N) and the
+instruction-match cues) and the image rows (for the agent's panorama encoder).
+:class:`ImageObservations` names the files' model and width (what checkpoints record);
+:func:`attach_duet` makes such a scene.
+
 Example::
 
-    with ViewFeatureStore("features/clip_vit-b16_mp3d_hm3d_gibson.hdf5", feat_dim=768) as views:
-        scene = attach_view_features(dataset.scene(scan), views)
+    image = ImageObservations("features/views.hdf5", "features/objects.hdf5", view_feat_dim=768)
+    with image.open() as (views, objects):
+        scene = attach_duet(dataset.scene(scan), views, objects)
 """
 
 from __future__ import annotations
 
 import logging
+import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
@@ -35,6 +46,51 @@ logger = logging.getLogger(__name__)
 
 ANGLE_DIMS = 2  # directions are (heading, elevation)
 SIZE_DIMS = 2  # sizes are (width, height) in pixels
+DUET = "duet"  # the kind's name in checkpoints: "duet:<view_model>:<view_feat_dim>"
+DUET_VIEW_DIM = 768  # DUET keeps the first 768 columns (ViT-B/16's width) of rows that may carry 1000 logits more
+DUET_VIEW_MODEL = "clip-vit-b16"  # the image model behind DUET's / ScaleVLN's CLIP view features
+_MODEL_NAME = re.compile(r"^[A-Za-z0-9._-]+$")  # no ':' or '|': the name sits inside an observation-space tag
+
+
+def valid_model_name(name: str) -> bool:
+    """Whether an image model's name can sit in an observation-space tag."""
+    return bool(_MODEL_NAME.match(name))
+
+
+@dataclass(frozen=True)
+class ImageObservations:
+    """DUET-layout image features of a REVERIE folder's scans: where they are, and what made them.
+
+    Args:
+        view_features: the view-feature HDF5 file (``data.view_features``).
+        object_features: the object-feature HDF5 file (``data.object_features``).
+        view_feat_dim: columns kept per row (``data.view_feat_dim``); the agent's ``model.view_dim``.
+        view_model: the image model that made the rows (``data.view_model``): checkpoints record it
+            and a robot's CLIP must be the same model.
+    """
+
+    view_features: str
+    object_features: str
+    view_feat_dim: int = DUET_VIEW_DIM
+    view_model: str = DUET_VIEW_MODEL
+
+    def __post_init__(self) -> None:
+        if self.view_feat_dim < 1:
+            raise NavqInputError(f"view_feat_dim must be >= 1, got {self.view_feat_dim}", "data.view_feat_dim")
+        if not valid_model_name(self.view_model):
+            raise NavqInputError(f"view_model {self.view_model!r}: letters, digits, '.', '_' and '-' only", "data.view_model")
+
+    @property
+    def name(self) -> str:
+        """What a checkpoint records, e.g. ``duet:clip-vit-b16:768`` (paths stay the user's)."""
+        return f"{DUET}:{self.view_model}:{self.view_feat_dim}"
+
+    @contextmanager
+    def open(self) -> Iterator[tuple[ViewFeatureStore, ObjectFeatureStore]]:
+        """Both stores, closed on exit."""
+        with ViewFeatureStore(self.view_features, self.view_feat_dim) as views, \
+                ObjectFeatureStore(self.object_features, self.view_feat_dim) as objects:
+            yield views, objects
 
 
 def feature_key(scan: str, viewpoint: str) -> str:
@@ -198,5 +254,24 @@ def attach_view_features(scene: Scene, views: ViewFeatureStore) -> Scene:
 
     def observe(node_id: str) -> NodeObservation:
         return replace(scene.observation(node_id), view_features=views.get(scene.scan, node_id))
+
+    return Scene(scene.graph, observe)
+
+
+def attach_duet(scene: Scene, views: ViewFeatureStore, objects: ObjectFeatureStore) -> Scene:
+    """A Scene like ``scene`` (text observations) whose observations also carry DUET's image rows.
+
+    Each node keeps its view texts and description (the Q-model's text space); it gains the
+    (36, D) view features, and its objects become the object file's (DUET's ``obj_ids``, each
+    at the view nearest its direction, named as the text observation names it) with their
+    (K, D) features. Read lazily, when a node is first observed.
+    """
+
+    def observe(node_id: str) -> NodeObservation:
+        text = scene.observation(node_id)
+        found = objects.get(scene.scan, node_id)  # as wide as the views: both stores keep the same feat_dim columns
+        names = {o.obj_id: o.name for o in text.objects}
+        return replace(text, view_features=views.get(scene.scan, node_id), objects=found.scene_objects(names),
+                       object_features=found.features)
 
     return Scene(scene.graph, observe)

@@ -14,6 +14,7 @@ import logging
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from navq_core.encoders.base import TextEncoder
 from navq_core.errors import NavqInputError
@@ -21,6 +22,9 @@ from navq_core.features import SceneFeatures, encode_scene
 from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
 from navq_core.types import Episode
+
+if TYPE_CHECKING:
+    from navq_core.observations.duet import ImageObservations
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +47,7 @@ class SourceConfig:
     max_episodes: int = 0  # a seeded subset of this many REVERIE episodes (0 = all)
     seed: int = 0
     observations: str = "bbox"  # REVERIE: the views' observation model (navq_core.observations)
+    image: ImageObservations | None = None  # REVERIE, an image agent's: DUET's rows beside the texts (navq_core.observations.duet)
 
 
 class EpisodeSource:
@@ -124,23 +129,30 @@ def reverie_episodes(ds, split: str, scans=None, max_episodes: int = 0, seed: in
 
 
 def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = (), max_episodes: int = 0, seed: int = 0,
-                   observations: str = "bbox") -> EpisodeSource:
+                   observations: str = "bbox", image: ImageObservations | None = None) -> EpisodeSource:
     """A REVERIE-layout folder's split (optionally some scans, a seeded subset like navq eval),
-    observed through ``observations`` (:mod:`navq_core.observations`)."""
+    observed through ``observations`` (:mod:`navq_core.observations`), and with ``image`` also
+    through DUET's image rows."""
     from navq_core.data.reverie import ReverieDataset
 
     if not str(data_dir):
         raise NavqInputError("scene_source 'reverie' needs reverie.data_dir", "reverie.data_dir")
     ds = ReverieDataset(data_dir, observations)
     episodes = reverie_episodes(ds, split, scans or None, max_episodes, seed)
-    return EpisodeSource(f"reverie:{split}", episodes, loader=ds.scene)
+    if image is None:
+        return EpisodeSource(f"reverie:{split}", episodes, loader=ds.scene)
+    from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_duet
+
+    views = ViewFeatureStore(image.view_features, image.view_feat_dim)
+    objects = ObjectFeatureStore(image.object_features, image.view_feat_dim)
+    return EpisodeSource(f"reverie:{split}+{image.name}", episodes, loader=lambda scan: attach_duet(ds.scene(scan), views, objects))
 
 
 def make_source(cfg: SourceConfig) -> EpisodeSource:
     if cfg.kind == "synthetic":
         return synthetic_source(cfg.split, cfg.house_offset, cfg.num_houses, cfg.episodes_per_house)
     if cfg.kind == "reverie":
-        return reverie_source(cfg.data_dir, cfg.reverie_split, cfg.scans, cfg.max_episodes, cfg.seed, cfg.observations)
+        return reverie_source(cfg.data_dir, cfg.reverie_split, cfg.scans, cfg.max_episodes, cfg.seed, cfg.observations, cfg.image)
     raise NavqInputError(f"unknown scene source {cfg.kind!r}; choose from {list(SCENE_SOURCES)}", "scene_source")
 
 

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from navq_core.agent.batch_runner import EpisodeSpec
 from navq_core.constants import NUM_VIEWS
 from navq_core.encoders.base import TextEncoder
-from navq_core.features import SceneFeatures, encode_scene
+from navq_core.features import SceneFeatures, encode_scene, has_image_rows, image_features
 from navq_core.graph.navgraph import NavGraph
 from navq_core.scene import Scene
 from navq_core.store import FeatureStore, StoredTokens
@@ -29,6 +29,7 @@ from navq_core.types import Episode
 
 if TYPE_CHECKING:
     from navq_core.data.reverie import ReverieDataset
+    from navq_core.observations.duet import ImageObservations
 
 log = logging.getLogger(__name__)
 
@@ -98,20 +99,18 @@ def build_pool(scenes: Sequence[Scene], episodes: Sequence[Episode], encoder: Te
 
 def _stored_pool(pool: EpisodePool, store: FeatureStore, max_text_len: int) -> EpisodePool:
     """Fill ``pool`` from the store's tables (built first where missing): view features,
-    object names (for featurize), instruction tokens and sentence embeddings."""
-    observed = {}
-    for scan, scene in pool.scenes.items():
-        obs = [scene.observation(n) for n in scene.graph.ids]
-        if obs and all(o.view_features is not None for o in obs):
-            pool.features[scan] = encode_scene(scene, None)  # precomputed (DUET) features: nothing to encode
-        else:
-            observed[scan] = obs
+    object names (for featurize), instruction tokens and sentence embeddings. An image scene's
+    view texts come from the store too (its Q-space); its image rows from its observations."""
+    observed = {scan: [scene.observation(n) for n in scene.graph.ids] for scan, scene in pool.scenes.items()}
     instructions = [e.instruction for e in pool.episodes]
     strings = {t for obs in observed.values() for o in obs for t in (*o.view_texts, *(x.name for x in o.objects))}
     sentences, tokens = store.tables(sorted(strings.union(instructions)), instructions)
     for scan, obs in observed.items():
         ids = pool.scenes[scan].graph.ids
         views = sentences.rows([t for o in obs for t in o.view_texts]).reshape(len(ids), NUM_VIEWS, sentences.dim)
+        if has_image_rows(obs):
+            pool.features[scan] = image_features(scan, ids, obs, np.asarray(views, dtype=np.float32))
+            continue
         objects = tuple(np.array([sentences.row[x.name] for x in o.objects], dtype=np.int64) for o in obs)
         pool.features[scan] = SceneFeatures(scan, ids, views, sentences.vectors, objects)
     if tokens is not None:
@@ -132,13 +131,21 @@ def synthetic_pool(seeds: Sequence[int], episodes_per_house: int, episode_seed: 
 
 
 def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Sequence[str] | None, encoder: TextEncoder | None, max_text_len: int, max_episodes: int | None = None, seed: int = 0,
-                 store: FeatureStore | None = None, observations: str = "bbox") -> EpisodePool:
+                 store: FeatureStore | None = None, observations: str = "bbox", image: ImageObservations | None = None) -> EpisodePool:
     """REVERIE episodes of a split (optionally only some scans, a seeded subset), observed
     through ``observations`` (:mod:`navq_core.observations`); ``data_dir`` may be a dataset
-    already open (its own observation model then)."""
+    already open (its own observation model then). ``image``: an image agent's pool, whose
+    views and objects are also DUET's image rows (:func:`~navq_core.observations.duet.attach_duet`)."""
     from navq_core.data.reverie import ReverieDataset
     from navq_core.sim.scenes import reverie_episodes
 
     ds = data_dir if isinstance(data_dir, ReverieDataset) else ReverieDataset(data_dir, observations)
     episodes = reverie_episodes(ds, split, scans, max_episodes or 0, seed)
-    return build_pool([ds.scene(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len, store)
+    scenes = [ds.scene(s) for s in sorted({e.scan for e in episodes})]
+    if image is not None:
+        from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_duet
+
+        views = ViewFeatureStore(image.view_features, image.view_feat_dim)  # read lazily, held open by the scenes
+        objects = ObjectFeatureStore(image.object_features, image.view_feat_dim)
+        scenes = [attach_duet(scene, views, objects) for scene in scenes]
+    return build_pool(scenes, episodes, encoder, max_text_len, store)

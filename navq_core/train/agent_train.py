@@ -38,8 +38,9 @@ from tqdm import tqdm
 from navq_core.agent.batch_runner import RolloutMode, StepRecord, run_batch
 from navq_core.agent.navq_agent import NavQAgent
 from navq_core.agent.qsource import ModelQSource, QSource, make_q_source
-from navq_core.agent.spaces import TEXT_SPACE, observation_space
+from navq_core.agent.spaces import TEXT_SPACE, image_space, observation_space
 from navq_core.observations import BBOX, parse_observations
+from navq_core.observations.duet import DUET_VIEW_DIM, DUET_VIEW_MODEL, ImageObservations, valid_model_name
 from navq_core.checkpoints import AGENT_KIND, Checkpoint, agent_checkpoint, config_diff, load_agent, load_checkpoint
 from navq_core.config import ConfigError, allowed, check_fields, check_range
 from navq_core.constants import DATA_SOURCES as SOURCES, DEFAULT_GAMMA, Q_SOURCE_KINDS, REVERIE_MAX_STEPS
@@ -91,7 +92,9 @@ class AgentDataConfig:
     episodes_per_house: int = allowed(5, ge=1)
     data_dir: str = allowed("", says="a REVERIE-layout folder")  # reverie: a REVERIE-layout folder
     train_split: str = allowed("train", says="a split name of data_dir")
-    dev_scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: train scans held out as dev-unseen (never trained on)
+    # reverie: the split whose episodes select the model (e.g. val_unseen, as DUET); "" = data.dev_scans of train_split
+    dev_split: str = allowed("", says="a split name of data_dir, or empty")
+    dev_scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: train scans held out as dev-unseen (never trained on); with dev_split: only these of it
     train_scans: tuple[str, ...] = allowed((), says="scan ids")  # reverie: train only on these scans (a subset, e.g. ``navq bench train``); () = all but dev_scans
     max_train_episodes: int = allowed(0, ge=0)  # 0 = all
     max_dev_episodes: int = allowed(200, ge=0)
@@ -101,13 +104,34 @@ class AgentDataConfig:
     # reverie: the observation model of every view (navq_core.observations): bbox (REVERIE's 3 m
     # boxes) or sightline[:RANGE] (what a camera sees, RANGE metres, default 8); the checkpoint records it.
     observations: str = allowed("bbox", **OBSERVATIONS_RULE)
-    ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files", "observations")
+    # reverie, image agents (the paper's setting; README, "Reproduce the paper with image features"):
+    # DUET-layout HDF5 files of view and object features (navq_core.observations.duet). The agent
+    # then sees image rows per view and per object; ``observations`` stays the text model of its
+    # Q-model, R(N) and instruction-match cues. "" = a text agent.
+    view_features: str = allowed("", says="a DUET-layout view-feature HDF5 file")
+    object_features: str = allowed("", says="a DUET-layout object-feature HDF5 file (with directions, sizes, obj_ids)")
+    view_feat_dim: int = allowed(DUET_VIEW_DIM, ge=1)  # columns kept per row (DUET: the first 768); = model.view_dim
+    view_model: str = allowed(DUET_VIEW_MODEL, says="the image model that made the files (letters, digits, . _ -)")  # recorded; a robot's CLIP must match
+    ADDED_LATER: ClassVar[tuple[str, ...]] = ("extra_train_files", "observations", "dev_split", "view_features", "object_features", "view_feat_dim", "view_model")
 
     def __post_init__(self) -> None:
         check_fields(self)
         check_range("train_seeds", self.train_seeds)
         check_range("dev_seeds", self.dev_seeds)
         self.observations = parse_observations(self.observations).name
+        if bool(self.view_features) != bool(self.object_features):
+            key = "object_features" if self.view_features else "view_features"
+            raise ConfigError(key, getattr(self, key), "image agents need both data.view_features and data.object_features (DUET's two HDF5 files)")
+        if self.view_features and self.source != "reverie":
+            raise ConfigError("view_features", self.view_features, "image features are read for REVERIE folders: data.source=reverie")
+        if not valid_model_name(self.view_model):
+            raise ConfigError("view_model", self.view_model, "letters, digits, '.', '_' and '-' only")
+
+    def image(self) -> ImageObservations | None:
+        """The image observations of an image agent (None: a text agent)."""
+        if not self.view_features:
+            return None
+        return ImageObservations(self.view_features, self.object_features, self.view_feat_dim, self.view_model)
 
 
 @dataclass
@@ -171,6 +195,10 @@ class AgentTrainConfig:
             if Teacher.OFFLINE not in (self.pretrain_mode, self.dagger_teacher):
                 raise ConfigError("room_weight", self.room_weight,
                                   "trains on offline batches: set pretrain_mode=offline (or dagger_teacher=offline), or 0")
+        if self.data.view_features and self.model.view_dim != self.data.view_feat_dim:
+            raise ConfigError("model.view_dim", self.model.view_dim, f"must equal data.view_feat_dim ({self.data.view_feat_dim}): the image rows' width")
+        if self.data.view_features and self.model.q_dim != self.model.text_dim:
+            raise ConfigError("model.q_dim", self.model.q_dim, f"an image agent's Q-features are text features: model.text_dim ({self.model.text_dim})")
         if self.model.uses_future_batch and self.q_source == "none":
             raise ConfigError("q_source", self.q_source, "the agent's future branch needs Q-features: model, gt or observed (or model.future=False)")
 
@@ -279,8 +307,12 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, d.observations)
-        dev = reverie_pool(d.data_dir, d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store, d.observations)
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, d.observations, d.image())
+        if d.dev_split:  # DUET's selection split (val_unseen), on data.dev_scans of it if given
+            dev_scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.dev_split)})
+            dev_scans = [s for s in dev_scans if not d.dev_scans or s in set(d.dev_scans)]
+        dev = reverie_pool(d.data_dir, d.dev_split or d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store,
+                           d.observations, d.image())
         return train, dev
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
 
@@ -449,8 +481,10 @@ class AgentTrainer(Trainer):
 
     def checkpoint(self, done: int, full: bool) -> Checkpoint:
         cfg = self.cfg
-        ckpt = agent_checkpoint(self.model, encoder=cfg.encoder, observation_space=observation_space(TEXT_SPACE, self.encoder.name, self.observations),
-                                observations=self.observations, q_source=cfg.q_source, qmodel=self.qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg),
+        image = cfg.data.image()
+        space = observation_space(TEXT_SPACE, self.encoder.name, self.observations)
+        ckpt = agent_checkpoint(self.model, encoder=cfg.encoder, observation_space=space if image is None else image_space(image.name, space),
+                                observations=self.observations, image_observations=image.name if image else "", q_source=cfg.q_source, qmodel=self.qmodel, gamma=cfg.gamma, train_config=dataclasses.asdict(cfg),
                                 iteration=done, optimizer=self.optimizer if full else None, best_val=self.best_score)
         if full:
             ckpt.extra["rng"] = rng_states(self.rng, self.gen)

@@ -398,7 +398,7 @@ class OfflineSampler:
             walks_in = []
             for w, n, _ in todo:
                 states = walks[w].states[:n]
-                views = np.stack([s.step.views for s in states])
+                views = np.stack([s.step.qspace_views for s in states])  # the Q-model's (text) space
                 moves = np.stack([move_angles(a.step.position, b.step.position) for a, b in zip(states, states[1:])]) \
                     if len(states) > 1 else np.zeros((0, MOVE_ANGLE_DIM), np.float32)
                 walks_in.append(QWalk(views, moves, [candidate_angles(s.step) for s in states]))

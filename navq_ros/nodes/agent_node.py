@@ -139,6 +139,7 @@ class AgentNode(ModelLifecycleNode):
         self._max_text_len = 0
         self._q_dim = 0
         self._view_dim = 0
+        self._image = False
         self._hidden = 0
         self._fingerprint = ""  # of this model's TE + FE (FE outputs from qmodel_node must carry it)
         self._active = False
@@ -182,6 +183,7 @@ class AgentNode(ModelLifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._agent = NavQAgent(bundle.model, p.device)
         self._space = bundle.observation_space
+        self._image = bool(bundle.image_observations)  # image views: observations carry their text features too (q_data)
         cfg = bundle.model.config
         self._max_text_len, self._q_dim, self._view_dim, self._hidden = cfg.max_text_len, cfg.q_dim, cfg.view_dim, cfg.hidden
         if bundle.model.fe is not None:
@@ -199,7 +201,7 @@ class AgentNode(ModelLifecycleNode):
     def _warm_up(self) -> None:
         """One dummy step of each path, so the first real step does not pay torch's first-call costs."""
         t0 = time.perf_counter()
-        step = warm_up_step(self._view_dim)
+        step = warm_up_step(self._view_dim, q_dim=self._q_dim if self._image else None)
         agent = self._agent
         with _torch().no_grad():
             q = [np.zeros((len(step.candidates), self._q_dim), np.float32)]
@@ -303,7 +305,7 @@ class AgentNode(ModelLifecycleNode):
             self._gate.hold(msg.episode_id, msg)
             return
         try:
-            step = step_from_msg(msg, self._view_dim)
+            step = step_from_msg(msg, self._view_dim, expected_q_dim=self._q_dim if self._image else None)
         except NavqInputError as err:
             self._reject("observation", str(err))
             return

@@ -216,9 +216,11 @@ def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[ob
     return subs[0]
 
 
-def warm_up_step(dim: int, step: int = 0) -> StepInput:
-    """A made-up viewpoint (zero features, two candidates) to run a model once before real data."""
+def warm_up_step(dim: int, step: int = 0, q_dim: int | None = None) -> StepInput:
+    """A made-up viewpoint (zero features, two candidates) to run a model once before real data
+    (``q_dim``: an image agent's, whose views' text features are that wide)."""
     here = np.array([2.0 * step, 0.0, 0.0])
     cands = (Candidate("warm-up-n", tuple(here + [0.0, 2.0, 0.0]), 0.0, 0.0, 12, 2.0),
              Candidate("warm-up-e", tuple(here + [2.0, 0.0, 0.0]), math.pi / 2, 0.0, 15, 2.0))
-    return StepInput("warm-up", step, f"warm-up-{step}", here, 0.0, np.zeros((NUM_VIEWS, dim), np.float32), cands, ())
+    return StepInput("warm-up", step, f"warm-up-{step}", here, 0.0, np.zeros((NUM_VIEWS, dim), np.float32), cands, (),
+                     q_views=None if q_dim is None else np.zeros((NUM_VIEWS, q_dim), np.float32))

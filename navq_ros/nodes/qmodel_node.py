@@ -294,7 +294,7 @@ class QModelNode(ModelLifecycleNode):
             self._reject(f"stale episode id {msg.episode_id!r}: the episode has ended")
             return
         try:
-            step = step_from_msg(msg, self._in_dim)
+            step = step_from_msg(msg, expected_q_dim=self._in_dim)  # the views' text space (q_data of image views)
         except NavqInputError as err:
             self._reject(str(err))
             return

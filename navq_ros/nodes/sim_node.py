@@ -25,13 +25,14 @@ from navq_msgs.srv import StartEpisode
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
-from navq_core.agent.spaces import TEXT_SPACE, observation_space
+from navq_core.agent.spaces import TEXT_SPACE, image_space, observation_space
 from navq_core.agent.inputs import featurize
 from navq_core.constants import REVERIE_MAX_STEPS
 from navq_core.episode import EpisodeLedger, Outcome
 from navq_core.errors import NavqInputError
 from navq_core.features import SceneFeatures
 from navq_core.observations import BBOX, parse_observations
+from navq_core.observations.duet import DUET_VIEW_DIM, DUET_VIEW_MODEL, ImageObservations, valid_model_name
 from navq_core.scene import Scene
 from navq_core.sim.env import NavEnv
 from navq_core.sim.scenes import SCENE_SOURCES, EpisodeSource, SourceConfig, make_source
@@ -62,6 +63,10 @@ def _observations_spec(spec: str) -> str:
     return ""
 
 
+def _view_model_spec(name: str) -> str:
+    return "" if valid_model_name(name) else f"view_model {name!r}: letters, digits, '.', '_' and '-' only"
+
+
 PARAMS = (
     Param("scene_source", "synthetic", "where episodes come from: synthetic houses or a REVERIE-layout folder",
           read_only=True, choices=SCENE_SOURCES),
@@ -77,6 +82,14 @@ PARAMS = (
     Param("reverie.observations", "bbox", "the views' observation model: bbox (REVERIE's 3 m boxes), sightline or sightline:RANGE "
           "(what a camera sees within RANGE m): the agent checkpoint's (navq launch --checkpoint sets it)", read_only=True,
           check=_observations_spec),
+    Param("reverie.view_features", "", "an image agent's DUET-layout view-feature HDF5 file (\"\": text observations only); "
+          "the views' texts then go along as the Q-model's text space (Observation.q_data)", read_only=True),
+    Param("reverie.object_features", "", "an image agent's DUET-layout object-feature HDF5 file (directions, sizes, obj_ids)",
+          read_only=True),
+    Param("reverie.view_feat_dim", DUET_VIEW_DIM, "columns kept per image row: the image agent's view_dim (navq launch --checkpoint sets it)",
+          read_only=True, low=1, high=100_000),
+    Param("reverie.view_model", DUET_VIEW_MODEL, "the image model that made the files: the image agent's (navq launch --checkpoint sets it)",
+          read_only=True, check=_view_model_spec),
     Param("encoder", "minilm", "text encoder spec of the view and object features: the agent checkpoint's "
           "(minilm, hash, hash:<dim>, clip:<model>:<weights>)", read_only=True, check=_encoder_spec),
     Param("max_steps", REVERIE_MAX_STEPS, "decision budget per episode (REVERIE 15, SOON 20); applies to the next episode",
@@ -105,6 +118,10 @@ class SimParams:
     reverie_scans: tuple[str, ...]
     reverie_max_episodes: int
     reverie_observations: str
+    reverie_view_features: str
+    reverie_object_features: str
+    reverie_view_feat_dim: int
+    reverie_view_model: str
     encoder: str
     max_steps: int
     decision_timeout_s: float
@@ -117,7 +134,15 @@ class SimParams:
         return SourceConfig(kind=self.scene_source, split=self.synthetic_split, house_offset=self.synthetic_house_offset,
                             num_houses=self.synthetic_num_houses, episodes_per_house=self.synthetic_episodes_per_house,
                             data_dir=self.reverie_data_dir, reverie_split=self.reverie_split, scans=self.reverie_scans,
-                            max_episodes=self.reverie_max_episodes, observations=self.reverie_observations)
+                            max_episodes=self.reverie_max_episodes, observations=self.reverie_observations, image=self.image())
+
+    def image(self) -> ImageObservations | None:
+        """An image agent's observations (None: text only)."""
+        if self.scene_source != "reverie" or not (self.reverie_view_features or self.reverie_object_features):
+            return None
+        if not (self.reverie_view_features and self.reverie_object_features):
+            raise NavqInputError("image observations need both reverie.view_features and reverie.object_features", "sim_node")
+        return ImageObservations(self.reverie_view_features, self.reverie_object_features, self.reverie_view_feat_dim, self.reverie_view_model)
 
 
 @dataclass
@@ -219,7 +244,9 @@ class SimNode(Node):
         """The announced observation space: the encoder's, and the REVERIE observation model (synthetic houses: their own)."""
         p = self.params.current
         observations = p.reverie_observations if p.scene_source == "reverie" else BBOX
-        return observation_space(TEXT_SPACE, self.encoder.name, parse_observations(observations).name)
+        space = observation_space(TEXT_SPACE, self.encoder.name, parse_observations(observations).name)
+        image = p.image()
+        return space if image is None else image_space(image.name, space)
 
     # ------------------------------------------------------------------ steps
     def _publish_observation(self, obs: SimObservation) -> None:

@@ -56,6 +56,36 @@ def test_observation_round_trip_is_exact(step) -> None:
         assert (a.heading, a.elevation, a.size) == (b.heading, b.elevation, b.size)
 
 
+def test_image_views_carry_their_text_features_and_each_reader_checks_its_space(step) -> None:
+    """An image step's views (image rows) and q_views (their texts, the Q-model's space) both cross the wire."""
+    import dataclasses
+
+    s, names = step
+    rng = np.random.default_rng(0)
+    image = dataclasses.replace(s, views=rng.normal(size=(36, 768)).astype(np.float32), q_views=s.views,
+                                objects=tuple(dataclasses.replace(o, feature=rng.normal(size=768).astype(np.float32)) for o in s.objects))
+    msg = _wire(cv.step_to_msg(image, "ep#1", object_names=names))
+    assert (msg.dim, msg.q_dim) == (768, s.views.shape[1])
+    back = cv.step_from_msg(msg, expected_dim=768, expected_q_dim=s.views.shape[1])  # agent_node of an image agent
+    np.testing.assert_array_equal(back.views, image.views)
+    np.testing.assert_array_equal(back.q_views, s.views)
+    np.testing.assert_array_equal(back.descriptor, s.descriptor)  # R(N) stays in the text space
+    assert cv.step_from_msg(msg, expected_q_dim=s.views.shape[1]).q_views is not None  # qmodel_node reads the text space
+    text = _wire(cv.step_to_msg(s, "ep#1", object_names=names))
+    assert text.q_dim == 0 and len(text.q_data) == 0 and cv.step_from_msg(text).q_views is None
+    with pytest.raises(NavqInputError, match=r"features \(no q_data: the views are the text space\) are 768-d, the Q-model's text space is"):
+        cv.step_from_msg(_wire(cv.step_to_msg(dataclasses.replace(image, q_views=None), "ep#1", object_names=names)), 768,
+                         expected_q_dim=s.views.shape[1])  # an image source that left its texts out
+    with pytest.raises(NavqInputError, match=r"q_data \(the views' text features\) are"):
+        cv.step_from_msg(msg, expected_q_dim=512)
+    msg.q_data = msg.q_data[:-1]
+    with pytest.raises(NavqInputError, match="wrong dimension: q_data has"):
+        cv.step_from_msg(msg, 768)
+    text.q_data = [0.0] * 4
+    with pytest.raises(NavqInputError, match="q_data holds 4 values with q_dim 0"):
+        cv.step_from_msg(text)
+
+
 @pytest.mark.parametrize("breakage, reason", [
     (lambda m: setattr(m, "dim", 12), "wrong dimension"),
     (lambda m: setattr(m, "num_views", 12), "num_views is 12"),

@@ -42,7 +42,7 @@ data:
   view_features: features/duet/views.hdf5      # DUET-layout view features: "<scan>_<vp>" -> (36, 768[+1000])
   object_features: features/duet/objects.hdf5  # DUET-layout object features with directions, sizes, obj_ids
   view_feat_dim: 768
-  view_model: clip-vit-b16
+  view_model: clip-vit-b-16
 encoder: minilm
 q_source: model
 qmodel: checkpoints/reverie_text/qmodel.pt   # bbox text, MiniLM, 384-d Q-features

@@ -184,7 +184,7 @@ class AgentBundle:
     gamma: float  # of the ground-truth Q-features (q_source == "gt")
     source: str  # the checkpoint file
     observations: str = BBOX  # the observation model of its training views (navq_core.observations); older checkpoints: bbox
-    # An image agent's image rows, e.g. "duet:clip-vit-b16:768" (navq_core.observations.duet); "": a text agent
+    # An image agent's image rows, e.g. "duet:clip-vit-b-16:768" (navq_core.observations.duet); "": a text agent
     image_observations: str = ""
 
     @property

@@ -108,6 +108,8 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
             _, model, width = image.split(":")
             extra["sim_node"].setdefault("reverie.view_model", model)
             extra["sim_node"].setdefault("reverie.view_feat_dim", int(width))
+            extra["map_bridge_node"].setdefault("view_text_encoder", encoder)  # clip mode: the views' texts are its Q-space
+            extra["map_bridge_node"].setdefault("mode", "clip")
         extra["map_bridge_node"].setdefault("encoder", encoder)
         if observations.startswith(f"{SIGHTLINE}:"):  # a detector's labels then stop at the checkpoint's range
             extra["map_bridge_node"].setdefault("sight_range_m", parse_observations(observations).sight_range_m)

@@ -25,12 +25,12 @@ def observation_space(kind: str, encoder_name: str, observations: str = DEFAULT_
     return tag if observations in ("", DEFAULT_OBSERVATIONS) else f"{tag}{OBSERVATIONS_JOINER}{observations}"
 
 
-IMAGE_BESIDE_TEXT = "|"  # "image:duet:clip-vit-b16:768|text:minilm-l6-v2+sightline:8": image rows, then the text space beside them
+IMAGE_BESIDE_TEXT = "|"  # "image:duet:clip-vit-b-16:768|text:minilm-l6-v2+sightline:8": image rows, then the text space beside them
 
 
 def image_space(image_observations: str, text_space: str) -> str:
     """The tag of an image agent with a text Q-space: its image rows' model (e.g.
-    "duet:clip-vit-b16:768", navq_core.observations.duet) and the text space of its view texts."""
+    "duet:clip-vit-b-16:768", navq_core.observations.duet) and the text space of its view texts."""
     return f"{IMAGE_SPACE}:{image_observations}{IMAGE_BESIDE_TEXT}{text_space}"
 
 
@@ -39,3 +39,22 @@ def same_space(announced: str, expected: str) -> bool:
     if not announced.startswith((f"{TEXT_SPACE}:", f"{IMAGE_SPACE}:")):
         announced = observation_space(TEXT_SPACE, announced)
     return announced == expected
+
+
+def _image_rows(space: str) -> tuple[str, int] | None:
+    """(view model, width) of an image agent's space tag ("image:duet:<model>:<width>|..."), else None."""
+    head = space.split(IMAGE_BESIDE_TEXT, 1)[0] if IMAGE_BESIDE_TEXT in space else ""
+    parts = head.split(":")
+    if len(parts) != 4 or parts[0] != IMAGE_SPACE or not parts[3].isdigit():
+        return None
+    return parts[2], int(parts[3])
+
+
+def space_mismatch(announced: str, expected: str) -> str:
+    """Why a source's space is not a checkpoint's, in one clause: both tags, and for two image
+    agents' spaces which image model and width the checkpoint needs."""
+    why = f"the observations are in space {announced}, this checkpoint was trained in {expected}"
+    mine, theirs = _image_rows(expected), _image_rows(announced)
+    if mine and theirs and mine != theirs:
+        return f"{why}: it needs {mine[1]}-d rows of {mine[0]} (map_bridge_node clip.model for clip-*), the source sends {theirs[1]}-d rows of {theirs[0]}"
+    return why

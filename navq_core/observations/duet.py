@@ -48,8 +48,15 @@ ANGLE_DIMS = 2  # directions are (heading, elevation)
 SIZE_DIMS = 2  # sizes are (width, height) in pixels
 DUET = "duet"  # the kind's name in checkpoints: "duet:<view_model>:<view_feat_dim>"
 DUET_VIEW_DIM = 768  # DUET keeps the first 768 columns (ViT-B/16's width) of rows that may carry 1000 logits more
-DUET_VIEW_MODEL = "clip-vit-b16"  # the image model behind DUET's / ScaleVLN's CLIP view features
+CLIP_VIEW_MODEL_PREFIX = "clip-"  # an open_clip model's view-model name: "clip-" + its name in lower case (ViT-B-16 -> clip-vit-b-16)
+DUET_VIEW_MODEL = "clip-vit-b-16"  # the paper's image model (CLIP ViT-B/16): what map_bridge_node's clip mode with ViT-B-16 matches
 _MODEL_NAME = re.compile(r"^[A-Za-z0-9._-]+$")  # no ':' or '|': the name sits inside an observation-space tag
+
+
+def clip_view_model(open_clip_model: str) -> str:
+    """The view-model name of rows an open_clip model's image tower makes (what map_bridge_node's
+    clip mode announces): ``ViT-B-16`` -> ``clip-vit-b-16``."""
+    return CLIP_VIEW_MODEL_PREFIX + open_clip_model.lower()
 
 
 def valid_model_name(name: str) -> bool:
@@ -66,7 +73,7 @@ class ImageObservations:
         object_features: the object-feature HDF5 file (``data.object_features``).
         view_feat_dim: columns kept per row (``data.view_feat_dim``); the agent's ``model.view_dim``.
         view_model: the image model that made the rows (``data.view_model``): checkpoints record it
-            and a robot's CLIP must be the same model.
+            and a robot's CLIP must be the same model (:func:`clip_view_model` names open_clip's).
     """
 
     view_features: str
@@ -82,7 +89,7 @@ class ImageObservations:
 
     @property
     def name(self) -> str:
-        """What a checkpoint records, e.g. ``duet:clip-vit-b16:768`` (paths stay the user's)."""
+        """What a checkpoint records, e.g. ``duet:clip-vit-b-16:768`` (paths stay the user's)."""
         return f"{DUET}:{self.view_model}:{self.view_feat_dim}"
 
     @contextmanager

@@ -83,11 +83,14 @@ def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], f
 
 
 def waypoint_inputs(encoder, graph: NavGraph, node: str, labels: Mapping[int, Sequence[Detection]],
-                    images: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, tuple[ObjectInput, ...], list[str]]:
-    """A waypoint's (36, D) view features, its objects and their names, as map_bridge_node's worker encodes them.
+                    images: Sequence[np.ndarray] | None = None,
+                    text_encoder=None) -> tuple[np.ndarray, tuple[ObjectInput, ...], list[str], np.ndarray | None]:
+    """A waypoint's (36, D) view features, its objects, their names and (36, Dq) q_views, as
+    map_bridge_node's worker encodes them.
 
     The view texts (labels mode) or the filled panorama's ``images`` (clip mode) go through
-    ``encoder``; the objects are the labelled detections either way.
+    ``encoder``; the objects are the labelled detections either way. ``text_encoder`` (an image
+    agent's Q-space) also encodes the view texts as the q_views; None leaves them out.
     """
     meta = graph.metadata.get(node, {})
     obs = labels_observation(node, labels, floor_cue_of(meta), str(meta.get("description", "")))
@@ -99,4 +102,5 @@ def waypoint_inputs(encoder, graph: NavGraph, node: str, labels: Mapping[int, Se
         views = encoder.encode_images(list(distinct.values()))[[order[id(im)] for im in images]]
     names = encoder.encode([o.name for o in obs.objects]) if obs.objects else np.zeros((0, views.shape[1]), np.float32)
     objects = tuple(ObjectInput(o.obj_id, names[j], o.heading, o.elevation, o.size) for j, o in enumerate(obs.objects))
-    return np.asarray(views, dtype=np.float32), objects, [o.name for o in obs.objects]
+    q_views = None if text_encoder is None else np.asarray(text_encoder.encode(list(obs.view_texts)), dtype=np.float32)
+    return np.asarray(views, dtype=np.float32), objects, [o.name for o in obs.objects], q_views

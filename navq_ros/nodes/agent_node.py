@@ -61,7 +61,7 @@ from std_msgs.msg import Header
 from navq_core.agent.episode_gate import HELD_KEPT, Admission, EpisodeGate, remember
 from navq_core.agent.inputs import StepInput, encode_instruction
 from navq_core.agent.qjoin import Arrival, QJoin, StepKey
-from navq_core.agent.spaces import same_space
+from navq_core.agent.spaces import same_space, space_mismatch
 from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
 from navq_core.paths import resolve
@@ -265,7 +265,7 @@ class AgentNode(ModelLifecycleNode):
                 self.get_logger().warning(f"refused episode {msg.episode_id} {why}: its observations go unanswered")
             return
         if msg.feature_space and not same_space(msg.feature_space, self._space):
-            why = (f"the observations are in space {msg.feature_space}, this checkpoint was trained in {self._space} "
+            why = (f"{space_mismatch(msg.feature_space, self._space)} "
                    "(run the bridge / simulator in the checkpoint's mode and encoder, or use a checkpoint of that space)")
             self._gate.refuse(msg.episode_id, why)
             self._reject("instruction", f"episode {msg.episode_id}: {why}; not answering its observations")

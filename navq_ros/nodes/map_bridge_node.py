@@ -55,7 +55,7 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
 from navq_core.agent.inputs import StepInput
-from navq_core.agent.spaces import IMAGE_SPACE, TEXT_SPACE, observation_space
+from navq_core.agent.spaces import IMAGE_SPACE, TEXT_SPACE, image_space, observation_space
 from navq_core.observations import BBOX, MAX_SIGHT_RANGE_M, SIGHTLINE, ObservationModel
 from navq_core.constants import NUM_HEADINGS, REVERIE_MAX_STEPS
 from navq_core.episode import EpisodeLedger, Outcome
@@ -64,6 +64,7 @@ from navq_core.graph.geometry import heading_from_yaw
 from navq_core.graph.navgraph import NavGraph
 from navq_core.robot.arrival import ArrivalMonitor
 from navq_core.robot.bridge import BridgeEpisode, Command, Encode, End, Phase, SendGoal, Sense, ShowPath, Warn
+from navq_core.observations.duet import DUET, clip_view_model
 from navq_core.observations.labels import waypoint_inputs
 from navq_core.observations.panorama import Panorama
 from navq_core.walk import KnownMapWalk
@@ -110,6 +111,10 @@ PARAMS = (
     Param("clip.model", "ViT-B-32", "clip mode: the open_clip architecture", read_only=True),
     Param("clip.weights", "", "clip mode: local weights file (.pt/.bin/.safetensors); never downloaded", read_only=True),
     Param("clip.allow_random", False, "clip mode without weights: random weights (tests only)", read_only=True),
+    Param("view_text_encoder", "", "clip mode for an image agent (trained on DUET-layout CLIP rows: README, \"Reproduce the paper "
+          "with image features\"): also encode the detections' view texts with this text encoder, the agent's Q-space, sent as "
+          "Observation.q_data (navq launch --checkpoint sets it for an image checkpoint); \"\" = the views are the agent's own space",
+          read_only=True),
     Param("cameras", ("camera/image_raw:0:0",), "clip mode: 'topic:yaw_offset_deg:pitch_deg' per camera (yaw counter-clockwise "
           "from the robot's front, REP 103)", read_only=True, check=_cameras),
     Param("panorama_rows", ("down", "level", "up"), "the rows the sensors cover (down, level, up): a panorama is complete "
@@ -151,6 +156,7 @@ class BridgeParams:
     clip_model: str
     clip_weights: str
     clip_allow_random: bool
+    view_text_encoder: str
     cameras: tuple[str, ...]
     panorama_rows: tuple[str, ...]
     panorama_timeout_s: float
@@ -198,8 +204,8 @@ class MapBridgeNode(Node):
         self.graph: NavGraph = load_graph(p.map)
         self.frame = p.frame_id or self.graph.frame
         self.encoder = self._make_encoder(p)
-        sightline = ObservationModel(SIGHTLINE, p.sight_range_m).name if p.mode == "labels" and p.sight_range_m > 0 else BBOX
-        self.space = observation_space(TEXT_SPACE if p.mode == "labels" else IMAGE_SPACE, self.encoder.name, sightline)
+        self.text_encoder = self._make_text_encoder(p)  # an image agent's Q-space (None: the views are the agent's space)
+        self.space = self._space(p)
         self.rows = sorted({ROWS[r] for r in p.panorama_rows})
         self.ledger = EpisodeLedger()
         self._run: _Run | None = None  # set exactly while the ledger has an episode running
@@ -245,6 +251,28 @@ class MapBridgeNode(Node):
         if not p.clip_weights and not p.clip_allow_random:
             raise NavqInputError("clip mode needs clip.weights (a local open_clip weights file)", "map_bridge_node clip.weights")
         return make_text_encoder(f"clip:{p.clip_model}:{p.clip_weights or 'random'}", cache_dir=None, allow_random=p.clip_allow_random)
+
+    @staticmethod
+    def _make_text_encoder(p: BridgeParams):
+        if not p.view_text_encoder:
+            return None
+        if p.mode != "clip":
+            raise NavqInputError("view_text_encoder is for clip mode (an image agent); labels mode encodes the texts with encoder",
+                                 "map_bridge_node view_text_encoder")
+        from navq_core.encoders import default_cache_dir, make_text_encoder
+
+        return make_text_encoder(p.view_text_encoder, cache_dir=default_cache_dir())
+
+    def _space(self, p: BridgeParams) -> str:
+        """The announced observation space: text (labels), CLIP's (clip), or an image agent's DUET-layout rows
+        beside the texts' space (clip with view_text_encoder)."""
+        texts = ObservationModel(SIGHTLINE, p.sight_range_m).name if p.sight_range_m > 0 else BBOX
+        if p.mode == "labels":
+            return observation_space(TEXT_SPACE, self.encoder.name, texts)
+        if self.text_encoder is None:
+            return observation_space(IMAGE_SPACE, self.encoder.name)
+        rows = f"{DUET}:{clip_view_model(p.clip_model)}:{self.encoder.dim}"
+        return image_space(rows, observation_space(TEXT_SPACE, self.text_encoder.name, texts))
 
     # ------------------------------------------------------------------ robot state
     def _on_pose(self, msg) -> None:
@@ -370,7 +398,7 @@ class MapBridgeNode(Node):
             self.get_logger().warning(f"episode {run.episode_id}: panorama at {c.node} has {len(pano)} of "
                                       f"{len(self.rows) * NUM_HEADINGS} views after {p.panorama_timeout_s:g} s; filling the rest")
         future = self._worker.submit(waypoint_inputs, self.encoder, self.graph, c.node, dict(run.labels.cells),
-                                     run.images.filled() if p.mode == "clip" else None)
+                                     run.images.filled() if p.mode == "clip" else None, self.text_encoder)
         key = (run.episode_id, c.step)
         future.add_done_callback(lambda f: (self._encoded.append((*key, f)), self._wake.trigger()))
 
@@ -381,14 +409,14 @@ class MapBridgeNode(Node):
             if run is None or run.episode_id != episode_id or not run.bridge.encoded(step, time.monotonic()):
                 continue
             try:
-                views, objects, names = future.result()
+                views, objects, names, q_views = future.result()
             except (NavqInputError, ValueError, RuntimeError) as err:
                 self.get_logger().error(f"episode {episode_id}: cannot encode the panorama: {err}")
                 self._apply(run.bridge.fail(Outcome.ABORTED, f"encoding failed: {err}"))
                 continue
             walk = run.bridge.walk
             step_in = StepInput(run.episode_id, walk.steps, walk.current, self.graph.position(walk.current).copy(),
-                                walk.heading(run.start_heading), views, walk.candidates(), objects, tuple(sorted(walk.blocked)))
+                                walk.heading(run.start_heading), views, walk.candidates(), objects, tuple(sorted(walk.blocked)), q_views)
             self._publish_path(run)  # first: the path is not on the observation -> decision critical path
             self._episode_pub.observation(step_in, run.episode_id, names, self.frame)
 

@@ -36,8 +36,8 @@ def image_checkpoint(path: Path) -> Path:
 
     torch.manual_seed(0)
     cfg = NavQConfig(view_dim=768, hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1, fe_layers=1, max_text_len=64)
-    return save_agent(path, NavQModel(cfg).eval(), encoder="minilm", observation_space=image_space("duet:clip-vit-b16:768", "text:minilm-l6-v2"),
-                      q_source="model", qmodel=load_qmodel(REPO / "checkpoints/reverie_text/qmodel.pt"), image_observations="duet:clip-vit-b16:768")
+    return save_agent(path, NavQModel(cfg).eval(), encoder="minilm", observation_space=image_space("duet:clip-vit-b-16:768", "text:minilm-l6-v2"),
+                      q_source="model", qmodel=load_qmodel(REPO / "checkpoints/reverie_text/qmodel.pt"), image_observations="duet:clip-vit-b-16:768")
 
 
 def inprocess(ckpt: Path, reverie_dir: Path, views: Path, objects: Path) -> list:
@@ -101,4 +101,4 @@ def test_an_image_agent_walks_the_inprocess_trajectories_through_three_processes
         assert all(d is not None and not d.history_only for d in decisions), "a decision went without Q-features"
     lines = [ln for name in ("sim_node", "qmodel_node", "agent_node") for ln in system.log.of(name)]
     assert not [ln for ln in lines if "reject" in ln.lower() or "wrong dimension" in ln], lines[-10:]
-    assert any("observation space image:duet:clip-vit-b16:768|text:minilm-l6-v2" in ln or "duet:clip-vit-b16:768" in ln for ln in lines), lines[:20]
+    assert any("observation space image:duet:clip-vit-b-16:768|text:minilm-l6-v2" in ln or "duet:clip-vit-b-16:768" in ln for ln in lines), lines[:20]

@@ -119,8 +119,8 @@ def test_stages_2_and_3_train_an_image_agent_that_records_both_models(trained: t
     path, summary = trained
     assert summary["last"]["phase"] == "dagger" and summary["last"]["iter"] == 6  # 4 stage-2 + 2 stage-3 iterations
     bundle = load_agent(path)
-    assert bundle.image_observations == "duet:clip-vit-b16:768" and bundle.observations == "bbox"
-    assert bundle.observation_space == "image:duet:clip-vit-b16:768|text:minilm-l6-v2"
+    assert bundle.image_observations == "duet:clip-vit-b-16:768" and bundle.observations == "bbox"
+    assert bundle.observation_space == "image:duet:clip-vit-b-16:768|text:minilm-l6-v2"
     assert bundle.model.config.view_dim == 768 and bundle.model.config.q_dim == 384 and bundle.qmodel is not None
 
 
@@ -132,7 +132,7 @@ def test_navq_eval_runs_an_image_agent_on_the_files_from_another_directory(train
                              "--checkpoint", str(path), "--view-features", str(views), "--object-features", str(objects),
                              "--out", str(tmp_path / "p.json"), cwd=tmp_path))
     assert summary["episodes"] == summary["n"] == 6 and summary["invalid"] == 0
-    assert summary["image_observations"] == "duet:clip-vit-b16:768"
+    assert summary["image_observations"] == "duet:clip-vit-b-16:768"
     assert len(json.loads((tmp_path / "p.json").read_text())) == 6
 
 
@@ -141,7 +141,7 @@ def test_eval_refuses_each_mix_of_spaces(trained: tuple[Path, dict], files: tupl
     views, objects = files
     base = ["eval", "--data-dir", str(reverie_dir), "--split", "train", "--scans", DEV_SCAN, "--out", str(tmp_path / "p.json")]
     line = one_error_line(navq(*base, "--checkpoint", str(path)))  # an image agent on text observations
-    assert str(path) in line and "image agent (duet:clip-vit-b16:768)" in line and "--view-features and --object-features" in line
+    assert str(path) in line and "image agent (duet:clip-vit-b-16:768)" in line and "--view-features and --object-features" in line
     line = one_error_line(navq(*base, "--checkpoint", str(path), "--view-features", str(views)))
     assert "give --object-features" in line
     text_agent = REPO / "checkpoints/reverie_text/navq.pt"  # a text agent on image observations

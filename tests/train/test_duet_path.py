@@ -218,3 +218,26 @@ def test_stages_2_and_3_and_eval_run_on_cuda_in_bf16(files: tuple[Path, Path], r
     ev = last_json(navq("eval", "--data-dir", str(reverie_dir), "--split", "train", "--scans", DEV_SCAN, "--checkpoint", str(tmp_path / "run/best.pt"),
                         "--view-features", str(views), "--object-features", str(objects), "--device", "cuda", "--out", str(tmp_path / "p.json")))
     assert ev["episodes"] == ev["n"] > 0
+
+
+@pytest.mark.slow
+def test_navq_ablate_runs_image_rows(files: tuple[Path, Path], reverie_dir: Path, tmp_path: Path) -> None:
+    """Table 4 rows of image agents: the agent config and eval arguments name the files, nothing else changes."""
+    import yaml
+
+    views, objects = files
+    config = tmp_path / "ablate.yaml"
+    config.write_text(yaml.safe_dump({
+        "agent_config": str(CPU_CONFIG),
+        "agent_overrides": [f"data.data_dir={reverie_dir}", f"data.view_features={views}", f"data.object_features={objects}", f"qmodel={QMODEL}"],
+        "qmodel": str(QMODEL),
+        "eval_args": ["--data-dir", str(reverie_dir), "--split", "train", "--scans", DEV_SCAN, "--view-features", str(views),
+                      "--object-features", str(objects)],
+        "rows": [{"name": "baseline", "label": "history-only", "overrides": ["model.future=False", "q_source=none", "qmodel="]},
+                 {"name": "full", "label": "NavQ", "overrides": []}],
+        "out_dir": str(tmp_path / "out"), "jobs": 1}))
+    assert last_json(navq("ablate", "--config", str(config), cwd=tmp_path))["rows"] == 2
+    table = json.loads((tmp_path / "out/results.json").read_text())["table4"]
+    assert [r["name"] for r in table] == ["baseline", "full"] and all(r["test"]["n"] == 3 for r in table)  # gZ6f7yhEvPG's 3 episodes
+    for name in ("baseline", "full"):
+        assert load_agent(tmp_path / "out/rows" / name / "best.pt").image_observations == "duet:clip-vit-b-16:768"

@@ -163,10 +163,12 @@ def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str
         raise NavqInputError(f"wrong dimension: num_views is {msg.num_views}, expected {NUM_VIEWS}", where)
     if msg.dim == 0 or (expected_dim is not None and msg.dim != expected_dim):
         raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, the model takes {expected_dim}-d", where)
-    q_space_dim = msg.q_dim or msg.dim
-    if expected_q_dim is not None and q_space_dim != expected_q_dim:
-        what = "q_data (the views' text features)" if msg.q_dim else "features (no q_data: the views are the text space)"
-        raise NavqInputError(f"wrong dimension: {what} are {q_space_dim}-d, the Q-model's text space is {expected_q_dim}-d", where)
+    if expected_q_dim is not None and (msg.q_dim or msg.dim) != expected_q_dim:
+        if msg.q_dim:
+            raise NavqInputError(f"wrong dimension: q_data (the views' text features) are {msg.q_dim}-d, the Q-model's text space is "
+                                 f"{expected_q_dim}-d", where)
+        raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, the Q-model's text space is {expected_q_dim}-d "
+                             "(no q_data: the views must be that space)", where)
     views = matrix(msg.data, NUM_VIEWS, msg.dim, "view features", where)
     q_views = matrix(msg.q_data, NUM_VIEWS, msg.q_dim, "q_data", where) if msg.q_dim else None
     if q_views is None and len(msg.q_data):

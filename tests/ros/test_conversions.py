@@ -73,7 +73,7 @@ def test_image_views_carry_their_text_features_and_each_reader_checks_its_space(
     assert cv.step_from_msg(msg, expected_q_dim=s.views.shape[1]).q_views is not None  # qmodel_node reads the text space
     text = _wire(cv.step_to_msg(s, "ep#1", object_names=names))
     assert text.q_dim == 0 and len(text.q_data) == 0 and cv.step_from_msg(text).q_views is None
-    with pytest.raises(NavqInputError, match=r"features \(no q_data: the views are the text space\) are 768-d, the Q-model's text space is"):
+    with pytest.raises(NavqInputError, match=r"features are 768-d, the Q-model's text space is \d+-d \(no q_data"):
         cv.step_from_msg(_wire(cv.step_to_msg(dataclasses.replace(image, q_views=None), "ep#1", object_names=names)), 768,
                          expected_q_dim=s.views.shape[1])  # an image source that left its texts out
     with pytest.raises(NavqInputError, match=r"q_data \(the views' text features\) are"):

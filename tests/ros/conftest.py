@@ -11,6 +11,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -191,3 +192,29 @@ def overlay_dir() -> Iterator[Path]:
         yield Path(tmp)
 
 
+
+
+def assert_alive(*bringups) -> None:
+    """Fail with the last lines of the first node that exited."""
+    for bringup in bringups:
+        dead = bringup.failed()
+        assert dead is None, f"{dead[0]} exited ({dead[1]}): {bringup.output(dead[0])[-5:]}"
+
+
+@contextmanager
+def brought_up(specs, env: dict[str, str], driver_name: str, need_q_model: bool = True) -> Iterator[tuple]:
+    """(bringup, driver, log) of nodes started from ``specs`` and a driver that saw them ready;
+    on leaving, every node must exit 0 on SIGINT."""
+    from navq_core.process import Bringup
+    from navq_ros.driver import EpisodeDriver, ros_session
+
+    log = LineLog()
+    bringup = Bringup(specs, sink=log, env=env).start()
+    try:
+        with ros_session() as own:
+            driver = own(EpisodeDriver(driver_name))
+            driver.wait_ready(need_q_model, STARTUP_S, check=lambda: assert_alive(bringup))
+            yield bringup, driver, log
+    finally:
+        codes = bringup.stop()
+    assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"

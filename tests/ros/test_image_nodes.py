@@ -15,9 +15,7 @@ import pytest
 
 pytest.importorskip("navq_msgs", reason="navq_msgs is not built into this environment (run `make setup`)")
 
-from conftest import STARTUP_S  # noqa: E402
-from navq_core.process import Bringup, LineLog  # noqa: E402
-from navq_ros.driver import EpisodeDriver, ros_session  # noqa: E402
+from conftest import assert_alive, brought_up  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 from tests.duet_files import write_duet_files  # noqa: E402
 
@@ -71,28 +69,15 @@ def system(ros_env, overlay_dir, reverie_dir, tmp_path_factory) -> Iterator[Simp
            "reverie.view_features": str(views), "reverie.object_features": str(objects), "min_listeners": 3, "decision_timeout_s": 60.0}
     specs = launch_specs(None, str(ckpt), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "image_nodes",
                          {"sim_node": sim, "agent_node": {"q_deadline_ms": 10_000.0}})
-    log = LineLog()
-    bringup = Bringup(specs, sink=log, env=ros_env).start()
-    try:
-        with ros_session() as own:
-            driver = own(EpisodeDriver("image_test_driver"))
-            driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
-            yield SimpleNamespace(bringup=bringup, driver=driver, log=log, reference=inprocess(ckpt, reverie_dir, views, objects))
-    finally:
-        codes = bringup.stop()
-    assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
-
-
-def _alive(bringup: Bringup) -> None:
-    dead = bringup.failed()
-    assert dead is None, f"{dead[0]} exited ({dead[1]}): {bringup.output(dead[0])[-5:]}"
+    with brought_up(specs, ros_env, "image_test_driver") as (bringup, driver, log):
+        yield SimpleNamespace(bringup=bringup, driver=driver, log=log, reference=inprocess(ckpt, reverie_dir, views, objects))
 
 
 @pytest.mark.slow
 def test_an_image_agent_walks_the_inprocess_trajectories_through_three_processes(system) -> None:
     assert len(system.reference) == 3
     for k, run in enumerate(system.reference):
-        trace = system.driver.run_episode(index=k, timeout=EPISODE_S, check=lambda: _alive(system.bringup))
+        trace = system.driver.run_episode(index=k, timeout=EPISODE_S, check=lambda: assert_alive(system.bringup))
         r = trace.result
         assert r.instr_id == run.instr_id and tuple(r.trajectory) == run.trajectory, f"episode {k}"
         assert (r.pred_object_id or None) == run.pred_obj_id

@@ -26,9 +26,9 @@ from navq_msgs.msg import Decision  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from conftest import SPLIT, STARTUP_S, LineLog, sim_overrides  # noqa: E402
+from conftest import SPLIT, STARTUP_S, assert_alive, brought_up, sim_overrides  # noqa: E402
 from navq_ros import qos, topics  # noqa: E402
-from navq_ros.driver import EpisodeDriver, ros_session  # noqa: E402
+from navq_ros.driver import EpisodeDriver  # noqa: E402
 from navq_core.process import Bringup  # noqa: E402
 from navq_ros.launcher import launch_specs  # noqa: E402
 
@@ -37,24 +37,15 @@ EPISODE_S = 60.0
 
 @pytest.fixture(scope="module")
 def system(fault_env, checkpoints, overlay_dir) -> Iterator[SimpleNamespace]:
-    log = LineLog()
     overrides = {"sim_node": sim_overrides(min_listeners=3),  # agent, Q-model and the driver all get step 0
                  "agent_node": {"q_deadline_ms": 10_000.0}}  # never history-only by accident
     specs = launch_specs(None, str(checkpoints.navq), ["sim_node", "qmodel_node", "agent_node"], overlay_dir / "nodes", overrides)
-    bringup = Bringup(specs, sink=log, env=fault_env).start()
-    try:
-        with ros_session() as own:
-            driver = own(EpisodeDriver("test_driver"))
-            driver.wait_ready(True, STARTUP_S, check=lambda: _alive(bringup))
-            yield SimpleNamespace(bringup=bringup, driver=driver, log=log, ckpt=checkpoints.navq)
-    finally:
-        codes = bringup.stop()
-    assert codes == {name: 0 for name in codes}, f"not every node exited 0 on SIGINT: {codes}"
+    with brought_up(specs, fault_env, "test_driver") as (bringup, driver, log):
+        yield SimpleNamespace(bringup=bringup, driver=driver, log=log, ckpt=checkpoints.navq)
 
 
 def _alive(bringup: Bringup) -> None:
-    dead = bringup.failed()
-    assert dead is None, f"{dead[0]} exited ({dead[1]}): {bringup.output(dead[0])[-5:]}"
+    assert_alive(bringup)
 
 
 def _logged(system, node: str, text: str, timeout: float = 10.0) -> bool:

@@ -42,7 +42,7 @@ data:
   view_features: features/duet/views.hdf5      # DUET-layout view features: "<scan>_<vp>" -> (36, 768[+1000])
   object_features: features/duet/objects.hdf5  # DUET-layout object features with directions, sizes, obj_ids
   view_feat_dim: 768
-  view_model: clip-vit-b-16
+  view_model: vit-b16-imagenet   # DUET's R2R/features/pth_vit_base_patch16_224_imagenet.hdf5; clip-<open_clip model> for open_clip image-embedding rows
 encoder: minilm
 q_source: model
 qmodel: checkpoints/reverie_text/qmodel.pt   # bbox text, MiniLM, 384-d Q-features

@@ -34,7 +34,7 @@ data:
   view_features: features/duet/views.hdf5
   object_features: features/duet/objects.hdf5
   view_feat_dim: 768
-  view_model: clip-vit-b-16
+  view_model: vit-b16-imagenet
 encoder: minilm
 q_source: model
 qmodel: checkpoints/reverie_text/qmodel.pt

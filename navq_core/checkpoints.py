@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import re
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ import torch.nn as nn
 from navq_core.constants import DEFAULT_GAMMA, Q_SOURCE_KINDS
 from navq_core.errors import NavqInputError
 from navq_core.observations import BBOX, parse_observations
-from navq_core.observations.duet import ImageObservations
+from navq_core.observations.duet import ImageObservations, parse_image_record
 from navq_core.models.navq import NavQConfig, NavQModel
 from navq_core.models.qmodel import QModel, QModelConfig
 from navq_core.paths import resolve
@@ -50,7 +49,6 @@ QMODEL_KIND = "qmodel"
 AGENT_KIND = "navq"
 MAX_LISTED = 5  # mismatching keys named in an error message
 _KEYS = ("kind", "config", "model")  # required in every checkpoint
-_IMAGE_OBSERVATIONS = re.compile(r"^duet:[A-Za-z0-9._-]+:[1-9][0-9]*$")  # an image agent's record (navq_core.observations.duet)
 
 ConfigT = TypeVar("ConfigT")
 
@@ -184,7 +182,7 @@ class AgentBundle:
     gamma: float  # of the ground-truth Q-features (q_source == "gt")
     source: str  # the checkpoint file
     observations: str = BBOX  # the observation model of its training views (navq_core.observations); older checkpoints: bbox
-    # An image agent's image rows, e.g. "duet:clip-vit-b-16:768" (navq_core.observations.duet); "": a text agent
+    # An image agent's image rows, e.g. "duet:vit-b16-imagenet:768" (navq_core.observations.duet); "": a text agent
     image_observations: str = ""
 
     @property
@@ -193,11 +191,8 @@ class AgentBundle:
 
     def image(self, view_features: str | Path, object_features: str | Path) -> ImageObservations:
         """An image agent's observations read from the user's files (its recorded model and width)."""
-        from navq_core.observations.duet import DUET
-
-        kind, model, dim = self.image_observations.split(":")
-        assert kind == DUET, f"{self.source}: unknown image observations {self.image_observations!r}"
-        return ImageObservations(str(view_features), str(object_features), int(dim), model)
+        model, width = parse_image_record(self.image_observations, self.source)
+        return ImageObservations(str(view_features), str(object_features), width, model)
 
 
 def agent_checkpoint(model: NavQModel, *, encoder: str, observation_space: str, q_source: str, observations: str = BBOX, qmodel: torch.nn.Module | None = None,
@@ -247,9 +242,7 @@ def load_agent(path: str | Path, device: torch.device | str = "cpu") -> AgentBun
     logger.info("loaded agent %s (%s, q_source %s)", path, "NavQ" if model.config.uses_future_batch else "history-only", extra["q_source"])
     observations = _observations_of(extra, path, "agent checkpoint")
     image = str(extra.get("image_observations", ""))
-    if image and not _IMAGE_OBSERVATIONS.match(image):
-        raise NavqInputError(f"agent checkpoint's 'image_observations' {image!r}: expected duet:<model>:<width>", path)
-    if image and int(image.rsplit(":", 1)[1]) != model.config.view_dim:
+    if image and parse_image_record(image, path)[1] != model.config.view_dim:
         raise NavqInputError(f"agent checkpoint's image_observations {image} does not fit its view_dim {model.config.view_dim}", path)
     return AgentBundle(model.to(device).eval(), qmodel, extra["encoder"], extra["observation_space"], extra["q_source"],
                        float(extra.get("gamma", DEFAULT_GAMMA)), str(path), observations, image)

@@ -94,17 +94,14 @@ def image_features(scan: str, ids: tuple[str, ...], observations: list, q_views:
     return SceneFeatures(scan, ids, views, object_table, tuple(rows), q_views)
 
 
-def encode_scene(scene: Scene, encoder: TextEncoder | None) -> SceneFeatures:
-    """Encode every node's 36 views; an image scene's image rows are its views (and its texts,
-    encoded, its Q-space: an encoder is then still needed unless ``encoder`` is None, which
-    leaves the Q-space out)."""
+def encode_scene(scene: Scene, encoder: TextEncoder) -> SceneFeatures:
+    """Encode every node's 36 views; an image scene's image rows are its views and its encoded
+    texts its Q-space (R(N), the Q-model's input)."""
     ids = scene.graph.ids
     observations = [scene.observation(n) for n in ids]
     image = has_image_rows(observations)
     if encoder is None:
-        if image:
-            return image_features(scene.scan, ids, observations, None)
-        raise ValueError(f"scene {scene.scan!r} has text observations: an encoder is needed")
+        raise ValueError(f"scene {scene.scan!r}: an encoder is needed for its view texts")
     texts = [t for o in observations for t in o.view_texts]
     distinct = sorted(set(texts))
     where = {t: i for i, t in enumerate(distinct)}

@@ -162,7 +162,8 @@ def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str
     if msg.num_views != NUM_VIEWS:
         raise NavqInputError(f"wrong dimension: num_views is {msg.num_views}, expected {NUM_VIEWS}", where)
     if msg.dim == 0 or (expected_dim is not None and msg.dim != expected_dim):
-        raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, the model takes {expected_dim}-d", where)
+        takes = f"the model takes {expected_dim}-d" if expected_dim is not None else "features need a dimension"
+        raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, {takes}", where)
     if expected_q_dim is not None and (msg.q_dim or msg.dim) != expected_q_dim:
         if msg.q_dim:
             raise NavqInputError(f"wrong dimension: q_data (the views' text features) are {msg.q_dim}-d, the Q-model's text space is "

@@ -27,6 +27,7 @@ import yaml
 
 from navq_core.errors import CommandInterrupted, NavqInputError
 from navq_core.observations import SIGHTLINE, parse_observations
+from navq_core.observations.duet import open_clip_model, parse_image_record
 from navq_core.process import Bringup, NodeSpec
 from navq_core.paths import resolve
 from navq_ros.entry_points import BRINGUP, NODES as NODE_MODULES, ROBOT_NODES
@@ -105,11 +106,13 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
         extra["sim_node"].setdefault("encoder", encoder)
         extra["sim_node"].setdefault("reverie.observations", observations)
         if image:  # an image agent (duet:<model>:<width>): the files stay the user's (reverie.view_features / object_features)
-            _, model, width = image.split(":")
+            model, width = parse_image_record(image, checkpoint)
             extra["sim_node"].setdefault("reverie.view_model", model)
-            extra["sim_node"].setdefault("reverie.view_feat_dim", int(width))
-            extra["map_bridge_node"].setdefault("view_text_encoder", encoder)  # clip mode: the views' texts are its Q-space
-            extra["map_bridge_node"].setdefault("mode", "clip")
+            extra["sim_node"].setdefault("reverie.view_feat_dim", width)
+            bridge, clip = extra["map_bridge_node"], open_clip_model(model)
+            if clip is not None and bridge.setdefault("mode", "clip") == "clip":  # a robot makes clip-* rows with that CLIP
+                bridge.setdefault("clip.model", clip)
+                bridge.setdefault("view_text_encoder", encoder)  # the views' texts are its Q-space
         extra["map_bridge_node"].setdefault("encoder", encoder)
         if observations.startswith(f"{SIGHTLINE}:"):  # a detector's labels then stop at the checkpoint's range
             extra["map_bridge_node"].setdefault("sight_range_m", parse_observations(observations).sight_range_m)

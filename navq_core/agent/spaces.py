@@ -25,12 +25,12 @@ def observation_space(kind: str, encoder_name: str, observations: str = DEFAULT_
     return tag if observations in ("", DEFAULT_OBSERVATIONS) else f"{tag}{OBSERVATIONS_JOINER}{observations}"
 
 
-IMAGE_BESIDE_TEXT = "|"  # "image:duet:clip-vit-b-16:768|text:minilm-l6-v2+sightline:8": image rows, then the text space beside them
+IMAGE_BESIDE_TEXT = "|"  # "image:duet:vit-b16-imagenet:768|text:minilm-l6-v2+sightline:8": image rows, then the text space beside them
 
 
 def image_space(image_observations: str, text_space: str) -> str:
     """The tag of an image agent with a text Q-space: its image rows' model (e.g.
-    "duet:clip-vit-b-16:768", navq_core.observations.duet) and the text space of its view texts."""
+    "duet:vit-b16-imagenet:768", navq_core.observations.duet) and the text space of its view texts."""
     return f"{IMAGE_SPACE}:{image_observations}{IMAGE_BESIDE_TEXT}{text_space}"
 
 
@@ -56,5 +56,9 @@ def space_mismatch(announced: str, expected: str) -> str:
     why = f"the observations are in space {announced}, this checkpoint was trained in {expected}"
     mine, theirs = _image_rows(expected), _image_rows(announced)
     if mine and theirs and mine != theirs:
-        return f"{why}: it needs {mine[1]}-d rows of {mine[0]} (map_bridge_node clip.model for clip-*), the source sends {theirs[1]}-d rows of {theirs[0]}"
+        from navq_core.observations.duet import open_clip_model  # (here: this module stays light)
+
+        clip = open_clip_model(mine[0])
+        how = f" (open_clip {clip}: map_bridge_node clip.model)" if clip else ""
+        return f"{why}: it needs {mine[1]}-d rows of {mine[0]}{how}, the source sends {theirs[1]}-d rows of {theirs[0]}"
     return why

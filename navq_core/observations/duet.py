@@ -48,15 +48,29 @@ ANGLE_DIMS = 2  # directions are (heading, elevation)
 SIZE_DIMS = 2  # sizes are (width, height) in pixels
 DUET = "duet"  # the kind's name in checkpoints: "duet:<view_model>:<view_feat_dim>"
 DUET_VIEW_DIM = 768  # DUET keeps the first 768 columns (ViT-B/16's width) of rows that may carry 1000 logits more
-CLIP_VIEW_MODEL_PREFIX = "clip-"  # an open_clip model's view-model name: "clip-" + its name in lower case (ViT-B-16 -> clip-vit-b-16)
-DUET_VIEW_MODEL = "clip-vit-b-16"  # the paper's image model (CLIP ViT-B/16): what map_bridge_node's clip mode with ViT-B-16 matches
+CLIP_VIEW_MODEL_PREFIX = "clip-"  # rows of an open_clip model's image embedding: "clip-" + its open_clip name (clip-ViT-B-16)
+DUET_VIEW_MODEL = "vit-b16-imagenet"  # DUET's published REVERIE rows (pth_vit_base_patch16_224_imagenet.hdf5): not a CLIP
+_IMAGE_RECORD = re.compile(rf"^{DUET}:([A-Za-z0-9._-]+):([1-9][0-9]*)$")  # what a checkpoint records: duet:<view_model>:<width>
 _MODEL_NAME = re.compile(r"^[A-Za-z0-9._-]+$")  # no ':' or '|': the name sits inside an observation-space tag
 
 
 def clip_view_model(open_clip_model: str) -> str:
-    """The view-model name of rows an open_clip model's image tower makes (what map_bridge_node's
-    clip mode announces): ``ViT-B-16`` -> ``clip-vit-b-16``."""
-    return CLIP_VIEW_MODEL_PREFIX + open_clip_model.lower()
+    """The view-model name of rows an open_clip model's image embedding makes (what map_bridge_node's
+    clip mode announces): ``ViT-B-16`` -> ``clip-ViT-B-16``."""
+    return CLIP_VIEW_MODEL_PREFIX + open_clip_model
+
+
+def open_clip_model(view_model: str) -> str | None:
+    """The open_clip model of ``clip-<model>`` rows (None for other image models)."""
+    return view_model.removeprefix(CLIP_VIEW_MODEL_PREFIX) if view_model.startswith(CLIP_VIEW_MODEL_PREFIX) else None
+
+
+def parse_image_record(record: str, source: str | Path) -> tuple[str, int]:
+    """(view model, width) of a checkpoint's ``duet:<view_model>:<width>``; NavqInputError naming ``source``."""
+    match = _IMAGE_RECORD.match(record)
+    if match is None:
+        raise NavqInputError(f"image_observations {record!r}: expected {DUET}:<view_model>:<width>", source)
+    return match.group(1), int(match.group(2))
 
 
 def valid_model_name(name: str) -> bool:
@@ -89,7 +103,7 @@ class ImageObservations:
 
     @property
     def name(self) -> str:
-        """What a checkpoint records, e.g. ``duet:clip-vit-b-16:768`` (paths stay the user's)."""
+        """What a checkpoint records, e.g. ``duet:vit-b16-imagenet:768`` (paths stay the user's)."""
         return f"{DUET}:{self.view_model}:{self.view_feat_dim}"
 
     @contextmanager
@@ -251,18 +265,6 @@ class ObjectFeatureStore(_H5Store):
             raise NavqInputError(f"key {key!r}: attribute 'obj_ids' must have {n} entries, got {ids.shape[0]}", self.path)
         obj_ids = tuple(v.decode() if isinstance(v, bytes) else str(v) for v in ids.tolist())
         return ObjectFeatures(feats, attrs["directions"], attrs["sizes"], obj_ids)
-
-
-def attach_view_features(scene: Scene, views: ViewFeatureStore) -> Scene:
-    """A Scene like ``scene`` whose observations carry the store's view features.
-
-    Features are read lazily, when a node is first observed (then cached by the Scene).
-    """
-
-    def observe(node_id: str) -> NodeObservation:
-        return replace(scene.observation(node_id), view_features=views.get(scene.scan, node_id))
-
-    return Scene(scene.graph, observe)
 
 
 def attach_duet(scene: Scene, views: ViewFeatureStore, objects: ObjectFeatureStore) -> Scene:

@@ -197,6 +197,8 @@ class AgentTrainConfig:
                                   "trains on offline batches: set pretrain_mode=offline (or dagger_teacher=offline), or 0")
         if self.data.view_features and self.model.view_dim != self.data.view_feat_dim:
             raise ConfigError("model.view_dim", self.model.view_dim, f"must equal data.view_feat_dim ({self.data.view_feat_dim}): the image rows' width")
+        if self.data.view_features and self.model.obj_match_logit:
+            raise ConfigError("model.obj_match_logit", True, "image objects have no text row to match the instruction with: false for image agents")
         if self.data.view_features and self.model.q_dim != self.model.text_dim:
             raise ConfigError("model.q_dim", self.model.q_dim, f"an image agent's Q-features are text features: model.text_dim ({self.model.text_dim})")
         if self.model.uses_future_batch and self.q_source == "none":
@@ -307,10 +309,13 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
         scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, d.observations, d.image())
         if d.dev_split:  # DUET's selection split (val_unseen), on data.dev_scans of it if given
             dev_scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.dev_split)})
             dev_scans = [s for s in dev_scans if not d.dev_scans or s in set(d.dev_scans)]
+            if not dev_scans:
+                raise NavqInputError(f"data.dev_split={d.dev_split!r}: none of data.dev_scans {list(d.dev_scans)[:5]} is in that split",
+                                     d.data_dir)
+        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, d.observations, d.image())
         dev = reverie_pool(d.data_dir, d.dev_split or d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store,
                            d.observations, d.image())
         return train, dev

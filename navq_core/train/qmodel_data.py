@@ -90,7 +90,8 @@ def scene_arrays(graph: NavGraph, features: SceneFeatures, gamma: float) -> Scen
         heading, elevation = graph.heading_elevation(graph.ids[s], graph.ids[d])
         angles[k] = angle_features(heading, elevation)
         columns[k] = view_index(heading, elevation) % NUM_HEADINGS
-    pooled = pool_headings(torch.from_numpy(np.ascontiguousarray(features.views, dtype=np.float32))).numpy()
+    views = features.views if features.q_views is None else features.q_views  # the Q-model's (text) space
+    pooled = pool_headings(torch.from_numpy(np.ascontiguousarray(views, dtype=np.float32))).numpy()
     return SceneQData(
         scan=graph.name,
         ids=tuple(graph.ids),

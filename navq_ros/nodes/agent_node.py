@@ -306,6 +306,8 @@ class AgentNode(ModelLifecycleNode):
             return
         try:
             step = step_from_msg(msg, self._view_dim, expected_q_dim=self._q_dim if self._image else None)
+            if step.q_views is not None and not self._image:
+                raise NavqInputError("q_data (image views' text features) on an observation for a text agent", "observation")
         except NavqInputError as err:
             self._reject("observation", str(err))
             return

@@ -138,8 +138,10 @@ class SimParams:
 
     def image(self) -> ImageObservations | None:
         """An image agent's observations (None: text only)."""
-        if self.scene_source != "reverie" or not (self.reverie_view_features or self.reverie_object_features):
+        if not (self.reverie_view_features or self.reverie_object_features):
             return None
+        if self.scene_source != "reverie":
+            raise NavqInputError("reverie.view_features / object_features are for scene_source reverie", "sim_node")
         if not (self.reverie_view_features and self.reverie_object_features):
             raise NavqInputError("image observations need both reverie.view_features and reverie.object_features", "sim_node")
         return ImageObservations(self.reverie_view_features, self.reverie_object_features, self.reverie_view_feat_dim, self.reverie_view_model)

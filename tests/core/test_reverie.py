@@ -14,7 +14,7 @@ import pytest
 
 from navq_core.constants import NUM_VIEWS, SOON_SUCCESS_RADIUS_M
 from navq_core.data import EMPTY_VIEW_TEXT, ReverieDataset, load_soon, load_soon_episodes
-from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_view_features
+from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_duet
 from navq_core.errors import NavqInputError
 
 REVERIE = Path(__file__).resolve().parents[2].parent / "shared/data/reverie"
@@ -295,10 +295,13 @@ def test_view_features(tiny: Path) -> None:
             views.get("scanA", "zz")
         with pytest.raises(NavqInputError, match="fewer than feat_dim=2048"):
             ViewFeatureStore(path, feat_dim=2048).get("scanA", "v0")
-        scene = attach_view_features(ReverieDataset(tiny).scene("scanA"), views)
-        obs = scene.observation("v0")
+        no_objects = tiny / "no_objects.hdf5"
+        h5py.File(no_objects, "w").close()  # a viewpoint without a key has no objects, as in DUET
+        with ObjectFeatureStore(no_objects, feat_dim=768) as objects:
+            scene = attach_duet(ReverieDataset(tiny).scene("scanA"), views, objects)
+            obs = scene.observation("v0")
         np.testing.assert_array_equal(obs.view_features, got)
-        assert obs.view_texts == (EMPTY_VIEW_TEXT,) * NUM_VIEWS
+        assert obs.view_texts == (EMPTY_VIEW_TEXT,) * NUM_VIEWS and obs.objects == () and obs.object_features.shape == (0, 768)
     not_h5 = tiny / "not.hdf5"
     not_h5.write_text("hello")
     with pytest.raises(NavqInputError, match="not a readable HDF5 file"):

@@ -2,7 +2,8 @@
 
 sim_node publishes DUET's image rows as the views and objects, and the views' text features as
 ``q_data`` (the Q-model's space); the three processes walk the trajectories of the in-process
-evaluator on the same files. A text source is refused by the image agent.
+evaluator on the same files. The checkpoint's rows are of a model and width other than sim_node's
+defaults: ``navq launch --checkpoint`` (launch_specs) must hand sim_node both, or agent_node refuses.
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ from tests.duet_files import write_duet_files  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 SCAN = "gZ6f7yhEvPG"  # 8 viewpoints, 3 episodes
+ROWS, WIDTH = "test-rows", 512  # not sim_node's defaults (vit-b16-imagenet, 768)
 EPISODE_S = 90.0
 
 
 def image_checkpoint(path: Path) -> Path:
-    """A random-init image agent (768-d views) with the shipped text Q-model embedded."""
+    """A random-init image agent (ROWS of WIDTH) with the shipped text Q-model embedded."""
     import torch
 
     from navq_core.agent.spaces import image_space
@@ -33,9 +35,10 @@ def image_checkpoint(path: Path) -> Path:
     from navq_core.models.navq import NavQConfig, NavQModel
 
     torch.manual_seed(0)
-    cfg = NavQConfig(view_dim=768, hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1, fe_layers=1, max_text_len=64)
-    return save_agent(path, NavQModel(cfg).eval(), encoder="minilm", observation_space=image_space("duet:clip-vit-b-16:768", "text:minilm-l6-v2"),
-                      q_source="model", qmodel=load_qmodel(REPO / "checkpoints/reverie_text/qmodel.pt"), image_observations="duet:clip-vit-b-16:768")
+    cfg = NavQConfig(view_dim=WIDTH, hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1, fe_layers=1, max_text_len=64)
+    rows = f"duet:{ROWS}:{WIDTH}"
+    return save_agent(path, NavQModel(cfg).eval(), encoder="minilm", observation_space=image_space(rows, "text:minilm-l6-v2"),
+                      q_source="model", qmodel=load_qmodel(REPO / "checkpoints/reverie_text/qmodel.pt"), image_observations=rows)
 
 
 def inprocess(ckpt: Path, reverie_dir: Path, views: Path, objects: Path) -> list:
@@ -63,7 +66,7 @@ def inprocess(ckpt: Path, reverie_dir: Path, views: Path, objects: Path) -> list
 @pytest.fixture(scope="module")
 def system(ros_env, overlay_dir, reverie_dir, tmp_path_factory) -> Iterator[SimpleNamespace]:
     tmp = tmp_path_factory.mktemp("image_nodes")
-    views, objects = write_duet_files(tmp, (SCAN,), reverie_dir)
+    views, objects = write_duet_files(tmp, (SCAN,), reverie_dir, dim=WIDTH)
     ckpt = image_checkpoint(tmp / "image.pt")
     sim = {"scene_source": "reverie", "reverie.data_dir": str(reverie_dir), "reverie.split": "train", "reverie.scans": [SCAN],
            "reverie.view_features": str(views), "reverie.object_features": str(objects), "min_listeners": 3, "decision_timeout_s": 60.0}
@@ -82,8 +85,8 @@ def test_an_image_agent_walks_the_inprocess_trajectories_through_three_processes
         assert r.instr_id == run.instr_id and tuple(r.trajectory) == run.trajectory, f"episode {k}"
         assert (r.pred_object_id or None) == run.pred_obj_id
         decisions = [s.decision for s in trace.steps]
-        # With Q-features at every step: qmodel_node read the views' text features (q_data), not the 768-d image rows.
+        # With Q-features at every step: qmodel_node read the views' text features (q_data), not the image rows.
         assert all(d is not None and not d.history_only for d in decisions), "a decision went without Q-features"
     lines = [ln for name in ("sim_node", "qmodel_node", "agent_node") for ln in system.log.of(name)]
     assert not [ln for ln in lines if "reject" in ln.lower() or "wrong dimension" in ln], lines[-10:]
-    assert any("observation space image:duet:clip-vit-b-16:768|text:minilm-l6-v2" in ln or "duet:clip-vit-b-16:768" in ln for ln in lines), lines[:20]
+    assert any(f"duet:{ROWS}:{WIDTH}" in ln for ln in system.log.of("sim_node")), system.log.of("sim_node")[:20]

@@ -94,8 +94,8 @@ def test_clip_mode_runs_end_to_end_with_random_weights(env, tmp_path: Path) -> N
     assert summary["goal_poses"] >= len(run["trajectory"]) - 1
 
 
-def _image_agent(path: Path, view_model: str) -> Path:
-    """A random-init image agent on 512-d DUET-layout rows of ``view_model``, MiniLM text space, the shipped text Q-model."""
+def _image_agent(path: Path, view_model: str, width: int = 512) -> Path:
+    """A random-init image agent on DUET-layout rows of ``view_model``, MiniLM text space, the shipped text Q-model."""
     import torch
 
     from navq_core.agent.spaces import image_space
@@ -103,8 +103,8 @@ def _image_agent(path: Path, view_model: str) -> Path:
     from navq_core.models.navq import NavQConfig, NavQModel
 
     torch.manual_seed(0)
-    rows = f"duet:{view_model}:512"
-    return save_agent(path, NavQModel(NavQConfig(view_dim=512, hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1,
+    rows = f"duet:{view_model}:{width}"
+    return save_agent(path, NavQModel(NavQConfig(view_dim=width, hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1,
                                                  fe_layers=1, max_text_len=64)).eval(),
                       encoder="minilm", observation_space=image_space(rows, "text:minilm-l6-v2"), q_source="model",
                       qmodel=load_qmodel(REPO / "checkpoints/reverie_text/qmodel.pt"), image_observations=rows)
@@ -113,25 +113,27 @@ def _image_agent(path: Path, view_model: str) -> Path:
 @pytest.mark.slow
 def test_an_image_agent_runs_behind_clip_mode_with_its_clip(env, tmp_path: Path) -> None:
     """Trained on DUET-layout rows of CLIP ViT-B-32: the bridge's clip mode with ViT-B-32 sends those rows and the labels' texts (q_data)."""
-    ckpt = _image_agent(tmp_path / "image_agent.pt", "clip-vit-b-32")
+    ckpt = _image_agent(tmp_path / "image_agent.pt", "clip-ViT-B-32")
     params = _params(tmp_path / "p.yaml", map_bridge_node={"max_steps": 3, "decision_timeout_s": 120.0})
     proc = _navq(["robot-demo", "--mode", "clip", "--clip-random", "--checkpoint", str(ckpt), "--episodes", "1",
                   "--speed", "20", "--params", str(params), "--metrics", str(tmp_path / "m.json")], env)
     summary = _summary(proc)
     (run,) = _runs(tmp_path / "m.json")
     assert summary["mode"] == "clip" and run["outcome"] in ("stopped", "budget"), proc.stdout[-3000:]
+    assert summary["history_only_steps"] == 0, "a decision went without Q-features: qmodel_node did not read q_data"
     assert "refused" not in proc.stdout and "wrong dimension" not in proc.stdout, proc.stdout[-3000:]
 
 
 @pytest.mark.slow
 def test_an_image_agent_refuses_another_clip_and_names_the_one_it_needs(env, tmp_path: Path) -> None:
-    ckpt = _image_agent(tmp_path / "image_agent.pt", "clip-vit-b-16")  # the bridge below runs ViT-B-32
+    ckpt = _image_agent(tmp_path / "image_agent.pt", "clip-ViT-B-32", 768)  # ViT-B-32's image embedding is 512-d
     params = _params(tmp_path / "p.yaml", map_bridge_node={"decision_timeout_s": 5.0})
     proc = _navq(["robot-demo", "--mode", "clip", "--clip-random", "--checkpoint", str(ckpt), "--episodes", "1",
                   "--speed", "20", "--params", str(params), "--metrics", str(tmp_path / "m.json")], env)
     _summary(proc)
     assert _runs(tmp_path / "m.json")[0]["outcome"] == "timeout"
-    assert "it needs 512-d rows of clip-vit-b-16 (map_bridge_node clip.model for clip-*), the source sends 512-d rows of clip-vit-b-32" in proc.stdout
+    assert ("it needs 768-d rows of clip-ViT-B-32 (open_clip ViT-B-32: map_bridge_node clip.model), "
+            "the source sends 512-d rows of clip-ViT-B-32") in proc.stdout
 
 
 @pytest.mark.slow

@@ -119,8 +119,8 @@ def test_stages_2_and_3_train_an_image_agent_that_records_both_models(trained: t
     path, summary = trained
     assert summary["last"]["phase"] == "dagger" and summary["last"]["iter"] == 6  # 4 stage-2 + 2 stage-3 iterations
     bundle = load_agent(path)
-    assert bundle.image_observations == "duet:clip-vit-b-16:768" and bundle.observations == "bbox"
-    assert bundle.observation_space == "image:duet:clip-vit-b-16:768|text:minilm-l6-v2"
+    assert bundle.image_observations == "duet:vit-b16-imagenet:768" and bundle.observations == "bbox"
+    assert bundle.observation_space == "image:duet:vit-b16-imagenet:768|text:minilm-l6-v2"
     assert bundle.model.config.view_dim == 768 and bundle.model.config.q_dim == 384 and bundle.qmodel is not None
 
 
@@ -132,7 +132,7 @@ def test_navq_eval_runs_an_image_agent_on_the_files_from_another_directory(train
                              "--checkpoint", str(path), "--view-features", str(views), "--object-features", str(objects),
                              "--out", str(tmp_path / "p.json"), cwd=tmp_path))
     assert summary["episodes"] == summary["n"] == 6 and summary["invalid"] == 0
-    assert summary["image_observations"] == "duet:clip-vit-b-16:768"
+    assert summary["image_observations"] == "duet:vit-b16-imagenet:768"
     assert len(json.loads((tmp_path / "p.json").read_text())) == 6
 
 
@@ -141,7 +141,7 @@ def test_eval_refuses_each_mix_of_spaces(trained: tuple[Path, dict], files: tupl
     views, objects = files
     base = ["eval", "--data-dir", str(reverie_dir), "--split", "train", "--scans", DEV_SCAN, "--out", str(tmp_path / "p.json")]
     line = one_error_line(navq(*base, "--checkpoint", str(path)))  # an image agent on text observations
-    assert str(path) in line and "image agent (duet:clip-vit-b-16:768)" in line and "--view-features and --object-features" in line
+    assert str(path) in line and "image agent (duet:vit-b16-imagenet:768)" in line and "--view-features and --object-features" in line
     line = one_error_line(navq(*base, "--checkpoint", str(path), "--view-features", str(views)))
     assert "give --object-features" in line
     text_agent = REPO / "checkpoints/reverie_text/navq.pt"  # a text agent on image observations
@@ -188,10 +188,19 @@ def test_a_wrong_width_is_refused_naming_the_file_and_key(files: tuple[Path, Pat
     (["model.q_dim=768"], "model.q_dim=768: an image agent's Q-features are text features: model.text_dim (384)"),
     (["data.view_model=clip:vit"], "data.view_model='clip:vit': letters, digits"),
     (["data.view_feat_dim=0"], "data.view_feat_dim=0: must be >= 1"),
+    (["model.obj_match_logit=True"], "model.obj_match_logit=True: image objects have no text row to match"),
 ])
 def test_image_config_rules_are_checked_before_any_work(overrides: list[str], message: str) -> None:
     with pytest.raises(NavqInputError, match="^" + __import__("re").escape(f"{CPU_CONFIG} --set: {message}")):
         load_config(AgentTrainConfig, CPU_CONFIG, overrides)
+
+
+def test_a_dev_split_without_the_dev_scans_is_refused(reverie_dir: Path) -> None:
+    from navq_core.train.agent_train import make_pools
+
+    cfg = load_config(AgentTrainConfig, CPU_CONFIG, [f"data.data_dir={reverie_dir}", "data.dev_split=train", "data.dev_scans=['no-such-scan']"])
+    with pytest.raises(NavqInputError, match=r"data.dev_split='train': none of data.dev_scans \['no-such-scan'\] is in that split"):
+        make_pools(cfg, make_text_encoder("hash"))
 
 
 def test_the_paper_size_config_matches_duets_sizes() -> None:
@@ -240,4 +249,4 @@ def test_navq_ablate_runs_image_rows(files: tuple[Path, Path], reverie_dir: Path
     table = json.loads((tmp_path / "out/results.json").read_text())["table4"]
     assert [r["name"] for r in table] == ["baseline", "full"] and all(r["test"]["n"] == 3 for r in table)  # gZ6f7yhEvPG's 3 episodes
     for name in ("baseline", "full"):
-        assert load_agent(tmp_path / "out/rows" / name / "best.pt").image_observations == "duet:clip-vit-b-16:768"
+        assert load_agent(tmp_path / "out/rows" / name / "best.pt").image_observations == "duet:vit-b16-imagenet:768"

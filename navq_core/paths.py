@@ -55,6 +55,11 @@ def is_uri(path: str | Path) -> bool:
     return str(path).startswith(f"{SCHEME}:/")
 
 
+def relative_hint(path: str | Path) -> str:
+    """For a "not found" error: where a relative path was looked for ("" for an absolute one)."""
+    return "" if Path(path).is_absolute() else f" (a relative path: resolved against the current directory, {Path.cwd()})"
+
+
 def resolve(path: str | Path) -> Path:
     """The file ``path`` names (see the module docstring); a path found nowhere comes back
     unchanged, for the caller's error to name it.

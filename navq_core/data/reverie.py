@@ -35,6 +35,7 @@ from navq_core.observations.bbox import (  # noqa: F401 (re-exported: the REVERI
     EMPTY_VIEW_TEXT, IMAGE_HEIGHT, IMAGE_WIDTH, VIEW_TEXT_SEPARATOR, object_direction, observation_from_boxes, scene_object, view_texts,
 )
 from navq_core.observations.sightline import SightlineScan, read_sight_lines
+from navq_core.paths import relative_hint
 from navq_core.scene import Scene
 from navq_core.types import Episode, NodeObservation
 
@@ -131,8 +132,7 @@ class ReverieDataset:
         self.root = Path(data_dir)
         self.observations = parse_observations(observations)
         if not self.root.is_dir():
-            where = "" if self.root.is_absolute() else f" (a relative path: resolved against the current directory, {Path.cwd()})"
-            raise NavqInputError(f"REVERIE data folder not found{where}", self.root)
+            raise NavqInputError(f"REVERIE data folder not found{relative_hint(self.root)}", self.root)
         self._graphs: dict[str, NavGraph] = {}
         self._scenes: dict[str, Scene] = {}
         self._boxes: dict[str, _ScanBoxes] = {}

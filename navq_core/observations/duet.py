@@ -37,6 +37,7 @@ import numpy as np
 
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
+from navq_core.paths import relative_hint
 from navq_core.graph.geometry import view_index
 from navq_core.observations.bbox import IMAGE_HEIGHT, IMAGE_WIDTH
 from navq_core.scene import Scene
@@ -126,7 +127,7 @@ class _H5Store:
     def __init__(self, path: str | Path, feat_dim: int | None = None) -> None:
         self.path = Path(path)
         if not self.path.is_file():
-            raise NavqInputError("feature file not found", self.path)
+            raise NavqInputError(f"feature file not found{relative_hint(self.path)}", self.path)
         if feat_dim is not None and feat_dim <= 0:
             raise ValueError(f"feat_dim must be positive, got {feat_dim}")
         self.feat_dim = feat_dim

@@ -246,7 +246,12 @@ def test_killing_the_qmodel_degrades_and_restarting_restores(system, reference) 
     bringup.wait_for_line("qmodel_node", r"\bactive\b", STARTUP_S, after=mark)
     assert driver.spin_until(lambda: driver.count_publishers(topics.Q_FEATURES) >= 1, 20)
     assert _set(driver, "agent_node", "q_deadline_ms", 10_000.0).successful  # a fresh process's first step may be slow
-    driver.spin_for(1.0)
+    # One episode to settle: a volatile observation sent before sim_node's writer has matched the new
+    # qmodel_node's reader never reaches it (seen once in CI under load: the new process joined at
+    # step 1, with sim_node's listener count met, likely by the killed process's reader, which stays
+    # in the graph until its lease expires). The restored system is the next episode's.
+    shortest = min(range(len(reference)), key=lambda k: len(reference[k][0].trajectory))
+    driver.run_episode(index=shortest, timeout=EPISODE_S, check=lambda: _alive(bringup))
     trace = driver.run_episode(index=longest, timeout=EPISODE_S, check=lambda: _alive(bringup))
     flags = [s.decision.history_only for s in trace.steps if s.decision is not None]
     assert flags and not any(flags), flags

@@ -157,7 +157,7 @@ def run_demo(episodes: int, checkpoint: Path | None = None, rrd: Path | None = N
                     for k in range(episodes):
                         trace = driver.run_episode(index=k, timeout=EPISODE_TIMEOUT_S, check=check)
                         r = trace.result
-                        hist = sum(1 for s in trace.steps if s.decision is not None and s.decision.history_only)
+                        hist = trace.history_only_steps
                         print(f"episode {k + 1}/{episodes} {r.instr_id}: {r.outcome}, success {int(r.success)}, "
                               f"SPL {r.spl:.2f}, {len(r.trajectory)} viewpoints"
                               + (f", {hist} history-only steps" if hist else ""), flush=True)
@@ -184,7 +184,7 @@ def _report(traces: list[EpisodeTrace], source: EpisodeSource, ckpt: Path, split
     summary: dict = {"command": "demo", "split": split, "episodes": len(traces), "checkpoint": str(ckpt),
                      "navq": report.as_dict(),
                      "outcomes": {o: sum(t.result.outcome == o for t in traces) for o in sorted({t.result.outcome for t in traces})},
-                     "history_only_steps": sum(1 for t in traces for s in t.steps if s.decision is not None and s.decision.history_only),
+                     "history_only_steps": sum(t.history_only_steps for t in traces),
                      "median_step_latency_ms": round(latencies[len(latencies) // 2], 3) if latencies else None,
                      "rejected_messages": rejected, **(tags or {})}
     if rejected is not None:

@@ -118,6 +118,11 @@ class EpisodeTrace:
     steps: list[StepTrace] = field(default_factory=list)
     result: EpisodeResult | None = None
 
+    @property
+    def history_only_steps(self) -> int:
+        """Decisions made without Q-features (the Q-model down or late)."""
+        return sum(1 for s in self.steps if s.decision is not None and s.decision.history_only)
+
 
 class EpisodeDriver(Node):
     """Starts episodes and records their steps (see the module docstring).

@@ -195,7 +195,7 @@ def _summary(robot_traces: list[_Done], sim_traces: list[_Done], ckpt: Path, mod
         "robot": robot.as_dict(),
         "outcomes": {o: sum(d.trace.result.outcome == o for d in robot_traces) for o in sorted({d.trace.result.outcome for d in robot_traces})},
         "goal_poses": goals,
-        "history_only_steps": sum(1 for d in robot_traces for s in d.trace.steps if s.decision is not None and s.decision.history_only),
+        "history_only_steps": sum(d.trace.history_only_steps for d in robot_traces),
         **(tags or {}),
     }
     # Every trajectory and round trip: for --metrics, not for the last line.

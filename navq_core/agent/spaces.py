@@ -43,11 +43,16 @@ def same_space(announced: str, expected: str) -> bool:
 
 def _image_rows(space: str) -> tuple[str, int] | None:
     """(view model, width) of an image agent's space tag ("image:duet:<model>:<width>|..."), else None."""
-    head = space.split(IMAGE_BESIDE_TEXT, 1)[0] if IMAGE_BESIDE_TEXT in space else ""
-    parts = head.split(":")
-    if len(parts) != 4 or parts[0] != IMAGE_SPACE or not parts[3].isdigit():
+    from navq_core.errors import NavqInputError
+    from navq_core.observations.duet import parse_image_record  # (here: this module stays light)
+
+    head, beside, _ = space.partition(IMAGE_BESIDE_TEXT)
+    if not beside or not head.startswith(f"{IMAGE_SPACE}:"):
         return None
-    return parts[2], int(parts[3])
+    try:
+        return parse_image_record(head.removeprefix(f"{IMAGE_SPACE}:"), space)
+    except NavqInputError:
+        return None
 
 
 def space_mismatch(announced: str, expected: str) -> str:
@@ -56,7 +61,7 @@ def space_mismatch(announced: str, expected: str) -> str:
     why = f"the observations are in space {announced}, this checkpoint was trained in {expected}"
     mine, theirs = _image_rows(expected), _image_rows(announced)
     if mine and theirs and mine != theirs:
-        from navq_core.observations.duet import open_clip_model  # (here: this module stays light)
+        from navq_core.observations.duet import open_clip_model
 
         clip = open_clip_model(mine[0])
         how = f" (open_clip {clip}: map_bridge_node clip.model)" if clip else ""

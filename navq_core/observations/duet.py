@@ -17,16 +17,15 @@ instruction-match cues) and the image rows (for the agent's panorama encoder).
 Example::
 
     image = ImageObservations("features/views.hdf5", "features/objects.hdf5", view_feat_dim=768)
-    with image.open() as (views, objects):
-        scene = attach_duet(dataset.scene(scan), views, objects)
+    load = image.scene_loader(dataset.scene)  # scan -> its Scene with DUET's rows attached
+    scene = load(scan)
 """
 
 from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
@@ -37,9 +36,9 @@ import numpy as np
 
 from navq_core.constants import NUM_VIEWS
 from navq_core.errors import NavqInputError
-from navq_core.paths import relative_hint
 from navq_core.graph.geometry import view_index
 from navq_core.observations.bbox import IMAGE_HEIGHT, IMAGE_WIDTH
+from navq_core.paths import relative_hint
 from navq_core.scene import Scene
 from navq_core.types import NodeObservation, SceneObject
 
@@ -107,12 +106,12 @@ class ImageObservations:
         """What a checkpoint records, e.g. ``duet:vit-b16-imagenet:768`` (paths stay the user's)."""
         return f"{DUET}:{self.view_model}:{self.view_feat_dim}"
 
-    @contextmanager
-    def open(self) -> Iterator[tuple[ViewFeatureStore, ObjectFeatureStore]]:
-        """Both stores, closed on exit."""
-        with ViewFeatureStore(self.view_features, self.view_feat_dim) as views, \
-                ObjectFeatureStore(self.object_features, self.view_feat_dim) as objects:
-            yield views, objects
+    def scene_loader(self, load: Callable[[str], Scene]) -> Callable[[str], Scene]:
+        """scan -> ``load(scan)`` with these rows attached (:func:`attach_duet`): both files opened
+        once, held by the loader, read lazily."""
+        views = ViewFeatureStore(self.view_features, self.view_feat_dim)
+        objects = ObjectFeatureStore(self.object_features, self.view_feat_dim)
+        return lambda scan: attach_duet(load(scan), views, objects)
 
 
 def feature_key(scan: str, viewpoint: str) -> str:

@@ -141,11 +141,7 @@ def reverie_source(data_dir: str | Path, split: str, scans: tuple[str, ...] = ()
     episodes = reverie_episodes(ds, split, scans or None, max_episodes, seed)
     if image is None:
         return EpisodeSource(f"reverie:{split}", episodes, loader=ds.scene)
-    from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_duet
-
-    views = ViewFeatureStore(image.view_features, image.view_feat_dim)
-    objects = ObjectFeatureStore(image.object_features, image.view_feat_dim)
-    return EpisodeSource(f"reverie:{split}+{image.name}", episodes, loader=lambda scan: attach_duet(ds.scene(scan), views, objects))
+    return EpisodeSource(f"reverie:{split}+{image.name}", episodes, loader=image.scene_loader(ds.scene))
 
 
 def make_source(cfg: SourceConfig) -> EpisodeSource:

@@ -141,11 +141,5 @@ def reverie_pool(data_dir: str | Path | ReverieDataset, split: str, scans: Seque
 
     ds = data_dir if isinstance(data_dir, ReverieDataset) else ReverieDataset(data_dir, observations)
     episodes = reverie_episodes(ds, split, scans, max_episodes or 0, seed)
-    scenes = [ds.scene(s) for s in sorted({e.scan for e in episodes})]
-    if image is not None:
-        from navq_core.observations.duet import ObjectFeatureStore, ViewFeatureStore, attach_duet
-
-        views = ViewFeatureStore(image.view_features, image.view_feat_dim)  # read lazily, held open by the scenes
-        objects = ObjectFeatureStore(image.object_features, image.view_feat_dim)
-        scenes = [attach_duet(scene, views, objects) for scene in scenes]
-    return build_pool(scenes, episodes, encoder, max_text_len, store)
+    load = ds.scene if image is None else image.scene_loader(ds.scene)
+    return build_pool([load(s) for s in sorted({e.scan for e in episodes})], episodes, encoder, max_text_len, store)

@@ -306,18 +306,19 @@ def make_pools(cfg: AgentTrainConfig, encoder: TextEncoder, store: FeatureStore 
     if d.source == "reverie":
         from navq_core.data.reverie import ReverieDataset
 
-        scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.train_split)})
+        ds, image = ReverieDataset(d.data_dir, d.observations), d.image()  # each split read once, both files opened once per pool
+        scans = sorted({e.scan for e in ds.episodes(d.train_split)})
         dev_scans = [s for s in scans if s in set(d.dev_scans)]
         train_scans = [s for s in scans if s not in set(d.dev_scans) and (not d.train_scans or s in set(d.train_scans))]
         if d.dev_split:  # DUET's selection split (val_unseen), on data.dev_scans of it if given
-            dev_scans = sorted({e.scan for e in ReverieDataset(d.data_dir).episodes(d.dev_split)})
+            dev_scans = sorted({e.scan for e in ds.episodes(d.dev_split)})
             dev_scans = [s for s in dev_scans if not d.dev_scans or s in set(d.dev_scans)]
             if not dev_scans:
                 raise NavqInputError(f"data.dev_split={d.dev_split!r}: none of data.dev_scans {list(d.dev_scans)[:5]} is in that split",
                                      d.data_dir)
-        train = reverie_pool(d.data_dir, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, d.observations, d.image())
-        dev = reverie_pool(d.data_dir, d.dev_split or d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store,
-                           d.observations, d.image())
+        train = reverie_pool(ds, d.train_split, train_scans, encoder, max_len, d.max_train_episodes or None, cfg.seed, store, image=image)
+        dev = reverie_pool(ds, d.dev_split or d.train_split, dev_scans, encoder, max_len, d.max_dev_episodes or None, cfg.seed, store,
+                           image=image)
         return train, dev
     raise ValueError(f"data.source must be 'synthetic' or 'reverie', got {d.source!r}")
 

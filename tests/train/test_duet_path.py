@@ -72,11 +72,9 @@ def test_an_image_scene_has_duets_rows_and_keeps_its_texts(files: tuple[Path, Pa
     views_path, objects_path = files
     ds = ReverieDataset(reverie_dir)
     image = ImageObservations(str(views_path), str(objects_path))
-    with h5py.File(views_path) as v, h5py.File(objects_path) as o, image.open() as (views, objects):
-        from navq_core.observations.duet import attach_duet
-
+    with h5py.File(views_path) as v, h5py.File(objects_path) as o:
         text_scene = ds.scene(TRAIN_SCAN)
-        scene = attach_duet(text_scene, views, objects)
+        scene = image.scene_loader(ds.scene)(TRAIN_SCAN)
         with_objects = 0
         for vp in scene.graph.ids:
             obs, text = scene.observation(vp), text_scene.observation(vp)

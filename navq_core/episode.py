@@ -149,16 +149,26 @@ class EpisodeLedger:
         assert self.running is not None, "no episode is running"
         self.running.sent_at, self.running.awaiting = now, True
 
+    def screen(self, episode_id: str, step: int) -> Verdict | None:
+        """The rejection of a decision for ``step`` of ``episode_id`` that is not the one awaited
+        (another episode, another step; counted), or None: it may be (:meth:`check` decides)."""
+        run = self.running
+        if run is None or episode_id != run.episode_id:
+            current = "none is running" if run is None else f"the running one is {run.episode_id}"
+            return self._reject(f"stale episode id {episode_id!r} ({current})")
+        walk = run.walk
+        if step != walk.steps or not run.awaiting:
+            why = "" if run.awaiting else " (no observation of it is out)"
+            return self._reject(f"episode {run.episode_id}: decision for step {step}, the current step is {walk.steps}{why}")
+        return None
+
     def check(self, decision: AgentDecision, now: float) -> Verdict:
         """Validate and time a decision; an accepted one is recorded (the caller then applies it)."""
+        refused = self.screen(decision.episode_id, decision.step)
+        if refused is not None:
+            return refused
         run = self.running
-        if run is None or decision.episode_id != run.episode_id:
-            current = "none is running" if run is None else f"the running one is {run.episode_id}"
-            return self._reject(f"stale episode id {decision.episode_id!r} ({current})")
         walk = run.walk
-        if decision.step != walk.steps or not run.awaiting:
-            why = "" if run.awaiting else " (no observation of it is out)"
-            return self._reject(f"episode {run.episode_id}: decision for step {decision.step}, the current step is {walk.steps}{why}")
         round_trip = 1e3 * (now - run.sent_at)
         if decision.malformed:
             return self._reject(decision.malformed, ends=True, end_reason=decision.malformed, round_trip_ms=round_trip)

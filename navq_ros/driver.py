@@ -32,10 +32,12 @@ from navq_msgs.srv import StartEpisode
 from navq_core.cli import EXIT_INTERRUPTED
 
 from navq_ros import qos, topics
-from navq_ros.nodes.common import draining_subscription
+from navq_ros.cdr import StepHead
+from navq_ros.nodes.common import Screen, draining_subscription
 from navq_ros.sources import from_source
 from navq_ros.shutdown import TeardownWatchdog, settle, take_cut_short, try_shutdown
 
+UNDECODABLE_LOG_S = 5.0  # a driver logs bytes it cannot read at most this often (it counts nothing: it is not a node under test)
 SETTLE_S = 1.0  # after every node is visible: let discovery reach every pair of them
 RETRY_S = 0.5  # between refused start_episode calls
 # How long one start_episode round trip may take before it is sent again. Fast DDS drops a
@@ -141,8 +143,10 @@ class EpisodeDriver(Node):
         self._forgotten: set[str] = set()  # episodes whose late messages are dropped (forget)
         self._watch_observations = watch_observations
         if watch_observations:
-            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN)
-        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN)  # a flood must not push ours out
+            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN,
+                                  screen=Screen(self._screen, self._undecodable))
+        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN,
+                              screen=Screen(self._screen, self._undecodable, with_source=True))  # a flood must not push ours out
         self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q, qos.STEP_IN)
         self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN)
         self.rejected: dict[str, int] = {}  # node -> messages it rejected (its /diagnostics rejected_messages), latest
@@ -296,6 +300,15 @@ class EpisodeDriver(Node):
             trace.steps.append(found)
             trace.steps.sort(key=lambda s: s.step)
         return found
+
+    def _screen(self, head: StepHead) -> bool:
+        """Read a message only for an episode not forgotten, and a decision only from decision_source."""
+        if head.episode_id in self._forgotten:
+            return False
+        return head.source is None or from_source(head.source, self._decision_source, self.get_namespace())
+
+    def _undecodable(self, why: str) -> None:
+        self.get_logger().warning(why, throttle_duration_sec=UNDECODABLE_LOG_S)
 
     def _on_observation(self, msg: Observation) -> None:
         trace = self._known(msg)

@@ -11,6 +11,7 @@ the episode), then the ledger's verdict; every refusal counted and logged thrott
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from rclpy.node import Node
 
@@ -20,6 +21,8 @@ from std_msgs.msg import Header
 from navq_core.agent.inputs import StepInput
 from navq_core.episode import AgentDecision, EpisodeLedger, Verdict
 from navq_ros import qos, topics
+from navq_ros.cdr import StepHead
+from navq_ros.nodes.common import Screen
 from navq_ros.conversions import decision_from_msg, step_to_msg
 from navq_ros.diagnostics import RejectionLog
 from navq_ros.sources import from_source
@@ -53,6 +56,23 @@ class EpisodePublisher:
         msg.header.stamp = self._node.get_clock().now().to_msg()  # the latency clock starts here
         self._ledger.sent(time.monotonic())
         self._observation.publish(msg)
+
+    def decision_screen(self, decision_source: Callable[[], str], rejections: RejectionLog) -> Screen:
+        """The screen of the node's decision subscription: a decision from another node than
+        ``decision_source()``, or for another episode or step, is counted and logged throttled
+        and never deserialized; the rest goes to :meth:`take_decision`."""
+        return Screen(lambda head: self._may_be_awaited(head, decision_source(), rejections),
+                      lambda why: rejections.reject("decision", why), with_source=True)
+
+    def _may_be_awaited(self, head: StepHead, decision_source: str, rejections: RejectionLog) -> bool:
+        if not from_source(head.source, decision_source, self._node.get_namespace()):
+            rejections.reject("decision", f"from {head.source or 'an unnamed node'}, not from decision_source {decision_source!r}")
+            return False
+        refused = self._ledger.screen(head.episode_id, head.step)
+        if refused is not None:
+            rejections.reject("decision", refused.reason)
+            return False
+        return True
 
     def take_decision(self, msg: Decision, decision_source: str, rejections: RejectionLog) -> tuple[AgentDecision, Verdict] | None:
         """The decision and the ledger's verdict on it; None for a decision from another node than

@@ -66,8 +66,9 @@ from navq_core.errors import NavqInputError
 from navq_core.graph.geometry import heading_elevation
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
+from navq_ros.cdr import StepHead
 from navq_ros.conversions import decision_to_msg, fe_from_msg, matrix, pose_stamped, q_from_msg, step_from_msg
-from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, Screen, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
 from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 from navq_ros.sources import check_source_names, from_source
 
@@ -218,7 +219,8 @@ class AgentNode(ModelLifecycleNode):
         self._q_sub = self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q_features, qos.STEP_IN, callback_group=group)
         self._subs = [
             draining_subscription(self, Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED_IN, callback_group=group),
-            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN, callback_group=group),
+            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN,
+                                  screen=Screen(self._screen_observation, self._undecodable), callback_group=group),
             self._q_sub,
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN, callback_group=group),
         ]
@@ -293,6 +295,28 @@ class AgentNode(ModelLifecycleNode):
             self._cancel_wait()
             self._join.end()
 
+    def _undecodable(self, why: str) -> None:
+        self._reject("observation", why)
+
+    def _screen_observation(self, head: StepHead) -> bool:
+        """Before an observation is read: what the gate turns away, and a step already decided."""
+        if not self._active:
+            return False
+        verdict = self._gate.admit(head.episode_id, head.step)
+        if verdict.admission is Admission.REJECT:
+            self._reject("observation", verdict.reason)
+            return False
+        stale = self._stale_step(head.episode_id, head.step) if verdict.admission is Admission.TAKE else ""
+        if stale:
+            self._reject("observation", stale)
+            return False
+        return True
+
+    def _stale_step(self, episode_id: str, step: int) -> str:
+        """Why ``step`` of the current episode comes too late ("" if it does not)."""
+        decided = self._join.next_step - 1
+        return f"episode {episode_id}: stale step {step} (already decided up to {decided})" if step <= decided else ""
+
     def _on_observation(self, msg: Observation) -> None:
         if not self._active:
             return
@@ -312,8 +336,9 @@ class AgentNode(ModelLifecycleNode):
             self._reject("observation", str(err))
             return
         join = self._join
-        if msg.step < join.next_step:
-            self._reject("observation", f"episode {msg.episode_id}: stale step {msg.step} (already decided up to {join.next_step - 1})")
+        stale = self._stale_step(msg.episode_id, msg.step)
+        if stale:
+            self._reject("observation", stale)
             return
         if join.pending is not None:
             self.get_logger().warning(f"episode {msg.episode_id}: step {msg.step} supersedes step {join.pending.step}")

@@ -8,14 +8,16 @@ import faulthandler
 import math
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
+from rclpy._rclpy_pybind11 import RCLError, RMWError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 
@@ -25,6 +27,7 @@ from navq_core.errors import NavqInputError
 from navq_core.exit_bound import bound_exit
 from navq_core.process import STACKS_SIGNAL
 from navq_core.types import Candidate
+from navq_ros.cdr import StepHead, peek_step_head
 from navq_ros.params import Param, TypedParams, help_text
 from navq_ros.shutdown import TeardownWatchdog, ignore_further_interrupts, interrupt_once, settle, take_cut_short, try_shutdown
 
@@ -192,27 +195,56 @@ def take_waiting(sub: Subscription):
 DRAIN_LIMIT = 1000  # messages one callback may take after its own: then the executor serves the node's other callbacks
 
 
+@dataclass(frozen=True)
+class Screen:
+    """What a draining subscription checks before it deserializes a message (see there)."""
+
+    admit: Callable[[StepHead], bool]  # False: the message is turned away (admit counted it)
+    undecodable: Callable[[str], None]  # bytes that are not a valid message of the type: count and log why
+    with_source: bool = False  # peek a Decision's source too
+
+
 def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[object], None], qos_profile,
-                          limit: int = DRAIN_LIMIT, **kwargs) -> Subscription:
+                          limit: int = DRAIN_LIMIT, screen: Screen | None = None, **kwargs) -> Subscription:
     """A subscription whose callback runs ``handle`` on its message and then on the messages
     already waiting on it (at most ``limit``), without an executor turn for each.
 
     An executor turn (the wait-set rebuild over every entity of a lifecycle node) costs ~1 ms
     here, so a flood of foreign or malformed messages drained one per turn (~900 a second,
     measured) outran the reader queue and pushed the real observation or decision out; taken
-    in a burst, each rejection costs microseconds. ``kwargs`` go to ``create_subscription``.
+    in a burst, each rejection costs microseconds.
+
+    ``screen``: the subscription takes the serialized bytes, and ``screen.admit`` sees each
+    message's head first (:func:`navq_ros.cdr.peek_step_head`): only a message it admits is
+    deserialized and handled, so a flood of stale or foreign messages costs a raw take each
+    (:mod:`navq_ros.cdr`). A message whose head cannot be peeked is deserialized and handled, so
+    the handler's own checks still see everything; bytes that do not deserialize (which a typed
+    subscription drops silently) go to ``screen.undecodable``. ``kwargs`` go to ``create_subscription``.
     """
     subs: list[Subscription] = []
+    if screen is None:
+        one = handle
+    else:
+        def one(data: bytes) -> None:
+            head = peek_step_head(data, screen.with_source)
+            if head is not None and not screen.admit(head):
+                return
+            try:
+                msg = deserialize_message(data, msg_type)
+            except RMWError as err:
+                screen.undecodable(f"not a valid {msg_type.__name__} ({len(data)} bytes): {str(err).splitlines()[0]}")
+                return
+            handle(msg)
 
     def callback(msg) -> None:
-        handle(msg)
+        one(msg)
         for _ in range(limit):
             waiting = take_waiting(subs[0])
             if waiting is None:
                 return
-            handle(waiting)
+            one(waiting)
 
-    subs.append(node.create_subscription(msg_type, topic, callback, qos_profile, **kwargs))
+    subs.append(node.create_subscription(msg_type, topic, callback, qos_profile, raw=screen is not None, **kwargs))
     return subs[0]
 
 

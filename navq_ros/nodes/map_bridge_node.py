@@ -224,7 +224,8 @@ class MapBridgeNode(Node):
         self._path_pub = self.create_publisher(Path, topics.TRAJECTORY, qos.VIEW)
         self._markers_pub = self.create_publisher(MarkerArray, topics.GRAPH_MARKERS, qos.LATCHED)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
-        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN)
+        screen = self._episode_pub.decision_screen(lambda: self.params.current.decision_source, self._rejections)
+        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN, screen=screen)
         self.create_subscription(POSE_TYPES[p.pose_type], p.pose_topic, self._on_pose, qos.POSE)
         self.create_subscription(ViewDetections, topics.DETECTIONS, self._on_detections, qos.SENSOR_BURST)
         if p.mode == "clip":

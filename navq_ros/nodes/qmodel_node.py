@@ -51,8 +51,9 @@ from navq_core.agent.spaces import same_space
 from navq_core.errors import NavqInputError
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
+from navq_ros.cdr import StepHead
 from navq_ros.conversions import q_to_msg, step_from_msg
-from navq_ros.nodes.common import ModelLifecycleNode, autostart, draining_subscription, spin_node, warm_up_step
+from navq_ros.nodes.common import ModelLifecycleNode, Screen, autostart, draining_subscription, spin_node, warm_up_step
 from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 
 REPLAY_KEPT = 16  # steps held per episode whose instruction has not come yet (FE beside replays them then)
@@ -189,7 +190,8 @@ class QModelNode(ModelLifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._subs = [
-            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN, callback_group=self._inference),
+            draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN,
+                                  screen=Screen(self._screen_observation, self._reject), callback_group=self._inference),
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN, callback_group=self._inference),
         ]
         if self._beside is not None:  # the latched instruction: TE for FE beside (it comes before the episode's first observation)
@@ -286,6 +288,19 @@ class QModelNode(ModelLifecycleNode):
     def _on_result(self, msg: EpisodeResult) -> None:
         self._gate.end(msg.episode_id)
         self._drop(msg.episode_id)
+
+    def _screen_observation(self, head: StepHead) -> bool:
+        """Before an observation is read: an ended episode's, and what the gate turns away."""
+        if not self._active or self._source is None:
+            return False
+        if self._gate.ended(head.episode_id):
+            self._reject(f"stale episode id {head.episode_id!r}: the episode has ended")
+            return False
+        verdict = self._gate.admit(head.episode_id, head.step)
+        if verdict.admission is Admission.REJECT:
+            self._reject(verdict.reason)
+            return False
+        return True
 
     def _on_observation(self, msg: Observation) -> None:
         if not self._active or self._source is None:

@@ -179,10 +179,11 @@ class SimNode(Node):
         self._path_pub = self.create_publisher(Path, topics.TRAJECTORY, qos.VIEW)
         self._markers_pub = self.create_publisher(MarkerArray, topics.GRAPH_MARKERS, qos.LATCHED)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.VIEW)
-        self._decision_sub = draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN)
+        self._rejections = diagnostics.RejectionLog(self.get_logger().warning)
+        screen = self._episode_pub.decision_screen(lambda: self.params.current.decision_source, self._rejections)
+        self._decision_sub = draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN, screen=screen)
         self._start_srv = self.create_service(StartEpisode, topics.START_EPISODE, self._on_start)
         self._timeout_timer = self.create_timer(TIMEOUT_CHECK_S, self._check_timeout)
-        self._rejections = diagnostics.RejectionLog(self.get_logger().warning)
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f"ready: {len(self.source)} episodes from {self.source.name}, features {self.encoder.name}")
 

@@ -114,3 +114,16 @@ def test_a_robot_map_measures_the_path_length_only(house) -> None:
     end = ledger.end(Outcome.BUDGET, 1.0)
     assert run.scan == g.name and end.scan == g.name and end.reason == ROBOT_NOT_SCORED
     assert end.tl == pytest.approx(g.edge_length(g.ids[0], nb)) and math.isnan(end.spl) and math.isnan(end.ne)
+
+
+def test_screen_turns_away_what_check_would_by_episode_and_step_alone(house) -> None:
+    """The decision subscription's screen (navq_ros.episode_pub) decides on a decision's head before it
+    is read: it refuses exactly check's stale-episode and wrong-step cases, counted, and passes the rest."""
+    ledger, run, env, _ = _started(house)
+    for episode_id, step in (("other#1", 0), (run.episode_id, 5)):
+        screened = ledger.screen(episode_id, step)
+        checked = ledger.check(AgentDecision(episode_id, step, Action(None)), 10.5)
+        assert screened is not None and not screened.accepted and screened.reason == checked.reason
+    assert ledger.rejected == 4 and ledger.screen(run.episode_id, 0) is None and ledger.rejected == 4
+    assert ledger.check(AgentDecision(run.episode_id, 0, Action(env.candidates()[0].node_id)), 10.5).accepted
+    assert "(no observation of it is out)" in ledger.screen(run.episode_id, 0).reason

@@ -32,6 +32,7 @@ from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
 from navq_core.observations.labels import Detection
 from navq_core.types import Action, Candidate
+from navq_ros.cdr import ViewShape
 
 if TYPE_CHECKING:  # (imports torch: the nodes' --help answers without it)
     from navq_core.agent.future_beside import FutureOutputs
@@ -148,6 +149,34 @@ def _candidates(msg: Observation, source: str) -> tuple[Candidate, ...]:
     return tuple(out)
 
 
+def observation_where(episode_id: str, step: int, source: str = "observation") -> str:
+    """How an error names an observation."""
+    return f"{source} (episode {episode_id!r}, step {step})"
+
+
+def shape_error(shape: ViewShape, expected_dim: int | None = None, expected_q_dim: int | None = None) -> str:
+    """Why an observation's sizes are wrong ("" if they are not): what :func:`step_from_msg`
+    checks first, and what a node's screen checks on the bytes before reading them."""
+    if shape.num_views != NUM_VIEWS:
+        return f"wrong dimension: num_views is {shape.num_views}, expected {NUM_VIEWS}"
+    if shape.dim == 0 or (expected_dim is not None and shape.dim != expected_dim):
+        takes = f"the model takes {expected_dim}-d" if expected_dim is not None else "features need a dimension"
+        return f"wrong dimension: features are {shape.dim}-d, {takes}"
+    if expected_q_dim is not None and (shape.q_dim or shape.dim) != expected_q_dim:
+        if shape.q_dim:
+            return (f"wrong dimension: q_data (the views' text features) are {shape.q_dim}-d, the Q-model's text space is "
+                    f"{expected_q_dim}-d")
+        return (f"wrong dimension: features are {shape.dim}-d, the Q-model's text space is {expected_q_dim}-d "
+                "(no q_data: the views must be that space)")
+    if shape.data_len != NUM_VIEWS * shape.dim:
+        return f"wrong dimension: view features has {shape.data_len} values, expected {NUM_VIEWS} x {shape.dim} = {NUM_VIEWS * shape.dim}"
+    if shape.q_dim and shape.q_data_len != NUM_VIEWS * shape.q_dim:
+        return f"wrong dimension: q_data has {shape.q_data_len} values, expected {NUM_VIEWS} x {shape.q_dim} = {NUM_VIEWS * shape.q_dim}"
+    if not shape.q_dim and shape.q_data_len:
+        return f"q_data holds {shape.q_data_len} values with q_dim 0"
+    return ""
+
+
 def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str = "observation",
                   expected_q_dim: int | None = None) -> StepInput:
     """Rebuild the StepInput; NavqInputError when anything is malformed.
@@ -156,24 +185,14 @@ def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str
     another observation space than the checkpoint was trained in); ``expected_q_dim`` the size
     of the Q-model's text space, which ``q_data`` holds for image views (else the views do).
     """
-    where = f"{source} (episode {msg.episode_id!r}, step {msg.step})"
+    where = observation_where(msg.episode_id, msg.step, source)
     if not msg.episode_id or not msg.node_id:
         raise NavqInputError("empty episode_id or node_id", where)
-    if msg.num_views != NUM_VIEWS:
-        raise NavqInputError(f"wrong dimension: num_views is {msg.num_views}, expected {NUM_VIEWS}", where)
-    if msg.dim == 0 or (expected_dim is not None and msg.dim != expected_dim):
-        takes = f"the model takes {expected_dim}-d" if expected_dim is not None else "features need a dimension"
-        raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, {takes}", where)
-    if expected_q_dim is not None and (msg.q_dim or msg.dim) != expected_q_dim:
-        if msg.q_dim:
-            raise NavqInputError(f"wrong dimension: q_data (the views' text features) are {msg.q_dim}-d, the Q-model's text space is "
-                                 f"{expected_q_dim}-d", where)
-        raise NavqInputError(f"wrong dimension: features are {msg.dim}-d, the Q-model's text space is {expected_q_dim}-d "
-                             "(no q_data: the views must be that space)", where)
+    wrong = shape_error(ViewShape(msg.num_views, msg.dim, len(msg.data), msg.q_dim, len(msg.q_data)), expected_dim, expected_q_dim)
+    if wrong:
+        raise NavqInputError(wrong, where)
     views = matrix(msg.data, NUM_VIEWS, msg.dim, "view features", where)
     q_views = matrix(msg.q_data, NUM_VIEWS, msg.q_dim, "q_data", where) if msg.q_dim else None
-    if q_views is None and len(msg.q_data):
-        raise NavqInputError(f"q_data holds {len(msg.q_data)} values with q_dim 0", where)
     objects = []
     for j, o in enumerate(msg.objects):
         if not o.id:

@@ -202,6 +202,7 @@ class Screen:
     admit: Callable[[StepHead], bool]  # False: the message is turned away (admit counted it)
     undecodable: Callable[[str], None]  # bytes that are not a valid message of the type: count and log why
     with_source: bool = False  # peek a Decision's source too
+    with_shape: bool = False  # peek an Observation's sizes too
 
 
 def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[object], None], qos_profile,
@@ -226,7 +227,7 @@ def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[ob
         one = handle
     else:
         def one(data: bytes) -> None:
-            head = peek_step_head(data, screen.with_source)
+            head = peek_step_head(data, screen.with_source, screen.with_shape)
             if head is not None and not screen.admit(head):
                 return
             try:

@@ -52,7 +52,7 @@ from navq_core.errors import NavqInputError
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.cdr import StepHead
-from navq_ros.conversions import q_to_msg, step_from_msg
+from navq_ros.conversions import observation_where, q_to_msg, shape_error, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, Screen, autostart, draining_subscription, spin_node, warm_up_step
 from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 
@@ -191,7 +191,7 @@ class QModelNode(ModelLifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._subs = [
             draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN,
-                                  screen=Screen(self._screen_observation, self._reject), callback_group=self._inference),
+                                  screen=Screen(self._screen_observation, self._reject, with_shape=True), callback_group=self._inference),
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN, callback_group=self._inference),
         ]
         if self._beside is not None:  # the latched instruction: TE for FE beside (it comes before the episode's first observation)
@@ -295,6 +295,10 @@ class QModelNode(ModelLifecycleNode):
             return False
         if self._gate.ended(head.episode_id):
             self._reject(f"stale episode id {head.episode_id!r}: the episode has ended")
+            return False
+        wrong = shape_error(head.shape, expected_q_dim=self._in_dim)
+        if wrong:
+            self._reject(str(NavqInputError(wrong, observation_where(head.episode_id, head.step))))
             return False
         verdict = self._gate.admit(head.episode_id, head.step)
         if verdict.admission is Admission.REJECT:

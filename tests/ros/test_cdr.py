@@ -17,7 +17,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from std_msgs.msg import Header  # noqa: E402
 
 from navq_ros import qos  # noqa: E402
-from navq_ros.cdr import StepHead, peek_step_head  # noqa: E402
+from navq_ros.cdr import StepHead, ViewShape, peek_step_head  # noqa: E402
 from navq_ros.nodes.common import Screen, draining_subscription  # noqa: E402
 
 STEP_TYPES = (Observation, Decision, QFeatures, EpisodeResult, Instruction)  # each starts header, episode_id, step
@@ -37,6 +37,32 @@ def test_the_head_equals_what_deserialization_reads(kind, frame_id, episode_id, 
     assert peek_step_head(data) == StepHead(read.episode_id, read.step)
     if kind is Decision:
         assert peek_step_head(data, with_source=True) == StepHead(read.episode_id, read.step, read.source)
+
+
+@settings(max_examples=200, deadline=None)
+@given(node_id=TEXT, frame_id=TEXT, xyz=st.lists(st.floats(allow_nan=False), min_size=3, max_size=3), heading=st.floats(allow_nan=False),
+       num_views=st.integers(0, 40), dim=st.integers(0, 400), n=st.integers(0, 50), q_dim=st.integers(0, 8), qn=st.integers(0, 50))
+def test_an_observations_sizes_equal_what_deserialization_reads(node_id, frame_id, xyz, heading, num_views, dim, n, q_dim, qn) -> None:
+    msg = Observation(header=Header(frame_id=frame_id), episode_id="ep", step=2, node_id=node_id, heading=heading, num_views=num_views,
+                      dim=dim, data=[0.5] * n, q_dim=q_dim, q_data=[0.25] * qn)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = xyz
+    read = deserialize_message(serialize_message(msg), Observation)
+    head = peek_step_head(serialize_message(msg), with_shape=True)
+    assert head == StepHead("ep", 2, shape=ViewShape(read.num_views, read.dim, len(read.data), read.q_dim, len(read.q_data)))
+
+
+def test_the_screens_size_rule_is_step_from_msgs() -> None:
+    """What a node's screen refuses by the sizes in the bytes, step_from_msg refuses with the same words."""
+    from navq_core.errors import NavqInputError
+    from navq_ros.conversions import shape_error, step_from_msg
+
+    cases = [(1, 384, 0, 0, 0), (36, 0, 0, 0, 0), (36, 8, 36 * 8 - 1, 0, 0), (36, 8, 36 * 8, 4, 3), (36, 8, 36 * 8, 0, 5), (36, 4, 36 * 4, 0, 0)]
+    for num_views, dim, n, q_dim, qn in cases:
+        msg = Observation(episode_id="ep", step=0, node_id="v", num_views=num_views, dim=dim, data=[0.0] * n, q_dim=q_dim, q_data=[0.0] * qn)
+        wrong = shape_error(peek_step_head(serialize_message(msg), with_shape=True).shape, expected_dim=8)
+        with pytest.raises(NavqInputError) as err:
+            step_from_msg(msg, expected_dim=8)
+        assert wrong and str(err.value).endswith(wrong), (wrong, str(err.value))
 
 
 @settings(max_examples=100, deadline=None)

@@ -21,6 +21,7 @@ read would take.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 ENCAPSULATION_BYTES = 4  # the header before the first field
@@ -29,6 +30,7 @@ ENCAPSULATION_BYTES = 4  # the header before the first field
 PLAIN_KINDS = {0x00: (">", 8), 0x01: ("<", 8), 0x06: (">", 4), 0x07: ("<", 4)}
 TIME_BYTES = 8  # builtin_interfaces/Time: int32 sec, uint32 nanosec
 POSE_BYTES = 7 * 8  # geometry_msgs/Pose: position (3 float64) and orientation (4 float64)
+_UINT32 = {"<": struct.Struct("<I"), ">": struct.Struct(">I")}
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,7 @@ class _Reader:
     """Aligned reads of uint32 and strings from CDR bytes; ValueError past the end."""
 
     def __init__(self, data: bytes, order: str, max_align: int) -> None:
-        self.data, self.little, self.max_align = data, order == "<", max_align
+        self.data, self.u32, self.max_align = data, _UINT32[order], max_align
         self.pos = ENCAPSULATION_BYTES
 
     def skip(self, n: int, align: int = 1) -> None:
@@ -73,7 +75,7 @@ class _Reader:
         if end > len(self.data):
             raise ValueError("truncated")
         self.pos = end
-        return int.from_bytes(self.data[start:end], "little" if self.little else "big")
+        return self.u32.unpack_from(self.data, start)[0]
 
     def string(self) -> str:
         n = self.uint32()  # with the NUL

@@ -14,7 +14,7 @@ The bytes are CDR (OMG DDS-XTypes 1.3, 7.4.3): a 4-byte encapsulation header (th
 aligned to its size relative to the first byte after the header, strings as a uint32 length
 (with the terminating NUL) and the bytes, an array as a uint32 count and the values. XCDR1 aligns
 a float64 to 8 bytes, plain XCDR2 to 4; a final struct has no DHEADER in either. Anything
-else (another encapsulation, a truncated or garbled message) peeks as None: the caller then
+else (another encapsulation, a message that ends early) peeks as None: the caller then
 deserializes the message and its own checks decide, so a peek never turns away what a full
 read would take.
 """
@@ -78,15 +78,19 @@ class _Reader:
         return self.u32.unpack_from(self.data, start)[0]
 
     def string(self) -> str:
+        """A string as rclpy reads it: up to the first NUL (a C string: "ep\\0x" reads as "ep"; one
+        without its NUL keeps every byte), invalid UTF-8 replaced (U+FFFD)."""
         n = self.uint32()  # with the NUL
         end = self.pos + n
-        if n == 0 or end > len(self.data) or self.data[end - 1] != 0:
-            raise ValueError("not a CDR string")
-        # up to the first NUL, as rclpy reads it (a C string: "ep\0x" deserializes as "ep"); a
-        # UnicodeDecodeError is a ValueError
-        text = self.data[self.pos:self.data.index(0, self.pos, end)].decode("utf-8")
+        if end > len(self.data):
+            raise ValueError("truncated")
+        raw = self.data[self.pos:end]
         self.pos = end
-        return text
+        nul = raw.find(0)
+        return (raw if nul < 0 else raw[:nul]).decode("utf-8", "replace")
+
+    def skip_string(self) -> None:
+        self.skip(self.uint32())
 
 
 def peek_step_head(data: bytes, with_source: bool = False, with_shape: bool = False) -> StepHead | None:
@@ -99,7 +103,7 @@ def peek_step_head(data: bytes, with_source: bool = False, with_shape: bool = Fa
     reader = _Reader(data, order, max_align)
     try:
         reader.skip(TIME_BYTES, 4)  # header.stamp
-        reader.string()  # header.frame_id
+        reader.skip_string()  # header.frame_id
         episode_id = reader.string()
         step = reader.uint32()
         source = reader.string() if with_source else None
@@ -111,7 +115,7 @@ def peek_step_head(data: bytes, with_source: bool = False, with_shape: bool = Fa
 
 def _view_shape(reader: _Reader) -> ViewShape:
     """An Observation's fields after ``step``: node_id, pose, heading, then the sizes and arrays."""
-    reader.string()  # node_id
+    reader.skip_string()  # node_id
     reader.skip(POSE_BYTES, 8)  # geometry_msgs/Pose: 7 float64
     reader.skip(8, 8)  # heading
     num_views, dim = reader.uint32(), reader.uint32()

@@ -233,7 +233,7 @@ def draining_subscription(node: Node, msg_type, topic: str, handle: Callable[[ob
             try:
                 msg = deserialize_message(data, msg_type)
             except RMWError as err:
-                screen.undecodable(f"not a valid {msg_type.__name__} ({len(data)} bytes): {str(err).splitlines()[0]}")
+                screen.undecodable(f"not a valid {msg_type.__name__} ({len(data)} bytes): {(str(err).splitlines() or ['?'])[0]}")
                 return
             handle(msg)
 

@@ -4,6 +4,7 @@ checks, and counts bytes it cannot read."""
 
 from __future__ import annotations
 
+import struct
 import time
 
 import pytest
@@ -56,13 +57,21 @@ def test_the_screens_size_rule_is_step_from_msgs() -> None:
     from navq_core.errors import NavqInputError
     from navq_ros.conversions import shape_error, step_from_msg
 
-    cases = [(1, 384, 0, 0, 0), (36, 0, 0, 0, 0), (36, 8, 36 * 8 - 1, 0, 0), (36, 8, 36 * 8, 4, 3), (36, 8, 36 * 8, 0, 5), (36, 4, 36 * 4, 0, 0)]
-    for num_views, dim, n, q_dim, qn in cases:
+    cases = [  # num_views, dim, len(data), q_dim, len(q_data), expected_dim, expected_q_dim
+        (1, 384, 0, 0, 0, 8, None), (36, 0, 0, 0, 0, 8, None), (36, 8, 36 * 8 - 1, 0, 0, 8, None), (36, 8, 36 * 8, 4, 3, 8, None),
+        (36, 8, 36 * 8, 0, 5, 8, None), (36, 4, 36 * 4, 0, 0, 8, None),
+        (36, 8, 36 * 8, 4, 36 * 4, 8, 6), (36, 8, 36 * 8, 0, 0, 8, 6), (36, 8, 36 * 8, 0, 0, None, 6),  # the Q-model's text space
+        (36, 8, 36 * 8, 4, 36 * 4, 8, 4), (36, 8, 36 * 8, 0, 0, 8, 8), (36, 8, 36 * 8, 0, 0, None, None),  # all right
+    ]
+    for num_views, dim, n, q_dim, qn, expected_dim, expected_q_dim in cases:
         msg = Observation(episode_id="ep", step=0, node_id="v", num_views=num_views, dim=dim, data=[0.0] * n, q_dim=q_dim, q_data=[0.0] * qn)
-        wrong = shape_error(peek_step_head(serialize_message(msg), with_shape=True).shape, expected_dim=8)
-        with pytest.raises(NavqInputError) as err:
-            step_from_msg(msg, expected_dim=8)
-        assert wrong and str(err.value).endswith(wrong), (wrong, str(err.value))
+        wrong = shape_error(peek_step_head(serialize_message(msg), with_shape=True).shape, expected_dim, expected_q_dim)
+        try:
+            step_from_msg(msg, expected_dim=expected_dim, expected_q_dim=expected_q_dim)
+        except NavqInputError as err:
+            assert wrong and str(err).endswith(wrong), (wrong, str(err))
+        else:
+            assert wrong == "", wrong
 
 
 @settings(max_examples=100, deadline=None)
@@ -76,24 +85,82 @@ def test_a_cut_message_peeks_as_none_or_as_its_own_head_never_another(episode_id
         assert peek_step_head(data[:cut]) is None
 
 
-def test_other_encapsulations_and_garbled_strings_peek_as_none() -> None:
+def test_other_encapsulations_and_short_bytes_peek_as_none() -> None:
     data = bytearray(serialize_message(Decision(episode_id="ep#1", step=3, source="/agent_node")))
     assert data[:2] == b"\x00\x01"  # plain CDR, little-endian (Fast DDS on this machine)
-    for encapsulation in (b"\x00\x02", b"\x00\x03", b"\x01\x01", b"\xff\xff"):  # parameter lists, XCDR2 delimited, junk
+    for encapsulation in (b"\x00\x02", b"\x00\x03", b"\x00\x08", b"\x01\x01", b"\xff\xff"):  # parameter lists, XCDR2 delimited, junk
         assert peek_step_head(bytes(encapsulation) + bytes(data[2:])) is None
-    assert peek_step_head(bytes(data[:4] + b"\x00" * 8 + b"\x05\x00\x00\x00abcd!")) is None  # a string without its NUL
-    bad_utf8 = bytes(data[:4] + b"\x00" * 8 + b"\x01\x00\x00\x00\x00" + b"\x00" * 3 + b"\x03\x00\x00\x00\xff\xfe\x00" + b"\x00" * 5)
-    assert peek_step_head(bad_utf8) is None
     assert peek_step_head(b"") is None and peek_step_head(b"\x00\x01") is None
+    assert peek_step_head(bytes(data[:4]) + b"\x00" * 8 + b"\xff\xff\xff\x7f") is None  # a string longer than the message
 
 
-def test_big_endian_cdr_reads_the_same() -> None:
-    """A writer on a big-endian machine: the same head (the bytes built by hand, as XTypes 7.4.3 lays them out)."""
-    def string(text: str) -> bytes:
-        raw = text.encode() + b"\x00"
-        return len(raw).to_bytes(4, "big") + raw + b"\x00" * (-len(raw) % 4)
-    data = b"\x00\x00\x00\x00" + (7).to_bytes(4, "big") + (9).to_bytes(4, "big") + string("map") + string("ep#2") \
-        + (41).to_bytes(4, "big") + string("/agent_node")
+@settings(max_examples=400, deadline=None)
+@given(kind=st.sampled_from((Observation, Decision)), at=st.integers(0, 10_000), value=st.integers(0, 255), text=TEXT)
+def test_garbled_bytes_that_deserialize_peek_as_they_read(kind, at, value, text) -> None:
+    """One byte changed anywhere (a string's NUL, its UTF-8, a length): where rclpy still reads the
+    message, the peek reads the same head, so a garbled flood is not let through to a full read."""
+    msg = kind(header=Header(frame_id="map"), episode_id=f"ep{text}", step=7)
+    if kind is Decision:
+        msg.source = f"/n{text}"
+    else:
+        msg.node_id, msg.num_views, msg.dim, msg.data = f"v{text}", 36, 2, [0.5] * 72
+    data = bytearray(serialize_message(msg))
+    data[at % len(data)] = value
+    try:
+        read = deserialize_message(bytes(data), kind)
+    except Exception:  # noqa: BLE001 - rclpy raises RMWError; the peek may say anything then
+        return
+    head = peek_step_head(bytes(data), with_source=kind is Decision, with_shape=kind is Observation)
+    if bytes(data[:2]) not in (b"\x00\x00", b"\x00\x01", b"\x00\x06", b"\x00\x07"):
+        assert head is None  # an encapsulation the peek does not read
+        return
+    assert head is not None and (head.episode_id, head.step) == (read.episode_id, read.step)
+    if kind is Decision:
+        assert head.source == read.source
+    else:
+        assert head.shape == ViewShape(read.num_views, read.dim, len(read.data), read.q_dim, len(read.q_data))
+
+
+def _cdr(order: str, align8: int, *fields) -> bytes:
+    """Hand-built CDR of ("u32", v) / ("str", s) / ("f64", v) / ("f32s", [..]) fields (XTypes 7.4.3)."""
+    kind = {(">", 8): b"\x00\x00", ("<", 8): b"\x00\x01", (">", 4): b"\x00\x06", ("<", 4): b"\x00\x07"}[(order, align8)]
+    body = bytearray()
+
+    def pad(a: int) -> None:
+        body.extend(b"\x00" * (-len(body) % a))
+
+    for tag, value in fields:
+        if tag == "u32":
+            pad(4)
+            body.extend(struct.pack(order + "I", value))
+        elif tag == "str":
+            raw = value.encode() + b"\x00"
+            pad(4)
+            body.extend(struct.pack(order + "I", len(raw)) + raw)
+        elif tag == "f64":
+            pad(align8)
+            body.extend(struct.pack(order + "d", value))
+        else:
+            pad(4)
+            body.extend(struct.pack(order + "I", len(value)) + struct.pack(order + f"{len(value)}f", *value))
+    return kind + b"\x00\x00" + bytes(body)
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+@pytest.mark.parametrize("align8", [8, 4])  # XCDR1 aligns a float64 to 8 bytes, plain XCDR2 to 4
+@pytest.mark.parametrize("node_id", ["v", "vp12"])  # puts the pose at an offset of 4 or 0 mod 8
+def test_an_observation_reads_the_same_in_each_plain_encoding(order, align8, node_id) -> None:
+    data = _cdr(order, align8, ("u32", 5), ("u32", 6), ("str", "map"), ("str", "ep#3"), ("u32", 9), ("str", node_id),
+                *[("f64", float(k)) for k in range(7)], ("f64", 1.5), ("u32", 36), ("u32", 2), ("f32s", [0.5] * 72),
+                ("u32", 1), ("f32s", [0.25] * 36), ("u32", 0), ("u32", 0), ("u32", 0))  # no candidates, objects, blocked edges
+    assert peek_step_head(data, with_shape=True) == StepHead("ep#3", 9, shape=ViewShape(36, 2, 72, 1, 36))
+    if (order, align8) == ("<", 8):  # what this machine's Fast DDS writes: rclpy reads the hand-built bytes alike
+        read = deserialize_message(data, Observation)
+        assert (read.node_id, read.heading, read.num_views, read.dim, len(read.data), read.q_dim) == (node_id, 1.5, 36, 2, 72, 1)
+
+
+def test_a_big_endian_decision_reads_the_same() -> None:
+    data = _cdr(">", 8, ("u32", 7), ("u32", 9), ("str", "map"), ("str", "ep#2"), ("u32", 41), ("str", "/agent_node"))
     assert peek_step_head(data, with_source=True) == StepHead("ep#2", 41, "/agent_node")
 
 
@@ -120,7 +187,7 @@ def test_a_screened_subscription_reads_only_what_it_admits_and_counts_what_it_ca
         topic = "screen_test/decision"
         draining_subscription(node, Decision, topic, lambda m: handled.append((m.episode_id, m.step)), qos.STEP_IN,
                               screen=Screen(admit, undecodable.append, with_source=True))
-        pub = node.create_publisher(Decision, topic, qos.STEP)
+        pub = node.create_publisher(Decision, topic, qos.STEP_IN)  # keep-all: none of the 53 is dropped before the reader takes it
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         end = time.monotonic() + 10

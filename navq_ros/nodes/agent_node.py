@@ -14,7 +14,9 @@ late) it decides history-only (GE + LE through the fallback gate), sets ``histor
 and warns (throttled). After a miss it stops waiting (degraded), so a dead Q-model costs
 one deadline per episode, not one per step; the first Q-features to arrive again (or the
 next episode) end that, and the next steps decide with foresight again. Malformed or stale
-messages are rejected with a logged reason; the node keeps going. The waiting, the
+messages are rejected with a logged reason (counted, throttled); the node keeps going. A stale,
+already-decided or wrong-sized observation is turned away by the head of its serialized bytes,
+before it is deserialized (:mod:`navq_ros.cdr`), so a flood of them costs a raw take each. The waiting, the
 deadline and degraded mode are :class:`navq_core.agent.qjoin.QJoin`'s; this node converts
 messages, runs the agent and publishes.
 

@@ -32,7 +32,7 @@ from navq_core.episode import AgentDecision, EpisodeEnd
 from navq_core.errors import NavqInputError
 from navq_core.observations.labels import Detection
 from navq_core.types import Action, Candidate
-from navq_ros.cdr import ViewShape
+from navq_ros.cdr import StepHead, ViewShape
 
 if TYPE_CHECKING:  # (imports torch: the nodes' --help answers without it)
     from navq_core.agent.future_beside import FutureOutputs
@@ -175,6 +175,13 @@ def shape_error(shape: ViewShape, expected_dim: int | None = None, expected_q_di
     if not shape.q_dim and shape.q_data_len:
         return f"q_data holds {shape.q_data_len} values with q_dim 0"
     return ""
+
+
+def shape_refusal(head: StepHead, expected_dim: int | None = None, expected_q_dim: int | None = None) -> str:
+    """A screen's refusal of an observation by the sizes its bytes declare ("" if they fit), in
+    the words :func:`step_from_msg` would raise."""
+    wrong = shape_error(head.shape, expected_dim, expected_q_dim)
+    return f"{observation_where(head.episode_id, head.step)}: {wrong}" if wrong else ""
 
 
 def step_from_msg(msg: Observation, expected_dim: int | None = None, source: str = "observation",
@@ -388,7 +395,10 @@ __all__ = [
     "position_of",
     "q_from_msg",
     "q_to_msg",
+    "observation_where",
     "result_to_msg",
+    "shape_error",
+    "shape_refusal",
     "slot_scores",
     "step_from_msg",
     "step_to_msg",

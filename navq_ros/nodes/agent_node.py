@@ -49,6 +49,7 @@ import sys
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -69,8 +70,7 @@ from navq_core.graph.geometry import heading_elevation
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.cdr import StepHead
-from navq_ros.conversions import (decision_to_msg, fe_from_msg, matrix, observation_where, pose_stamped, q_from_msg, shape_error,
-                                  step_from_msg)
+from navq_ros.conversions import decision_to_msg, fe_from_msg, matrix, pose_stamped, q_from_msg, shape_refusal, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, Screen, autostart, draining_subscription, spin_node, take_waiting, warm_up_step
 from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 from navq_ros.sources import check_source_names, from_source
@@ -223,7 +223,7 @@ class AgentNode(ModelLifecycleNode):
         self._subs = [
             draining_subscription(self, Instruction, topics.INSTRUCTION, self._on_instruction, qos.LATCHED_IN, callback_group=group),
             draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN,
-                                  screen=Screen(self._screen_observation, self._undecodable, with_shape=True), callback_group=group),
+                                  screen=Screen(self._screen_observation, partial(self._reject, "observation"), with_shape=True), callback_group=group),
             self._q_sub,
             self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN, callback_group=group),
         ]
@@ -298,9 +298,6 @@ class AgentNode(ModelLifecycleNode):
             self._cancel_wait()
             self._join.end()
 
-    def _undecodable(self, why: str) -> None:
-        self._reject("observation", why)
-
     def _screen_observation(self, head: StepHead) -> bool:
         """Before an observation is read: what the gate turns away, and a step already decided."""
         if not self._active:
@@ -310,9 +307,9 @@ class AgentNode(ModelLifecycleNode):
             self._reject("observation", verdict.reason)
             return False
         stale = self._stale_step(head.episode_id, head.step) if verdict.admission is Admission.TAKE else ""
-        wrong = stale or shape_error(head.shape, self._view_dim, self._q_dim if self._image else None)
+        wrong = stale or shape_refusal(head, self._view_dim, self._q_dim if self._image else None)
         if wrong:
-            self._reject("observation", wrong if stale else str(NavqInputError(wrong, observation_where(head.episode_id, head.step))))
+            self._reject("observation", wrong)
             return False
         return True
 

@@ -52,7 +52,7 @@ from navq_core.errors import NavqInputError
 from navq_core.paths import resolve
 from navq_ros import diagnostics, qos, topics
 from navq_ros.cdr import StepHead
-from navq_ros.conversions import observation_where, q_to_msg, shape_error, step_from_msg
+from navq_ros.conversions import q_to_msg, shape_refusal, step_from_msg
 from navq_ros.nodes.common import ModelLifecycleNode, Screen, autostart, draining_subscription, spin_node, warm_up_step
 from navq_ros.params import DIAGNOSTICS_PERIOD, Param
 
@@ -296,9 +296,9 @@ class QModelNode(ModelLifecycleNode):
         if self._gate.ended(head.episode_id):
             self._reject(f"stale episode id {head.episode_id!r}: the episode has ended")
             return False
-        wrong = shape_error(head.shape, expected_q_dim=self._in_dim)
+        wrong = shape_refusal(head, expected_q_dim=self._in_dim)
         if wrong:
-            self._reject(str(NavqInputError(wrong, observation_where(head.episode_id, head.step))))
+            self._reject(wrong)
             return False
         verdict = self._gate.admit(head.episode_id, head.step)
         if verdict.admission is Admission.REJECT:

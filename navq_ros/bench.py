@@ -85,10 +85,11 @@ def rounded_p90(xs: list[float]) -> float:
 
 @contextmanager
 def system(ckpt: Path, source_args: dict, with_q: bool, params: Path | None, tmp: Path,
-           qmodel: dict | None = None) -> Iterator[tuple]:
+           qmodel: dict | None = None, watch_decisions: bool = True) -> Iterator[tuple]:
     """sim_node, agent_node (and qmodel_node) up and a driver that sees no observations (a
     fourth reader would skew the timing): yields ``(driver, bringup)``; ``qmodel``: qmodel_node
-    parameter overrides."""
+    parameter overrides; ``watch_decisions=False``: nor decisions (the driver then has each
+    episode's result only)."""
     from navq_ros.driver import EpisodeDriver, ros_session
     from navq_core.process import Bringup
     from navq_ros.launcher import launch_specs
@@ -98,7 +99,7 @@ def system(ckpt: Path, source_args: dict, with_q: bool, params: Path | None, tmp
                  "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}, "qmodel_node": dict(qmodel or {})}
     specs = launch_specs(params, str(ckpt), nodes, tmp, overrides)
     with ros_session() as own, Bringup(specs, sink=None) as bringup:
-        driver = own(EpisodeDriver("navq_bench_driver", watch_observations=False))
+        driver = own(EpisodeDriver("navq_bench_driver", watch_observations=False, watch_decisions=watch_decisions))
         driver.wait_ready(with_q, STARTUP_TIMEOUT_S, bringup.check)
         yield driver, bringup
 

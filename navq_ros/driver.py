@@ -131,9 +131,12 @@ class EpisodeDriver(Node):
 
     ``watch_observations=False`` skips the (large) observation messages: the steps then
     know only their decision and its observation stamp (enough for latencies).
+    ``watch_decisions=False`` skips the decisions too: the traces then have their results only
+    (sim_node's round trips, trajectory and scores), and this process reads nothing per step.
     """
 
-    def __init__(self, name: str = "navq_driver", watch_observations: bool = True, decision_source: str = "agent_node", **kwargs) -> None:
+    def __init__(self, name: str = "navq_driver", watch_observations: bool = True, decision_source: str = "agent_node",
+                 watch_decisions: bool = True, **kwargs) -> None:
         super().__init__(name, **kwargs)
         self._decision_source = decision_source  # decisions of any other node are not the episode's (navq_ros.sources)
         self._client = self.create_client(StartEpisode, topics.START_EPISODE)
@@ -145,8 +148,10 @@ class EpisodeDriver(Node):
         if watch_observations:
             draining_subscription(self, Observation, topics.OBSERVATION, self._on_observation, qos.STEP_IN,
                                   screen=Screen(self._screen, self._undecodable))
-        draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN,
-                              screen=Screen(self._screen, self._undecodable, with_source=True))  # a flood must not push ours out
+        self._watch_decisions = watch_decisions
+        if watch_decisions:
+            draining_subscription(self, Decision, topics.DECISION, self._on_decision, qos.STEP_IN,
+                                  screen=Screen(self._screen, self._undecodable, with_source=True))  # a flood must not push ours out
         self.create_subscription(QFeatures, topics.Q_FEATURES, self._on_q, qos.STEP_IN)
         self.create_subscription(EpisodeResult, topics.EPISODE_RESULT, self._on_result, qos.STEP_IN)
         self.rejected: dict[str, int] = {}  # node -> messages it rejected (its /diagnostics rejected_messages), latest
@@ -268,8 +273,8 @@ class EpisodeDriver(Node):
         trace = self._traces[response.episode_id]
         if not self.spin_until(lambda: trace.result is not None, timeout, check):
             raise TimeoutError(f"episode {response.episode_id} did not end within {timeout:g} s")
-        # The result comes from sim_node, the last decision from agent_node: let the latter land too.
-        self.spin_until(lambda: sum(s.decision is not None for s in trace.steps) >= trace.result.step, LATE_S)
+        if self._watch_decisions:  # the result comes from sim_node, the last decision from agent_node: let the latter land too
+            self.spin_until(lambda: sum(s.decision is not None for s in trace.steps) >= trace.result.step, LATE_S)
         return trace
 
     def trace(self, episode_id: str) -> EpisodeTrace:

@@ -7,8 +7,9 @@ ended, stale episode), half decisions for sim_node (odd: from a stranger for the
 episode; even: for the stale episode under the agent's name). A node must reject each, keep
 its memory flat and answer the real episode in time.
 
-The benchmark brings sim_node, qmodel_node and agent_node up (as ``navq bench ros`` does) and a
-flooder process beside them, then runs each episode twice, alone and under a flood of
+The benchmark brings sim_node, qmodel_node and agent_node up (as ``navq bench ros`` does, its
+driver reading neither observations nor decisions: the flood reaches the system's nodes only,
+not the harness) and a flooder process beside them, then runs each episode twice, alone and under a flood of
 ``messages`` observations and ``messages`` decisions, one right after the other so both
 sample the same machine. It reports sim_node's median observation -> decision round trip
 alone and under the flood (``lone_ms``, ``flood_ms``, ``flood_ratio``; the target is at most
@@ -229,8 +230,10 @@ def bench_flood(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES
         source, source_args = episode_source(total, reverie_dir, observations)
         with_q = needs_q_model(ckpt)
         nodes = ("sim_node", "qmodel_node", "agent_node") if with_q else ("sim_node", "agent_node")
-        with system(ckpt, source_args, with_q, params, Path(tmp)) as (driver, bringup):
-            flooder = Flooder(messages, observation_readers=len(nodes) - 1, decision_readers=2)  # sim_node and the driver
+        # The driver reads neither observations nor decisions: the flood reaches the system's nodes only, not
+        # this harness (its results carry sim_node's round trips and the trajectory).
+        with system(ckpt, source_args, with_q, params, Path(tmp), watch_decisions=False) as (driver, bringup):
+            flooder = Flooder(messages, observation_readers=len(nodes) - 1, decision_readers=1)  # sim_node
             try:
                 flooder.ready()
                 rss0: dict[str, int] = {}

@@ -230,8 +230,6 @@ def bench_flood(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES
         source, source_args = episode_source(total, reverie_dir, observations)
         with_q = needs_q_model(ckpt)
         nodes = ("sim_node", "qmodel_node", "agent_node") if with_q else ("sim_node", "agent_node")
-        # The driver reads neither observations nor decisions: the flood reaches the system's nodes only, not
-        # this harness (its results carry sim_node's round trips and the trajectory).
         with system(ckpt, source_args, with_q, params, Path(tmp), watch_decisions=False) as (driver, bringup):
             flooder = Flooder(messages, observation_readers=len(nodes) - 1, decision_readers=1)  # sim_node
             try:

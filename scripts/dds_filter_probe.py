@@ -16,14 +16,14 @@ uses no content filters for that reason: a reader must never be able to crash si
     python scripts/dds_filter_probe.py --kind observation --size 384 --leave-after-s 6  # SIGSEGV
     python scripts/dds_filter_probe.py --kind decision --size 100 --filter none        # the reference
 
-Run it from the checkout's venv (``make setup``); it uses a domain id of its own.
+Run it from the checkout's venv (``make setup``); it runs on a free domain of this machine
+(:func:`navq_ros.isolation.isolated`).
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
-import os
 import subprocess
 import sys
 import time
@@ -71,6 +71,7 @@ def message(kind: str, size: int, i: int):
 
 def reader(kind: str, which: str, seconds: float) -> None:
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
     from navq_msgs.msg import Decision, Observation
@@ -81,8 +82,6 @@ def reader(kind: str, which: str, seconds: float) -> None:
     got = []
     sub = node.create_subscription(Observation if kind == "observation" else Decision, TOPIC, got.append, qos.STEP_IN, raw=True)
     print(f"reader: filter {EXPRESSIONS[which][0] if which != 'none' and set_filter(sub, which) else 'none'}", flush=True)
-    from rclpy.executors import ExternalShutdownException
-
     end = time.monotonic() + seconds
     try:
         while time.monotonic() < end:
@@ -134,21 +133,23 @@ def main() -> int:
     if args.role == "writer":
         writer(args.kind, args.size, args.count, args.pause_ms / 1e3)
         return 0
-    env = {**os.environ, "ROS_DOMAIN_ID": str(200 + os.getpid() % 30), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    from navq_ros.isolation import isolated
+
     base = [sys.executable, __file__, "--kind", args.kind, "--size", str(args.size), "--count", str(args.count),
             "--pause-ms", str(args.pause_ms)]
-    read = subprocess.Popen([*base, "--role", "reader", "--filter", args.filter], env=env)
-    try:
-        time.sleep(2.0)
-        write = subprocess.Popen([*base, "--role", "writer"], env=env)
-        if args.leave_after_s > 0:  # the reader goes (a node stopped) while the writer publishes
-            time.sleep(args.leave_after_s)
+    with isolated():  # a free domain of this machine, localhost discovery (the children inherit it)
+        read = subprocess.Popen([*base, "--role", "reader", "--filter", args.filter])
+        try:
+            time.sleep(2.0)
+            write = subprocess.Popen([*base, "--role", "writer"])
+            if args.leave_after_s > 0:  # the reader goes (a node stopped) while the writer publishes
+                time.sleep(args.leave_after_s)
+                read.terminate()
+            code = write.wait(600)
+        finally:
+            time.sleep(1.0)
             read.terminate()
-        code = write.wait(600)
-    finally:
-        time.sleep(1.0)
-        read.terminate()
-        read.wait(10)
+            read.wait(10)
     print(f"writer exit status {code}" + (" (SIGSEGV)" if code == -11 else ""))
     return 0 if code == 0 else 1
 

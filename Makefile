@@ -33,8 +33,13 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	mkdir -p $(STAMPS)
 
+# pip's log goes to a file and its tail is shown on failure: a pipe into grep would hide pip's exit status, and
+# a half-installed venv (a full disk, a registry hiccup) then fails much later with a misleading cmake error.
 $(STAMPS)/deps: requirements/base.txt requirements/dev.txt requirements/constraints.txt | $(PY)
-	$(PIP) install -q -r requirements/dev.txt -c requirements/constraints.txt 2>&1 | grep -v "^WARNING: Location" || true
+	$(PY) scripts/check_disk.py $(VENV)
+	mkdir -p $(BUILD)
+	$(PIP) install -q -r requirements/dev.txt -c requirements/constraints.txt > $(BUILD)/pip.log 2>&1 \
+	  || { grep -v "^WARNING: Location" $(BUILD)/pip.log | tail -40; echo "make setup: pip install failed (log: $(BUILD)/pip.log)"; exit 1; }
 	$(PIP) check
 	$(PY) scripts/fix_ros_cmake.py $(VENV)
 	@mkdir -p $(STAMPS) && touch $@
@@ -51,7 +56,8 @@ $(STAMPS)/msgs: $(STAMPS)/deps $(MSG_SOURCES)
 # A regular (not editable) install: pip's editable mode skips data_files, and the ament
 # index marker, package.xml and lib/navq_ros/ executables are what `ros2 run` resolves.
 $(STAMPS)/package: $(STAMPS)/msgs $(PKG_SOURCES)
-	$(PIP) install -q --no-deps --no-build-isolation --force-reinstall . 2>&1 | grep -v "^WARNING: Location" || true
+	$(PIP) install -q --no-deps --no-build-isolation --force-reinstall . > $(BUILD)/pip_navq.log 2>&1 \
+	  || { grep -v "^WARNING: Location" $(BUILD)/pip_navq.log | tail -40; echo "make setup: installing navq failed (log: $(BUILD)/pip_navq.log)"; exit 1; }
 	rm -rf $(BUILD)/lib $(BUILD)/bdist.* navq.egg-info
 	@touch $@
 

@@ -32,7 +32,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="agent checkpoint (package://PKG/PATH, or a path relative to the working directory)"),
         DeclareLaunchArgument("encoder", default_value="minilm", description="the checkpoint's text encoder spec"),
         DeclareLaunchArgument("observations", default_value="bbox",
-                              description="the checkpoint's observation model on a REVERIE source (bbox, sightline:RANGE)"),
+                              description="the checkpoint's observation model on a REVERIE source (bbox, sightline:RANGE[:distance-words])"),
         DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="ROS namespace of the nodes (e.g. robot1): every topic, service and parameter lands under it"),

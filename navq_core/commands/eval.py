@@ -13,7 +13,7 @@ of a checkpoint.
 
 A REVERIE checkpoint is run on the observations it was trained on (its observation model,
 e.g. ``sightline:8``); ``--observations`` names them for a reference agent, either as a model
-(``bbox``, ``sightline``, ``sightline:RANGE``) or as an agent checkpoint whose model to use. An image agent (trained with ``data.view_features``:
+(``bbox``, ``sightline``, ``sightline:RANGE[:distance-words]``) or as an agent checkpoint whose model to use. An image agent (trained with ``data.view_features``:
 DUET's HDF5 rows) needs the two files; every other agent refuses them.
 """
 
@@ -59,7 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoder", default="minilm", help="--agent text-frontier: text encoder spec (default minilm)")
     p.add_argument("--observations", default=None, metavar="MODEL|CKPT",
                    help="REVERIE: the observation model of the views: bbox (REVERIE's 3 m boxes), sightline or sightline:RANGE "
-                        "(what a camera sees within RANGE m, default 8), or an agent checkpoint whose model to use "
+                        "(what a camera sees within RANGE m, default 8; sightline:RANGE:distance-words names the objects "
+                        "beyond 3 m after 'across the room'), or an agent checkpoint whose model to use "
                         "(default: the checkpoint's own; bbox for --agent); a checkpoint refuses another")
     p.add_argument("--view-features", type=Path, default=None, metavar="HDF5",
                    help="an image agent (trained with data.view_features): DUET-layout view features of the split's scans")

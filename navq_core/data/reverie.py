@@ -125,7 +125,7 @@ class ReverieDataset:
     Args:
         data_dir: the folder (see the module docstring for its layout).
         observations: the observation model of :meth:`observation` and :meth:`scene`
-            (:mod:`navq_core.observations`: ``bbox``, the default, or ``sightline[:RANGE]``).
+            (:mod:`navq_core.observations`: ``bbox``, the default, or ``sightline[:RANGE[:distance-words]]``).
     """
 
     def __init__(self, data_dir: str | Path, observations: str | ObservationModel | None = None) -> None:
@@ -305,7 +305,8 @@ class ReverieDataset:
         model = self._sightlines.get(scan)
         if model is None:
             cameras, sees = read_sight_lines(self.connectivity_path(scan))
-            model = self._sightlines[scan] = SightlineScan(cameras, sees, self.scan_bbox_objects(scan), self.observations.sight_range_m)
+            model = self._sightlines[scan] = SightlineScan(cameras, sees, self.scan_bbox_objects(scan), self.observations.sight_range_m,
+                                                         self.observations.distance_words)
         return model
 
     # ------------------------------------------------------------------ scenes

@@ -18,7 +18,8 @@ that from three facts of the shared files (../shared/DESIGN.md, "Observation mod
 3. **Line of sight.** A viewpoint sees its own BBox objects (their views as annotated) and
    the objects annotated at the viewpoints its connectivity ``visible`` flags name, when
    their position lies within ``sight_range_m``; such an object appears in every view whose
-   frustum holds its direction from here. A view's text names its objects nearest first.
+   frustum holds its direction from here. A view's text names its objects nearest first;
+   with ``distance_words`` those beyond :data:`NEAR_RANGE_M` come after :data:`FAR_PHRASE`.
 
 Goals and grounding stay REVERIE's: the episode's goal viewpoints are those whose BBox file
 lists the target, whatever this model shows.
@@ -49,6 +50,11 @@ CLIP_MARGIN_PX = 5  # a box within this many pixels of the image border is clipp
 FALLBACK_DISTANCE_M = 1.6
 MIN_RAY_SPREAD = 1e-3  # smallest eigenvalue of the normal matrix below which the rays are near parallel
 DEFAULT_SIGHT_RANGE_M = 8.0  # an RGB-D camera's reach
+# The distance words (``sightline:RANGE:distance-words``): objects farther than REVERIE's BBox radius,
+# i.e. those the 3 m views would not list, follow FAR_PHRASE in a view's text ("a sink; across the room: a sofa").
+NEAR_RANGE_M = 3.0
+FAR_PHRASE = "across the room"
+FAR_GROUP_SEPARATOR = "; "  # between a view's near names and its far group
 
 
 def view_axes(k: int) -> np.ndarray:
@@ -191,11 +197,13 @@ class SightlineScan:
         cameras, sees: from :func:`read_sight_lines`.
         boxed: viewpoint -> its BBox objects.
         sight_range_m: how far a viewpoint sees objects annotated elsewhere.
+        distance_words: name the objects beyond :data:`NEAR_RANGE_M` after :data:`FAR_PHRASE` in the view texts.
     """
 
     def __init__(self, cameras: dict[str, np.ndarray], sees: dict[str, tuple[str, ...]], boxed: dict[str, tuple[Any, ...]],
-                 sight_range_m: float = DEFAULT_SIGHT_RANGE_M) -> None:
+                 sight_range_m: float = DEFAULT_SIGHT_RANGE_M, distance_words: bool = False) -> None:
         self.cameras, self.sees, self.boxed, self.sight_range_m = cameras, sees, boxed, float(sight_range_m)
+        self.distance_words = bool(distance_words)
         self.objects = place_objects(cameras, boxed)
         self._annotated: dict[str, list[str]] = {}
         for oid, obj in self.objects.items():
@@ -228,16 +236,26 @@ class SightlineScan:
         for o in seen:
             for k in o.view_indices:
                 by_view[k].append((o.distance, o.name))
-        texts = []
-        for entries in by_view:
-            names = list(dict.fromkeys(name for _, name in sorted(entries, key=lambda e: e[0])))
-            texts.append(VIEW_TEXT_SEPARATOR.join(names) if names else EMPTY_VIEW_TEXT)
+        texts = tuple(self._view_text(entries) for entries in by_view)
         return NodeObservation(
             node_id=vp,
-            view_texts=tuple(texts),
+            view_texts=texts,
             objects=tuple(seen),
             description=VIEW_TEXT_SEPARATOR.join(dict.fromkeys(o.name for o in seen)),
         )
+
+    def _view_text(self, entries: list[tuple[float, str]]) -> str:
+        """One view's text from its (distance, name) entries: each name once, at its nearest."""
+        nearest: dict[str, float] = {}
+        for dist, name in sorted(entries, key=lambda e: e[0]):
+            nearest.setdefault(name, dist)
+        if not nearest:
+            return EMPTY_VIEW_TEXT
+        if not self.distance_words:
+            return VIEW_TEXT_SEPARATOR.join(nearest)
+        near = VIEW_TEXT_SEPARATOR.join(n for n, d in nearest.items() if d <= NEAR_RANGE_M)
+        far = VIEW_TEXT_SEPARATOR.join(n for n, d in nearest.items() if d > NEAR_RANGE_M)
+        return FAR_GROUP_SEPARATOR.join(filter(None, (near, f"{FAR_PHRASE}: {far}" if far else "")))
 
     def _distance(self, oid: str, cam: np.ndarray | None) -> float:
         placed = self.objects.get(oid)

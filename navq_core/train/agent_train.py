@@ -102,7 +102,7 @@ class AgentDataConfig:
     # generated instructions: pre-train on real + generated, fine-tune on real); an episode on a dev scan is an error naming its file.
     extra_train_files: tuple[str, ...] = allowed((), says="REVERIE-format files")
     # reverie: the observation model of every view (navq_core.observations): bbox (REVERIE's 3 m
-    # boxes) or sightline[:RANGE] (what a camera sees, RANGE metres, default 8); the checkpoint records it.
+    # boxes) or sightline[:RANGE[:distance-words]] (what a camera sees, RANGE metres, default 8); the checkpoint records it.
     observations: str = allowed("bbox", **OBSERVATIONS_RULE)
     # reverie, image agents (the paper's setting; README, "Reproduce the paper with image features"):
     # DUET-layout HDF5 files of view and object features (navq_core.observations.duet). The agent

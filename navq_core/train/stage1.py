@@ -77,7 +77,7 @@ class DataConfig:
     bucket: int = allowed(8, ge=1)  # batches drawn together and grouped by walk length (less padding); 1 = off
     val_samples: int = allowed(512, ge=1)  # fixed held-out walks evaluated at every eval
     workers: int = allowed(1, ge=1)  # processes for the ground-truth Q precompute
-    observations: str = allowed("bbox", **OBSERVATIONS_RULE)  # reverie: the observation model of the views (navq_core.observations: bbox | sightline[:RANGE])
+    observations: str = allowed("bbox", **OBSERVATIONS_RULE)  # reverie: the observation model of the views (navq_core.observations: bbox | sightline[:RANGE[:distance-words]])
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -139,7 +139,7 @@ def _observations_problem(spec: str) -> str:
 
 DEVICE_RULE = dict(check=_device_problem, says="cpu, cuda or cuda:N")
 ENCODER_RULE = dict(check=spec_problem, says=f"an encoder spec ({', '.join(VALID_SPECS)})")
-OBSERVATIONS_RULE = dict(check=_observations_problem, says="bbox, sightline or sightline:RANGE (navq_core.observations)")
+OBSERVATIONS_RULE = dict(check=_observations_problem, says="bbox, sightline, sightline:RANGE or sightline:RANGE:distance-words (navq_core.observations)")
 PRECISION_RULE = dict(choices=PRECISIONS)
 EMA_RULE = dict(ge=0.0, lt=1.0)  # 0 = off, else the decay of the weight average
 

@@ -80,7 +80,7 @@ PARAMS = (
     Param("reverie.scans", (), "only these scans (unset = all)", read_only=True),
     Param("reverie.max_episodes", 0, "a seeded subset of this many episodes (0 = all)", read_only=True, low=0, high=10_000_000),
     Param("reverie.observations", "bbox", "the views' observation model: bbox (REVERIE's 3 m boxes), sightline or sightline:RANGE "
-          "(what a camera sees within RANGE m): the agent checkpoint's (navq launch --checkpoint sets it)", read_only=True,
+          "(what a camera sees within RANGE m; :distance-words adds 'across the room'): the agent checkpoint's (navq launch --checkpoint sets it)", read_only=True,
           check=_observations_spec),
     Param("reverie.view_features", "", "an image agent's DUET-layout view-feature HDF5 file (\"\": text observations only); "
           "the views' texts then go along as the Q-model's text space (Observation.q_data)", read_only=True),

@@ -16,7 +16,8 @@ from navq_core.data import EMPTY_VIEW_TEXT, ReverieDataset
 from navq_core.errors import NavqInputError
 from navq_core.observations import BBOX, ObservationModel, parse_observations
 from navq_core.observations.sightline import (
-    FOCAL_PX, IMAGE_HEIGHT, IMAGE_WIDTH, VIEW_AXES, box_ray, is_unclipped, least_squares_point, views_holding,
+    FAR_GROUP_SEPARATOR, FAR_PHRASE, FOCAL_PX, IMAGE_HEIGHT, IMAGE_WIDTH, NEAR_RANGE_M, VIEW_AXES, box_ray, is_unclipped,
+    least_squares_point, views_holding,
 )
 
 from tests.core.test_reverie import write_bbox, write_connectivity
@@ -76,7 +77,12 @@ def test_observation_model_specs() -> None:
     assert parse_observations("sightline:6.5").sight_range_m == 6.5
     assert parse_observations("sightline:10m").name == "sightline:10"
     assert parse_observations(ObservationModel("sightline", 6)).name == "sightline:6"
-    for bad in ("camera", "bbox:3", "sightline:far", "sightline:0", "sightline:-2", "sightline:nan", "sightline:500"):
+    words = parse_observations("sightline:6:distance-words")
+    assert words.distance_words and words.sight_range_m == 6 and parse_observations(words.name) == words
+    assert parse_observations("sightline::distance-words").name == "sightline:8:distance-words"
+    assert parse_observations("sightline:8").name != parse_observations("sightline:8:distance-words").name  # another space
+    for bad in ("camera", "bbox:3", "sightline:far", "sightline:0", "sightline:-2", "sightline:nan", "sightline:500",
+                "sightline:8:far", "bbox:distance-words", "sightline:8:distance-words:x"):
         with pytest.raises(NavqInputError, match="observations"):
             parse_observations(bad)
 
@@ -142,6 +148,28 @@ def test_sightline_on_a_hand_made_scan(hand_scan: Path) -> None:
     short = ReverieDataset(hand_scan, "sightline:1")
     assert [o.obj_id for o in short.observation(SCAN, "a").objects] == ["1"]
     assert short.observation(SCAN, "a").view_texts == ReverieDataset(hand_scan).observation(SCAN, "a").view_texts
+
+
+def test_distance_words_on_a_hand_made_scan(hand_scan: Path) -> None:
+    """The lamp is ~5.6 m from a (far: after "across the room") and 1.6 m from b (near), the sink 1.1 m
+    from a and 4.2 m from b; the objects and every view's set of names stay those of plain sightline."""
+    plain, words = ReverieDataset(hand_scan, "sightline:8"), ReverieDataset(hand_scan, "sightline:8:distance-words")
+    at_a, at_b = words.observation(SCAN, "a"), words.observation(SCAN, "b")
+    lamp_views = next(o for o in at_a.objects if o.obj_id == "2").view_indices
+    assert next(o for o in at_a.objects if o.obj_id == "2").distance > NEAR_RANGE_M
+    for k in lamp_views:
+        assert at_a.view_texts[k].endswith(f"{FAR_PHRASE}: table lamp"), at_a.view_texts[k]
+    assert at_a.view_texts[12].startswith("sink")  # near names first, without a word
+    assert at_b.view_texts[15] == "table lamp"  # b's own lamp, near
+    assert at_b.view_texts[21] == at_b.view_texts[22] == f"{FAR_PHRASE}: sink"  # b's own sink, far
+    for vp in "abc":
+        p, w = plain.observation(SCAN, vp), words.observation(SCAN, vp)
+        assert p.objects == w.objects
+        for tp, tw in zip(p.view_texts, w.view_texts):
+            flat = tw.replace(f"{FAR_PHRASE}: ", "").replace(FAR_GROUP_SEPARATOR, ", ")
+            assert set(flat.split(", ")) == set(tp.split(", ")), (vp, tp, tw)
+    with pytest.raises(NavqInputError, match="sightline option"):
+        ObservationModel(BBOX, distance_words=True)
 
 
 def test_sightline_names_the_file_at_fault(hand_scan: Path) -> None:

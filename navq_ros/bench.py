@@ -8,16 +8,21 @@ this process, a fourth reader of the decisions, sees them a little later (``obse
 from sim_node's stamp). In process: the same episodes through run_batch (the in-process
 evaluator, batch 1, one thread), a step timed as its Q-model predict plus its
 NavQAgent.observe and act (step 0 also encoding the instruction), each episode right after it went
-through the nodes (they idle meanwhile), so both sample the same machine. The first episode
-of each run is a warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``,
+through the systems (they idle meanwhile), so both sample the same machine. The first episode
+is a warm-up and not counted. Reports medians (``ros_ms``, ``inprocess_ms``,
 ``overhead_ms``), the median of the per-step differences (``paired_overhead_ms``: each ROS
 step minus the same step in process) and whether both runs walked the same trajectories;
-then the history-only agent (``baseline.pt`` beside the checkpoint) through sim_node +
+and the history-only agent (``baseline.pt`` beside the checkpoint) through sim_node +
 agent_node: ``baseline_ros_ms`` and ``ros_ratio``, what the future branch costs a decision
 in the ROS system. qmodel_node runs FE beside the Q-model (its ``future_beside``, the
-default: ``fe_beside_steps`` counts the decisions fused from its FE outputs); a third run with
+default: ``fe_beside_steps`` counts the decisions fused from its FE outputs); a third system with
 ``future_beside`` false, FE in agent_node, gives ``fe_here_ros_ms`` and ``ros_ratio_fe_here``
-(the placement before FE beside existed), in the same call."""
+(the placement before FE beside existed).
+
+Side by side: the three systems are up at once, each in its own namespace of the benchmark's
+domain (``/navq``, ``/history_only``, ``/fe_here``), and episode k goes through each in turn, the
+order rotating with k. This machine's speed drifts ~30 % over tens of seconds; three runs one
+after the other compared those levels, not the agents."""
 
 from __future__ import annotations
 
@@ -26,8 +31,8 @@ import math
 import statistics
 import tempfile
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,35 +88,65 @@ def rounded_p90(xs: list[float]) -> float:
     return round(float(np.percentile(xs, 90)), 3) if xs else math.nan
 
 
+@dataclass(frozen=True)
+class Arm:
+    """One system a benchmark times: an agent, with qmodel_node or not, in its own namespace."""
+
+    ckpt: Path
+    with_q: bool
+    namespace: str = ""  # "" = the root (a lone system)
+    qmodel: dict | None = None  # qmodel_node parameter overrides
+
+    @property
+    def nodes(self) -> list[str]:
+        return ["sim_node", "qmodel_node", "agent_node"] if self.with_q else ["sim_node", "agent_node"]
+
+
 @contextmanager
-def system(ckpt: Path, source_args: dict, with_q: bool, params: Path | None, tmp: Path,
-           qmodel: dict | None = None, watch_decisions: bool = True) -> Iterator[tuple]:
-    """sim_node, agent_node (and qmodel_node) up and a driver that sees no observations (a
-    fourth reader would skew the timing): yields ``(driver, bringup)``; ``qmodel``: qmodel_node
-    parameter overrides; ``watch_decisions=False``: nor decisions (the driver then has each
-    episode's result only)."""
+def systems(arms: Sequence[Arm], source_args: dict, params: Path | None, tmp: Path,
+            watch_decisions: bool = True) -> Iterator[list[tuple]]:
+    """Each arm's sim_node, agent_node (and qmodel_node) up at once, in its namespace, with a
+    driver that sees no observations (a fourth reader would skew the timing): yields one
+    ``(driver, bringup)`` per arm; ``watch_decisions=False``: nor decisions (a driver then has
+    each episode's result only)."""
     from navq_ros.driver import EpisodeDriver, ros_session
     from navq_core.process import Bringup
     from navq_ros.launcher import launch_specs
 
-    nodes = ["sim_node", "qmodel_node", "agent_node"] if with_q else ["sim_node", "agent_node"]
-    overrides = {"sim_node": {**source_args, "min_listeners": len(nodes) - 1},  # agent (+ Q-model); the driver skips them
-                 "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}, "qmodel_node": dict(qmodel or {})}
-    specs = launch_specs(params, str(ckpt), nodes, tmp, overrides)
-    with ros_session() as own, Bringup(specs, sink=None) as bringup:
-        driver = own(EpisodeDriver("navq_bench_driver", watch_observations=False, watch_decisions=watch_decisions))
-        driver.wait_ready(with_q, STARTUP_TIMEOUT_S, bringup.check)
-        yield driver, bringup
+    with ros_session() as own, ExitStack() as stack:  # the bring-ups stop before the session ends
+        up = []
+        for i, arm in enumerate(arms):
+            overrides = {"sim_node": {**source_args, "min_listeners": len(arm.nodes) - 1},  # agent (+ Q-model); the driver skips them
+                         "agent_node": {"q_deadline_ms": BENCH_Q_DEADLINE_MS}, "qmodel_node": dict(arm.qmodel or {})}
+            specs = launch_specs(params, str(arm.ckpt), arm.nodes, tmp / f"arm{i}", overrides, namespace=arm.namespace)
+            bringup = stack.enter_context(Bringup(specs, sink=None))
+            where = {"namespace": f"/{arm.namespace}"} if arm.namespace else {}
+            up.append((own(EpisodeDriver("navq_bench_driver", watch_observations=False, watch_decisions=watch_decisions, **where)),
+                       bringup))
+        for arm, (driver, bringup) in zip(arms, up):
+            driver.wait_ready(arm.with_q, STARTUP_TIMEOUT_S, bringup.check)
+        yield up
 
 
-def ros_run(ckpt: Path, source_args: dict, episodes: int, with_q: bool, params: Path | None, tmp: Path,
-            between: Callable[[int], None] | None = None, qmodel: dict | None = None) -> list:
-    """The episodes through the nodes; ``between(k)`` runs after episode k, with the nodes up and
-    idle; ``qmodel``: qmodel_node parameter overrides."""
-    traces = []
-    with system(ckpt, source_args, with_q, params, tmp, qmodel) as (driver, bringup):
+@contextmanager
+def system(ckpt: Path, source_args: dict, with_q: bool, params: Path | None, tmp: Path,
+           qmodel: dict | None = None, watch_decisions: bool = True) -> Iterator[tuple]:
+    """One system at the root (:func:`systems` with one arm): yields ``(driver, bringup)``."""
+    with systems([Arm(ckpt, with_q, qmodel=qmodel)], source_args, params, tmp, watch_decisions) as up:
+        yield up[0]
+
+
+def ros_runs(arms: Sequence[Arm], source_args: dict, episodes: int, params: Path | None, tmp: Path,
+             between: Callable[[int], None] | None = None) -> list[list]:
+    """The episodes through every arm, side by side: all arms up at once, episode k through each
+    in turn (the order rotating with k, so no arm always follows another), then ``between(k)``
+    with the nodes up and idle. Returns each arm's traces."""
+    traces: list[list] = [[] for _ in arms]
+    with systems(arms, source_args, params, tmp) as up:
         for k in range(episodes):
-            traces.append(driver.run_episode(index=k, timeout=120.0, check=bringup.check))
+            for i in (np.arange(len(arms)) + k) % len(arms):
+                driver, bringup = up[i]
+                traces[i].append(driver.run_episode(index=k, timeout=120.0, check=bringup.check))
             if between is not None:
                 between(k)
     return traces
@@ -228,12 +263,18 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
             walks.append(run.trajectory)
             idle_times.append(runner.episode(k, IDLE_S).step_ms)
 
-        traces = ros_run(ckpt, source_args, total, with_q, params, Path(tmp), in_process)
-        # The history-only agent through the same system (sim_node + agent_node): NavQ's cost in ROS.
-        base = ckpt.with_name("baseline.pt") if given else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
-        base_traces = ros_run(base, source_args, total, False, params, Path(tmp)) if with_q and base.is_file() else []
-        # NavQ again, FE in agent_node (qmodel_node sends Q-features only): what FE beside saves.
-        here_traces = ros_run(ckpt, source_args, total, True, params, Path(tmp), qmodel={"future_beside": False}) if with_q else []
+        arms = [Arm(ckpt, with_q, "navq")]
+        if with_q:
+            # The history-only agent (sim_node + agent_node): NavQ's cost in ROS; and NavQ again with FE in
+            # agent_node (qmodel_node sends Q-features only): what FE beside saves. All up at once, side by
+            # side, so every ratio compares episodes seconds apart, not runs minutes apart.
+            base = ckpt.with_name("baseline.pt") if given else random_checkpoint(Path(tmp) / "baseline.pt", future=False)
+            if base.is_file():
+                arms.append(Arm(base, False, "history_only"))
+            arms.append(Arm(ckpt, True, "fe_here", qmodel={"future_beside": False}))
+        traces, *others = ros_runs(arms, source_args, total, params, Path(tmp), in_process)
+        by_name = {arm.namespace: t for arm, t in zip(arms[1:], others)}
+        base_traces, here_traces = by_name.get("history_only", []), by_name.get("fe_here", [])
     ros = [ms for t in traces[1:] for ms in t.result.round_trip_ms]
     observer = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
     inproc = [ms for ep in times[1:] for ms in ep]
@@ -266,6 +307,7 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "qmodel_inference_ms": rounded_median(q_ms),
         "inprocess_qmodel_ms": rounded_median([ms for ep in q_times[1:] for ms in ep]),  # in series there, beside GE + LE in ROS
         "same_trajectories": same,
+        "side_by_side": [f"/{arm.namespace}" for arm in arms],  # the systems up at once, episode k through each in turn
         # the history-only agent (baseline.pt next to the checkpoint) through sim_node + agent_node
         "baseline_checkpoint": str(base) if base_traces else None,
         "baseline_ros_ms": base_ros,
@@ -278,4 +320,5 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     }
 
 
-__all__ = ["RANDOM_LABEL", "rounded_median", "rounded_p90", "InProcess", "InProcessEpisode", "bench_checkpoint", "bench_ros", "random_checkpoint", "ros_run", "system"]
+__all__ = ["RANDOM_LABEL", "Arm", "rounded_median", "rounded_p90", "InProcess", "InProcessEpisode", "bench_checkpoint", "bench_ros",
+           "random_checkpoint", "ros_runs", "system", "systems"]

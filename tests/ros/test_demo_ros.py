@@ -156,6 +156,7 @@ def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
     assert math.isfinite(ros["paired_overhead_ms"])  # its size is the benchmark's finding (a loaded CI machine swings it)
     assert ros["inprocess_qmodel_ms"] > 0 and ros["qmodel_inference_ms"] > 0
     assert ros["same_trajectories"] is True
+    assert ros["side_by_side"] == ["/navq", "/history_only", "/fe_here"]  # one domain, three namespaces, all up at once
     assert ros["baseline_ros_ms"] > 0 and ros["ros_ratio"] == pytest.approx(ros["ros_ms"] / ros["baseline_ros_ms"], rel=0.01)
     assert ros["fe_beside_steps"] >= ros["steps"] - 1  # FE ran in qmodel_node (step 0 of an episode may not)
     assert ros["fe_here_ros_ms"] > 0 and ros["fe_here_same_trajectories"] is True  # FE in agent_node: the same walks

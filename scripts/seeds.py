@@ -4,7 +4,7 @@
         s0=runs/navq_s0_pe.json,runs/base_s0_pe.json s1=runs/navq_s1_pe.json,runs/base_s1_pe.json
 
 Each ``SEED=NAVQ,BASE`` names two ``navq eval --per-episode`` files of one seed, on the same
-episodes (``.json`` or ``.json.gz``). Per seed: SR / SPL / RGS of both (x 100) and NavQ minus history-only, mean ± standard
+episodes (any two agents: ``--names`` renames the columns, e.g. ``--names "6 m" "8 m"``) (``.json`` or ``.json.gz``). Per seed: SR / SPL / RGS of both (x 100) and NavQ minus history-only, mean ± standard
 error over episodes and, in brackets, clustered by instruction item (navq_core/eval/stats.py).
 The last row: the per-episode difference averaged over the seeds, then the same statistics (the
 seeds share the episodes, so this is the paired difference of the seed-averaged agents).
@@ -39,6 +39,8 @@ def diff_cell(diff: dict[str, float]) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("pairs", nargs="+", metavar="SEED=NAVQ,BASE", help="a seed: its NavQ and history-only per-episode files")
+    p.add_argument("--names", nargs=2, default=("NavQ", "hist."), metavar=("FIRST", "SECOND"),
+                   help="the two columns' names in the header (default: NavQ hist.), e.g. '6 m' '8 m'")
     args = p.parse_args()
     seeds: dict[str, tuple[dict, dict]] = {}
     for item in args.pairs:
@@ -69,7 +71,8 @@ def main() -> None:
     for key in EPISODE_METRICS:
         mean_row.append(diff_cell({i: sum(v) / len(v) for i, v in diffs[key].items()}))
     body.append(mean_row)
-    head = ["seed", "n", *(f"{k.upper()} NavQ / hist." for k in EPISODE_METRICS), *(f"Δ{k.upper()}" for k in EPISODE_METRICS)]
+    first, second = args.names
+    head = ["seed", "n", *(f"{k.upper()} {first} / {second}" for k in EPISODE_METRICS), *(f"Δ{k.upper()}" for k in EPISODE_METRICS)]
     print(markdown_table(head, body), end="")
 
 

@@ -1,5 +1,5 @@
-"""The seeds table in docs/ablation_reverie_sightline/README.md is what scripts/seeds.py makes of
-the per-episode files kept beside it: a reported number is one measured, and stays so."""
+"""The seeds tables in docs/ablation_reverie_sightline/README.md are what scripts/seeds.py makes of
+the per-episode files kept beside them: a reported number is one measured, and stays so."""
 
 from __future__ import annotations
 
@@ -8,16 +8,30 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 DOCS = REPO / "docs" / "ablation_reverie_sightline"
 
+# block marker -> ({seed: (first, second)} per-episode files, seeds.py's --names; Δ = first − second)
+NAVQ_VS_HISTORY = ("NavQ", "hist.")
+SIX_VS_EIGHT = ("6 m", "8 m")
+BLOCKS = {
+    "seeds-table": ({s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")}, NAVQ_VS_HISTORY),  # 8 m
+    "seeds-6m-table": ({"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1")}, NAVQ_VS_HISTORY),
+    "seeds-6m-vs-8m-navq": ({"s0": ("navq6", "navq_s0"), "s1": ("navq6_s1", "navq_s1")}, SIX_VS_EIGHT),
+    "seeds-6m-vs-8m-history-only": ({"s0": ("base6", "base_s0"), "s1": ("base6_s1", "base_s1")}, SIX_VS_EIGHT),
+}
 
-def test_the_sightline_seeds_table_is_made_from_its_per_episode_files() -> None:
-    block = re.search(r"<!-- seeds-table -->\n(.*?)<!-- /seeds-table -->", (DOCS / "README.md").read_text(), re.S).group(1)
-    seeds = [row.split("|")[1].strip() for row in block.splitlines()[2:] if not row.startswith("| mean")]
-    assert seeds == ["s0", "s1", "s2"], seeds
-    pairs = [f"{s}={DOCS / 'per_episode' / f'navq_{s}.json.gz'},{DOCS / 'per_episode' / f'base_{s}.json.gz'}" for s in seeds]
-    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "seeds.py"), *pairs], cwd=REPO, capture_output=True, text=True,
+
+@pytest.mark.parametrize("marker", BLOCKS)
+def test_a_seeds_table_is_made_from_its_per_episode_files(marker: str) -> None:
+    found = re.search(rf"<!-- {marker} -->\n(.*?)<!-- /{marker} -->", (DOCS / "README.md").read_text(), re.S)
+    assert found, f"no <!-- {marker} --> block in {DOCS / 'README.md'}"
+    block, (seeds, names) = found.group(1), BLOCKS[marker]
+    assert [row.split("|")[1].strip() for row in block.splitlines()[2:] if not row.startswith("| mean")] == list(seeds)
+    pairs = [f"{s}={DOCS / 'per_episode' / f'{a}.json.gz'},{DOCS / 'per_episode' / f'{b}.json.gz'}" for s, (a, b) in seeds.items()]
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "seeds.py"), *pairs, "--names", *names], cwd=REPO, capture_output=True, text=True,
                           env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout == block, (proc.stdout, block)

@@ -144,9 +144,9 @@ def ros_runs(arms: Sequence[Arm], source_args: dict, episodes: int, params: Path
     traces: list[list] = [[] for _ in arms]
     with systems(arms, source_args, params, tmp) as up:
         for k in range(episodes):
-            for i in (np.arange(len(arms)) + k) % len(arms):
-                driver, bringup = up[i]
-                traces[i].append(driver.run_episode(index=k, timeout=120.0, check=bringup.check))
+            for j in [(i + k) % len(arms) for i in range(len(arms))]:
+                driver, bringup = up[j]
+                traces[j].append(driver.run_episode(index=k, timeout=120.0, check=bringup.check))
             if between is not None:
                 between(k)
     return traces

@@ -62,6 +62,7 @@
     panorama_timeout_s: 5.0          # then fill the missing views
     min_score: 0.0                   # labels mode: ignore weaker detections
     sight_range_m: 0.0               # labels mode: ignore farther detections (m; 0 = all); navq launch --checkpoint sets a sightline checkpoint's range
+    distance_words: false            # with sight_range_m > 0: "across the room" before detections beyond 3 m (a distance-words checkpoint; navq launch sets it)
     pose_topic: amcl_pose            # the robot pose in the map frame ...
     pose_type: amcl                  # ... as amcl (PoseWithCovarianceStamped) | odom (Odometry) | pose (PoseStamped)
     goal_interface: topic            # topic: goal_pose (bt_navigator) | action: NavigateToPose (needs nav2_msgs)

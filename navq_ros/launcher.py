@@ -115,7 +115,10 @@ def launch_specs(params: Path | None, checkpoint: str | None, nodes: Sequence[st
                 bridge.setdefault("view_text_encoder", encoder)  # the views' texts are its Q-space
         extra["map_bridge_node"].setdefault("encoder", encoder)
         if observations.startswith(f"{SIGHTLINE}:"):  # a detector's labels then stop at the checkpoint's range
-            extra["map_bridge_node"].setdefault("sight_range_m", parse_observations(observations).sight_range_m)
+            model = parse_observations(observations)
+            extra["map_bridge_node"].setdefault("sight_range_m", model.sight_range_m)
+            if model.distance_words:  # and write the phrase the agent was trained on
+                extra["map_bridge_node"].setdefault("distance_words", True)
     brought_up = [name for name in EPISODE_SOURCES if name in nodes]
     if brought_up:  # the agent takes episodes from the source this bring-up starts (navq_ros.sources)
         extra["agent_node"].setdefault("episode_sources", brought_up)

@@ -1,11 +1,19 @@
 """Labels mode: a detector's labelled views -> the text observation the agent was trained on.
 
-Each camera view brings the objects detected in it. A view's text names them nearest first
-(unknown distances after known ones, higher score first) with :func:`navq_core.observations.view_text.view_text`,
-exactly as the synthetic houses describe their views; a view without detections, or one
-the robot never looked at, shows the floor / a wall / the ceiling. The floor cue comes
-from the map node's ``metadata.floor_cue``, else from its ``metadata.class`` when that is a
-room type of the training houses (``kitchen`` -> "a tiled floor"), else "the floor".
+Each camera view brings the objects detected in it, ordered nearest first (unknown distances
+after known ones, higher score first). A view's text is then written as the agent's training
+observations wrote theirs:
+
+- the synthetic houses' (the default): :func:`navq_core.observations.view_text.view_text`,
+  phrases with attributes ("a white sink, a stove", at most 5); a view without detections, or
+  one the robot never looked at, shows the floor / a wall / the ceiling. The floor cue comes
+  from the map node's ``metadata.floor_cue``, else from its ``metadata.class`` when that is a
+  room type of the training houses (``kitchen`` -> "a tiled floor"), else "the floor";
+- a ``sightline`` agent's (``observations``, e.g. ``sightline:8:distance-words``):
+  :func:`navq_core.observations.sightline.sightline_view_text`, the bare labels nearest first,
+  each once ("sink, towel"), "nothing" for an empty view, and with the distance words the
+  labels beyond 3 m after "across the room" (a detection without depth never gets the phrase).
+
 The objects the agent may ground are the detections merged by id over the views.
 """
 
@@ -20,6 +28,8 @@ import numpy as np
 from navq_core.agent.inputs import ObjectInput
 from navq_core.constants import NUM_VIEWS
 from navq_core.graph.navgraph import NavGraph
+from navq_core.observations import SIGHTLINE, ObservationModel
+from navq_core.observations.sightline import sightline_view_text
 from navq_core.observations.view_text import DEFAULT_FLOOR_CUE, object_phrase, view_text
 from navq_core.synth.catalog import ROOM_SPECS
 from navq_core.types import NodeObservation, SceneObject
@@ -60,8 +70,11 @@ def _id_key(obj_id: str) -> tuple[int, int, str]:
 
 
 def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], floor_cue: str = DEFAULT_FLOOR_CUE,
-                       description: str = "") -> NodeObservation:
-    """The NodeObservation of a waypoint from its views' detections (view index -> detections)."""
+                       description: str = "", observations: ObservationModel | None = None) -> NodeObservation:
+    """The NodeObservation of a waypoint from its views' detections (view index -> detections);
+    ``observations``: a sightline model writes its texts (the module docstring), None or another
+    the synthetic houses'."""
+    sightline = observations is not None and observations.kind == SIGHTLINE
     texts = []
     merged: dict[str, list[tuple[int, Detection]]] = {}
     for k in range(NUM_VIEWS):
@@ -72,7 +85,11 @@ def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], f
                 seen.add(det.obj_id)
                 ordered.append(det)
                 merged.setdefault(det.obj_id, []).append((k, det))
-        texts.append(view_text(k, [d.phrase for d in ordered], floor_cue))
+        if sightline:
+            texts.append(sightline_view_text(((d.distance if d.distance > 0 else math.inf, d.label) for d in ordered),
+                                             observations.distance_words))
+        else:
+            texts.append(view_text(k, [d.phrase for d in ordered], floor_cue))
     objects = []
     for obj_id in sorted(merged, key=_id_key):
         views_of = merged[obj_id]
@@ -84,16 +101,18 @@ def labels_observation(node_id: str, views: Mapping[int, Sequence[Detection]], f
 
 def waypoint_inputs(encoder, graph: NavGraph, node: str, labels: Mapping[int, Sequence[Detection]],
                     images: Sequence[np.ndarray] | None = None,
-                    text_encoder=None) -> tuple[np.ndarray, tuple[ObjectInput, ...], list[str], np.ndarray | None]:
+                    text_encoder=None, observations: ObservationModel | None = None,
+                    ) -> tuple[np.ndarray, tuple[ObjectInput, ...], list[str], np.ndarray | None]:
     """A waypoint's (36, D) view features, its objects, their names and (36, Dq) q_views, as
-    map_bridge_node's worker encodes them.
+    map_bridge_node's worker encodes them; ``observations`` writes the view texts
+    (:func:`labels_observation`).
 
     The view texts (labels mode) or the filled panorama's ``images`` (clip mode) go through
     ``encoder``; the objects are the labelled detections either way. ``text_encoder`` (an image
     agent's Q-space) also encodes the view texts as the q_views; None leaves them out.
     """
     meta = graph.metadata.get(node, {})
-    obs = labels_observation(node, labels, floor_cue_of(meta), str(meta.get("description", "")))
+    obs = labels_observation(node, labels, floor_cue_of(meta), str(meta.get("description", "")), observations)
     if images is None:
         views = encoder.encode(list(obs.view_texts))
     else:  # filled cells share their source frame's array: encode each frame once

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,26 @@ def least_squares_point(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray | N
     if np.any(np.einsum("ri,ri->r", p[None] - origins, dirs) <= 0):
         return None
     return p
+
+
+def sightline_view_text(entries: Iterable[tuple[float, str]], distance_words: bool = False) -> str:
+    """One view's text from its (distance, name) entries, nearest first, each name once (at its
+    nearest); :data:`EMPTY_VIEW_TEXT` without any. With ``distance_words`` the names beyond
+    :data:`NEAR_RANGE_M` follow :data:`FAR_PHRASE`. A distance of ``math.inf`` is unknown (a
+    detection without depth, on the robot path): such names come last and never get the phrase.
+    The texts of :class:`SightlineScan` and of the labels bridge for a sightline agent
+    (:func:`navq_core.observations.labels.labels_observation`) both come from here."""
+    nearest: dict[str, float] = {}
+    for dist, name in sorted(entries, key=lambda e: e[0]):
+        nearest.setdefault(name, dist)
+    if not nearest:
+        return EMPTY_VIEW_TEXT
+    if not distance_words:
+        return VIEW_TEXT_SEPARATOR.join(nearest)
+    far_names = {n for n, d in nearest.items() if NEAR_RANGE_M < d < math.inf}
+    near = VIEW_TEXT_SEPARATOR.join(n for n in nearest if n not in far_names)
+    far = VIEW_TEXT_SEPARATOR.join(n for n in nearest if n in far_names)
+    return FAR_GROUP_SEPARATOR.join(filter(None, (near, f"{FAR_PHRASE}: {far}" if far else "")))
 
 
 @dataclass(frozen=True)
@@ -245,17 +266,7 @@ class SightlineScan:
         )
 
     def _view_text(self, entries: list[tuple[float, str]]) -> str:
-        """One view's text from its (distance, name) entries: each name once, at its nearest."""
-        nearest: dict[str, float] = {}
-        for dist, name in sorted(entries, key=lambda e: e[0]):
-            nearest.setdefault(name, dist)
-        if not nearest:
-            return EMPTY_VIEW_TEXT
-        if not self.distance_words:
-            return VIEW_TEXT_SEPARATOR.join(nearest)
-        near = VIEW_TEXT_SEPARATOR.join(n for n, d in nearest.items() if d <= NEAR_RANGE_M)
-        far = VIEW_TEXT_SEPARATOR.join(n for n, d in nearest.items() if d > NEAR_RANGE_M)
-        return FAR_GROUP_SEPARATOR.join(filter(None, (near, f"{FAR_PHRASE}: {far}" if far else "")))
+        return sightline_view_text(entries, self.distance_words)
 
     def _distance(self, oid: str, cam: np.ndarray | None) -> float:
         placed = self.objects.get(oid)

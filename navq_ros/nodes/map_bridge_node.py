@@ -26,7 +26,7 @@ Modes (the observation space, which must be the agent checkpoint's):
 
 Why this file is longer than ~300 lines: it adapts a whole robot (map, pose, detections or
 camera frames, Nav2 goals, arrival and blocked edges) to the episode protocol, and its table of
-22 declared parameters alone is 37 lines. The rules are the core's (BridgeEpisode's commands,
+23 declared parameters alone is 46 lines. The rules are the core's (BridgeEpisode's commands,
 ArrivalMonitor, the Panorama binning, the labels model, the episode ledger) and the publishing
 is navq_ros.episode_pub's and nav2's; what stays is one callback per input and the encoding
 worker's hand-off.
@@ -124,7 +124,11 @@ PARAMS = (
     Param("min_score", 0.0, "labels mode: ignore detections with a lower score", low=0.0, high=1.0),
     Param("sight_range_m", 0.0, "labels mode: ignore detections farther than this (metres; unknown distances are kept); "
           "> 0 announces the sightline observation model of that range, as checkpoints/reverie_sightline expects "
-          "(navq launch --checkpoint sets it); 0 = keep all (the synthetic agents)", read_only=True, low=0.0, high=MAX_SIGHT_RANGE_M),
+          "(navq launch --checkpoint sets it), and writes its texts (bare labels, \"nothing\" for an empty view); "
+          "0 = keep all, the synthetic houses' texts (the synthetic agents)", read_only=True, low=0.0, high=MAX_SIGHT_RANGE_M),
+    Param("distance_words", False, "labels mode with sight_range_m > 0: name the detections beyond 3 m after \"across the room\" "
+          "and announce sightline:RANGE:distance-words, as an agent trained on it expects (navq launch --checkpoint sets it)",
+          read_only=True),
     Param("pose_topic", "amcl_pose", "the robot's pose in the map frame (relative names resolve in the node's namespace)",
           read_only=True),
     Param("pose_type", "amcl", "type of pose_topic: amcl (PoseWithCovarianceStamped), odom (nav_msgs/Odometry), pose (PoseStamped)",
@@ -162,6 +166,7 @@ class BridgeParams:
     panorama_timeout_s: float
     min_score: float
     sight_range_m: float
+    distance_words: bool
     pose_topic: str
     pose_type: str
     goal_interface: str
@@ -205,6 +210,7 @@ class MapBridgeNode(Node):
         self.frame = p.frame_id or self.graph.frame
         self.encoder = self._make_encoder(p)
         self.text_encoder = self._make_text_encoder(p)  # an image agent's Q-space (None: the views are the agent's space)
+        self.texts = self._texts(p)  # how the view texts are written: a sightline agent's, or (None) the synthetic houses'
         self.space = self._space(p)
         self.rows = sorted({ROWS[r] for r in p.panorama_rows})
         self.ledger = EpisodeLedger()
@@ -264,10 +270,19 @@ class MapBridgeNode(Node):
 
         return make_text_encoder(p.view_text_encoder, cache_dir=default_cache_dir())
 
+    @staticmethod
+    def _texts(p: BridgeParams) -> ObservationModel | None:
+        if p.sight_range_m > 0:
+            return ObservationModel(SIGHTLINE, p.sight_range_m, distance_words=p.distance_words)
+        if p.distance_words:
+            raise NavqInputError("distance_words is a sightline option: set sight_range_m (> 0) to the agent's range too",
+                                 "map_bridge_node distance_words")
+        return None
+
     def _space(self, p: BridgeParams) -> str:
         """The announced observation space: text (labels), CLIP's (clip), or an image agent's DUET-layout rows
         beside the texts' space (clip with view_text_encoder)."""
-        texts = ObservationModel(SIGHTLINE, p.sight_range_m).name if p.sight_range_m > 0 else BBOX
+        texts = self.texts.name if self.texts is not None else BBOX
         if p.mode == "labels":
             return observation_space(TEXT_SPACE, self.encoder.name, texts)
         if self.text_encoder is None:
@@ -399,7 +414,7 @@ class MapBridgeNode(Node):
             self.get_logger().warning(f"episode {run.episode_id}: panorama at {c.node} has {len(pano)} of "
                                       f"{len(self.rows) * NUM_HEADINGS} views after {p.panorama_timeout_s:g} s; filling the rest")
         future = self._worker.submit(waypoint_inputs, self.encoder, self.graph, c.node, dict(run.labels.cells),
-                                     run.images.filled() if p.mode == "clip" else None, self.text_encoder)
+                                     run.images.filled() if p.mode == "clip" else None, self.text_encoder, self.texts)
         key = (run.episode_id, c.step)
         future.add_done_callback(lambda f: (self._encoded.append((*key, f)), self._wake.trigger()))
 

@@ -15,6 +15,7 @@ from navq_core.constants import NUM_VIEWS
 from navq_core.data import EMPTY_VIEW_TEXT, ReverieDataset
 from navq_core.errors import NavqInputError
 from navq_core.observations import BBOX, ObservationModel, parse_observations
+from navq_core.observations.labels import Detection, labels_observation
 from navq_core.observations.sightline import (
     FAR_GROUP_SEPARATOR, FAR_PHRASE, FOCAL_PX, IMAGE_HEIGHT, IMAGE_WIDTH, NEAR_RANGE_M, VIEW_AXES, box_ray, is_unclipped,
     least_squares_point, views_holding,
@@ -252,3 +253,38 @@ def test_goals_stay_reverie_s(reverie_dir: Path) -> None:
     bbox, sight = ReverieDataset(reverie_dir), ReverieDataset(reverie_dir, "sightline")
     eps_a, eps_b = bbox.episodes("val_seen")[:200], sight.episodes("val_seen")[:200]
     assert [(e.goal_viewpoints, e.target_obj_id) for e in eps_a] == [(e.goal_viewpoints, e.target_obj_id) for e in eps_b]
+
+
+# --------------------------------------------------------------------------- the robot path
+def _ideal_detections(obs) -> dict[int, list[Detection]]:
+    """What a detector reporting exactly a sightline viewpoint's objects publishes, view by view."""
+    views: dict[int, list[Detection]] = {}
+    for o in obs.objects:
+        for k in o.view_indices:
+            views.setdefault(k, []).append(Detection(o.obj_id, o.name, (), 1.0, o.heading, o.elevation, o.distance, o.size))
+    return views
+
+
+@pytest.mark.parametrize("spec", ["sightline:8", "sightline:8:distance-words"])
+def test_the_labels_bridge_writes_a_sightline_agent_s_texts(reverie_dir: Path, spec: str) -> None:
+    """An ideal detector's labels through labels_observation (map_bridge_node's path) give exactly the
+    simulator's sightline view texts at every viewpoint of a real scan, with and without the distance words."""
+    model = parse_observations(spec)
+    ds = ReverieDataset(reverie_dir, model)
+    scan = REAL_SCANS[0]
+    for vp in ds.graph(scan).ids:
+        ref = ds.observation(scan, vp)
+        got = labels_observation(vp, _ideal_detections(ref), observations=model)
+        assert got.view_texts == ref.view_texts, (scan, vp)
+        assert {o.obj_id for o in got.objects} == {o.obj_id for o in ref.objects}
+
+
+def test_labels_without_depth_come_last_and_never_get_the_distance_word() -> None:
+    words = parse_observations("sightline:8:distance-words")
+    dets = {0: [Detection("1", "sofa", ("red",), 0.9, distance=5.0), Detection("2", "lamp", score=0.8, distance=0.0),
+                Detection("3", "sink", score=0.7, distance=1.0)]}
+    obs = labels_observation("n", dets, observations=words)
+    assert obs.view_texts[0] == f"sink, lamp{FAR_GROUP_SEPARATOR}{FAR_PHRASE}: sofa"  # bare labels: no attributes
+    assert obs.view_texts[1] == EMPTY_VIEW_TEXT  # not the synthetic houses' floor cue
+    assert labels_observation("n", dets, observations=parse_observations("sightline:8")).view_texts[0] == "sink, sofa, lamp"
+    assert labels_observation("n", dets).view_texts[0] == "a sink, a red sofa, a lamp"  # no model: the synthetic houses' texts

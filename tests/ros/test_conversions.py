@@ -262,4 +262,13 @@ def test_a_sightline_checkpoint_sets_the_simulator_and_bridge(tmp_path) -> None:
     overlay = yaml.safe_load((tmp_path / "navq_overrides.yaml").read_text())
     assert overlay["/**/sim_node"]["ros__parameters"]["reverie.observations"] == "sightline:6"
     assert overlay["/**/map_bridge_node"]["ros__parameters"]["sight_range_m"] == 6.0
+    assert "distance_words" not in overlay["/**/map_bridge_node"]["ros__parameters"]
     assert not same_space("text:hash-384", space) and same_space(space, space)
+    # a distance-words checkpoint: the bridge writes the phrase too
+    words = observation_space("text", "hash-384", "sightline:6:distance-words")
+    path = save_agent(tmp_path / "w.pt", NavQModel(NavQConfig(hidden=32, n_head=2, text_layers=1, pano_layers=1, ge_layers=1, le_layers=1,
+                                                                fe_layers=1, future=False)),
+                      encoder="hash", observation_space=words, q_source="none", observations="sightline:6:distance-words")
+    launch_specs(None, str(path), ["sim_node", "agent_node"], tmp_path)
+    bridge = yaml.safe_load((tmp_path / "navq_overrides.yaml").read_text())["/**/map_bridge_node"]["ros__parameters"]
+    assert bridge["sight_range_m"] == 6.0 and bridge["distance_words"] is True

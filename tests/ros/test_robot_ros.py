@@ -205,6 +205,21 @@ def test_bad_maps_stop_the_bridge_with_a_clear_error(env, tmp_path: Path, name: 
     assert "cannot start" in out and message in out and name in out
 
 
+def test_distance_words_without_a_sight_range_stop_the_bridge_naming_both(env, tmp_path: Path) -> None:
+    path = tmp_path / "two.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [0, 0]}, "properties": {"id": 1}},
+        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [1, 0]}, "properties": {"id": 2}},
+        {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 0]]},
+         "properties": {"id": 3, "startid": 1, "endid": 2}}]}))
+    proc = subprocess.run([sys.executable, "-m", "navq_ros.nodes.map_bridge_node", "--ros-args", "-p", f"map:={path}",
+                           "-p", "encoder:=hash", "-p", "distance_words:=true"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    assert "cannot start" in out and "distance_words is a sightline option: set sight_range_m" in out
+
+
 @pytest.mark.slow
 def test_start_episode_by_text_on_a_house_exported_by_navq_synth(env, checkpoints, tmp_path: Path) -> None:
     """The bring-up a robot user runs without ros2cli: `navq synth --geojson` writes the map,

@@ -280,6 +280,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     inproc = [ms for ep in times[1:] for ms in ep]
     inproc_idle = [ms for ep in idle_times[1:] for ms in ep]
     agent_ms = [s.decision.inference_ms for t in traces[1:] for s in t.steps if s.decision is not None]
+    q_wait = [s.decision.q_wait_ms for t in traces[1:] for s in t.steps if s.decision is not None]
+    base_agent_ms = [s.decision.inference_ms for t in base_traces[1:] for s in t.steps if s.decision is not None]
     q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
     same = [tuple(t.result.trajectory) for t in traces] == walks
     # Paired: each step's ROS latency minus the same step in process, seconds apart (robust to the drift).
@@ -304,6 +306,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         "inprocess_p90_ms": rounded_p90(inproc),
         "inprocess_after_idle_ms": rounded_median(inproc_idle),  # the same, each step after IDLE_S asleep (see IDLE_S)
         "agent_inference_ms": rounded_median(agent_ms),
+        "q_wait_ms": rounded_median(q_wait),  # agent_node idle for the Q-features after its history branch (0: they came first)
+        "q_wait_mean_ms": round(sum(q_wait) / len(q_wait), 3) if q_wait else None,
         "qmodel_inference_ms": rounded_median(q_ms),
         "inprocess_qmodel_ms": rounded_median([ms for ep in q_times[1:] for ms in ep]),  # in series there, beside GE + LE in ROS
         "same_trajectories": same,
@@ -311,6 +315,7 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
         # the history-only agent (baseline.pt next to the checkpoint) through sim_node + agent_node
         "baseline_checkpoint": str(base) if base_traces else None,
         "baseline_ros_ms": base_ros,
+        "baseline_agent_inference_ms": rounded_median(base_agent_ms) if base_agent_ms else None,
         "ros_ratio": round(ros_ms / base_ros, 3) if base_ros else None,
         "fe_beside_steps": beside_steps,  # decisions fused from qmodel_node's FE outputs (of "steps")
         # NavQ with FE in agent_node (qmodel_node's future_beside false)

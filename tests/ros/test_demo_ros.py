@@ -159,6 +159,8 @@ def test_bench_ros_reports_the_overhead(env, checkpoints) -> None:
     assert ros["side_by_side"] == ["/navq", "/history_only", "/fe_here"]  # one domain, three namespaces, all up at once
     assert ros["baseline_ros_ms"] > 0 and ros["ros_ratio"] == pytest.approx(ros["ros_ms"] / ros["baseline_ros_ms"], rel=0.01)
     assert ros["fe_beside_steps"] >= ros["steps"] - 1  # FE ran in qmodel_node (step 0 of an episode may not)
+    assert ros["agent_inference_ms"] > 0 and ros["baseline_agent_inference_ms"] > 0
+    assert 0 <= ros["q_wait_ms"] < ros["ros_ms"] and ros["q_wait_mean_ms"] >= 0  # the idle wait is part of a step
     assert ros["fe_here_ros_ms"] > 0 and ros["fe_here_same_trajectories"] is True  # FE in agent_node: the same walks
     assert ros["ros_ratio_fe_here"] == pytest.approx(ros["fe_here_ros_ms"] / ros["baseline_ros_ms"], rel=0.01)
 

@@ -6,8 +6,8 @@
 Each ``SEED=NAVQ,BASE`` names two ``navq eval --per-episode`` files of one seed, on the same
 episodes (any two agents: ``--names`` renames the columns, e.g. ``--names "6 m" "8 m"``) (``.json`` or ``.json.gz``). Per seed: SR / SPL / RGS of both (x 100) and NavQ minus history-only, mean ± standard
 error over episodes and, in brackets, clustered by instruction item (navq_core/eval/stats.py).
-The last row: the per-episode difference averaged over the seeds, then the same statistics (the
-seeds share the episodes, so this is the paired difference of the seed-averaged agents).
+The last row (with two seeds or more): the per-episode difference averaged over the seeds, then the same
+statistics (the seeds share the episodes, so this is the paired difference of the seed-averaged agents).
 """
 
 from __future__ import annotations
@@ -70,7 +70,8 @@ def main() -> None:
         mean_row.append(f"{sum(n) / len(n):.1f} / {sum(b) / len(b):.1f}")
     for key in EPISODE_METRICS:
         mean_row.append(diff_cell({i: sum(v) / len(v) for i, v in diffs[key].items()}))
-    body.append(mean_row)
+    if len(seeds) > 1:  # one seed: the mean row would repeat it
+        body.append(mean_row)
     first, second = args.names
     head = ["seed", "n", *(f"{k.upper()} {first} / {second}" for k in EPISODE_METRICS), *(f"Δ{k.upper()}" for k in EPISODE_METRICS)]
     print(markdown_table(head, body), end="")

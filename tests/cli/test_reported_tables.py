@@ -16,11 +16,15 @@ DOCS = REPO / "docs" / "ablation_reverie_sightline"
 # block marker -> ({seed: (first, second)} per-episode files, seeds.py's --names; Δ = first − second)
 NAVQ_VS_HISTORY = ("NavQ", "hist.")
 SIX_VS_EIGHT = ("6 m", "8 m")
+WORDS_VS_PLAIN = ("words", "plain")  # sightline:8:distance-words against sightline:8
 BLOCKS = {
     "seeds-table": ({s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")}, NAVQ_VS_HISTORY),  # 8 m
     "seeds-6m-table": ({"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1")}, NAVQ_VS_HISTORY),
     "seeds-6m-vs-8m-navq": ({"s0": ("navq6", "navq_s0"), "s1": ("navq6_s1", "navq_s1")}, SIX_VS_EIGHT),
     "seeds-6m-vs-8m-history-only": ({"s0": ("base6", "base_s0"), "s1": ("base6_s1", "base_s1")}, SIX_VS_EIGHT),
+    "dw-vs-plain-history-only": ({"s0": ("base_dw", "base_s0")}, WORDS_VS_PLAIN),  # one seed: no mean row
+    "dw-vs-plain-navq": ({"s0": ("navq_dw", "navq_s0")}, WORDS_VS_PLAIN),
+    "dw-table": ({"s0": ("navq_dw", "base_dw")}, NAVQ_VS_HISTORY),
 }
 
 

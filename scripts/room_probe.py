@@ -63,7 +63,7 @@ def tokens(obs, binned: bool) -> list[str]:
 def fit(x: torch.Tensor, y: torch.Tensor, classes: int, seed: int) -> torch.nn.Linear:
     torch.manual_seed(seed)
     model = torch.nn.Linear(x.shape[1], classes)
-    opt = torch.optim.Adam(model.parameters(), lr=0.05, weight_decay=0.0)
+    opt = torch.optim.Adam(model.parameters(), lr=0.05)  # L2 is in the loss (WEIGHT_DECAY)
     for _ in range(STEPS):
         opt.zero_grad()
         loss = F.cross_entropy(model(x), y) + WEIGHT_DECAY * model.weight.square().sum()
@@ -79,9 +79,7 @@ def binomial_se(p: float, n: int) -> float:
 def probe(ds: ReverieDataset, labels: dict, dev: set[str], binned: bool, seed: int) -> tuple[dict, dict]:
     rows: dict[bool, list[tuple[str, str, list[str], int]]] = {True: [], False: []}
     for scan in sorted(labels):
-        try:
-            ds.graph(scan)
-        except Exception:  # a labelled scan without connectivity here: nothing to observe
+        if not ds.connectivity_path(scan).is_file():  # a labelled scan this folder has no graph of: nothing to observe
             continue
         for vp, code in sorted(labels[scan].items()):
             c = room_class(code)
@@ -116,7 +114,7 @@ def probe(ds: ReverieDataset, labels: dict, dev: set[str], binned: bool, seed: i
         "dev_majority_accuracy": round(float((yte == majority).float().mean()), 3),
         f"dev_share_p_ge_{CONFIDENT_P:g}": round(float(sure.float().mean()), 3),
         f"dev_accuracy_p_ge_{CONFIDENT_P:g}": round(sure_acc, 3),
-        "viewpoints_without_objects": round(float((xte.sum(1) == 0).float().mean()), 3),
+        "viewpoints_without_objects": round(sum(not r[2] for r in rows[True]) / n, 3),
     }
     predicted = {(r[0], r[1]): ROOM_CLASSES[int(k)] for r, k in zip(rows[True], pred)}
     return report, predicted

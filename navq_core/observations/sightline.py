@@ -257,16 +257,13 @@ class SightlineScan:
         for o in seen:
             for k in o.view_indices:
                 by_view[k].append((o.distance, o.name))
-        texts = tuple(self._view_text(entries) for entries in by_view)
+        texts = tuple(sightline_view_text(entries, self.distance_words) for entries in by_view)
         return NodeObservation(
             node_id=vp,
             view_texts=texts,
             objects=tuple(seen),
             description=VIEW_TEXT_SEPARATOR.join(dict.fromkeys(o.name for o in seen)),
         )
-
-    def _view_text(self, entries: list[tuple[float, str]]) -> str:
-        return sightline_view_text(entries, self.distance_words)
 
     def _distance(self, oid: str, cam: np.ndarray | None) -> float:
         placed = self.objects.get(oid)

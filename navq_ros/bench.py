@@ -235,6 +235,11 @@ def episode_source(total: int, reverie_dir: Path | None, observations: str, spli
     return reverie_source(reverie_dir, REVERIE_BENCH_SPLIT, max_episodes=total, observations=observations), source_args
 
 
+def decision_field(traces: Sequence, name: str) -> list[float]:
+    """One field of every Decision of the timed episodes (the first, a warm-up, left out)."""
+    return [getattr(s.decision, name) for t in traces[1:] for s in t.steps if s.decision is not None]
+
+
 def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, params: Path | None = None,
               split: str = "val_unseen", episodes_per_house: int = 2, reverie_dir: Path | None = None) -> dict:
     """The ROS-overhead benchmark (see the module docstring)."""
@@ -279,9 +284,8 @@ def bench_ros(checkpoint: Path | None = None, episodes: int = DEFAULT_EPISODES, 
     observer = [s.latency_ms for t in traces[1:] for s in t.steps if s.latency_ms is not None]
     inproc = [ms for ep in times[1:] for ms in ep]
     inproc_idle = [ms for ep in idle_times[1:] for ms in ep]
-    agent_ms = [s.decision.inference_ms for t in traces[1:] for s in t.steps if s.decision is not None]
-    q_wait = [s.decision.q_wait_ms for t in traces[1:] for s in t.steps if s.decision is not None]
-    base_agent_ms = [s.decision.inference_ms for t in base_traces[1:] for s in t.steps if s.decision is not None]
+    agent_ms, q_wait = decision_field(traces, "inference_ms"), decision_field(traces, "q_wait_ms")
+    base_agent_ms = decision_field(base_traces, "inference_ms")
     q_ms = [s.q_features.inference_ms for t in traces[1:] for s in t.steps if s.q_features is not None]
     same = [tuple(t.result.trajectory) for t in traces] == walks
     # Paired: each step's ROS latency minus the same step in process, seconds apart (robust to the drift).

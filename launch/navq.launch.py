@@ -1,11 +1,12 @@
-"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [observations:=MODEL] [namespace:=NS]
+"""ros2 launch navq_ros navq.launch.py [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [observations:=MODEL] [use_qmodel:=false] [namespace:=NS]
 
 sim_node, qmodel_node and agent_node with one params file (the installed
 share/navq_ros/config/navq.yaml by default). ``checkpoint`` overrides agent_node's and
 qmodel_node's checkpoint; ``encoder`` must then be that checkpoint's text encoder
 and ``observations`` its observation model on a REVERIE scene source (``bbox``, or
 ``sightline:8`` for checkpoints/reverie_sightline; ``navq launch --checkpoint`` sets both
-for you). Where ros2 launch is not installed,
+for you). ``use_qmodel:=false`` leaves qmodel_node out (a history-only
+agent). The arguments come after the params file, so they win over its values. Where ros2 launch is not installed,
 ``navq launch`` does the same.
 """
 

@@ -1,8 +1,11 @@
-"""ros2 launch navq_ros robot.launch.py map:=FILE [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [mode:=labels|clip] [namespace:=NS]
+"""ros2 launch navq_ros robot.launch.py map:=FILE [params_file:=FILE] [checkpoint:=PATH] [encoder:=SPEC] [mode:=labels|clip] [use_qmodel:=false] [namespace:=NS]
 
 The robot bring-up: map_bridge_node (in sim_node's place) on the robot's map, qmodel_node
 and agent_node, with one params file (share/navq_ros/config/navq.yaml by default).
-``goal_pose`` is remapped to the absolute ``/goal_pose`` that Nav2's bt_navigator reads.
+The arguments come after the params file, so they win over its values; the bridge's other
+parameters (``sight_range_m`` for a sightline checkpoint) come from ``params_file``.
+``use_qmodel:=false`` leaves qmodel_node out (a history-only agent). ``goal_pose`` is remapped
+to the absolute ``/goal_pose`` that Nav2's bt_navigator reads.
 Start an episode with ``ros2 service call /start_episode navq_msgs/srv/StartEpisode "{text: '...'}"``.
 Where ros2 launch is not installed: ``navq launch --nodes map_bridge_node qmodel_node agent_node``.
 """

@@ -9,7 +9,7 @@ Examples::
 
 Every command prints a one-line JSON summary as its last line. Bad input (a malformed
 file, unknown ids, NaN features) is reported as one line on stderr with exit code 2.
-demo, robot-demo, launch, soak, start-episode and bench ros come with navq's ROS 2 package
+demo, robot-demo, launch, soak, start-episode, bench ros and bench flood come with navq's ROS 2 package
 (entry points navq.commands and navq.benches).
 """
 

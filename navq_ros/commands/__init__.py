@@ -1,4 +1,5 @@
-"""The navq commands that run ROS 2: ``demo``, ``robot-demo``, ``launch`` and ``navq bench ros``.
+"""The navq commands that run ROS 2: ``demo``, ``robot-demo``, ``launch``, ``soak``, ``start-episode``,
+``navq bench ros`` and ``navq bench flood``.
 
 navq_core's CLI finds them through the ``navq.commands`` / ``navq.benches`` entry points
 (:mod:`navq_ros.entry_points`); ``python -m navq_ros.cli`` adds them without the installed

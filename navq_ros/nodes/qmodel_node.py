@@ -65,7 +65,7 @@ EXECUTORS = ("single", "multi")
 PARAMS = (
     Param("checkpoint", "package://navq_ros/checkpoints/synthetic/navq.pt", "an agent checkpoint with the embedded Q-model (navq.pt), "
           "or a Q-model checkpoint (qmodel.pt): package://PKG/PATH in PKG's share directory, any other path relative to the "
-          "working directory", read_only=True),
+          "working directory (a checkout path such as checkpoints/reverie_text/navq.pt missing there: the installed copy)", read_only=True),
     Param("device", "cpu", "torch device, e.g. cpu or cuda:0", read_only=True),
     Param("threads", 1, "torch CPU threads (1 is fastest for these small per-step ops)", read_only=True, low=1, high=256),
     Param("future_beside", True, "also run the agent's future encoder (FE) here, after the Q-model, and send its outputs with the "

@@ -8,11 +8,16 @@ episodes (any two agents: ``--names`` renames the columns, e.g. ``--names "6 m" 
 error over episodes and, in brackets, clustered by instruction item (navq_core/eval/stats.py).
 The last row (with two seeds or more): the per-episode difference averaged over the seeds, then the same
 statistics (the seeds share the episodes, so this is the paired difference of the seed-averaged agents).
+
+``--by-length 8 12`` prints instead one row per band of the shortest path's length (m: below 8, 8 to 12,
+12 and more), each of the seed-averaged agents: SR, OSR, SPL and trajectory length (TL, m) of both, and
+the seed-averaged ΔSR and ΔSPL with their SEs (where a foresighted agent gains or pays).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from navq_core.eval.ablation import EPISODE_METRICS, markdown_table
@@ -36,11 +41,40 @@ def diff_cell(diff: dict[str, float]) -> str:
     return f"{mean:+.1f} ± {se:.1f} ({mean_se(diff, item_of)[1]:.1f})"
 
 
+BAND_METRICS = {"sr": "success", "osr": "oracle_success", "spl": "spl"}  # table column -> EpisodeResult field, x 100
+
+
+def length_bands(seeds: dict[str, tuple[dict, dict]], shared: list[str], edges: list[float], names: tuple[str, str]) -> str:
+    """``--by-length``: the seed-averaged agents per band of the shortest path's length."""
+    def avg(side: int, i: str, field: str) -> float:  # one episode's value, averaged over the seeds
+        return sum(float(pair[side][i][field]) for pair in seeds.values()) / len(seeds)
+
+    shortest = {i: float(next(iter(seeds.values()))[0][i]["shortest"]) for i in shared}
+    bounds = [0.0, *sorted(edges), math.inf]
+    body = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        ids = [i for i in shared if lo <= shortest[i] < hi]
+        if not ids:
+            continue
+        row = [f"{lo:g}-{hi:g} m" if hi < math.inf else f">= {lo:g} m", str(len(ids))]
+        for field in (*BAND_METRICS.values(), "tl"):
+            scale = 1.0 if field == "tl" else 100.0
+            row.append(" / ".join(f"{scale * sum(avg(side, i, field) for i in ids) / len(ids):.1f}" for side in (0, 1)))
+        for field in (BAND_METRICS["sr"], BAND_METRICS["spl"]):
+            row.append(diff_cell({i: 100.0 * (avg(0, i, field) - avg(1, i, field)) for i in ids}))
+        body.append(row)
+    first, second = names
+    head = ["shortest path", "n", *(f"{k.upper()} {first} / {second}" for k in (*BAND_METRICS, "tl")), "ΔSR", "ΔSPL"]
+    return markdown_table(head, body)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("pairs", nargs="+", metavar="SEED=NAVQ,BASE", help="a seed: its NavQ and history-only per-episode files")
     p.add_argument("--names", nargs=2, default=("NavQ", "hist."), metavar=("FIRST", "SECOND"),
                    help="the two columns' names in the header (default: NavQ hist.), e.g. '6 m' '8 m'")
+    p.add_argument("--by-length", nargs="+", type=float, metavar="M",
+                   help="instead: one row per band of the shortest path's length, cut at these metres (e.g. 8 12)")
     args = p.parse_args()
     seeds: dict[str, tuple[dict, dict]] = {}
     for item in args.pairs:
@@ -50,6 +84,9 @@ def main() -> None:
             raise SystemExit(f"{item!r}: expected SEED=NAVQ_FILE,BASE_FILE")
         seeds[seed] = (load(Path(navq)), load(Path(base)))
     shared = sorted(set.intersection(*(set(n) & set(b) for n, b in seeds.values())))
+    if args.by_length:
+        print(length_bands(seeds, shared, args.by_length, tuple(args.names)), end="")
+        return
     body = []
     diffs: dict[str, dict[str, list[float]]] = {k: {i: [] for i in shared} for k in EPISODE_METRICS}
     for seed, (navq, base) in seeds.items():

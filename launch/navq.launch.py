@@ -5,8 +5,8 @@ share/navq_ros/config/navq.yaml by default). ``checkpoint`` overrides agent_node
 qmodel_node's checkpoint; ``encoder`` must then be that checkpoint's text encoder
 and ``observations`` its observation model on a REVERIE scene source (``bbox``, or
 ``sightline:8`` for checkpoints/reverie_sightline; ``navq launch --checkpoint`` sets both
-for you). ``use_qmodel:=false`` leaves qmodel_node out (a history-only
-agent). The arguments come after the params file, so they win over its values. Where ros2 launch is not installed,
+for you). ``use_qmodel:=false`` leaves qmodel_node out (for a history-only
+``checkpoint:=`` such as baseline.pt). The arguments come after the params file, so they win over its values. Where ros2 launch is not installed,
 ``navq launch`` does the same.
 """
 
@@ -34,7 +34,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("encoder", default_value="minilm", description="the checkpoint's text encoder spec"),
         DeclareLaunchArgument("observations", default_value="bbox",
                               description="the checkpoint's observation model on a REVERIE source (bbox, sightline:RANGE[:distance-words])"),
-        DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
+        DeclareLaunchArgument("use_qmodel", default_value="true", description="false: no qmodel_node (a history-only checkpoint, baseline.pt)"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="ROS namespace of the nodes (e.g. robot1): every topic, service and parameter lands under it"),
         Node(package="navq_ros", executable="sim_node", name="sim_node", output="screen", namespace=namespace,

@@ -4,7 +4,7 @@ The robot bring-up: map_bridge_node (in sim_node's place) on the robot's map, qm
 and agent_node, with one params file (share/navq_ros/config/navq.yaml by default).
 The arguments come after the params file, so they win over its values; the bridge's other
 parameters (``sight_range_m`` for a sightline checkpoint) come from ``params_file``.
-``use_qmodel:=false`` leaves qmodel_node out (a history-only agent). ``goal_pose`` is remapped
+``use_qmodel:=false`` leaves qmodel_node out (for a history-only baseline.pt). ``goal_pose`` is remapped
 to the absolute ``/goal_pose`` that Nav2's bt_navigator reads.
 Start an episode with ``ros2 service call /start_episode navq_msgs/srv/StartEpisode "{text: '...'}"``.
 Where ros2 launch is not installed: ``navq launch --nodes map_bridge_node qmodel_node agent_node``.
@@ -32,7 +32,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="agent checkpoint (package://PKG/PATH, or a path relative to the working directory)"),
         DeclareLaunchArgument("encoder", default_value="minilm", description="labels mode: the checkpoint's text encoder"),
         DeclareLaunchArgument("mode", default_value="labels", description="labels (detector labels) or clip (camera images)"),
-        DeclareLaunchArgument("use_qmodel", default_value="true", description="false for a history-only agent"),
+        DeclareLaunchArgument("use_qmodel", default_value="true", description="false: no qmodel_node (a history-only checkpoint, baseline.pt)"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="ROS namespace of the nodes (e.g. robot1): every topic, service and parameter lands under it"),
         Node(package="navq_ros", executable="map_bridge_node", name="map_bridge_node", output="screen", namespace=namespace,

@@ -49,14 +49,18 @@ def length_bands(seeds: dict[str, tuple[dict, dict]], shared: list[str], edges: 
     def avg(side: int, i: str, field: str) -> float:  # one episode's value, averaged over the seeds
         return sum(float(pair[side][i][field]) for pair in seeds.values()) / len(seeds)
 
+    if any(not math.isfinite(c) or c <= 0 for c in edges) or len(set(edges)) != len(edges):
+        raise SystemExit(f"--by-length {' '.join(f'{c:g}' for c in edges)}: the cuts must be distinct positive metres")
     shortest = {i: float(next(iter(seeds.values()))[0][i]["shortest"]) for i in shared}
     bounds = [0.0, *sorted(edges), math.inf]
     body = []
-    for lo, hi in zip(bounds, bounds[1:]):
+    for lo, hi in zip(bounds, bounds[1:]):  # [lo, hi): a path of exactly 8 m is in 8-12 m
         ids = [i for i in shared if lo <= shortest[i] < hi]
+        label = f"< {hi:g} m" if lo == 0 else f">= {lo:g} m" if hi == math.inf else f"{lo:g}-{hi:g} m"
         if not ids:
+            body.append([label, "0", *["–"] * (len(BAND_METRICS) + 3)])
             continue
-        row = [f"{lo:g}-{hi:g} m" if hi < math.inf else f">= {lo:g} m", str(len(ids))]
+        row = [label, str(len(ids))]
         for field in (*BAND_METRICS.values(), "tl"):
             scale = 1.0 if field == "tl" else 100.0
             row.append(" / ".join(f"{scale * sum(avg(side, i, field) for i in ids) / len(ids):.1f}" for side in (0, 1)))

@@ -62,3 +62,39 @@ def test_a_length_table_is_made_from_its_per_episode_files(marker: str) -> None:
     assert made == block, (made, block)
     n = sum(int(row.split("|")[2]) for row in block.splitlines()[2:])
     assert n == 1604, f"{marker}: the bands hold {n} episodes, not the 1,604 of dev-unseen"
+
+
+def _seeds_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("seeds_script", REPO / "scripts" / "seeds.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_length_bands_are_half_open_average_the_seeds_and_show_an_empty_band() -> None:
+    """Against a hand count: paths of exactly 8 and 12 m open their bands, cuts come in any order."""
+    seeds_py = _seeds_module()
+
+    def ep(instr: str, shortest: float, success: bool, tl: float) -> dict:
+        return {"instr_id": instr, "shortest": shortest, "success": success, "oracle_success": success,
+                "spl": float(success), "tl": tl}
+
+    lengths = {"1_1_0": 5.0, "2_1_0": 8.0, "3_1_0": 12.0, "4_1_0": 13.0}
+    first = {i: ep(i, s, s >= 8.0, 10.0) for i, s in lengths.items()}  # succeeds from 8 m on
+    second = {i: ep(i, s, s < 12.0, 20.0) for i, s in lengths.items()}  # succeeds below 12 m
+    both_fail = {i: ep(i, s, False, 20.0) for i, s in lengths.items()}
+    table = seeds_py.length_bands({"s0": (first, second), "s1": (both_fail, second)}, sorted(lengths), [12.0, 8.0, 30.0], ("A", "B"))
+    rows = [[c.strip() for c in row.split("|")[1:-1]] for row in table.splitlines()[2:]]
+    assert [r[:2] for r in rows] == [["< 8 m", "1"], ["8-12 m", "1"], ["12-30 m", "2"], [">= 30 m", "0"]]
+    # 8 m: A succeeds in one seed of two (50), B in both (100); TL 15 (10 and 20 averaged) against 20
+    assert rows[1][2:6] == ["50.0 / 100.0", "50.0 / 100.0", "50.0 / 100.0", "15.0 / 20.0"]
+    assert rows[2][2] == "50.0 / 0.0" and rows[2][7].startswith("+50.0 ± 0.0")
+    assert rows[3][2:] == ["–"] * 6
+
+
+@pytest.mark.parametrize("cuts", [[0.0, 8.0], [8.0, 8.0], [-1.0]])
+def test_length_bands_refuse_cuts_that_are_not_distinct_positive_metres(cuts: list[float]) -> None:
+    with pytest.raises(SystemExit, match="distinct positive metres"):
+        _seeds_module().length_bands({"s0": ({}, {})}, [], cuts, ("A", "B"))

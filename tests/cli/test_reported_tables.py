@@ -19,9 +19,9 @@ SIX_VS_EIGHT = ("6 m", "8 m")
 WORDS_VS_PLAIN = ("words", "plain")  # sightline:8:distance-words against sightline:8
 BLOCKS = {
     "seeds-table": ({s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")}, NAVQ_VS_HISTORY),  # 8 m
-    "seeds-6m-table": ({"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1")}, NAVQ_VS_HISTORY),
-    "seeds-6m-vs-8m-navq": ({"s0": ("navq6", "navq_s0"), "s1": ("navq6_s1", "navq_s1")}, SIX_VS_EIGHT),
-    "seeds-6m-vs-8m-history-only": ({"s0": ("base6", "base_s0"), "s1": ("base6_s1", "base_s1")}, SIX_VS_EIGHT),
+    "seeds-6m-table": ({"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1"), "s2": ("navq6_s2", "base6_s2")}, NAVQ_VS_HISTORY),
+    "seeds-6m-vs-8m-navq": ({"s0": ("navq6", "navq_s0"), "s1": ("navq6_s1", "navq_s1"), "s2": ("navq6_s2", "navq_s2")}, SIX_VS_EIGHT),
+    "seeds-6m-vs-8m-history-only": ({"s0": ("base6", "base_s0"), "s1": ("base6_s1", "base_s1"), "s2": ("base6_s2", "base_s2")}, SIX_VS_EIGHT),
     "dw-vs-plain-history-only": ({"s0": ("base_dw", "base_s0")}, WORDS_VS_PLAIN),  # one seed: no mean row
     "dw-vs-plain-navq": ({"s0": ("navq_dw", "navq_s0")}, WORDS_VS_PLAIN),
     "dw-table": ({"s0": ("navq_dw", "base_dw")}, NAVQ_VS_HISTORY),
@@ -30,6 +30,7 @@ BLOCKS = {
 LENGTH_CUTS = ("8", "12")  # metres: a third of dev-unseen's shortest paths are under 8 m, under a quarter 12 m or more
 LENGTH_BLOCKS = {
     "by-length-8m": {s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")},
+    "by-length-6m": {"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1"), "s2": ("navq6_s2", "base6_s2")},
 }
 
 

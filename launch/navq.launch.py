@@ -6,8 +6,8 @@ qmodel_node's checkpoint; ``encoder`` must then be that checkpoint's text encode
 and ``observations`` its observation model on a REVERIE scene source (``bbox``, or
 ``sightline:8`` for checkpoints/reverie_sightline; ``navq launch --checkpoint`` sets both
 for you). ``use_qmodel:=false`` leaves qmodel_node out (for a history-only
-``checkpoint:=`` such as baseline.pt). The arguments come after the params file, so they win over its values. Where ros2 launch is not installed,
-``navq launch`` does the same.
+``checkpoint:=`` such as baseline.pt). The arguments come after the params file, so they
+win over its values. Where ros2 launch is not installed, ``navq launch`` does the same.
 """
 
 import os

@@ -1,6 +1,6 @@
 # Stages 2 + 3 of both REVERIE agents on sightline observations (navq_core/observations/sightline.py:
 # a viewpoint sees its own BBox objects plus those annotated at the viewpoints in its line of sight,
-# within 8 m), one recipe for both (the shipped REVERIE-text recipe: 700 offline teacher-forced
+# within 6 m), one recipe for both (the shipped REVERIE-text recipe: 700 offline teacher-forced
 # batches of 128 states on real + generated instructions, room head, floor cue, no DAgger):
 #   navq augment --out runs/augment/reverie_aug.json
 #   navq train qmodel --config config/qmodel_reverie_sightline.yaml
@@ -35,7 +35,7 @@ data:
   dev_scans: [1pXnuDYAj8r, GdvgFV5R1Z5, S9hNv5qa7GM, SN83YJsR3w2, ULsKaCPVFJR, VVfe2KiqLaN, Vvot9Ly1tCj, p5wJjkQkbXX, s8pcmisQ38h, sT4fr6TAbpF]
   max_train_episodes: 0
   max_dev_episodes: 150
-  observations: sightline:8
+  observations: sightline:6   # 6 m, not the model's 8 m default: over three seeds NavQ gains +2.3 SPL on 8 m (docs/ablation_reverie_sightline, PREREG rule 12)
   extra_train_files: [runs/augment/reverie_aug.json]
 encoder: minilm
 q_source: model

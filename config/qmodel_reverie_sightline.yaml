@@ -1,6 +1,6 @@
 # Stage 1 (Q-model) on the REVERIE train scans with sightline observations (what a camera sees:
 # a viewpoint's own BBox objects plus those annotated at the viewpoints in its line of sight,
-# within 8 m; navq_core/observations/sightline.py), MiniLM text.
+# within 6 m; navq_core/observations/sightline.py), MiniLM text.
 #   navq train qmodel --config config/qmodel_reverie_sightline.yaml
 # The recipe that made foresight pay on the synthetic houses: gamma 0.3 (the gamma table's best on
 # both data sets) and the candidate-ranking term (rank_weight 0.1); iterations sized to a 2-core CPU.
@@ -17,7 +17,7 @@ model:
 data:
   source: reverie
   reverie_dir: ../shared/data/reverie
-  observations: sightline:8
+  observations: sightline:6   # 6 m, not the model's 8 m default: over three seeds NavQ gains +2.3 SPL on 8 m (docs/ablation_reverie_sightline, PREREG rule 12)
   scans: []          # every connectivity scan not in dev_scans
   dev_scans: [1pXnuDYAj8r, GdvgFV5R1Z5, S9hNv5qa7GM, SN83YJsR3w2, ULsKaCPVFJR, VVfe2KiqLaN, Vvot9Ly1tCj, p5wJjkQkbXX, s8pcmisQ38h, sT4fr6TAbpF]
   max_len: 10

@@ -4,7 +4,7 @@ sim_node, qmodel_node and agent_node with one params file (the installed
 share/navq_ros/config/navq.yaml by default). ``checkpoint`` overrides agent_node's and
 qmodel_node's checkpoint; ``encoder`` must then be that checkpoint's text encoder
 and ``observations`` its observation model on a REVERIE scene source (``bbox``, or
-``sightline:8`` for checkpoints/reverie_sightline; ``navq launch --checkpoint`` sets both
+``sightline:6`` for checkpoints/reverie_sightline; ``navq launch --checkpoint`` sets both
 for you). ``use_qmodel:=false`` leaves qmodel_node out (for a history-only
 ``checkpoint:=`` such as baseline.pt). The arguments come after the params file, so they
 win over its values. Where ros2 launch is not installed, ``navq launch`` does the same.

@@ -142,7 +142,7 @@ def test_shipped_checkpoints_load_and_match_their_manifest(folder: str, embedded
         assert torch.equal(a, b)
     assert not baseline.model.config.future and baseline.qmodel is None
     assert navq_agent.encoder == baseline.encoder
-    assert navq_agent.observations == baseline.observations == ("sightline:8" if folder == "reverie_sightline" else "bbox")
+    assert navq_agent.observations == baseline.observations == ("sightline:6" if folder == "reverie_sightline" else "bbox")
     assert navq_agent.observation_space == baseline.observation_space  # what the nodes compare
 
 

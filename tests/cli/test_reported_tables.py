@@ -17,6 +17,7 @@ DOCS = REPO / "docs" / "ablation_reverie_sightline"
 NAVQ_VS_HISTORY = ("NavQ", "hist.")
 SIX_VS_EIGHT = ("6 m", "8 m")
 WORDS_VS_PLAIN = ("words", "plain")  # sightline:8:distance-words against sightline:8
+RETRAINED_VS_FIRST = ("retrained", "first")  # the shipped seed-0 6 m runs against those of 2026-12-24
 BLOCKS = {
     "seeds-table": ({s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")}, NAVQ_VS_HISTORY),  # 8 m
     "seeds-6m-table": ({"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1"), "s2": ("navq6_s2", "base6_s2")}, NAVQ_VS_HISTORY),
@@ -25,6 +26,12 @@ BLOCKS = {
     "dw-vs-plain-history-only": ({"s0": ("base_dw", "base_s0")}, WORDS_VS_PLAIN),  # one seed: no mean row
     "dw-vs-plain-navq": ({"s0": ("navq_dw", "navq_s0")}, WORDS_VS_PLAIN),
     "dw-table": ({"s0": ("navq_dw", "base_dw")}, NAVQ_VS_HISTORY),
+    # the shipped 6 m pair (PREREG rules 14-16): against each other, their first seed-0 runs, the 8 m pair they replace
+    "shipped-6m-table": ({"s0": ("navq6_ship", "base6_ship")}, NAVQ_VS_HISTORY),
+    "retrained-vs-first-navq": ({"s0": ("navq6_ship", "navq6")}, RETRAINED_VS_FIRST),
+    "retrained-vs-first-history-only": ({"s0": ("base6_ship", "base6")}, RETRAINED_VS_FIRST),
+    "shipped-6m-vs-8m-navq": ({"s0": ("navq6_ship", "navq_s0")}, SIX_VS_EIGHT),
+    "shipped-6m-vs-8m-history-only": ({"s0": ("base6_ship", "base_s0")}, SIX_VS_EIGHT),
 }
 # block marker -> the seeds' (NavQ, history-only) per-episode files of a `seeds.py --by-length` table
 LENGTH_CUTS = ("8", "12")  # metres: a third of dev-unseen's shortest paths are under 8 m, under a quarter 12 m or more

@@ -58,7 +58,7 @@ def test_the_shipped_agent_scores_its_manifest_on_20_test_unseen_episodes(tmp_pa
 @pytest.mark.parametrize("agent, file", [("NavQ", "navq.pt"), ("history-only", "baseline.pt")])
 def test_the_shipped_reverie_agents_score_their_manifest_on_40_dev_unseen_episodes(
         tmp_path: Path, reverie_dir: Path, folder: str, agent: str, file: str) -> None:
-    """Each REVERIE agent on its own observations (the checkpoint's: bbox, sightline:8)."""
+    """Each REVERIE agent on its own observations (the checkpoint's: bbox, sightline:6)."""
     manifest = REPO / "checkpoints" / folder / "MANIFEST.md"
     text = manifest.read_text()
     expected = manifest_row(f"dev-unseen check, {REVERIE_SLICE} episodes", agent, manifest)
@@ -81,6 +81,9 @@ def test_the_shipped_reverie_agents_score_their_manifest_on_40_dev_unseen_episod
 # Train-config keys in which a history-only twin differs from its NavQ by construction: the future
 # branch and what feeds it (out_dir only names the run).
 ARM_KEYS = frozenset({"model.future", "model.fe_layers", "model.q_into_ge", "q_source", "qmodel", "gamma", "out_dir"})
+# Where a run executes, not what it learns: the intra-op thread count changes only the order of reductions
+# (checkpoints/reverie_sightline: history-only at 1 thread beside the Q-model, NavQ at 2 after it).
+EXECUTION_KEYS = frozenset({"threads", "device"})
 # Recipe differences a shipped pair still has, each stated in its MANIFEST ({key: (NavQ's, history-only's)}).
 KNOWN_RECIPE_GAPS = {
     "synthetic": {},
@@ -111,5 +114,5 @@ def test_each_shipped_pair_was_trained_with_one_recipe(folder: str) -> None:
     navq, base = (defaults | _flat(load_checkpoint(REPO / "checkpoints" / folder / f, AGENT_KIND).train_config)
                   for f in ("navq.pt", "baseline.pt"))
     assert navq["model.future"] and not base["model.future"] and base["q_source"] == "none"
-    diff = {k: (navq.get(k), base.get(k)) for k in navq.keys() | base.keys() if k not in ARM_KEYS and navq.get(k) != base.get(k)}
+    diff = {k: (navq.get(k), base.get(k)) for k in navq.keys() | base.keys() if k not in ARM_KEYS | EXECUTION_KEYS and navq.get(k) != base.get(k)}
     assert diff == KNOWN_RECIPE_GAPS[folder]

@@ -35,7 +35,7 @@ data:
   dev_scans: [1pXnuDYAj8r, GdvgFV5R1Z5, S9hNv5qa7GM, SN83YJsR3w2, ULsKaCPVFJR, VVfe2KiqLaN, Vvot9Ly1tCj, p5wJjkQkbXX, s8pcmisQ38h, sT4fr6TAbpF]
   max_train_episodes: 0
   max_dev_episodes: 150
-  observations: sightline:6   # 6 m, not the model's 8 m default: over three seeds NavQ gains +2.3 SPL on 8 m (docs/ablation_reverie_sightline, PREREG rule 12)
+  observations: sightline:6   # 6 m, not the model's 8 m default: over three seeds NavQ at 6 m gains +2.3 SPL on its 8 m twins (docs/ablation_reverie_sightline, PREREG rule 12)
   extra_train_files: [runs/augment/reverie_aug.json]
 encoder: minilm
 q_source: model

@@ -18,9 +18,12 @@ NAVQ_VS_HISTORY = ("NavQ", "hist.")
 SIX_VS_EIGHT = ("6 m", "8 m")
 WORDS_VS_PLAIN = ("words", "plain")  # sightline:8:distance-words against sightline:8
 RETRAINED_VS_FIRST = ("retrained", "first")  # the shipped seed-0 6 m runs against those of 2026-12-24
+# the three seeds' (NavQ, history-only) per-episode files at 8 m and at 6 m
+SEEDS_8M = {s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")}
+SEEDS_6M = {"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1"), "s2": ("navq6_s2", "base6_s2")}
 BLOCKS = {
-    "seeds-table": ({s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")}, NAVQ_VS_HISTORY),  # 8 m
-    "seeds-6m-table": ({"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1"), "s2": ("navq6_s2", "base6_s2")}, NAVQ_VS_HISTORY),
+    "seeds-table": (SEEDS_8M, NAVQ_VS_HISTORY),
+    "seeds-6m-table": (SEEDS_6M, NAVQ_VS_HISTORY),
     "seeds-6m-vs-8m-navq": ({"s0": ("navq6", "navq_s0"), "s1": ("navq6_s1", "navq_s1"), "s2": ("navq6_s2", "navq_s2")}, SIX_VS_EIGHT),
     "seeds-6m-vs-8m-history-only": ({"s0": ("base6", "base_s0"), "s1": ("base6_s1", "base_s1"), "s2": ("base6_s2", "base_s2")}, SIX_VS_EIGHT),
     "dw-vs-plain-history-only": ({"s0": ("base_dw", "base_s0")}, WORDS_VS_PLAIN),  # one seed: no mean row
@@ -36,8 +39,8 @@ BLOCKS = {
 # block marker -> the seeds' (NavQ, history-only) per-episode files of a `seeds.py --by-length` table
 LENGTH_CUTS = ("8", "12")  # metres: a third of dev-unseen's shortest paths are under 8 m, under a quarter 12 m or more
 LENGTH_BLOCKS = {
-    "by-length-8m": {s: (f"navq_{s}", f"base_{s}") for s in ("s0", "s1", "s2")},
-    "by-length-6m": {"s0": ("navq6", "base6"), "s1": ("navq6_s1", "base6_s1"), "s2": ("navq6_s2", "base6_s2")},
+    "by-length-8m": SEEDS_8M,
+    "by-length-6m": SEEDS_6M,
 }
 
 

@@ -81,7 +81,7 @@ def test_the_shipped_reverie_agents_score_their_manifest_on_40_dev_unseen_episod
 # Train-config keys in which a history-only twin differs from its NavQ by construction: the future
 # branch and what feeds it (out_dir only names the run).
 ARM_KEYS = frozenset({"model.future", "model.fe_layers", "model.q_into_ge", "q_source", "qmodel", "gamma", "out_dir"})
-# Where a run executes, not what it learns: the intra-op thread count changes only the order of reductions
+# Where a run executes, not what it learns: the thread count and device change only the order of reductions
 # (checkpoints/reverie_sightline: history-only at 1 thread beside the Q-model, NavQ at 2 after it).
 EXECUTION_KEYS = frozenset({"threads", "device"})
 # Recipe differences a shipped pair still has, each stated in its MANIFEST ({key: (NavQ's, history-only's)}).
